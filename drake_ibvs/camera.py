@@ -1,0 +1,163 @@
+"""Geometric stereo and monocular cameras: the target's points projected from the camera pose.
+
+The stereo head follows paper eq. 1 (two pinhole cameras, parallel optical axes, baseline d along
+C's x axis, C at the baseline's midpoint). The monocular camera is one pinhole camera centred at C,
+so that monocular and stereo runs move the same frame. By default the image plane is unbounded, as
+in the paper's simulation (and ViSP's and Corke's simulators); an optional finite ``ImageSensor``
+reports features that leave the image.
+"""
+
+import dataclasses
+from typing import Optional
+
+import numpy as np
+from pydrake.autodiffutils import AutoDiffXd
+from pydrake.systems.framework import LeafSystem_
+from pydrake.systems.scalar_conversion import TemplateSystem
+
+from drake_ibvs import geometry
+from drake_ibvs.status import Status
+
+
+@dataclasses.dataclass(frozen=True)
+class ImageSensor:
+    """A finite image sensor, in Drake's pixel convention.
+
+    The centre of pixel (i, j) is at pixel coordinates (i, j), so a ``width``-pixel row spans
+    [-0.5, width - 0.5] and its centre is at ``width / 2 - 0.5`` (Drake's ``CameraInfo``). Metric
+    image coordinates map to pixels as ``u = cx + x / pixel_size``, ``v = cy + y / pixel_size``.
+    """
+
+    width: int
+    height: int
+    pixel_size: float
+    principal_point: Optional[tuple] = None  # (cx, cy) in pixels; None: the image centre.
+
+    @property
+    def cx(self) -> float:
+        return self.principal_point[0] if self.principal_point else self.width / 2.0 - 0.5
+
+    @property
+    def cy(self) -> float:
+        return self.principal_point[1] if self.principal_point else self.height / 2.0 - 0.5
+
+    def to_pixels(self, x, y):
+        """Pixel coordinates (u, v) of metric image coordinates (x, y)."""
+        return self.cx + x / self.pixel_size, self.cy + y / self.pixel_size
+
+    def contains(self, x, y) -> np.ndarray:
+        """Which metric image points (arrays x, y) fall on the sensor. Float result."""
+        u, v = self.to_pixels(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        return (u >= -0.5) & (u <= self.width - 0.5) & (v >= -0.5) & (v <= self.height - 0.5)
+
+
+def _values(a):
+    return a if a.dtype != object else np.array([x.value() for x in a])
+
+
+@TemplateSystem.define("GeometricCamera_", T_list=[float, AutoDiffXd])
+def GeometricCamera_(T):
+    class Impl(LeafSystem_[T]):
+        """Projects the target's points into a stereo head (or one camera) at the pose X_WC.
+
+        .. pydrake_system::
+
+            name: GeometricCamera
+            input_ports:
+            - X_WC
+            output_ports:
+            - features
+            - feature_status
+            - point_depths
+
+        - ``X_WC``: the head frame C in the world W, ``[qw, qx, qy, qz, px, py, pz]``.
+        - ``features``: stereo ``(Lx1, Rx1, Ly1, Ry1, ...)`` (4n) or monocular ``(x1, y1, ...)``
+          (2n), metric image coordinates (m).
+        - ``feature_status``: ``Status.RUNNING`` (0) when every point is at least ``min_depth`` in
+          front of the camera (and, with a sensor, inside both images), else
+          ``POINT_BEHIND_CAMERA`` or ``FEATURE_OUT_OF_VIEW``. Features are still finite then.
+        - ``point_depths``: each point's Z in C (m): what a monocular simulation's oracle uses.
+
+        Args:
+            p_WP: target points in W, n x 3 (m).
+            focal_length: f (m).
+            baseline: d (m) for a stereo head; None for one camera centred at C.
+            sensor: an ``ImageSensor``, or None for an unbounded image plane.
+            min_depth: a point nearer than this along the optical axis counts as behind the camera
+                (m); it keeps the projection's 1/Z away from its pole.
+        """
+
+        def _construct(
+            self, p_WP, focal_length, baseline=None, sensor=None, min_depth=1e-3, converter=None
+        ):
+            LeafSystem_[T].__init__(self, converter)
+            self.p_WP = np.array(p_WP, dtype=float).reshape(-1, 3)
+            self.focal_length = float(focal_length)
+            self.baseline = None if baseline is None else float(baseline)
+            self.sensor = sensor
+            self.min_depth = float(min_depth)
+            n = self.p_WP.shape[0]
+            self.is_stereo = self.baseline is not None
+            self.num_features = (4 if self.is_stereo else 2) * n
+            self._X_WC = self.DeclareVectorInputPort("X_WC", 7)
+            self.DeclareVectorOutputPort("features", self.num_features, self._calc_features)
+            self.DeclareVectorOutputPort("feature_status", 1, self._calc_feature_status)
+            self.DeclareVectorOutputPort("point_depths", n, self._calc_point_depths)
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(
+                self,
+                other.p_WP,
+                other.focal_length,
+                other.baseline,
+                other.sensor,
+                other.min_depth,
+                converter=converter,
+            )
+
+        def project(self, p_CP):
+            if self.is_stereo:
+                return geometry.stereo_project(p_CP, self.focal_length, self.baseline)
+            return geometry.mono_project(p_CP, self.focal_length)
+
+        def _p_CP(self, context):
+            return geometry.points_in_camera(self._X_WC.Eval(context), self.p_WP)
+
+        def _calc_features(self, context, output):
+            output.SetFromVector(self.project(self._p_CP(context)))
+
+        def _calc_point_depths(self, context, output):
+            output.SetFromVector(self._p_CP(context)[:, 2])
+
+        def _calc_feature_status(self, context, output):
+            output.SetAtIndex(0, float(self.status_of(_values(self._X_WC.Eval(context)))))
+
+        def status_of(self, x_WC) -> Status:
+            """The feature status at a float pose 7-vector."""
+            p_CP = geometry.points_in_camera(np.asarray(x_WC, dtype=float), self.p_WP)
+            if np.any(p_CP[:, 2] < self.min_depth):
+                return Status.POINT_BEHIND_CAMERA
+            if self.sensor is not None:
+                s = self.project(p_CP)
+                if self.is_stereo:
+                    xs, ys = s.reshape(-1, 4)[:, :2], s.reshape(-1, 4)[:, 2:]
+                else:
+                    xs, ys = s.reshape(-1, 2)[:, :1], s.reshape(-1, 2)[:, 1:]
+                if not np.all(self.sensor.contains(xs, ys)):
+                    return Status.FEATURE_OUT_OF_VIEW
+            return Status.RUNNING
+
+    return Impl
+
+
+GeometricCamera = GeometricCamera_[None]
+
+
+def StereoCamera(p_WP, focal_length, baseline, sensor=None, min_depth=1e-3, T=float):
+    """The geometric stereo head (paper eq. 1-2): a ``GeometricCamera_[T]`` with a baseline."""
+    return GeometricCamera_[T](p_WP, focal_length, baseline, sensor, min_depth)
+
+
+def MonoCamera(p_WP, focal_length, sensor=None, min_depth=1e-3, T=float):
+    """One geometric pinhole camera centred at the head frame's origin C."""
+    return GeometricCamera_[T](p_WP, focal_length, None, sensor, min_depth)

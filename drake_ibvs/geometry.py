@@ -1,0 +1,261 @@
+"""Projection, image Jacobians, triangulation and pose integration.
+
+Pure functions on numpy arrays, shared by the Drake systems, the tests and the analysis. Every
+function here works on float arrays and on object arrays of ``AutoDiffXd`` (so the systems built on
+them are scalar-convertible), except where a docstring says "float only".
+
+Conventions (``../shared/MODEL_NOTES.md``, restated in the README):
+
+- C is the stereo head frame: origin at the baseline's midpoint, +x along the baseline towards the
+  right camera, +z along the parallel optical axes, +y completing a right-handed frame (down in the
+  image). The left and right camera centres are at x = -d/2 and x = +d/2 in C.
+- Image coordinates are metric, on the image plane at distance f (metres), origin on each camera's
+  optical axis.
+- Stereo features for n points: ``s = (Lx1, Rx1, Ly1, Ry1, ..., Lxn, Rxn, Lyn, Ryn)`` (paper eq. 2).
+- Monocular features for n points (one camera centred at C): ``s = (x1, y1, ..., xn, yn)``.
+- Twists are ``V = (v, w)``: the camera's body velocity expressed in C, translation first (the
+  paper's order; Drake's ``SpatialVelocity`` is ``[w; v]``).
+- Poses as 7-vectors use Drake's floating-body layout ``[qw, qx, qy, qz, px, py, pz]`` for X_WC.
+"""
+
+import math
+
+import numpy as np
+from pydrake.autodiffutils import AutoDiffXd
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.common.eigen_geometry import Quaternion
+import pydrake.math as drake_math
+
+# Below this squared rotation angle, the SE(3) exponential uses its Taylor series: the closed forms
+# divide by the angle, and AutoDiffXd's sqrt has NaN derivatives at 0.
+_SMALL_ANGLE_SQUARED = 1e-8
+
+
+def _is_float_array(a):
+    return a.dtype != object
+
+
+def sqrt(x):
+    """sqrt for a float or an AutoDiffXd scalar."""
+    return math.sqrt(x) if isinstance(x, float) else drake_math.sqrt(x)
+
+
+def _sin(x):
+    return math.sin(x) if isinstance(x, float) else drake_math.sin(x)
+
+
+def _cos(x):
+    return math.cos(x) if isinstance(x, float) else drake_math.cos(x)
+
+
+# --------------------------------------------------------------------------------------------------
+# Rotations and poses
+# --------------------------------------------------------------------------------------------------
+
+
+def rotation_from_quaternion(q):
+    """The rotation matrix of the quaternion ``q = (w, x, y, z)``, normalised first (3x3 array)."""
+    w, x, y, z = q
+    n2 = w * w + x * x + y * y + z * z
+    s = 2.0 / n2
+    return np.array(
+        [
+            [1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
+            [s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)],
+            [s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)],
+        ]
+    )
+
+
+def quaternion_product(a, b):
+    """Hamilton product ``a * b`` of quaternions stored ``(w, x, y, z)``."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def pose_vector(X: RigidTransform) -> np.ndarray:
+    """``[qw, qx, qy, qz, px, py, pz]`` of a RigidTransform (Drake's floating-body layout)."""
+    q = X.rotation().ToQuaternion()
+    return np.concatenate([[q.w(), q.x(), q.y(), q.z()], X.translation()])
+
+
+def transform_from_pose_vector(x) -> RigidTransform:
+    """The RigidTransform of a float 7-vector ``[q; p]`` (the quaternion is normalised). Float only."""
+    x = np.asarray(x, dtype=float)
+    q = x[:4] / np.linalg.norm(x[:4])
+    return RigidTransform(Quaternion(q), x[4:])
+
+
+def skew(w):
+    """The 3x3 matrix ``[w]x`` with ``[w]x u = w x u``."""
+    return np.array([[0.0 * w[0], -w[2], w[1]], [w[2], 0.0 * w[0], -w[0]], [-w[1], w[0], 0.0 * w[0]]])
+
+
+def integrate_body_twist(x_WC, V_C, dt):
+    """The pose after holding the body twist ``V_C = (v, w)`` for ``dt`` seconds (exact).
+
+    ``X_WC(t + dt) = X_WC(t) exp(dt [V_C])``, with SE(3)'s closed-form exponential: the camera moves
+    along a screw, as a camera given a constant velocity command does. Input and output are 7-vectors
+    ``[q_WC; p_WC]``; the output quaternion is normalised (so the quaternion's norm is not a mode of
+    the loop).
+    """
+    q = x_WC[:4]
+    p = x_WC[4:]
+    v = V_C[:3]
+    phi = V_C[3:] * dt
+    theta2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
+    if _value(theta2) < _SMALL_ANGLE_SQUARED:
+        # Taylor series, exact to O(theta^6).
+        half_cos = 1.0 - theta2 / 8.0 + theta2 * theta2 / 384.0  # cos(theta/2)
+        half_sinc = 0.5 - theta2 / 48.0 + theta2 * theta2 / 3840.0  # sin(theta/2) / theta
+        a = 0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0  # (1 - cos theta) / theta^2
+        b = 1.0 / 6.0 - theta2 / 120.0 + theta2 * theta2 / 5040.0  # (theta - sin theta) / theta^3
+    else:
+        theta = sqrt(theta2)
+        half_cos = _cos(0.5 * theta)
+        half_sinc = _sin(0.5 * theta) / theta
+        a = (1.0 - _cos(theta)) / theta2
+        b = (theta - _sin(theta)) / (theta2 * theta)
+    dq = np.array([half_cos, half_sinc * phi[0], half_sinc * phi[1], half_sinc * phi[2]])
+    K = skew(phi)
+    # Left Jacobian of SO(3) times the translation: the chord of the screw, in the start frame.
+    dp_C = v * dt + a * (K @ (v * dt)) + b * (K @ (K @ (v * dt)))
+    R_WC = rotation_from_quaternion(q)
+    q_next = quaternion_product(q, dq)
+    q_next = q_next / sqrt(q_next @ q_next)
+    return np.concatenate([q_next, p + R_WC @ dp_C])
+
+
+def _value(x):
+    return x.value() if isinstance(x, AutoDiffXd) else x
+
+
+def points_in_camera(x_WC, p_WP):
+    """Positions ``p_CoP_C`` (n x 3) of world points ``p_WP`` (n x 3) seen from the pose x_WC."""
+    R_WC = rotation_from_quaternion(x_WC[:4])
+    return (p_WP - x_WC[4:]) @ R_WC  # row-wise R_WC^T (p_WP - p_WC)
+
+
+# --------------------------------------------------------------------------------------------------
+# Projection and triangulation
+# --------------------------------------------------------------------------------------------------
+
+
+def stereo_project(p_CP, f, d):
+    """Stereo features (4n) of points ``p_CoP_C`` (n x 3): paper eq. 1-2, order Lx, Rx, Ly, Ry."""
+    X, Y, Z = p_CP[:, 0], p_CP[:, 1], p_CP[:, 2]
+    Lx = f * (X + 0.5 * d) / Z
+    Rx = f * (X - 0.5 * d) / Z
+    Ly = f * Y / Z
+    return np.stack([Lx, Rx, Ly, Ly], axis=1).reshape(-1)
+
+
+def mono_project(p_CP, f):
+    """Monocular features (2n) of points ``p_CoP_C`` (n x 3), one camera at Co: ``(x1, y1, ...)``."""
+    Z = p_CP[:, 2]
+    return (f * p_CP[:, :2] / Z[:, None]).reshape(-1)
+
+
+def stereo_triangulate(s, f, d):
+    """Points ``p_CoP_C`` (n x 3) from stereo features (paper eqs. 8-10).
+
+    With disparity ``delta = Lx - Rx``: ``Z = f d / delta``, ``X = d (Lx + Rx) / (2 delta)`` and
+    ``Y = d (Ly + Ry) / (2 delta)`` (the mean of eq. 9's two forms, the better estimate under noise).
+    The caller checks that every disparity is positive (see ``disparities``).
+    """
+    Lx, Rx, Ly, Ry = (s.reshape(-1, 4)[:, i] for i in range(4))
+    delta = Lx - Rx
+    return np.stack(
+        [d * (Lx + Rx) / (2.0 * delta), d * (Ly + Ry) / (2.0 * delta), f * d / delta], axis=1
+    )
+
+
+def disparities(s):
+    """Disparities ``Lx - Rx`` (n) of stereo features."""
+    s4 = s.reshape(-1, 4)
+    return s4[:, 0] - s4[:, 1]
+
+
+# --------------------------------------------------------------------------------------------------
+# Image Jacobians (rows: features, columns: V = (vx, vy, vz, wx, wy, wz))
+# --------------------------------------------------------------------------------------------------
+
+
+def stereo_image_jacobian(s, f, d):
+    """The exact stereo image Jacobian ``J_im`` (4n x 6) from stereo features only (MODEL_NOTES).
+
+    Depth comes from the disparity, ``Z = f d / (Lx - Rx)``, so every entry is a function of the
+    current image measurements and the calibration (f, d): the paper's point.
+    """
+    s4 = s.reshape(-1, 4)
+    Lx, Rx, Ly, Ry = s4[:, 0], s4[:, 1], s4[:, 2], s4[:, 3]
+    inv_Z = (Lx - Rx) / (f * d)
+    m = 0.5 * (Lx + Rx)
+    f_inv_Z = f * inv_Z
+    zero = 0.0 * Lx
+    n = s4.shape[0]
+    rows = np.empty((n, 4, 6), dtype=s.dtype)
+    rows[:, 0] = np.stack([-f_inv_Z, zero, Lx * inv_Z, Lx * Ly / f, -f - Lx * m / f, Ly], axis=1)
+    rows[:, 1] = np.stack([-f_inv_Z, zero, Rx * inv_Z, Rx * Ly / f, -f - Rx * m / f, Ly], axis=1)
+    rows[:, 2] = np.stack([zero, -f_inv_Z, Ly * inv_Z, f + Ly * Ly / f, -Ly * m / f, -m], axis=1)
+    rows[:, 3] = np.stack([zero, -f_inv_Z, Ry * inv_Z, f + Ry * Ly / f, -Ry * m / f, -m], axis=1)
+    return rows.reshape(4 * n, 6)
+
+
+def mono_interaction_matrix(s, Z, f):
+    """The monocular interaction matrix (2n x 6) at features ``s`` (2n) and depths ``Z`` (n).
+
+    Paper eqs. 13-15 as corrected in MODEL_NOTES; the depths are not measurable with one camera, so
+    the caller decides where they come from (desired, true, ...).
+    """
+    s2 = s.reshape(-1, 2)
+    x, y = s2[:, 0], s2[:, 1]
+    inv_Z = 1.0 / Z
+    zero = 0.0 * x
+    n = s2.shape[0]
+    rows = np.empty((n, 2, 6), dtype=np.result_type(s.dtype, np.asarray(Z).dtype))
+    rows[:, 0] = np.stack([-f * inv_Z, zero, x * inv_Z, x * y / f, -(f * f + x * x) / f, y], axis=1)
+    rows[:, 1] = np.stack([zero, -f * inv_Z, y * inv_Z, (f * f + y * y) / f, -x * y / f, -x], axis=1)
+    return rows.reshape(2 * n, 6)
+
+
+# --------------------------------------------------------------------------------------------------
+# The pseudo-inverse law
+# --------------------------------------------------------------------------------------------------
+
+
+def singular_value_ratio(J):
+    """``sigma_min / sigma_max`` of J's values (0 for a zero matrix). Float result."""
+    values = J if _is_float_array(J) else _values_of(J)
+    sigma = np.linalg.svd(values, compute_uv=False)
+    return float(sigma[-1] / sigma[0]) if sigma[0] > 0.0 else 0.0
+
+
+def _values_of(a):
+    return np.vectorize(_value, otypes=[float])(a)
+
+
+def pseudo_inverse_apply(J, e, rank_tolerance):
+    """``J^+ e``, or None when ``sigma_min / sigma_max`` of J is below ``rank_tolerance``.
+
+    A rank-deficient Jacobian is refused, never silently inverted. Float arrays go through one SVD
+    (Moore-Penrose; the singular values give the rank check); AutoDiffXd arrays through the normal
+    equations ``(J^T J)^-1 J^T e``, which equal it for full column rank and are differentiable.
+    """
+    if _is_float_array(J) and _is_float_array(e):
+        U, sigma, Vt = np.linalg.svd(J, full_matrices=False)
+        if not sigma[-1] >= rank_tolerance * sigma[0] or sigma[0] == 0.0:
+            return None
+        return Vt.T @ ((U.T @ e) / sigma)
+    if singular_value_ratio(J) < rank_tolerance:
+        return None
+    JT = J.T
+    return drake_math.inv(JT @ J) @ (JT @ e)

@@ -1,0 +1,269 @@
+"""Scenarios: typed dataclasses loaded from YAML with Drake's ``yaml_load_typed``.
+
+A scenario file (``models/scenarios/*.scenario.yaml``), SI units throughout (metres, seconds;
+degrees only inside ``!Rpy { deg: [...] }``)::
+
+    camera: {focal_length: 0.016, baseline: 0.130}
+    target: {points: [[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]]}
+    desired: {translation: [0.1, 0.1, 0.5], rotation: !Rpy { deg: [0, 0, 0] }}   # X_CO at the goal
+    initial_error: {translation: [-0.15, -0.15, -0.45], rotation: !Rpy { deg: [20, 20, 20] }}
+    controller: {jacobian: stereo, gain: 1.0, period: 0.05}
+    robot: free_camera
+    duration: 20.0
+
+``initial_error`` is ``X_err`` in ``X_OC_initial = X_OC_desired * X_err``: the camera's initial pose
+is the desired one moved by the error, expressed in the desired camera frame; the rotation is
+Drake's RollPitchYaw (extrinsic x-y-z).
+"""
+
+import dataclasses
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+from pydrake.common.schema import Transform
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.math import RigidTransform
+
+from drake_ibvs.camera import ImageSensor
+from drake_ibvs.controller import JacobianKind
+
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+SCENARIOS_DIR = MODELS_DIR / "scenarios"
+ROBOTS = ("free_camera",)
+
+
+class ScenarioError(ValueError):
+    """An invalid scenario value. ``field`` is the dotted name of the offending key."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+
+
+@dataclasses.dataclass
+class SensorConfig:
+    """A finite image sensor (both cameras of a stereo head have one each)."""
+
+    width: int = 640  # pixels
+    height: int = 480  # pixels
+    pixel_size: float = 10e-6  # m (square pixels)
+    # (cx, cy) in pixels; default the image centre (width / 2 - 0.5, height / 2 - 0.5), Drake's
+    # convention for the centre of pixel (0, 0) at (0, 0).
+    principal_point: Optional[list[float]] = None
+
+
+@dataclasses.dataclass
+class CameraConfig:
+    """The (true) stereo head."""
+
+    focal_length: float = 0.016  # f, m
+    baseline: float = 0.130  # d, m
+    # A point nearer than this along the optical axis is "behind the camera" (m).
+    min_depth: float = 1e-3
+    # None: an unbounded image plane, as in the paper's simulation.
+    sensor: Optional[SensorConfig] = None
+
+
+def _square(side):
+    h = side / 2.0
+    return [[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]]
+
+
+@dataclasses.dataclass
+class TargetConfig:
+    """The target's feature points ``p_OP`` in the object frame O (m), at least 3."""
+
+    points: list[list[float]] = dataclasses.field(default_factory=lambda: _square(0.2))
+
+
+@dataclasses.dataclass
+class ControllerConfig:
+    """The IBVS law ``V = -gain J^+ (s - s_d)``."""
+
+    jacobian: str = "stereo"  # stereo | mono_desired | mono_current | mono_mean
+    gain: float = 1.0  # lambda, 1/s
+    period: float = 0.05  # T, s
+    latency_periods: int = 0  # 0 or 1 sample of delay between image and command
+    # The smallest sigma_min / sigma_max of the Jacobian before the loop stops as singular.
+    rank_tolerance: float = 1e-6
+
+
+@dataclasses.dataclass
+class Scenario:
+    """One closed-loop run."""
+
+    name: str = "custom"
+    description: str = ""
+    camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)
+    target: TargetConfig = dataclasses.field(default_factory=TargetConfig)
+    # X_CO at the goal: the object frame in the head frame.
+    desired: Transform = dataclasses.field(
+        default_factory=lambda: Transform(translation=[0.1, 0.1, 0.5])
+    )
+    # X_err, in X_OC_initial = X_OC_desired * X_err.
+    initial_error: Transform = dataclasses.field(default_factory=Transform)
+    controller: ControllerConfig = dataclasses.field(default_factory=ControllerConfig)
+    robot: str = "free_camera"
+    duration: float = 20.0  # s
+    # Converged: final ||s - s_d|| at most this fraction of the initial one.
+    convergence_tolerance: float = 1e-6
+    # Diverged (and stopped): ||s - s_d|| above this multiple of the initial one.
+    divergence_ratio: float = 100.0
+
+    # ---- derived quantities -------------------------------------------------------------------
+
+    @property
+    def jacobian_kind(self) -> JacobianKind:
+        return JacobianKind(self.controller.jacobian)
+
+    @property
+    def p_OP(self) -> np.ndarray:
+        return np.array(self.target.points, dtype=float)
+
+    @property
+    def X_CO_desired(self) -> RigidTransform:
+        return self.desired.GetDeterministicValue()
+
+    @property
+    def X_OC_initial(self) -> RigidTransform:
+        return self.X_CO_desired.inverse() @ self.initial_error.GetDeterministicValue()
+
+    @property
+    def image_sensor(self) -> Optional[ImageSensor]:
+        s = self.camera.sensor
+        if s is None:
+            return None
+        pp = None if s.principal_point is None else tuple(s.principal_point)
+        return ImageSensor(s.width, s.height, s.pixel_size, pp)
+
+    def with_jacobian(self, kind) -> "Scenario":
+        """A copy that uses another Jacobian choice."""
+        copy = dataclasses.replace(self)
+        copy.controller = dataclasses.replace(self.controller, jacobian=JacobianKind(kind).value)
+        return copy
+
+
+def builtin_scenarios() -> list[str]:
+    """The names of the scenarios shipped in ``models/scenarios``."""
+    return sorted(p.name.removesuffix(".scenario.yaml") for p in SCENARIOS_DIR.glob("*.scenario.yaml"))
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """A validated scenario from a built-in name (``paper-case1``) or a YAML file path.
+
+    Raises:
+        ScenarioError: unknown name, unreadable file, a key the schema does not know, a value of the
+            wrong type or out of range; the message starts with the offending field.
+    """
+    path = Path(name_or_path)
+    if not path.is_file():
+        builtin = SCENARIOS_DIR / f"{name_or_path}.scenario.yaml"
+        if not builtin.is_file():
+            raise ScenarioError(
+                "scenario",
+                f"no file or built-in scenario named {name_or_path!r} "
+                f"(built-in: {', '.join(builtin_scenarios())})",
+            )
+        path = builtin
+    return parse_scenario(path.read_text(), default_name=path.name.removesuffix(".scenario.yaml"))
+
+
+def parse_scenario(text: str, default_name: str = "custom") -> Scenario:
+    """A validated scenario from YAML text (see ``load_scenario``)."""
+    try:
+        scenario = yaml_load_typed(schema=Scenario, data=text)
+    except (RuntimeError, TypeError, ValueError) as e:
+        raise ScenarioError("scenario", " ".join(str(e).split())) from None
+    if scenario.name == "custom":
+        scenario.name = default_name
+    validate(scenario)
+    return scenario
+
+
+def _require(condition, field, message):
+    if not condition:
+        raise ScenarioError(field, message)
+
+
+def _positive(value, field, unit):
+    _require(
+        np.isfinite(value) and value > 0.0,
+        field,
+        f"must be a finite number > 0 {unit} (got {value})",
+    )
+
+
+def validate(scenario: Scenario) -> None:
+    """Checks every value; raises ``ScenarioError`` naming the first offending field."""
+    cam = scenario.camera
+    _positive(cam.focal_length, "camera.focal_length", "m")
+    _positive(cam.baseline, "camera.baseline", "m")
+    _positive(cam.min_depth, "camera.min_depth", "m")
+    if cam.sensor is not None:
+        _require(cam.sensor.width >= 1, "camera.sensor.width", f"must be >= 1 pixel (got {cam.sensor.width})")
+        _require(cam.sensor.height >= 1, "camera.sensor.height", f"must be >= 1 pixel (got {cam.sensor.height})")
+        _positive(cam.sensor.pixel_size, "camera.sensor.pixel_size", "m")
+        pp = cam.sensor.principal_point
+        _require(
+            pp is None or (len(pp) == 2 and all(np.isfinite(pp))),
+            "camera.sensor.principal_point",
+            f"must be [cx, cy] in pixels (got {pp})",
+        )
+
+    points = scenario.target.points
+    _require(len(points) >= 3, "target.points", f"need at least 3 points (got {len(points)})")
+    for i, p in enumerate(points):
+        _require(
+            len(p) == 3 and all(np.isfinite(p)),
+            f"target.points[{i}]",
+            f"must be [x, y, z] in metres (got {p})",
+        )
+    p_OP = scenario.p_OP
+    _require(
+        np.linalg.matrix_rank(p_OP - p_OP.mean(axis=0), tol=1e-9) >= 2,
+        "target.points",
+        "the points must not all lie on one line",
+    )
+
+    for field in ("desired", "initial_error"):
+        transform = getattr(scenario, field)
+        _require(transform.base_frame is None, f"{field}.base_frame", "must be empty (the frames are fixed)")
+        _require(transform.IsDeterministic(), field, "must be a fixed transform, not a random one")
+    p_CP = scenario.X_CO_desired.multiply(p_OP.T).T
+    for i, Z in enumerate(p_CP[:, 2]):
+        _require(
+            Z >= cam.min_depth,
+            "desired",
+            f"target point {i} is behind the camera at the goal (Z = {Z:.4g} m, "
+            f"needs >= camera.min_depth = {cam.min_depth:g} m)",
+        )
+
+    ctl = scenario.controller
+    kinds = [k.value for k in JacobianKind]
+    _require(ctl.jacobian in kinds, "controller.jacobian", f"must be one of {', '.join(kinds)} (got {ctl.jacobian!r})")
+    _positive(ctl.gain, "controller.gain", "1/s")
+    _positive(ctl.period, "controller.period", "s")
+    _require(ctl.latency_periods in (0, 1), "controller.latency_periods", f"must be 0 or 1 (got {ctl.latency_periods})")
+    _require(
+        0.0 <= ctl.rank_tolerance < 1.0,
+        "controller.rank_tolerance",
+        f"must be in [0, 1) (got {ctl.rank_tolerance})",
+    )
+    _require(scenario.robot in ROBOTS, "robot", f"must be one of {', '.join(ROBOTS)} (got {scenario.robot!r})")
+    _positive(scenario.duration, "duration", "s")
+    _require(
+        scenario.duration >= ctl.period,
+        "duration",
+        f"must be at least one controller.period ({ctl.period} s; got {scenario.duration})",
+    )
+    _require(
+        0.0 < scenario.convergence_tolerance < 1.0,
+        "convergence_tolerance",
+        f"must be in (0, 1) (got {scenario.convergence_tolerance})",
+    )
+    _require(
+        scenario.divergence_ratio > 1.0,
+        "divergence_ratio",
+        f"must be > 1 (got {scenario.divergence_ratio})",
+    )

@@ -1,0 +1,28 @@
+"""Loop status codes, shared by the camera, the controller, the supervisor and the CLI.
+
+A status travels through the diagram as a 1-vector (Drake vector ports carry the scalar type), so
+the codes are small integers. ``RUNNING`` (0) means "no failure so far"; the others stop the loop,
+except ``CONVERGED``, ``MAX_TIME`` and ``DIVERGED``, which ``simulate`` assigns when a run ends.
+"""
+
+import enum
+
+
+class Status(enum.IntEnum):
+    RUNNING = 0
+    CONVERGED = 1
+    MAX_TIME = 2
+    DIVERGED = 3
+    POINT_BEHIND_CAMERA = 4
+    FEATURE_OUT_OF_VIEW = 5
+    SINGULAR_JACOBIAN = 6
+    INVALID_DISPARITY = 7
+
+    @property
+    def label(self) -> str:
+        """The name used in files and on the command line, e.g. ``point_behind_camera``."""
+        return self.name.lower()
+
+    @classmethod
+    def from_code(cls, code) -> "Status":
+        return cls(int(round(float(code))))
