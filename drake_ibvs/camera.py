@@ -130,12 +130,14 @@ def GeometricCamera_(T):
             output.SetFromVector(self._p_CP(context)[:, 2])
 
         def _calc_feature_status(self, context, output):
-            output.SetAtIndex(0, float(self.status_of(_values(self._X_WC.Eval(context)))))
+            p_CP = self._p_CP(context)
+            if p_CP.dtype == object:
+                p_CP = _values(p_CP.reshape(-1)).reshape(-1, 3)
+            output.SetAtIndex(0, float(self.status_of(p_CP)))
 
-        def status_of(self, x_WC) -> Status:
-            """The feature status at a float pose 7-vector."""
-            p_CP = geometry.points_in_camera(np.asarray(x_WC, dtype=float), self.p_WP)
-            if np.any(p_CP[:, 2] < self.min_depth):
+        def status_of(self, p_CP) -> Status:
+            """The feature status of points at ``p_CoP_C`` (n x 3, float)."""
+            if p_CP[:, 2].min() < self.min_depth:
                 return Status.POINT_BEHIND_CAMERA
             if self.sensor is not None:
                 s = self.project(p_CP)

@@ -43,6 +43,10 @@ def _value(x):
     return x.value() if isinstance(x, AutoDiffXd) else float(x)
 
 
+def _values(a):
+    return a if a.dtype != object else np.array([_value(x) for x in a])
+
+
 @TemplateSystem.define("IbvsController_", T_list=[float, AutoDiffXd])
 def IbvsController_(T):
     class Impl(LeafSystem_[T]):
@@ -120,6 +124,7 @@ def IbvsController_(T):
             if self.latency_periods not in (0, 1):
                 raise ValueError("latency_periods must be 0 or 1")
 
+            self._desired_cache = None
             nf = (4 if self.kind.is_stereo else 2) * self.num_points
             self.num_features = nf
             self._features = self.DeclareVectorInputPort("features", nf)
@@ -145,14 +150,14 @@ def IbvsController_(T):
             self.DeclareVectorOutputPort(
                 "status",
                 1,
-                lambda context, out: out.SetAtIndex(0, self._command_of(context)[6]),
+                lambda context, out: out.SetAtIndex(0, self.evaluate_command(context)[6]),
                 prerequisites_of_calc={self.cache_entry_ticket(self._command)},
             )
             if self.latency_periods == 0:
                 self.DeclareVectorOutputPort(
                     "camera_twist",
                     6,
-                    lambda context, out: out.SetFromVector(self._command_of(context)[:6]),
+                    lambda context, out: out.SetFromVector(self.evaluate_command(context)[:6]),
                     prerequisites_of_calc={self.cache_entry_ticket(self._command)},
                 )
             else:
@@ -178,17 +183,18 @@ def IbvsController_(T):
                 converter=converter,
             )
 
-        def _command_of(self, context):
+        def evaluate_command(self, context):
+            """``[V (6), status]`` at the current inputs (cached)."""
             return self.get_cache_entry(self._command).Eval(context)
 
         def _hold_command(self, context, discrete_state):
-            discrete_state.get_mutable_vector(0).SetFromVector(self._command_of(context)[:6])
+            discrete_state.get_mutable_vector(0).SetFromVector(self.evaluate_command(context)[:6])
 
         def _calc_command(self, context, output):
             V, status = self.compute_twist(
                 self._features.Eval(context),
                 self._desired_features.Eval(context),
-                Status.from_code(self._feature_status.Eval(context)[0]),
+                self._feature_status.Eval(context)[0],
                 None if self._point_depths is None else self._point_depths.Eval(context),
                 context.get_numeric_parameter(self._gain_index).GetAtIndex(0),
             )
@@ -199,7 +205,7 @@ def IbvsController_(T):
             f = self.focal_length
             if self.kind is JacobianKind.STEREO:
                 return geometry.stereo_image_jacobian(s, f, self.baseline)
-            J_desired = geometry.mono_interaction_matrix(s_desired, self.desired_depths, f)
+            J_desired = self._desired_interaction_matrix(s_desired)
             if self.kind is JacobianKind.MONO_DESIRED:
                 return J_desired
             J_current = geometry.mono_interaction_matrix(s, point_depths, f)
@@ -207,17 +213,29 @@ def IbvsController_(T):
                 return J_current
             return 0.5 * (J_current + J_desired)
 
+        def _desired_interaction_matrix(self, s_desired):
+            # Fixed while the desired features are: computed once per distinct value.
+            if s_desired.dtype == object:
+                return geometry.mono_interaction_matrix(
+                    s_desired, self.desired_depths, self.focal_length
+                )
+            key = s_desired.tobytes()
+            if self._desired_cache is None or self._desired_cache[0] != key:
+                J = geometry.mono_interaction_matrix(
+                    s_desired, self.desired_depths, self.focal_length
+                )
+                self._desired_cache = (key, J)
+            return self._desired_cache[1]
+
         def compute_twist(self, s, s_desired, feature_status, point_depths, gain):
             """``(V, status)``: the twist (6) and the ``Status`` at these inputs."""
             zero = 0.0 * s[:6]  # of s's scalar type
             if feature_status != Status.RUNNING:
-                return zero, feature_status
+                return zero, Status.from_code(_value(feature_status))
             e = s - s_desired
             if _value(e @ e) > self.max_error_norm**2:
                 return zero, Status.DIVERGED
-            if self.kind.is_stereo and np.any(
-                [_value(delta) <= 0.0 for delta in geometry.disparities(s)]
-            ):
+            if self.kind.is_stereo and _values(geometry.disparities(s)).min() <= 0.0:
                 return zero, Status.INVALID_DISPARITY
             J = self.jacobian(s, s_desired, point_depths)
             E = geometry.pseudo_inverse_apply(J, e, self.rank_tolerance)

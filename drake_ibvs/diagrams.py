@@ -132,7 +132,10 @@ def build_loop(scenario: Scenario, *, loggers: bool = True, X_WO: Optional[Rigid
         builder.ExportOutput(port, name)
     sinks = {}
     if loggers:
-        for name, port in exported.items():
+        # The status is read once at the end (see simulate): logging it would cost a Python call
+        # per step.
+        for name in ("X_WC", "features", "camera_twist"):
+            port = exported[name]
             sinks[name] = LogVectorOutput(port, builder, publish_period=ctl.period)
             sinks[name].set_name(f"{name}_logger")
     diagram = builder.Build()
@@ -236,24 +239,27 @@ def simulate(scenario: Scenario, loop: Optional[LoopSystems] = None) -> Result:
     num_steps = int(round(scenario.duration / period))
     simulator = Simulator(loop.diagram)
     root = simulator.get_mutable_context()
-    status_port = loop.controller.GetOutputPort("status")
     controller_context = loop.controller.GetMyContextFromRoot(root)
+    evaluate_command = loop.controller.evaluate_command
 
     def monitor(context):
-        if status_port.Eval(controller_context)[0] != 0.0:
+        # The controller's cached command: no extra computation beyond what the plant used.
+        if evaluate_command(controller_context)[6] != 0.0:
             return EventStatus.ReachedTermination(loop.diagram, "loop status")
         return EventStatus.Succeeded()
 
     simulator.set_monitor(monitor)
     start = time.perf_counter()
     simulator.Initialize()
-    simulator.AdvanceTo(num_steps * period)
+    # The monitor runs after each step, not at initialisation: check the initial sample here.
+    if evaluate_command(controller_context)[6] == 0.0:
+        simulator.AdvanceTo(num_steps * period)
     wall_time = time.perf_counter() - start
 
     logs = loop.logs(root)
     times = logs["X_WC"].sample_times()
     data = {name: log.data().T for name, log in logs.items()}
-    failure = Status.from_code(data["status"][-1, 0])
+    failure = Status.from_code(evaluate_command(controller_context)[6])
     error_norms = np.linalg.norm(data["features"] - loop.desired_features, axis=1)
     return Result(
         scenario=scenario,

@@ -21,6 +21,7 @@ Conventions (``../shared/MODEL_NOTES.md``, restated in the README):
 import math
 
 import numpy as np
+from scipy.linalg import lapack
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.common.eigen_geometry import Quaternion
@@ -55,30 +56,33 @@ def _cos(x):
 
 def rotation_from_quaternion(q):
     """The rotation matrix of the quaternion ``q = (w, x, y, z)``, normalised first (3x3 array)."""
-    w, x, y, z = q
-    n2 = w * w + x * x + y * y + z * z
-    s = 2.0 / n2
+    # Scalar arithmetic: on 3x3 problems it is several times faster than numpy's small-array calls,
+    # and it works unchanged for AutoDiffXd scalars.
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    s = 2.0 / (w * w + x * x + y * y + z * z)
+    xs, ys, zs = x * s, y * s, z * s
+    wx, wy, wz = w * xs, w * ys, w * zs
+    xx, xy, xz = x * xs, x * ys, x * zs
+    yy, yz, zz = y * ys, y * zs, z * zs
     return np.array(
         [
-            [1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
-            [s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)],
-            [s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)],
+            [1.0 - (yy + zz), xy - wz, xz + wy],
+            [xy + wz, 1.0 - (xx + zz), yz - wx],
+            [xz - wy, yz + wx, 1.0 - (xx + yy)],
         ]
     )
 
 
 def quaternion_product(a, b):
-    """Hamilton product ``a * b`` of quaternions stored ``(w, x, y, z)``."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
+    """Hamilton product ``a * b`` of quaternions stored ``(w, x, y, z)``, as a list."""
+    aw, ax, ay, az = a[0], a[1], a[2], a[3]
+    bw, bx, by, bz = b[0], b[1], b[2], b[3]
+    return [
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ]
 
 
 def pose_vector(X: RigidTransform) -> np.ndarray:
@@ -94,11 +98,6 @@ def transform_from_pose_vector(x) -> RigidTransform:
     return RigidTransform(Quaternion(q), x[4:])
 
 
-def skew(w):
-    """The 3x3 matrix ``[w]x`` with ``[w]x u = w x u``."""
-    return np.array([[0.0 * w[0], -w[2], w[1]], [w[2], 0.0 * w[0], -w[0]], [-w[1], w[0], 0.0 * w[0]]])
-
-
 def integrate_body_twist(x_WC, V_C, dt):
     """The pose after holding the body twist ``V_C = (v, w)`` for ``dt`` seconds (exact).
 
@@ -107,11 +106,9 @@ def integrate_body_twist(x_WC, V_C, dt):
     ``[q_WC; p_WC]``; the output quaternion is normalised (so the quaternion's norm is not a mode of
     the loop).
     """
-    q = x_WC[:4]
-    p = x_WC[4:]
-    v = V_C[:3]
-    phi = V_C[3:] * dt
-    theta2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
+    vx, vy, vz = V_C[0] * dt, V_C[1] * dt, V_C[2] * dt
+    px, py, pz = V_C[3] * dt, V_C[4] * dt, V_C[5] * dt  # phi = w dt
+    theta2 = px * px + py * py + pz * pz
     if _value(theta2) < _SMALL_ANGLE_SQUARED:
         # Taylor series, exact to O(theta^6).
         half_cos = 1.0 - theta2 / 8.0 + theta2 * theta2 / 384.0  # cos(theta/2)
@@ -124,14 +121,22 @@ def integrate_body_twist(x_WC, V_C, dt):
         half_sinc = _sin(0.5 * theta) / theta
         a = (1.0 - _cos(theta)) / theta2
         b = (theta - _sin(theta)) / (theta2 * theta)
-    dq = np.array([half_cos, half_sinc * phi[0], half_sinc * phi[1], half_sinc * phi[2]])
-    K = skew(phi)
-    # Left Jacobian of SO(3) times the translation: the chord of the screw, in the start frame.
-    dp_C = v * dt + a * (K @ (v * dt)) + b * (K @ (K @ (v * dt)))
-    R_WC = rotation_from_quaternion(q)
-    q_next = quaternion_product(q, dq)
-    q_next = q_next / sqrt(q_next @ q_next)
-    return np.concatenate([q_next, p + R_WC @ dp_C])
+    # The screw's chord in the start frame: (I + a [phi]x + b [phi]x^2) v dt (SO(3)'s left Jacobian).
+    cx, cy, cz = py * vz - pz * vy, pz * vx - px * vz, px * vy - py * vx  # phi x v dt
+    ccx, ccy, ccz = py * cz - pz * cy, pz * cx - px * cz, px * cy - py * cx  # phi x (phi x v dt)
+    dp = (vx + a * cx + b * ccx, vy + a * cy + b * ccy, vz + a * cz + b * ccz)
+    R = rotation_from_quaternion(x_WC)
+    q = quaternion_product(x_WC, (half_cos, half_sinc * px, half_sinc * py, half_sinc * pz))
+    inv_norm = 1.0 / sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    out = [
+        q[0] * inv_norm,
+        q[1] * inv_norm,
+        q[2] * inv_norm,
+        q[3] * inv_norm,
+    ]
+    for i in range(3):
+        out.append(x_WC[4 + i] + R[i, 0] * dp[0] + R[i, 1] * dp[1] + R[i, 2] * dp[2])
+    return np.array(out)
 
 
 def _value(x):
@@ -151,11 +156,14 @@ def points_in_camera(x_WC, p_WP):
 
 def stereo_project(p_CP, f, d):
     """Stereo features (4n) of points ``p_CoP_C`` (n x 3): paper eq. 1-2, order Lx, Rx, Ly, Ry."""
-    X, Y, Z = p_CP[:, 0], p_CP[:, 1], p_CP[:, 2]
-    Lx = f * (X + 0.5 * d) / Z
-    Rx = f * (X - 0.5 * d) / Z
-    Ly = f * Y / Z
-    return np.stack([Lx, Rx, Ly, Ly], axis=1).reshape(-1)
+    X, Y = p_CP[:, 0], p_CP[:, 1]
+    f_inv_Z = f / p_CP[:, 2]
+    s = np.empty(4 * len(p_CP), dtype=p_CP.dtype)
+    s[0::4] = (X + 0.5 * d) * f_inv_Z
+    s[1::4] = (X - 0.5 * d) * f_inv_Z
+    s[2::4] = Y * f_inv_Z
+    s[3::4] = s[2::4]
+    return s
 
 
 def mono_project(p_CP, f):
@@ -189,25 +197,33 @@ def disparities(s):
 # --------------------------------------------------------------------------------------------------
 
 
+def _zeros(shape, dtype):
+    return np.zeros(shape) if dtype != object else np.full(shape, 0.0, dtype=object)
+
+
 def stereo_image_jacobian(s, f, d):
     """The exact stereo image Jacobian ``J_im`` (4n x 6) from stereo features only (MODEL_NOTES).
 
     Depth comes from the disparity, ``Z = f d / (Lx - Rx)``, so every entry is a function of the
     current image measurements and the calibration (f, d): the paper's point.
     """
-    s4 = s.reshape(-1, 4)
-    Lx, Rx, Ly, Ry = s4[:, 0], s4[:, 1], s4[:, 2], s4[:, 3]
-    inv_Z = (Lx - Rx) / (f * d)
-    m = 0.5 * (Lx + Rx)
-    f_inv_Z = f * inv_Z
-    zero = 0.0 * Lx
-    n = s4.shape[0]
-    rows = np.empty((n, 4, 6), dtype=s.dtype)
-    rows[:, 0] = np.stack([-f_inv_Z, zero, Lx * inv_Z, Lx * Ly / f, -f - Lx * m / f, Ly], axis=1)
-    rows[:, 1] = np.stack([-f_inv_Z, zero, Rx * inv_Z, Rx * Ly / f, -f - Rx * m / f, Ly], axis=1)
-    rows[:, 2] = np.stack([zero, -f_inv_Z, Ly * inv_Z, f + Ly * Ly / f, -Ly * m / f, -m], axis=1)
-    rows[:, 3] = np.stack([zero, -f_inv_Z, Ry * inv_Z, f + Ry * Ly / f, -Ry * m / f, -m], axis=1)
-    return rows.reshape(4 * n, 6)
+    # Python scalars (tolist) then one array: for 4n x 6 this is about twice as fast as numpy's
+    # column-wise small-array operations, and it works for AutoDiffXd scalars unchanged.
+    values = s.tolist()
+    inv_f = 1.0 / f
+    inv_fd = 1.0 / (f * d)
+    rows = []
+    for i in range(0, len(values), 4):
+        Lx, Rx, Ly, Ry = values[i : i + 4]
+        inv_Z = (Lx - Rx) * inv_fd
+        m = 0.5 * (Lx + Rx)
+        a = -f * inv_Z
+        zero = 0.0 * a
+        rows.append((a, zero, Lx * inv_Z, Lx * Ly * inv_f, -f - Lx * m * inv_f, Ly))
+        rows.append((a, zero, Rx * inv_Z, Rx * Ly * inv_f, -f - Rx * m * inv_f, Ly))
+        rows.append((zero, a, Ly * inv_Z, f + Ly * Ly * inv_f, -Ly * m * inv_f, -m))
+        rows.append((zero, a, Ry * inv_Z, f + Ry * Ly * inv_f, -Ry * m * inv_f, -m))
+    return np.array(rows, dtype=s.dtype)
 
 
 def mono_interaction_matrix(s, Z, f):
@@ -216,15 +232,20 @@ def mono_interaction_matrix(s, Z, f):
     Paper eqs. 13-15 as corrected in MODEL_NOTES; the depths are not measurable with one camera, so
     the caller decides where they come from (desired, true, ...).
     """
-    s2 = s.reshape(-1, 2)
-    x, y = s2[:, 0], s2[:, 1]
-    inv_Z = 1.0 / Z
-    zero = 0.0 * x
-    n = s2.shape[0]
-    rows = np.empty((n, 2, 6), dtype=np.result_type(s.dtype, np.asarray(Z).dtype))
-    rows[:, 0] = np.stack([-f * inv_Z, zero, x * inv_Z, x * y / f, -(f * f + x * x) / f, y], axis=1)
-    rows[:, 1] = np.stack([zero, -f * inv_Z, y * inv_Z, (f * f + y * y) / f, -x * y / f, -x], axis=1)
-    return rows.reshape(2 * n, 6)
+    x, y = s[0::2], s[1::2]
+    inv_Z = 1.0 / np.asarray(Z)
+    dtype = object if object in (s.dtype, inv_Z.dtype) else float
+    J = _zeros((len(s), 6), dtype)
+    J[0::2, 0] = J[1::2, 1] = -f * inv_Z
+    J[0::2, 2] = x * inv_Z
+    J[1::2, 2] = y * inv_Z
+    J[0::2, 3] = x * y / f
+    J[1::2, 3] = (f * f + y * y) / f
+    J[0::2, 4] = -(f * f + x * x) / f
+    J[1::2, 4] = -x * y / f
+    J[0::2, 5] = y
+    J[1::2, 5] = -x
+    return J
 
 
 # --------------------------------------------------------------------------------------------------
@@ -251,8 +272,9 @@ def pseudo_inverse_apply(J, e, rank_tolerance):
     equations ``(J^T J)^-1 J^T e``, which equal it for full column rank and are differentiable.
     """
     if _is_float_array(J) and _is_float_array(e):
-        U, sigma, Vt = np.linalg.svd(J, full_matrices=False)
-        if not sigma[-1] >= rank_tolerance * sigma[0] or sigma[0] == 0.0:
+        # LAPACK's divide-and-conquer SVD called directly: numpy's wrapper costs as much again.
+        U, sigma, Vt, info = lapack.dgesdd(J, compute_uv=1, full_matrices=0)
+        if info != 0 or not sigma[-1] >= rank_tolerance * sigma[0] or sigma[0] == 0.0:
             return None
         return Vt.T @ ((U.T @ e) / sigma)
     if singular_value_ratio(J) < rank_tolerance:

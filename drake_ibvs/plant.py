@@ -47,7 +47,7 @@ def FreeCamera_(T):
             Impl._construct(self, other.period, other.x_WC_initial, converter=converter)
 
         def _update(self, context, discrete_state):
-            x = context.get_discrete_state_vector().value()
+            x = context.get_discrete_state_vector().CopyToVector()
             V = self._camera_twist.Eval(context)
             discrete_state.get_mutable_vector(0).SetFromVector(geometry.integrate_body_twist(x, V, self.period))
 

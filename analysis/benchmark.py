@@ -1,0 +1,81 @@
+"""Benchmark of the closed loops: microseconds per control step, steps per second, real-time factor.
+
+Runs each variant (stereo and the monocular Jacobians, on a built-in scenario) for a fixed number of
+control steps, several times, and prints the median and the best figure per variant in one table,
+with the cost of the controller update alone beside it. Not a test: nothing is asserted.
+
+    python3 analysis/benchmark.py [--scenario paper-case1] [--steps 4000] [--repeats 5]
+"""
+
+import argparse
+import dataclasses
+import statistics
+import time
+
+from drake_ibvs.controller import JacobianKind
+from drake_ibvs.diagrams import build_loop, simulate
+from drake_ibvs.scenarios import load_scenario
+from drake_ibvs.status import Status
+
+
+def time_loop(scenario, steps, repeats):
+    """Seconds per control step of the whole closed loop, one figure per repeat."""
+    scenario = dataclasses.replace(scenario, duration=steps * scenario.controller.period)
+    figures = []
+    for _ in range(repeats):
+        loop = build_loop(scenario)
+        result = simulate(scenario, loop)
+        if result.steps != steps:
+            raise RuntimeError(f"{scenario.name}: stopped early ({result.status.label})")
+        figures.append(result.wall_time / result.steps)
+    return figures
+
+
+def time_controller_update(scenario, repeats, calls=20000):
+    """Seconds per controller update alone (``compute_twist`` at the initial features)."""
+    loop = build_loop(scenario, loggers=False)
+    camera_context = loop.camera.GetMyContextFromRoot(loop.diagram.CreateDefaultContext())
+    features = loop.camera.GetOutputPort("features").Eval(camera_context)
+    depths = loop.camera.GetOutputPort("point_depths").Eval(camera_context)
+    if not scenario.jacobian_kind.needs_depths:
+        depths = None
+    gain = scenario.controller.gain
+    figures = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            loop.controller.compute_twist(
+                features, loop.desired_features, Status.RUNNING, depths, gain
+            )
+        figures.append((time.perf_counter() - start) / calls)
+    return figures
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenario", default="paper-case1")
+    parser.add_argument("--steps", type=int, default=4000, help="control steps per run")
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+
+    base = load_scenario(args.scenario)
+    period = base.controller.period
+    print(f"scenario {base.name}: {len(base.p_OP)} points, T = {period * 1e3:g} ms, "
+          f"{args.steps} steps x {args.repeats} runs per variant")
+    header = (f"{'variant':<14}{'us/step med':>12}{'us/step best':>13}{'steps/s':>10}"
+              f"{'x real time':>12}{'ctrl us':>9}")
+    print(header)
+    print("-" * len(header))
+    for kind in JacobianKind:
+        scenario = base.with_jacobian(kind)
+        loop_figures = time_loop(scenario, args.steps, args.repeats)
+        ctrl_figures = time_controller_update(scenario, args.repeats)
+        med = statistics.median(loop_figures)
+        print(f"{kind.value:<14}{med * 1e6:>12.1f}{min(loop_figures) * 1e6:>13.1f}"
+              f"{1.0 / med:>10.0f}{period / med:>12.0f}{statistics.median(ctrl_figures) * 1e6:>9.1f}")
+    print("us/step: whole closed loop (plant update, camera, controller, monitor, loggers);"
+          " ctrl us: the controller's compute_twist alone.")
+
+
+if __name__ == "__main__":
+    main()
