@@ -25,4 +25,6 @@ class Status(enum.IntEnum):
 
     @classmethod
     def from_code(cls, code) -> "Status":
-        return cls(int(round(float(code))))
+        """The status of a code carried by a port (float, or AutoDiffXd after scalar conversion)."""
+        value = code.value() if hasattr(code, "value") and callable(code.value) else code
+        return cls(int(round(float(value))))

@@ -1,0 +1,239 @@
+"""System tests: whole closed-loop diagrams built from scenarios, simulated and linearised."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.linalg
+from pydrake.common.schema import Rotation, Transform
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from drake_ibvs import geometry
+from drake_ibvs.controller import JacobianKind
+from drake_ibvs.diagrams import build_loop, simulate
+from drake_ibvs.linearization import (
+    discrete_state,
+    goal_context,
+    linearize,
+    linearize_at_goal,
+    step_map,
+    step_map_jacobian,
+)
+from drake_ibvs.scenarios import SensorConfig, load_scenario
+from drake_ibvs.status import Status
+
+KINDS = [k.value for k in JacobianKind]
+
+
+def with_error(scenario, translation, rpy_deg, **changes):
+    error = Transform(translation=translation, rotation=Rotation(RollPitchYaw(np.radians(rpy_deg))))
+    return dataclasses.replace(scenario, initial_error=error, **changes)
+
+
+def near_goal_ratios(result, low=1e-9, high=1e-3):
+    """e[k+1] / e[k] while the error is small (linear regime) but above round-off."""
+    e = result.error_norms / result.error_norms[0]
+    ratios = e[1:] / e[:-1]
+    window = (e[:-1] < high) & (e[1:] > low)
+    assert window.sum() >= 10, "too few samples in the linear regime"
+    return ratios[window]
+
+
+@pytest.fixture(scope="module")
+def case1():
+    return load_scenario("paper-case1")
+
+
+@pytest.fixture(scope="module")
+def case2():
+    return load_scenario("paper-case2")
+
+
+def test_rows_are_samples_and_the_twist_at_tk_moves_the_camera_over_the_period(case1):
+    scenario = dataclasses.replace(case1, duration=1.0)
+    loop = build_loop(scenario)
+    result = simulate(scenario, loop)
+    T = scenario.controller.period
+    assert result.steps == 20
+    np.testing.assert_allclose(result.times, T * np.arange(21), atol=1e-12)
+    for k in range(result.steps):
+        V, status = loop.controller.compute_twist(
+            result.features[k], result.desired_features, Status.RUNNING, None, 1.0
+        )
+        np.testing.assert_allclose(result.twists[k], V, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(
+            result.x_WC[k + 1], geometry.integrate_body_twist(result.x_WC[k], V, T), atol=1e-15
+        )
+    # The features at t_k are the projection of the pose at t_k.
+    p_CP = geometry.points_in_camera(result.x_WC[7], scenario.p_OP)
+    np.testing.assert_allclose(result.features[7], geometry.stereo_project(p_CP, 0.016, 0.13))
+
+
+@pytest.mark.parametrize("name", ["paper-case1", "paper-case2"])
+def test_stereo_converges_at_rate_one_minus_lambda_T(name):
+    scenario = load_scenario(name)
+    result = simulate(scenario)
+    assert result.status is Status.CONVERGED
+    assert result.final_error_norm <= 1e-6 * result.initial_error_norm
+    lam_T = scenario.controller.gain * scenario.controller.period
+    # Near the goal the loop is linear: the image error shrinks by (1 - lambda T) each sample.
+    np.testing.assert_allclose(near_goal_ratios(result), 1.0 - lam_T, atol=1e-5)
+    # The camera ends at the goal pose.
+    X_OC_goal = scenario.X_CO_desired.inverse()
+    np.testing.assert_allclose(result.p_OC[-1], X_OC_goal.translation(), atol=1e-9)
+    np.testing.assert_allclose(result.rpy_OC[-1], [0.0, 0.0, 0.0], atol=1e-9)
+
+
+def test_stereo_rate_with_another_gain(case1):
+    scenario = dataclasses.replace(case1, duration=8.0)
+    scenario.controller = dataclasses.replace(scenario.controller, gain=4.0)
+    result = simulate(scenario)
+    np.testing.assert_allclose(near_goal_ratios(result), 1.0 - 4.0 * 0.05, atol=1e-5)
+
+
+def numpy_mono_current_loop(scenario, steps):
+    """An independent, straightforward integration of the mono_current law: scipy's expm for the
+    motion, numpy's pinv, the projection and interaction matrix written out here."""
+    f, lam, T = scenario.camera.focal_length, scenario.controller.gain, scenario.controller.period
+    p_OP = scenario.p_OP
+    X_OC = scenario.X_OC_initial.GetAsMatrix4()
+    X_CO_goal = scenario.X_CO_desired.GetAsMatrix4()
+    P_h = np.column_stack([p_OP, np.ones(len(p_OP))])
+
+    def features_and_L(X_CO):
+        p = (X_CO @ P_h.T).T[:, :3]
+        x, y, Z = f * p[:, 0] / p[:, 2], f * p[:, 1] / p[:, 2], p[:, 2]
+        L = []
+        for xi, yi, Zi in zip(x, y, Z):
+            L.append([-f / Zi, 0, xi / Zi, xi * yi / f, -(f**2 + xi**2) / f, yi])
+            L.append([0, -f / Zi, yi / Zi, (f**2 + yi**2) / f, -xi * yi / f, -xi])
+        return np.column_stack([x, y]).ravel(), np.array(L)
+
+    s_d, _ = features_and_L(X_CO_goal)
+    poses = [X_OC]
+    for _ in range(steps):
+        s, L = features_and_L(np.linalg.inv(X_OC))
+        V = -lam * np.linalg.pinv(L) @ (s - s_d)
+        twist = np.zeros((4, 4))
+        twist[:3, :3] = [[0, -V[5], V[4]], [V[5], 0, -V[3]], [-V[4], V[3], 0]]
+        twist[:3, 3] = V[:3]
+        X_OC = X_OC @ scipy.linalg.expm(T * twist)
+        poses.append(X_OC)
+    return np.array(poses)
+
+
+def test_mono_current_matches_an_independent_numpy_integration(case2):
+    scenario = dataclasses.replace(case2.with_jacobian("mono_current"), duration=10.0)
+    result = simulate(scenario)
+    expected = numpy_mono_current_loop(scenario, result.steps)
+    actual = np.array([result.X_OC(k).GetAsMatrix4() for k in range(result.steps + 1)])
+    assert np.abs(actual - expected).max() < 1e-9
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_closed_loop_converts_to_autodiff_and_linearizes_to_one_minus_lambda_T(case2, kind):
+    scenario = case2.with_jacobian(kind)
+    scenario.controller = dataclasses.replace(scenario.controller, gain=1.7)
+    loop = build_loop(scenario)
+    assert loop.diagram.ToAutoDiffXd() is not None
+    linear = linearize_at_goal(scenario)
+    assert linear.method == "Linearize"
+    assert linear.period == pytest.approx(0.05)
+    eigenvalues = np.sort(np.abs(linear.eigenvalues))
+    # Six modes of the pose at 1 - lambda T; the seventh is the quaternion's norm, which the plant
+    # renormalises (eigenvalue 0).
+    np.testing.assert_allclose(eigenvalues[1:], 1.0 - 1.7 * 0.05, atol=1e-9)
+    assert eigenvalues[0] < 1e-9
+    assert np.abs(linear.eigenvalues.imag).max() < 1e-9
+
+
+def test_step_map_jacobian_agrees_with_linearize_and_finite_differences(case1):
+    loop = build_loop(case1, loggers=False)
+    context = goal_context(loop, case1)
+    A_linearize = linearize(loop, context, 0.05).A
+    A_autodiff = step_map_jacobian(loop, context)
+    np.testing.assert_allclose(A_autodiff, A_linearize, atol=1e-10)
+    # Off the goal too, against central differences of the float step map.
+    x = discrete_state(context)
+    x_off = geometry.integrate_body_twist(x, np.array([0.02, -0.01, 0.03, 0.1, -0.2, 0.05]), 1.0)
+    context.get_mutable_discrete_state(0).SetFromVector(x_off)
+    A = step_map_jacobian(loop, context)
+    h = 1e-6
+    A_fd = np.column_stack([
+        (step_map(loop, context, x_off + h * e) - step_map(loop, context, x_off - h * e)) / (2 * h)
+        for e in np.eye(len(x_off))
+    ])
+    np.testing.assert_allclose(A, A_fd, atol=1e-6)
+
+
+def test_one_sample_latency_poles_are_roots_of_z2_minus_z_plus_lambda_T(case1):
+    scenario = dataclasses.replace(case1)
+    scenario.controller = dataclasses.replace(case1.controller, latency_periods=1, gain=3.0)
+    linear = linearize_at_goal(scenario)
+    assert linear.method == "step_map_autodiff"
+    roots = np.roots([1.0, -1.0, 3.0 * 0.05])
+    eigenvalues = np.sort_complex(linear.eigenvalues)
+    assert np.sum(np.abs(eigenvalues) < 1e-9) == 1  # the quaternion norm
+    for root in roots:
+        assert np.sum(np.abs(eigenvalues - root) < 1e-8) == 6
+
+
+def test_one_sample_latency_simulation_still_converges(case1):
+    scenario = dataclasses.replace(case1)
+    scenario.controller = dataclasses.replace(case1.controller, latency_periods=1)
+    result = simulate(scenario)
+    assert result.status is Status.CONVERGED
+    # The twist applied over [t_k, t_k+1) is the one computed from the image at t_k-1.
+    assert np.all(result.twists[0] == 0.0)
+    dominant_pole = max(np.abs(np.roots([1, -1, 0.05])))
+    np.testing.assert_allclose(near_goal_ratios(result), dominant_pole, atol=1e-4)
+
+
+def test_point_behind_camera_at_start_stops_at_once(case2):
+    scenario = with_error(case2, [0.225, 0.225, 0.675], [20, 20, 20])  # camera past the target
+    result = simulate(scenario)
+    assert result.status is Status.POINT_BEHIND_CAMERA
+    assert result.steps == 0
+    assert np.all(np.isfinite(result.features))
+
+
+def test_feature_leaving_a_finite_sensor_stops_the_loop(case1):
+    # A 24 mm x 18 mm sensor: case 1's goal image spans |x| <= 10.1 mm, |y| <= 8.0 mm, its
+    # initial image reaches |y| = 17.2 mm.
+    sensor = SensorConfig(width=2400, height=1800, pixel_size=1e-5)
+    camera = dataclasses.replace(case1.camera, sensor=sensor)
+    at_goal = dataclasses.replace(case1, camera=camera, initial_error=Transform())
+    assert simulate(dataclasses.replace(at_goal, duration=0.5)).status is Status.CONVERGED
+    result = simulate(dataclasses.replace(case1, camera=camera))
+    assert result.status is Status.FEATURE_OUT_OF_VIEW
+    assert result.steps == 0
+
+
+def test_unbounded_sensor_never_reports_out_of_view(case2):
+    assert case2.camera.sensor is None
+    assert simulate(case2).status is Status.CONVERGED
+
+
+def test_too_high_gain_diverges_and_stops(case1):
+    scenario = dataclasses.replace(case1)
+    scenario.controller = dataclasses.replace(case1.controller, gain=45.0)  # lambda T = 2.25 > 2
+    result = simulate(scenario)
+    assert result.status in (Status.DIVERGED, Status.POINT_BEHIND_CAMERA)
+    assert result.steps < 400
+    assert np.all(np.isfinite(result.features))
+
+
+def test_error_stops_short_of_tolerance_is_max_time(case1):
+    result = simulate(dataclasses.replace(case1, duration=2.0))
+    assert result.status is Status.MAX_TIME
+    assert not result.converged
+
+
+def test_object_frame_placement_does_not_change_the_relative_motion(case1):
+    """Invariance: moving the world (the target and the camera together) changes nothing seen."""
+    scenario = dataclasses.replace(case1, duration=3.0)
+    base = simulate(scenario)
+    X_WO = RigidTransform(RollPitchYaw(0.3, -0.2, 1.9), [1.0, -2.0, 0.3])
+    moved = simulate(scenario, build_loop(scenario, X_WO=X_WO))
+    np.testing.assert_allclose(moved.features, base.features, atol=1e-12)
+    np.testing.assert_allclose(moved.p_OC, base.p_OC, atol=1e-12)
