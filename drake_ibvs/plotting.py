@@ -1,0 +1,125 @@
+"""Figures of runs: feature errors against time (the paper's Fig. 5 and 6), image trajectories.
+
+Image coordinates are plotted in millimetres on the image plane (metric, as the paper's model);
+for a stereo run, the left and right images are drawn separately.
+"""
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; no display on these machines
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from drake_ibvs.diagrams import Result  # noqa: E402
+
+MM = 1e3
+
+
+def image_coordinates(result: Result, image: str = "left"):
+    """(x, y) arrays of shape (N+1, n) for one image: 'left' / 'right' (stereo) or 'mono'."""
+    features = result.features
+    desired = result.desired_features
+    if result.scenario.jacobian_kind.is_stereo:
+        column = {"left": (0, 2), "right": (1, 3)}[image]
+        f4, d4 = features.reshape(len(features), -1, 4), desired.reshape(-1, 4)
+        return f4[:, :, column[0]], f4[:, :, column[1]], d4[:, column[0]], d4[:, column[1]]
+    f2, d2 = features.reshape(len(features), -1, 2), desired.reshape(-1, 2)
+    return f2[:, :, 0], f2[:, :, 1], d2[:, 0], d2[:, 1]
+
+
+def images_of(result: Result):
+    return ("left", "right") if result.scenario.jacobian_kind.is_stereo else ("mono",)
+
+
+def _label(result: Result) -> str:
+    return f"{result.jacobian} ({result.status.label})"
+
+
+def plot_feature_errors(ax, result: Result, image: str):
+    """x and y feature errors (mm) of every point against time, on one axis."""
+    x, y, xd, yd = image_coordinates(result, image)
+    for i in range(x.shape[1]):
+        ax.plot(result.times, (x[:, i] - xd[i]) * MM, color=f"C{i}", lw=1.2, label=f"x{i + 1}")
+        ax.plot(result.times, (y[:, i] - yd[i]) * MM, color=f"C{i}", lw=1.2, ls="--", label=f"y{i + 1}")
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("feature error (mm, image plane)")
+    ax.set_title(f"{_label(result)}: {image} image")
+    ax.grid(alpha=0.3)
+
+
+def plot_image_trajectories(ax, result: Result, image: str):
+    """Each point's path in one image (mm), start (o), end (x) and goal (+)."""
+    x, y, xd, yd = image_coordinates(result, image)
+    for i in range(x.shape[1]):
+        ax.plot(x[:, i] * MM, y[:, i] * MM, color=f"C{i}", lw=1.2)
+        ax.plot(x[0, i] * MM, y[0, i] * MM, "o", color=f"C{i}", ms=5)
+        ax.plot(x[-1, i] * MM, y[-1, i] * MM, "x", color=f"C{i}", ms=7)
+        ax.plot(xd[i] * MM, yd[i] * MM, "+", color="k", ms=10)
+    sensor = result.scenario.image_sensor
+    if sensor is not None:
+        # The sensor's edges in metric coordinates.
+        x0 = (-0.5 - sensor.cx) * sensor.pixel_size * MM
+        x1 = (sensor.width - 0.5 - sensor.cx) * sensor.pixel_size * MM
+        y0 = (-0.5 - sensor.cy) * sensor.pixel_size * MM
+        y1 = (sensor.height - 0.5 - sensor.cy) * sensor.pixel_size * MM
+        ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], "k-", lw=0.8)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.invert_yaxis()  # +y is down in the image
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(f"{_label(result)}: {image} image")
+    ax.grid(alpha=0.3)
+
+
+def plot_run(result: Result, path: Path) -> Path:
+    """One run: feature errors, error norm, image trajectories and camera position."""
+    images = images_of(result)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 9))
+    plot_feature_errors(axes[0, 0], result, images[0])
+    axes[0, 0].legend(fontsize=7, ncol=2)
+    ax = axes[0, 1]
+    ax.semilogy(result.times, np.maximum(result.error_norms, 1e-300) * MM)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("||s - s*|| (mm)")
+    ax.set_title("feature error norm")
+    ax.grid(alpha=0.3, which="both")
+    plot_image_trajectories(axes[1, 0], result, images[0])
+    ax = axes[1, 1]
+    p_OC = result.p_OC
+    for i, axis in enumerate("xyz"):
+        ax.plot(result.times, p_OC[:, i], label=f"p_OC {axis}")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("camera position in O (m)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.suptitle(f"{result.scenario.name}: {_label(result)}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_comparison(results: list, out_dir: Path, name: str) -> list:
+    """The paper's Fig. 5 analogue (feature errors, monocular beside stereo) and the image
+    trajectories of every Jacobian choice. Returns the files written."""
+    out_dir = Path(out_dir)
+    panels = [(r, image) for r in results for image in images_of(r)]
+    files = []
+    for kind, plot in (("errors", plot_feature_errors), ("image_trajectories", plot_image_trajectories)):
+        columns = min(len(panels), 3)
+        rows = int(np.ceil(len(panels) / columns))
+        fig, axes = plt.subplots(rows, columns, figsize=(5.2 * columns, 4.2 * rows), squeeze=False)
+        for ax, (result, image) in zip(axes.ravel(), panels):
+            plot(ax, result, image)
+        for ax in axes.ravel()[len(panels):]:
+            ax.set_visible(False)
+        fig.suptitle(f"{name}: {'feature error in x (solid) and y (dashed)' if kind == 'errors' else 'image-plane trajectories'}")
+        fig.tight_layout()
+        path = out_dir / f"{name}_{kind}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        files.append(path)
+    return files

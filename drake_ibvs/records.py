@@ -1,0 +1,60 @@
+"""A run's files: ``trajectory.csv`` (one row per control sample) and ``summary.json``.
+
+``trajectory.csv`` columns: ``t``; ``p_OC_x, p_OC_y, p_OC_z`` (camera position in the object
+frame, m); ``rpy_OC_roll, rpy_OC_pitch, rpy_OC_yaw`` (R_OC as Drake's RollPitchYaw, rad);
+``v_x, v_y, v_z, w_x, w_y, w_z`` (the twist commanded at t_k, in C, m/s and rad/s);
+``error_norm`` (||s - s*||, m on the image plane); then the features (m): ``Lx_i, Rx_i, Ly_i,
+Ry_i`` for stereo, ``x_i, y_i`` for monocular runs (i from 1). The row for t_k holds the pose at
+t_k and the twist computed from it.
+"""
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from drake_ibvs.diagrams import Result
+
+POSE_COLUMNS = ["p_OC_x", "p_OC_y", "p_OC_z", "rpy_OC_roll", "rpy_OC_pitch", "rpy_OC_yaw"]
+TWIST_COLUMNS = ["v_x", "v_y", "v_z", "w_x", "w_y", "w_z"]
+
+
+def feature_columns(result: Result) -> list:
+    n = len(result.scenario.p_OP)
+    names = ("Lx", "Rx", "Ly", "Ry") if result.scenario.jacobian_kind.is_stereo else ("x", "y")
+    return [f"{name}_{i + 1}" for i in range(n) for name in names]
+
+
+def trajectory_table(result: Result):
+    """(column names, rows as an array) of ``trajectory.csv``."""
+    columns = ["t", *POSE_COLUMNS, *TWIST_COLUMNS, "error_norm", *feature_columns(result)]
+    table = np.column_stack(
+        [result.times, result.p_OC, result.rpy_OC, result.twists, result.error_norms, result.features]
+    )
+    return columns, table
+
+
+def write_trajectory_csv(result: Result, path: Path) -> Path:
+    columns, table = trajectory_table(result)
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(columns)
+        writer.writerows([[repr(float(v)) for v in row] for row in table])
+    return path
+
+
+def write_summary_json(summary: dict, path: Path) -> Path:
+    Path(path).write_text(json.dumps(summary, indent=2) + "\n")
+    return path
+
+
+def write_run(result: Result, out_dir: Path) -> dict:
+    """Writes ``summary.json`` and ``trajectory.csv`` into out_dir; returns the summary."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary = result.summary()
+    summary["files"] = ["summary.json", "trajectory.csv"]
+    write_trajectory_csv(result, out_dir / "trajectory.csv")
+    write_summary_json(summary, out_dir / "summary.json")
+    return summary

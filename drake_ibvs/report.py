@@ -1,0 +1,222 @@
+"""Comparisons of Jacobian choices and the reproduction of the paper's simulation (section 3).
+
+``reproduce`` runs the paper's two simulation cases with every Jacobian choice, draws the Fig. 5
+analogue, and writes ``report.md`` and ``reproduce.json``: what the paper claims beside what the
+model shows, with the numbers, plus two checks of how robust the answer is (larger initial errors;
+the other reading of the initial error's sign) and the linearisation at the goal.
+"""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.schema import Rotation, Transform
+from pydrake.math import RollPitchYaw
+
+from drake_ibvs import geometry
+from drake_ibvs.controller import JacobianKind
+from drake_ibvs.diagrams import Result, simulate
+from drake_ibvs.linearization import linearize_at_goal
+from drake_ibvs.plotting import plot_comparison
+from drake_ibvs.records import write_run
+from drake_ibvs.scenarios import Scenario, load_scenario
+from drake_ibvs.status import Status
+
+PAPER_CASES = ("paper-case1", "paper-case2")
+ERROR_SCALES = (1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0)
+
+
+def run_all_jacobians(scenario: Scenario) -> list:
+    """One run per Jacobian choice, in ``JacobianKind`` order."""
+    return [simulate(scenario.with_jacobian(kind)) for kind in JacobianKind]
+
+
+def run_metrics(result: Result) -> dict:
+    """Figures of merit of one run, beyond its summary."""
+    e = result.error_norms / max(result.initial_error_norm, 1e-300)
+    below = np.nonzero(e <= 0.01)[0]
+    p_WP = result.X_WO.multiply(result.scenario.p_OP.T).T
+    depths = np.array([geometry.points_in_camera(x, p_WP)[:, 2].min() for x in result.x_WC])
+    path = np.sum(np.linalg.norm(np.diff(result.p_OC, axis=0), axis=1))
+    return {
+        "time_to_1_percent": float(result.times[below[0]]) if below.size else None,
+        "peak_error_ratio": float(e.max()),
+        "min_point_depth": float(depths.min()),
+        "camera_path_length": float(path),
+        "straight_line_distance": float(np.linalg.norm(result.p_OC[-1] - result.p_OC[0])),
+    }
+
+
+def scaled_error(scenario: Scenario, scale: float, sign: float = 1.0) -> Scenario:
+    """The scenario with its initial error's translation (times sign) and angles scaled."""
+    X_err = scenario.initial_error.GetDeterministicValue()
+    rpy = RollPitchYaw(X_err.rotation()).vector()
+    error = Transform(
+        translation=sign * scale * X_err.translation(),
+        rotation=Rotation(RollPitchYaw(scale * rpy)),
+    )
+    return dataclasses.replace(scenario, initial_error=error)
+
+
+def _fmt(value, spec=".3g"):
+    return "n/a" if value is None else format(value, spec)
+
+
+def _run_row(result: Result, metrics: dict) -> str:
+    return (
+        f"| `{result.jacobian}` | **{result.status.label}** | {result.steps} | "
+        f"{result.initial_error_norm * 1e3:.3f} | {result.final_error_norm * 1e3:.3g} | "
+        f"{_fmt(metrics['time_to_1_percent'])} | {metrics['peak_error_ratio']:.3g} | "
+        f"{metrics['min_point_depth']:.3f} | {metrics['camera_path_length']:.3f} |"
+    )
+
+
+RUN_TABLE_HEADER = (
+    "| Jacobian | status | steps | initial error (mm) | final error (mm) | t to 1 % (s) | "
+    "peak error / initial | min point depth (m) | camera path (m) |\n"
+    "|---|---|---|---|---|---|---|---|---|"
+)
+
+
+def reproduce(out_dir: Path, progress=print) -> dict:
+    """Runs the paper's simulation cases and writes figures, ``report.md`` and ``reproduce.json``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    data = {"cases": {}, "error_scale_sweep": {}, "sign_flipped_reading": {}, "linearization_at_goal": {}}
+    sections = []
+    for name in PAPER_CASES:
+        scenario = load_scenario(name)
+        progress(f"{name}: running {len(JacobianKind)} Jacobian choices")
+        results = run_all_jacobians(scenario)
+        figures = plot_comparison(results, out_dir, name)
+        case = {}
+        rows = []
+        for result in results:
+            metrics = run_metrics(result)
+            summary = write_run(result, out_dir / f"{name}-{result.jacobian}")
+            case[result.jacobian] = {**summary, **metrics}
+            rows.append(_run_row(result, metrics))
+        data["cases"][name] = case
+        sections.append(
+            f"### {name}\n\n{scenario.description}.\n\n{RUN_TABLE_HEADER}\n" + "\n".join(rows) + "\n\n"
+            + "\n".join(f"![{f.stem}]({f.name})" for f in figures) + "\n"
+        )
+
+    # How far from the paper's case 2 does each method keep converging?
+    case2 = load_scenario("paper-case2")
+    progress("paper-case2: initial-error scale sweep")
+    sweep_rows = []
+    for kind in JacobianKind:
+        statuses = []
+        for scale in ERROR_SCALES:
+            statuses.append(simulate(scaled_error(case2, scale).with_jacobian(kind)).status.label)
+        data["error_scale_sweep"][kind.value] = dict(zip(map(str, ERROR_SCALES), statuses))
+        sweep_rows.append(f"| `{kind.value}` | " + " | ".join(statuses) + " |")
+
+    # The other reading of the paper's "initial error": the object moved by it in the camera frame,
+    # i.e. the camera moved by its opposite (X_err's translation negated).
+    progress("paper-case2: the sign-flipped reading of the initial error")
+    flipped_rows = []
+    flipped = scaled_error(case2, 1.0, sign=-1.0)
+    for result in run_all_jacobians(flipped):
+        metrics = run_metrics(result)
+        data["sign_flipped_reading"][result.jacobian] = {**result.summary(), **metrics}
+        flipped_rows.append(_run_row(result, metrics))
+
+    for kind in (JacobianKind.STEREO, JacobianKind.MONO_DESIRED):
+        linear = linearize_at_goal(case2.with_jacobian(kind))
+        eig = np.sort_complex(linear.eigenvalues)
+        data["linearization_at_goal"][kind.value] = {
+            "eigenvalues": [[float(z.real), float(z.imag)] for z in eig],
+            "spectral_radius": linear.spectral_radius,
+            "method": linear.method,
+        }
+
+    verdict = _verdict(data)
+    data["verdict"] = verdict
+    report = _report_markdown(sections, sweep_rows, flipped_rows, data, verdict)
+    (out_dir / "report.md").write_text(report)
+    (out_dir / "reproduce.json").write_text(json.dumps(data, indent=2) + "\n")
+    return data
+
+
+def _verdict(data) -> dict:
+    case2 = data["cases"]["paper-case2"]
+    mono_ok = case2["mono_desired"]["status"] == Status.CONVERGED.label
+    stereo_ok = case2["stereo"]["status"] == Status.CONVERGED.label
+    return {
+        "claim": "paper-case2: the monocular loop (Jacobian fixed at the desired location) diverges, "
+        "the stereo loop converges",
+        "stereo_converges": stereo_ok,
+        "mono_desired_diverges": not mono_ok,
+        "reproduced": stereo_ok and not mono_ok,
+    }
+
+
+def _report_markdown(sections, sweep_rows, flipped_rows, data, verdict) -> str:
+    case2 = data["cases"]["paper-case2"]
+    mono, stereo = case2["mono_desired"], case2["stereo"]
+    if verdict["reproduced"]:
+        finding = (
+            f"**Reproduced.** In case 2 the monocular loop ends `{mono['status']}` and the stereo "
+            f"loop `{stereo['status']}`."
+        )
+    else:
+        finding = (
+            f"**Not reproduced.** In case 2 the monocular loop with the Jacobian fixed at the "
+            f"desired location ends `{mono['status']}` (final error {mono['final_error_norm'] * 1e3:.3g} mm "
+            f"from {mono['initial_error_norm'] * 1e3:.3g} mm), and the stereo loop ends "
+            f"`{stereo['status']}` (final error {stereo['final_error_norm'] * 1e3:.3g} mm). The paper's "
+            "Fig. 5 is not available (only its text), so its plotted divergence cannot be compared; "
+            "nothing in this model was tuned to force either outcome."
+        )
+    lin = data["linearization_at_goal"]
+    lin_text = ", ".join(
+        f"`{k}`: spectral radius {v['spectral_radius']:.6f} ({v['method']})" for k, v in lin.items()
+    )
+    scales = " | ".join(f"x{s:g}" for s in ERROR_SCALES)
+    return f"""# Reproduction of the paper's simulation (section 3)
+
+Model: free-flying stereo head (the paper's 6-DoF simulation), f = 16 mm, d = 130 mm, T = 50 ms,
+lambda = 1, desired object position (100, 100, 500) mm in the head frame, zero rotation, unbounded
+image plane. The initial pose follows the project convention `X_OC_initial = X_OC_desired * X_err`
+(the camera moved by the error, in the desired camera frame; rotation as RollPitchYaw, degrees).
+Error norms are ||s - s*|| on the metric image plane (4n features for stereo, 2n for monocular).
+
+## The paper's claim and what the simulation shows
+
+Claim: {verdict['claim']} (paper, section 3, Fig. 5).
+
+{finding}
+
+{''.join(sections)}
+## How robust is that answer?
+
+### Larger initial errors (case 2's translation and angles multiplied)
+
+| Jacobian | {scales} |
+|---|{'---|' * len(ERROR_SCALES)}
+{chr(10).join(sweep_rows)}
+
+### The other reading of "initial error" (case 2, translation negated)
+
+If the paper's error moves the object in the camera frame instead of the camera, the camera starts
+at 50 mm from the target's plane instead of 950 mm:
+
+{RUN_TABLE_HEADER}
+{chr(10).join(flipped_rows)}
+
+### Linearisation at the goal
+
+At the goal the monocular-desired and the stereo Jacobians are both exact, so the local behaviour
+coincides: {lin_text}; the eigenvalues are 1 - lambda T = 0.95 (six, the pose) and 0 (the
+quaternion's norm, renormalised by the plant). The methods differ only away from the goal: a local
+analysis cannot tell them apart, only the nonlinear runs above can.
+
+## Files
+
+`<case>-<jacobian>/summary.json` and `trajectory.csv` per run; `<case>_errors.png` (the Fig. 5
+analogue: feature errors in x and y against time, every Jacobian choice, the left and right images
+for stereo) and `<case>_image_trajectories.png`; `reproduce.json` (all figures above).
+"""
