@@ -52,7 +52,9 @@ def time_controller_update(scenario, repeats, calls=20000):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--scenario", default="paper-case1")
     parser.add_argument("--steps", type=int, default=4000, help="control steps per run")
     parser.add_argument("--repeats", type=int, default=5)
@@ -60,10 +62,14 @@ def main():
 
     base = load_scenario(args.scenario)
     period = base.controller.period
-    print(f"scenario {base.name}: {len(base.p_OP)} points, T = {period * 1e3:g} ms, "
-          f"{args.steps} steps x {args.repeats} runs per variant")
-    header = (f"{'variant':<14}{'us/step med':>12}{'us/step best':>13}{'steps/s':>10}"
-              f"{'x real time':>12}{'ctrl us':>9}")
+    print(
+        f"scenario {base.name}: {len(base.p_OP)} points, T = {period * 1e3:g} ms, "
+        f"{args.steps} steps x {args.repeats} runs per variant"
+    )
+    header = (
+        f"{'variant':<14}{'us/step med':>12}{'us/step best':>13}{'steps/s':>10}"
+        f"{'x real time':>12}{'ctrl us':>9}"
+    )
     print(header)
     print("-" * len(header))
     for kind in JacobianKind:
@@ -71,10 +77,14 @@ def main():
         loop_figures = time_loop(scenario, args.steps, args.repeats)
         ctrl_figures = time_controller_update(scenario, args.repeats)
         med = statistics.median(loop_figures)
-        print(f"{kind.value:<14}{med * 1e6:>12.1f}{min(loop_figures) * 1e6:>13.1f}"
-              f"{1.0 / med:>10.0f}{period / med:>12.0f}{statistics.median(ctrl_figures) * 1e6:>9.1f}")
-    print("us/step: whole closed loop (plant update, camera, controller, monitor, loggers);"
-          " ctrl us: the controller's compute_twist alone.")
+        print(
+            f"{kind.value:<14}{med * 1e6:>12.1f}{min(loop_figures) * 1e6:>13.1f}"
+            f"{1.0 / med:>10.0f}{period / med:>12.0f}{statistics.median(ctrl_figures) * 1e6:>9.1f}"
+        )
+    print(
+        "us/step: whole closed loop (plant update, camera, controller, monitor, loggers);"
+        " ctrl us: the controller's compute_twist alone."
+    )
 
 
 if __name__ == "__main__":

@@ -8,7 +8,6 @@ reports features that leave the image.
 """
 
 import dataclasses
-from typing import Optional
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
@@ -31,7 +30,7 @@ class ImageSensor:
     width: int
     height: int
     pixel_size: float
-    principal_point: Optional[tuple] = None  # (cx, cy) in pixels; None: the image centre.
+    principal_point: tuple | None = None  # (cx, cy) in pixels; None: the image centre.
 
     @property
     def cx(self) -> float:

@@ -78,8 +78,10 @@ def cmd_reproduce(args):
     data = reproduce(out)
     verdict = data["verdict"]
     print(f"claim: {verdict['claim']}")
-    print(f"reproduced: {verdict['reproduced']} (stereo converges: {verdict['stereo_converges']}, "
-          f"mono_desired diverges: {verdict['mono_desired_diverges']})")
+    print(
+        f"reproduced: {verdict['reproduced']} (stereo converges: {verdict['stereo_converges']}, "
+        f"mono_desired diverges: {verdict['mono_desired_diverges']})"
+    )
     print(f"wrote {out}/report.md, {out}/reproduce.json and the figures")
 
 
@@ -89,7 +91,9 @@ def cmd_scenarios(args):
 
 
 def make_parser():
-    parser = _Parser(prog="drake-ibvs", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = _Parser(
+        prog="drake-ibvs", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     kinds = [k.value for k in JacobianKind]
 

@@ -17,7 +17,6 @@ twist computed from the image at t_k acts over [t_k, t_k+1). Loggers record one 
 
 import dataclasses
 import time
-from typing import Optional
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
@@ -47,9 +46,7 @@ class LoopSystems:
 
     def logs(self, root_context) -> dict:
         """name -> VectorLog of each logger in this context."""
-        return {
-            name: sink.FindLog(root_context) for name, sink in self.loggers.items()
-        }
+        return {name: sink.FindLog(root_context) for name, sink in self.loggers.items()}
 
 
 def initial_pose_vector(scenario: Scenario, X_WO: RigidTransform) -> np.ndarray:
@@ -63,7 +60,9 @@ def desired_features(scenario: Scenario, camera) -> np.ndarray:
     return camera.project(p_CP)
 
 
-def build_loop(scenario: Scenario, *, loggers: bool = True, X_WO: Optional[RigidTransform] = None) -> LoopSystems:
+def build_loop(
+    scenario: Scenario, *, loggers: bool = True, X_WO: RigidTransform | None = None
+) -> LoopSystems:
     """The closed loop of ``scenario`` as a named Diagram (free camera).
 
     Args:
@@ -93,9 +92,7 @@ def build_loop(scenario: Scenario, *, loggers: bool = True, X_WO: Optional[Rigid
     )
     s_desired = desired_features(scenario, camera)
     p_CP_desired = scenario.X_CO_desired.multiply(scenario.p_OP.T).T
-    s_initial = camera.project(
-        geometry.points_in_camera(initial_pose_vector(scenario, X_WO), p_WP)
-    )
+    s_initial = camera.project(geometry.points_in_camera(initial_pose_vector(scenario, X_WO), p_WP))
     initial_error_norm = float(np.linalg.norm(s_initial - s_desired))
     controller = builder.AddNamedSystem(
         "ibvs_controller",
@@ -116,10 +113,14 @@ def build_loop(scenario: Scenario, *, loggers: bool = True, X_WO: Optional[Rigid
 
     builder.Connect(plant.GetOutputPort("X_WC"), camera.GetInputPort("X_WC"))
     builder.Connect(camera.GetOutputPort("features"), controller.GetInputPort("features"))
-    builder.Connect(camera.GetOutputPort("feature_status"), controller.GetInputPort("feature_status"))
+    builder.Connect(
+        camera.GetOutputPort("feature_status"), controller.GetInputPort("feature_status")
+    )
     builder.Connect(source.get_output_port(), controller.GetInputPort("desired_features"))
     if kind.needs_depths:
-        builder.Connect(camera.GetOutputPort("point_depths"), controller.GetInputPort("point_depths"))
+        builder.Connect(
+            camera.GetOutputPort("point_depths"), controller.GetInputPort("point_depths")
+        )
     builder.Connect(controller.GetOutputPort("camera_twist"), plant.GetInputPort("camera_twist"))
 
     exported = {
@@ -232,7 +233,7 @@ def classify(failure: Status, error_norms: np.ndarray, tolerance: float) -> Stat
     return Status.MAX_TIME
 
 
-def simulate(scenario: Scenario, loop: Optional[LoopSystems] = None) -> Result:
+def simulate(scenario: Scenario, loop: LoopSystems | None = None) -> Result:
     """Runs the scenario's closed loop for its duration, or until a failure status stops it."""
     loop = build_loop(scenario) if loop is None else loop
     period = scenario.controller.period

@@ -21,11 +21,11 @@ Conventions (``../shared/MODEL_NOTES.md``, restated in the README):
 import math
 
 import numpy as np
-from scipy.linalg import lapack
-from pydrake.autodiffutils import AutoDiffXd
-from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.common.eigen_geometry import Quaternion
 import pydrake.math as drake_math
+from pydrake.autodiffutils import AutoDiffXd
+from pydrake.common.eigen_geometry import Quaternion
+from pydrake.math import RigidTransform
+from scipy.linalg import lapack
 
 # Below this squared rotation angle, the SE(3) exponential uses its Taylor series: the closed forms
 # divide by the angle, and AutoDiffXd's sqrt has NaN derivatives at 0.
@@ -198,7 +198,7 @@ def disparities(s):
 
 
 def _zeros(shape, dtype):
-    return np.zeros(shape) if dtype != object else np.full(shape, 0.0, dtype=object)
+    return np.full(shape, 0.0, dtype=object) if dtype is object else np.zeros(shape)
 
 
 def stereo_image_jacobian(s, f, d):
@@ -234,7 +234,7 @@ def mono_interaction_matrix(s, Z, f):
     """
     x, y = s[0::2], s[1::2]
     inv_Z = 1.0 / np.asarray(Z)
-    dtype = object if object in (s.dtype, inv_Z.dtype) else float
+    dtype = object if object in (s.dtype, inv_Z.dtype) else float  # numpy dtypes compare to object
     J = _zeros((len(s), 6), dtype)
     J[0::2, 0] = J[1::2, 1] = -f * inv_Z
     J[0::2, 2] = x * inv_Z

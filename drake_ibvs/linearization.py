@@ -45,7 +45,10 @@ class Linearization:
 def discrete_state(context) -> np.ndarray:
     """All discrete state groups of a context, concatenated."""
     return np.concatenate(
-        [context.get_discrete_state(i).CopyToVector() for i in range(context.num_discrete_state_groups())]
+        [
+            context.get_discrete_state(i).CopyToVector()
+            for i in range(context.num_discrete_state_groups())
+        ]
     )
 
 
@@ -87,7 +90,9 @@ def step_map_jacobian(loop: LoopSystems, context) -> np.ndarray:
     x = discrete_state(context)
     set_discrete_state(context_ad, InitializeAutoDiff(x)[:, 0])
     values = diagram_ad.EvalUniquePeriodicDiscreteUpdate(context_ad)
-    x_next = np.concatenate([values.get_vector(i).CopyToVector() for i in range(values.num_groups())])
+    x_next = np.concatenate(
+        [values.get_vector(i).CopyToVector() for i in range(values.num_groups())]
+    )
     A = ExtractGradient(x_next)
     if A.shape != (len(x), len(x)):
         raise RuntimeError(f"step map Jacobian of shape {A.shape} for {len(x)} states")

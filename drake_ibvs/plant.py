@@ -49,7 +49,9 @@ def FreeCamera_(T):
         def _update(self, context, discrete_state):
             x = context.get_discrete_state_vector().CopyToVector()
             V = self._camera_twist.Eval(context)
-            discrete_state.get_mutable_vector(0).SetFromVector(geometry.integrate_body_twist(x, V, self.period))
+            discrete_state.get_mutable_vector(0).SetFromVector(
+                geometry.integrate_body_twist(x, V, self.period)
+            )
 
     return Impl
 

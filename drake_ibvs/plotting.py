@@ -42,7 +42,9 @@ def plot_feature_errors(ax, result: Result, image: str):
     x, y, xd, yd = image_coordinates(result, image)
     for i in range(x.shape[1]):
         ax.plot(result.times, (x[:, i] - xd[i]) * MM, color=f"C{i}", lw=1.2, label=f"x{i + 1}")
-        ax.plot(result.times, (y[:, i] - yd[i]) * MM, color=f"C{i}", lw=1.2, ls="--", label=f"y{i + 1}")
+        ax.plot(
+            result.times, (y[:, i] - yd[i]) * MM, color=f"C{i}", lw=1.2, ls="--", label=f"y{i + 1}"
+        )
     ax.axhline(0.0, color="k", lw=0.5)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("feature error (mm, image plane)")
@@ -108,15 +110,20 @@ def plot_comparison(results: list, out_dir: Path, name: str) -> list:
     out_dir = Path(out_dir)
     panels = [(r, image) for r in results for image in images_of(r)]
     files = []
-    for kind, plot in (("errors", plot_feature_errors), ("image_trajectories", plot_image_trajectories)):
+    for kind, plot in (
+        ("errors", plot_feature_errors),
+        ("image_trajectories", plot_image_trajectories),
+    ):
         columns = min(len(panels), 3)
         rows = int(np.ceil(len(panels) / columns))
         fig, axes = plt.subplots(rows, columns, figsize=(5.2 * columns, 4.2 * rows), squeeze=False)
-        for ax, (result, image) in zip(axes.ravel(), panels):
+        for ax, (result, image) in zip(axes.ravel(), panels, strict=False):
             plot(ax, result, image)
-        for ax in axes.ravel()[len(panels):]:
+        for ax in axes.ravel()[len(panels) :]:
             ax.set_visible(False)
-        fig.suptitle(f"{name}: {'feature error in x (solid) and y (dashed)' if kind == 'errors' else 'image-plane trajectories'}")
+        fig.suptitle(
+            f"{name}: {'feature error in x (solid) and y (dashed)' if kind == 'errors' else 'image-plane trajectories'}"
+        )
         fig.tight_layout()
         path = out_dir / f"{name}_{kind}.png"
         fig.savefig(path, dpi=100)

@@ -30,7 +30,14 @@ def trajectory_table(result: Result):
     """(column names, rows as an array) of ``trajectory.csv``."""
     columns = ["t", *POSE_COLUMNS, *TWIST_COLUMNS, "error_norm", *feature_columns(result)]
     table = np.column_stack(
-        [result.times, result.p_OC, result.rpy_OC, result.twists, result.error_norms, result.features]
+        [
+            result.times,
+            result.p_OC,
+            result.rpy_OC,
+            result.twists,
+            result.error_norms,
+            result.features,
+        ]
     )
     return columns, table
 

@@ -24,7 +24,33 @@ from drake_ibvs.scenarios import Scenario, load_scenario
 from drake_ibvs.status import Status
 
 PAPER_CASES = ("paper-case1", "paper-case2")
-ERROR_SCALES = (1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0)
+
+
+def _error(translation, rpy_deg):
+    return Transform(translation=translation, rotation=Rotation(RollPitchYaw(np.radians(rpy_deg))))
+
+
+# One-dimensional sweeps of case 2's initial error: (key, title, values, value -> X_err).
+SWEEPS = (
+    (
+        "error_scale",
+        "Case 2's error scaled (translation and angles times k)",
+        (1.0, 1.5, 2.0, 2.5, 3.0),
+        lambda k: _error([-0.15 * k, -0.15 * k, -0.45 * k], [20 * k, 20 * k, 20 * k]),
+    ),
+    (
+        "retreat_m",
+        "Retreat along the optical axis (m), case 2's lateral error and angles",
+        (0.45, 1.0, 2.0, 3.0, 4.0, 6.0),
+        lambda dz: _error([-0.15, -0.15, -dz], [20, 20, 20]),
+    ),
+    (
+        "optical_axis_rotation_deg",
+        "Rotation about the optical axis only (deg)",
+        (90.0, 120.0, 135.0, 150.0, 165.0, 175.0, 180.0),
+        lambda yaw: _error([0.0, 0.0, 0.0], [0.0, 0.0, yaw]),
+    ),
+)
 
 
 def run_all_jacobians(scenario: Scenario) -> list:
@@ -83,7 +109,12 @@ def reproduce(out_dir: Path, progress=print) -> dict:
     """Runs the paper's simulation cases and writes figures, ``report.md`` and ``reproduce.json``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    data = {"cases": {}, "error_scale_sweep": {}, "sign_flipped_reading": {}, "linearization_at_goal": {}}
+    data = {
+        "cases": {},
+        "error_sweeps": {},
+        "sign_flipped_reading": {},
+        "linearization_at_goal": {},
+    }
     sections = []
     for name in PAPER_CASES:
         scenario = load_scenario(name)
@@ -99,20 +130,35 @@ def reproduce(out_dir: Path, progress=print) -> dict:
             rows.append(_run_row(result, metrics))
         data["cases"][name] = case
         sections.append(
-            f"### {name}\n\n{scenario.description}.\n\n{RUN_TABLE_HEADER}\n" + "\n".join(rows) + "\n\n"
-            + "\n".join(f"![{f.stem}]({f.name})" for f in figures) + "\n"
+            f"### {name}\n\n{scenario.description}.\n\n{RUN_TABLE_HEADER}\n"
+            + "\n".join(rows)
+            + "\n\n"
+            + "\n".join(f"![{f.stem}]({f.name})" for f in figures)
+            + "\n"
         )
 
     # How far from the paper's case 2 does each method keep converging?
     case2 = load_scenario("paper-case2")
-    progress("paper-case2: initial-error scale sweep")
-    sweep_rows = []
-    for kind in JacobianKind:
-        statuses = []
-        for scale in ERROR_SCALES:
-            statuses.append(simulate(scaled_error(case2, scale).with_jacobian(kind)).status.label)
-        data["error_scale_sweep"][kind.value] = dict(zip(map(str, ERROR_SCALES), statuses))
-        sweep_rows.append(f"| `{kind.value}` | " + " | ".join(statuses) + " |")
+    sweep_tables = []
+    for key, title, values, make_error in SWEEPS:
+        progress(f"paper-case2: sweep of {key}")
+        table = {}
+        for kind in JacobianKind:
+            table[kind.value] = {
+                f"{v:g}": simulate(
+                    dataclasses.replace(case2, initial_error=make_error(v)).with_jacobian(kind)
+                ).status.label
+                for v in values
+            }
+        data["error_sweeps"][key] = table
+        header = (
+            f"| Jacobian | {' | '.join(f'{v:g}' for v in values)} |\n|---|{'---|' * len(values)}"
+        )
+        rows = [
+            f"| `{kind}` | " + " | ".join(statuses.values()) + " |"
+            for kind, statuses in table.items()
+        ]
+        sweep_tables.append(f"#### {title}\n\n{header}\n" + "\n".join(rows) + "\n")
 
     # The other reading of the paper's "initial error": the object moved by it in the camera frame,
     # i.e. the camera moved by its opposite (X_err's translation negated).
@@ -135,7 +181,7 @@ def reproduce(out_dir: Path, progress=print) -> dict:
 
     verdict = _verdict(data)
     data["verdict"] = verdict
-    report = _report_markdown(sections, sweep_rows, flipped_rows, data, verdict)
+    report = _report_markdown(sections, sweep_tables, flipped_rows, data, verdict)
     (out_dir / "report.md").write_text(report)
     (out_dir / "reproduce.json").write_text(json.dumps(data, indent=2) + "\n")
     return data
@@ -154,7 +200,28 @@ def _verdict(data) -> dict:
     }
 
 
-def _report_markdown(sections, sweep_rows, flipped_rows, data, verdict) -> str:
+def _where_they_differ(sweeps) -> str:
+    """Sentences naming the sweep values where mono_desired and stereo end differently."""
+    lines = []
+    for key, title, _, _ in SWEEPS:
+        table = sweeps[key]
+        diff = [v for v in table["stereo"] if table["stereo"][v] != table["mono_desired"][v]]
+        if diff:
+            lines.append(
+                f"- {title}: `stereo` and `mono_desired` end differently at "
+                + ", ".join(
+                    f"{v} (stereo `{table['stereo'][v]}`, mono_desired "
+                    f"`{table['mono_desired'][v]}`)"
+                    for v in diff
+                )
+                + "."
+            )
+        else:
+            lines.append(f"- {title}: `stereo` and `mono_desired` end alike at every value.")
+    return "\n".join(lines)
+
+
+def _report_markdown(sections, sweep_tables, flipped_rows, data, verdict) -> str:
     case2 = data["cases"]["paper-case2"]
     mono, stereo = case2["mono_desired"], case2["stereo"]
     if verdict["reproduced"]:
@@ -175,7 +242,7 @@ def _report_markdown(sections, sweep_rows, flipped_rows, data, verdict) -> str:
     lin_text = ", ".join(
         f"`{k}`: spectral radius {v['spectral_radius']:.6f} ({v['method']})" for k, v in lin.items()
     )
-    scales = " | ".join(f"x{s:g}" for s in ERROR_SCALES)
+    where = _where_they_differ(data["error_sweeps"])
     return f"""# Reproduction of the paper's simulation (section 3)
 
 Model: free-flying stereo head (the paper's 6-DoF simulation), f = 16 mm, d = 130 mm, T = 50 ms,
@@ -186,23 +253,27 @@ Error norms are ||s - s*|| on the metric image plane (4n features for stereo, 2n
 
 ## The paper's claim and what the simulation shows
 
-Claim: {verdict['claim']} (paper, section 3, Fig. 5).
+Claim: {verdict["claim"]} (paper, section 3, Fig. 5).
 
 {finding}
 
-{''.join(sections)}
+{"".join(sections)}
 ## How robust is that answer?
 
-### Larger initial errors (case 2's translation and angles multiplied)
+### One-dimensional sweeps of the initial error (outcome of each run)
 
-| Jacobian | {scales} |
-|---|{'---|' * len(ERROR_SCALES)}
-{chr(10).join(sweep_rows)}
+`max_time` means still converging at the end of the 20 s run (the error shrank, but not to 1e-6 of
+its initial value). The full maps over two-dimensional slices are the stability-analysis issue's.
+
+{chr(10).join(sweep_tables)}
+{where}
 
 ### The other reading of "initial error" (case 2, translation negated)
 
-If the paper's error moves the object in the camera frame instead of the camera, the camera starts
-at 50 mm from the target's plane instead of 950 mm:
+If the paper's error moved the object in the camera frame instead of the camera, the camera would
+start 50 mm from the target's plane instead of 950 mm. With the 20 deg rotations a corner of the
+square is then behind the camera before the first command: that reading is not a feasible start,
+which supports the project convention.
 
 {RUN_TABLE_HEADER}
 {chr(10).join(flipped_rows)}

@@ -17,16 +17,17 @@ Drake's RollPitchYaw (extrinsic x-y-z).
 """
 
 import dataclasses
+import typing
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 from pydrake.common.schema import Transform
-from pydrake.common.yaml import yaml_load_typed
+from pydrake.common.yaml import yaml_load, yaml_load_typed
 from pydrake.math import RigidTransform
 
 from drake_ibvs.camera import ImageSensor
 from drake_ibvs.controller import JacobianKind
+from drake_ibvs.geometry import mono_project, stereo_project
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 SCENARIOS_DIR = MODELS_DIR / "scenarios"
@@ -50,7 +51,7 @@ class SensorConfig:
     pixel_size: float = 10e-6  # m (square pixels)
     # (cx, cy) in pixels; default the image centre (width / 2 - 0.5, height / 2 - 0.5), Drake's
     # convention for the centre of pixel (0, 0) at (0, 0).
-    principal_point: Optional[list[float]] = None
+    principal_point: list[float] | None = None
 
 
 @dataclasses.dataclass
@@ -62,7 +63,7 @@ class CameraConfig:
     # A point nearer than this along the optical axis is "behind the camera" (m).
     min_depth: float = 1e-3
     # None: an unbounded image plane, as in the paper's simulation.
-    sensor: Optional[SensorConfig] = None
+    sensor: SensorConfig | None = None
 
 
 def _square(side):
@@ -130,7 +131,7 @@ class Scenario:
         return self.X_CO_desired.inverse() @ self.initial_error.GetDeterministicValue()
 
     @property
-    def image_sensor(self) -> Optional[ImageSensor]:
+    def image_sensor(self) -> ImageSensor | None:
         s = self.camera.sensor
         if s is None:
             return None
@@ -146,7 +147,9 @@ class Scenario:
 
 def builtin_scenarios() -> list[str]:
     """The names of the scenarios shipped in ``models/scenarios``."""
-    return sorted(p.name.removesuffix(".scenario.yaml") for p in SCENARIOS_DIR.glob("*.scenario.yaml"))
+    return sorted(
+        p.name.removesuffix(".scenario.yaml") for p in SCENARIOS_DIR.glob("*.scenario.yaml")
+    )
 
 
 def load_scenario(name_or_path: str) -> Scenario:
@@ -169,11 +172,78 @@ def load_scenario(name_or_path: str) -> Scenario:
     return parse_scenario(path.read_text(), default_name=path.name.removesuffix(".scenario.yaml"))
 
 
+def _is_number(value):
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _check_shape(value, schema, field):
+    """Checks a raw YAML value against the schema's types, so errors name the field."""
+    origin = typing.get_origin(schema)
+    if origin is typing.Union:  # Optional[X]
+        if value is None:
+            return
+        (schema,) = [a for a in typing.get_args(schema) if a is not type(None)]
+        origin = typing.get_origin(schema)
+    if dataclasses.is_dataclass(schema):
+        _require(isinstance(value, dict), field, f"must be a mapping (got {value!r})")
+        known = {f.name: f.type for f in dataclasses.fields(schema)}
+        for key, item in value.items():
+            child = f"{field}.{key}" if field else str(key)
+            _require(key in known, child, f"unknown key (known: {', '.join(known)})")
+            _check_shape(item, known[key], child)
+    elif schema is Transform:
+        _require(isinstance(value, dict), field, "must be a mapping with translation and rotation")
+        translation = value.get("translation", [0.0, 0.0, 0.0])
+        _require(
+            isinstance(translation, list)
+            and len(translation) == 3
+            and all(map(_is_number, translation)),
+            f"{field}.translation",
+            f"must be [x, y, z] in metres (got {translation!r})",
+        )
+        rotation = value.get("rotation", {})
+        _require(
+            isinstance(rotation, dict),
+            f"{field}.rotation",
+            "must be !Rpy {deg: [r, p, y]} or similar",
+        )
+        for key in ("deg", "rad", "axis"):
+            if key in rotation:
+                angles = rotation[key]
+                _require(
+                    isinstance(angles, list) and len(angles) == 3 and all(map(_is_number, angles)),
+                    f"{field}.rotation.{key}",
+                    f"must be three numbers (got {angles!r})",
+                )
+    elif origin is list:
+        _require(isinstance(value, list), field, f"must be a list (got {value!r})")
+        (item_schema,) = typing.get_args(schema)
+        for i, item in enumerate(value):
+            _check_shape(item, item_schema, f"{field}[{i}]")
+    elif schema is float:
+        _require(_is_number(value), field, f"must be a number (got {value!r})")
+    elif schema is int:
+        _require(
+            isinstance(value, int) and not isinstance(value, bool),
+            field,
+            f"must be an integer (got {value!r})",
+        )
+    elif schema is str:
+        _require(isinstance(value, str), field, f"must be a string (got {value!r})")
+
+
 def parse_scenario(text: str, default_name: str = "custom") -> Scenario:
     """A validated scenario from YAML text (see ``load_scenario``)."""
     try:
+        raw = yaml_load(data=text)
+    except Exception as e:  # the YAML parser's own errors, whatever their class
+        raise ScenarioError("scenario", "not valid YAML: " + " ".join(str(e).split())) from None
+    if raw is None:
+        raw = {}
+    _check_shape(raw, Scenario, "")
+    try:
         scenario = yaml_load_typed(schema=Scenario, data=text)
-    except (RuntimeError, TypeError, ValueError) as e:
+    except Exception as e:  # e.g. a malformed !Rpy: Drake's loader names no field
         raise ScenarioError("scenario", " ".join(str(e).split())) from None
     if scenario.name == "custom":
         scenario.name = default_name
@@ -201,8 +271,16 @@ def validate(scenario: Scenario) -> None:
     _positive(cam.baseline, "camera.baseline", "m")
     _positive(cam.min_depth, "camera.min_depth", "m")
     if cam.sensor is not None:
-        _require(cam.sensor.width >= 1, "camera.sensor.width", f"must be >= 1 pixel (got {cam.sensor.width})")
-        _require(cam.sensor.height >= 1, "camera.sensor.height", f"must be >= 1 pixel (got {cam.sensor.height})")
+        _require(
+            cam.sensor.width >= 1,
+            "camera.sensor.width",
+            f"must be >= 1 pixel (got {cam.sensor.width})",
+        )
+        _require(
+            cam.sensor.height >= 1,
+            "camera.sensor.height",
+            f"must be >= 1 pixel (got {cam.sensor.height})",
+        )
         _positive(cam.sensor.pixel_size, "camera.sensor.pixel_size", "m")
         pp = cam.sensor.principal_point
         _require(
@@ -228,7 +306,11 @@ def validate(scenario: Scenario) -> None:
 
     for field in ("desired", "initial_error"):
         transform = getattr(scenario, field)
-        _require(transform.base_frame is None, f"{field}.base_frame", "must be empty (the frames are fixed)")
+        _require(
+            transform.base_frame is None,
+            f"{field}.base_frame",
+            "must be empty (the frames are fixed)",
+        )
         _require(transform.IsDeterministic(), field, "must be a fixed transform, not a random one")
     p_CP = scenario.X_CO_desired.multiply(p_OP.T).T
     for i, Z in enumerate(p_CP[:, 2]):
@@ -239,18 +321,40 @@ def validate(scenario: Scenario) -> None:
             f"needs >= camera.min_depth = {cam.min_depth:g} m)",
         )
 
+    sensor = scenario.image_sensor
+    if sensor is not None:
+        s_goal = stereo_project(p_CP, cam.focal_length, cam.baseline).reshape(-1, 4)
+        s_mono = mono_project(p_CP, cam.focal_length).reshape(-1, 2)
+        inside = (
+            sensor.contains(s_goal[:, :2], s_goal[:, 2:]).all()
+            and sensor.contains(s_mono[:, :1], s_mono[:, 1:]).all()
+        )
+        _require(inside, "camera.sensor", "the target at the goal does not fit in the image")
+
     ctl = scenario.controller
     kinds = [k.value for k in JacobianKind]
-    _require(ctl.jacobian in kinds, "controller.jacobian", f"must be one of {', '.join(kinds)} (got {ctl.jacobian!r})")
+    _require(
+        ctl.jacobian in kinds,
+        "controller.jacobian",
+        f"must be one of {', '.join(kinds)} (got {ctl.jacobian!r})",
+    )
     _positive(ctl.gain, "controller.gain", "1/s")
     _positive(ctl.period, "controller.period", "s")
-    _require(ctl.latency_periods in (0, 1), "controller.latency_periods", f"must be 0 or 1 (got {ctl.latency_periods})")
+    _require(
+        ctl.latency_periods in (0, 1),
+        "controller.latency_periods",
+        f"must be 0 or 1 (got {ctl.latency_periods})",
+    )
     _require(
         0.0 <= ctl.rank_tolerance < 1.0,
         "controller.rank_tolerance",
         f"must be in [0, 1) (got {ctl.rank_tolerance})",
     )
-    _require(scenario.robot in ROBOTS, "robot", f"must be one of {', '.join(ROBOTS)} (got {scenario.robot!r})")
+    _require(
+        scenario.robot in ROBOTS,
+        "robot",
+        f"must be one of {', '.join(ROBOTS)} (got {scenario.robot!r})",
+    )
     _positive(scenario.duration, "duration", "s")
     _require(
         scenario.duration >= ctl.period,

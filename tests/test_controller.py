@@ -15,7 +15,9 @@ F, D, GAIN, T = 0.016, 0.130, 1.3, 0.05
 
 def square_points(side=0.2, depth=0.6, offset=(0.05, -0.03)):
     h = side / 2
-    return np.array([[offset[0] + x, offset[1] + y, depth] for x, y in [(-h, -h), (h, -h), (h, h), (-h, h)]])
+    return np.array(
+        [[offset[0] + x, offset[1] + y, depth] for x, y in [(-h, -h), (h, -h), (h, h), (-h, h)]]
+    )
 
 
 def evaluate(controller, s, s_desired, feature_status=0.0, depths=None, gain=None):
@@ -35,8 +37,14 @@ def evaluate(controller, s, s_desired, feature_status=0.0, depths=None, gain=Non
 def make(kind, T_scalar=float, **kwargs):
     desired_depths = kwargs.pop("desired_depths", square_points()[:, 2])
     return IbvsController_[T_scalar](
-        kind, GAIN, T, F, D if JacobianKind(kind).is_stereo else None, 4,
-        None if JacobianKind(kind).is_stereo else desired_depths, **kwargs
+        kind,
+        GAIN,
+        T,
+        F,
+        D if JacobianKind(kind).is_stereo else None,
+        4,
+        None if JacobianKind(kind).is_stereo else desired_depths,
+        **kwargs,
     )
 
 
@@ -68,11 +76,16 @@ def test_monocular_jacobian_choices(kind):
     s = geometry.mono_project(p_current, F)
     J_desired = geometry.mono_interaction_matrix(s_d, p_desired[:, 2], F)
     J_current = geometry.mono_interaction_matrix(s, p_current[:, 2], F)
-    expected_J = {"mono_desired": J_desired, "mono_current": J_current,
-                  "mono_mean": 0.5 * (J_desired + J_current)}[kind]
+    expected_J = {
+        "mono_desired": J_desired,
+        "mono_current": J_current,
+        "mono_mean": 0.5 * (J_desired + J_current),
+    }[kind]
     twist, status = evaluate(make(kind), s, s_d, depths=p_current[:, 2])
     assert status is Status.RUNNING
-    np.testing.assert_allclose(twist, -GAIN * np.linalg.pinv(expected_J) @ (s - s_d), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(
+        twist, -GAIN * np.linalg.pinv(expected_J) @ (s - s_d), rtol=1e-12, atol=1e-14
+    )
 
 
 def test_zero_error_gives_zero_twist():
@@ -141,14 +154,22 @@ def test_autodiff_controller_agrees_with_float(kind):
     p_desired = square_points()
     p_current = square_points(depth=0.75, offset=(0.08, 0.01))
     stereo = JacobianKind(kind).is_stereo
-    project = (lambda p: geometry.stereo_project(p, F, D)) if stereo else (lambda p: geometry.mono_project(p, F))
+    project = (
+        (lambda p: geometry.stereo_project(p, F, D))
+        if stereo
+        else (lambda p: geometry.mono_project(p, F))
+    )
     s_d, s = project(p_desired), project(p_current)
     twist, _ = evaluate(make(kind), s, s_d, depths=p_current[:, 2])
     controller_ad = make(kind).ToAutoDiffXd()
     s_ad = InitializeAutoDiff(s)[:, 0]
     twist_ad, status = evaluate(
-        controller_ad, s_ad, np.array([AutoDiffXd(v) for v in s_d]),
+        controller_ad,
+        s_ad,
+        np.array([AutoDiffXd(v) for v in s_d]),
         depths=np.array([AutoDiffXd(z) for z in p_current[:, 2]]),
     )
     assert status is Status.RUNNING
-    np.testing.assert_allclose(ExtractValue(twist_ad).ravel(), twist, rtol=1e-10, atol=1e-12)  # normal equations: eps cond^2
+    np.testing.assert_allclose(
+        ExtractValue(twist_ad).ravel(), twist, rtol=1e-10, atol=1e-12
+    )  # normal equations: eps cond^2

@@ -48,8 +48,13 @@ def test_rotation_from_quaternion_matches_drake():
 
 
 @settings(max_examples=60, deadline=None)
-@given(rpy=vec3, p=vec3, v=vec3, w=arrays(float, 3, elements=st.floats(-20, 20)),
-       dt=st.floats(1e-4, 0.2))
+@given(
+    rpy=vec3,
+    p=vec3,
+    v=vec3,
+    w=arrays(float, 3, elements=st.floats(-20, 20)),
+    dt=st.floats(1e-4, 0.2),
+)
 def test_se3_exponential_matches_expm(rpy, p, v, w, dt):
     x = random_pose(rpy, p)
     V = np.concatenate([v, w])
@@ -109,7 +114,9 @@ def test_stereo_jacobian_matches_finite_differences(seed, n, rpy, p):
     J = geometry.stereo_image_jacobian(s, F, D)
     for _ in range(3):
         V = rng.normal(size=6)
-        rate = finite_difference_feature_rate(lambda q: geometry.stereo_project(q, F, D), x_WC, p_WP, V)
+        rate = finite_difference_feature_rate(
+            lambda q: geometry.stereo_project(q, F, D), x_WC, p_WP, V
+        )
         np.testing.assert_allclose(J @ V, rate, rtol=1e-6, atol=1e-9)
 
 
@@ -151,7 +158,9 @@ def test_pseudo_inverse_apply_is_moore_penrose():
     rng = np.random.default_rng(1)
     J = rng.normal(size=(16, 6))
     e = rng.normal(size=16)
-    np.testing.assert_allclose(geometry.pseudo_inverse_apply(J, e, 1e-9), np.linalg.pinv(J) @ e, rtol=1e-12)
+    np.testing.assert_allclose(
+        geometry.pseudo_inverse_apply(J, e, 1e-9), np.linalg.pinv(J) @ e, rtol=1e-12
+    )
 
 
 @pytest.mark.parametrize("rank", [0, 3, 5])

@@ -104,7 +104,7 @@ def numpy_mono_current_loop(scenario, steps):
         p = (X_CO @ P_h.T).T[:, :3]
         x, y, Z = f * p[:, 0] / p[:, 2], f * p[:, 1] / p[:, 2], p[:, 2]
         L = []
-        for xi, yi, Zi in zip(x, y, Z):
+        for xi, yi, Zi in zip(x, y, Z, strict=True):
             L.append([-f / Zi, 0, xi / Zi, xi * yi / f, -(f**2 + xi**2) / f, yi])
             L.append([0, -f / Zi, yi / Zi, (f**2 + yi**2) / f, -xi * yi / f, -xi])
         return np.column_stack([x, y]).ravel(), np.array(L)
@@ -159,10 +159,13 @@ def test_step_map_jacobian_agrees_with_linearize_and_finite_differences(case1):
     context.get_mutable_discrete_state(0).SetFromVector(x_off)
     A = step_map_jacobian(loop, context)
     h = 1e-6
-    A_fd = np.column_stack([
-        (step_map(loop, context, x_off + h * e) - step_map(loop, context, x_off - h * e)) / (2 * h)
-        for e in np.eye(len(x_off))
-    ])
+    A_fd = np.column_stack(
+        [
+            (step_map(loop, context, x_off + h * e) - step_map(loop, context, x_off - h * e))
+            / (2 * h)
+            for e in np.eye(len(x_off))
+        ]
+    )
     np.testing.assert_allclose(A, A_fd, atol=1e-6)
 
 
