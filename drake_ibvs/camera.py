@@ -11,7 +11,8 @@ import dataclasses
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
-from pydrake.systems.framework import LeafSystem_
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem_, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from drake_ibvs import geometry
@@ -99,9 +100,30 @@ def GeometricCamera_(T):
             self.is_stereo = self.baseline is not None
             self.num_features = (4 if self.is_stereo else 2) * n
             self._X_WC = self.DeclareVectorInputPort("X_WC", 7)
-            self.DeclareVectorOutputPort("features", self.num_features, self._calc_features)
-            self.DeclareVectorOutputPort("feature_status", 1, self._calc_feature_status)
-            self.DeclareVectorOutputPort("point_depths", n, self._calc_point_depths)
+            # p_CoP_C of every point, computed once per pose for all three outputs.
+            self._points = self.DeclareCacheEntry(
+                "p_CP",
+                ValueProducer(
+                    allocate=AbstractValue.Make(np.zeros((n, 3))).Clone,
+                    calc=lambda context, value: value.set_value(
+                        geometry.points_in_camera(self._X_WC.Eval(context), self.p_WP)
+                    ),
+                ),
+                prerequisites_of_calc={self.input_port_ticket(self._X_WC.get_index())},
+            )
+            after_points = {self._points.ticket()}
+            self.DeclareVectorOutputPort(
+                "features",
+                self.num_features,
+                self._calc_features,
+                prerequisites_of_calc=after_points,
+            )
+            self.DeclareVectorOutputPort(
+                "feature_status", 1, self._calc_feature_status, prerequisites_of_calc=after_points
+            )
+            self.DeclareVectorOutputPort(
+                "point_depths", n, self._calc_point_depths, prerequisites_of_calc=after_points
+            )
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(
@@ -120,7 +142,7 @@ def GeometricCamera_(T):
             return geometry.mono_project(p_CP, self.focal_length)
 
         def _p_CP(self, context):
-            return geometry.points_in_camera(self._X_WC.Eval(context), self.p_WP)
+            return self._points.Eval(context)
 
         def _calc_features(self, context, output):
             output.SetFromVector(self.project(self._p_CP(context)))

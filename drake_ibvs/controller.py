@@ -117,6 +117,8 @@ def IbvsController_(T):
             self.latency_periods = int(latency_periods)
             self.rank_tolerance = float(rank_tolerance)
             self.max_error_norm = float(max_error_norm)
+            self._max_error_norm_squared = self.max_error_norm**2
+            self._is_stereo = self.kind.is_stereo
             if self.kind.is_stereo and self.baseline is None:
                 raise ValueError("the stereo Jacobian needs a baseline")
             if not self.kind.is_stereo and self.desired_depths is None:
@@ -230,12 +232,12 @@ def IbvsController_(T):
         def compute_twist(self, s, s_desired, feature_status, point_depths, gain):
             """``(V, status)``: the twist (6) and the ``Status`` at these inputs."""
             zero = 0.0 * s[:6]  # of s's scalar type
-            if feature_status != Status.RUNNING:
+            if feature_status != 0.0:
                 return zero, Status.from_code(_value(feature_status))
             e = s - s_desired
-            if _value(e @ e) > self.max_error_norm**2:
+            if _value(e @ e) > self._max_error_norm_squared:
                 return zero, Status.DIVERGED
-            if self.kind.is_stereo and _values(geometry.disparities(s)).min() <= 0.0:
+            if self._is_stereo and min(_values(geometry.disparities(s)).tolist()) <= 0.0:
                 return zero, Status.INVALID_DISPARITY
             J = self.jacobian(s, s_desired, point_depths)
             E = geometry.pseudo_inverse_apply(J, e, self.rank_tolerance)

@@ -54,8 +54,7 @@ def _cos(x):
 # --------------------------------------------------------------------------------------------------
 
 
-def rotation_from_quaternion(q):
-    """The rotation matrix of the quaternion ``q = (w, x, y, z)``, normalised first (3x3 array)."""
+def _rotation_rows(q):
     # Scalar arithmetic: on 3x3 problems it is several times faster than numpy's small-array calls,
     # and it works unchanged for AutoDiffXd scalars.
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -64,13 +63,16 @@ def rotation_from_quaternion(q):
     wx, wy, wz = w * xs, w * ys, w * zs
     xx, xy, xz = x * xs, x * ys, x * zs
     yy, yz, zz = y * ys, y * zs, z * zs
-    return np.array(
-        [
-            [1.0 - (yy + zz), xy - wz, xz + wy],
-            [xy + wz, 1.0 - (xx + zz), yz - wx],
-            [xz - wy, yz + wx, 1.0 - (xx + yy)],
-        ]
+    return (
+        (1.0 - (yy + zz), xy - wz, xz + wy),
+        (xy + wz, 1.0 - (xx + zz), yz - wx),
+        (xz - wy, yz + wx, 1.0 - (xx + yy)),
     )
+
+
+def rotation_from_quaternion(q):
+    """The rotation matrix of the quaternion ``q = (w, x, y, z)``, normalised first (3x3 array)."""
+    return np.array(_rotation_rows(q))
 
 
 def quaternion_product(a, b):
@@ -106,8 +108,9 @@ def integrate_body_twist(x_WC, V_C, dt):
     ``[q_WC; p_WC]``; the output quaternion is normalised (so the quaternion's norm is not a mode of
     the loop).
     """
-    vx, vy, vz = V_C[0] * dt, V_C[1] * dt, V_C[2] * dt
-    px, py, pz = V_C[3] * dt, V_C[4] * dt, V_C[5] * dt  # phi = w dt
+    V = np.asarray(V_C).tolist()
+    vx, vy, vz = V[0] * dt, V[1] * dt, V[2] * dt
+    px, py, pz = V[3] * dt, V[4] * dt, V[5] * dt  # phi = w dt
     theta2 = px * px + py * py + pz * pz
     if _value(theta2) < _SMALL_ANGLE_SQUARED:
         # Taylor series, exact to O(theta^6).
@@ -125,8 +128,9 @@ def integrate_body_twist(x_WC, V_C, dt):
     cx, cy, cz = py * vz - pz * vy, pz * vx - px * vz, px * vy - py * vx  # phi x v dt
     ccx, ccy, ccz = py * cz - pz * cy, pz * cx - px * cz, px * cy - py * cx  # phi x (phi x v dt)
     dp = (vx + a * cx + b * ccx, vy + a * cy + b * ccy, vz + a * cz + b * ccz)
-    R = rotation_from_quaternion(x_WC)
-    q = quaternion_product(x_WC, (half_cos, half_sinc * px, half_sinc * py, half_sinc * pz))
+    x = np.asarray(x_WC).tolist()
+    R = _rotation_rows(x)
+    q = quaternion_product(x, (half_cos, half_sinc * px, half_sinc * py, half_sinc * pz))
     inv_norm = 1.0 / sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     out = [
         q[0] * inv_norm,
@@ -135,7 +139,7 @@ def integrate_body_twist(x_WC, V_C, dt):
         q[3] * inv_norm,
     ]
     for i in range(3):
-        out.append(x_WC[4 + i] + R[i, 0] * dp[0] + R[i, 1] * dp[1] + R[i, 2] * dp[2])
+        out.append(x[4 + i] + R[i][0] * dp[0] + R[i][1] * dp[1] + R[i][2] * dp[2])
     return np.array(out)
 
 
@@ -145,8 +149,20 @@ def _value(x):
 
 def points_in_camera(x_WC, p_WP):
     """Positions ``p_CoP_C`` (n x 3) of world points ``p_WP`` (n x 3) seen from the pose x_WC."""
-    R_WC = rotation_from_quaternion(x_WC[:4])
-    return (p_WP - x_WC[4:]) @ R_WC  # row-wise R_WC^T (p_WP - p_WC)
+    # p_CP = R_WC^T (p_WP - p_WC), in Python scalars (see rotation_from_quaternion).
+    x_WC = np.asarray(x_WC)
+    x = x_WC.tolist()
+    R = _rotation_rows(x)
+    px, py, pz = x[4], x[5], x[6]
+    out = []
+    for X, Y, Z in p_WP.tolist():
+        dx, dy, dz = X - px, Y - py, Z - pz
+        out += (
+            R[0][0] * dx + R[1][0] * dy + R[2][0] * dz,
+            R[0][1] * dx + R[1][1] * dy + R[2][1] * dz,
+            R[0][2] * dx + R[1][2] * dy + R[2][2] * dz,
+        )
+    return np.array(out, dtype=object if x_WC.dtype == object else float).reshape(-1, 3)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -156,14 +172,13 @@ def points_in_camera(x_WC, p_WP):
 
 def stereo_project(p_CP, f, d):
     """Stereo features (4n) of points ``p_CoP_C`` (n x 3): paper eq. 1-2, order Lx, Rx, Ly, Ry."""
-    X, Y = p_CP[:, 0], p_CP[:, 1]
-    f_inv_Z = f / p_CP[:, 2]
-    s = np.empty(4 * len(p_CP), dtype=p_CP.dtype)
-    s[0::4] = (X + 0.5 * d) * f_inv_Z
-    s[1::4] = (X - 0.5 * d) * f_inv_Z
-    s[2::4] = Y * f_inv_Z
-    s[3::4] = s[2::4]
-    return s
+    half_d = 0.5 * d
+    out = []
+    for X, Y, Z in p_CP.tolist():
+        f_inv_Z = f / Z
+        Ly = Y * f_inv_Z
+        out += ((X + half_d) * f_inv_Z, (X - half_d) * f_inv_Z, Ly, Ly)
+    return np.array(out, dtype=p_CP.dtype)
 
 
 def mono_project(p_CP, f):
@@ -212,18 +227,21 @@ def stereo_image_jacobian(s, f, d):
     values = s.tolist()
     inv_f = 1.0 / f
     inv_fd = 1.0 / (f * d)
-    rows = []
+    entries = []
     for i in range(0, len(values), 4):
         Lx, Rx, Ly, Ry = values[i : i + 4]
         inv_Z = (Lx - Rx) * inv_fd
         m = 0.5 * (Lx + Rx)
         a = -f * inv_Z
         zero = 0.0 * a
-        rows.append((a, zero, Lx * inv_Z, Lx * Ly * inv_f, -f - Lx * m * inv_f, Ly))
-        rows.append((a, zero, Rx * inv_Z, Rx * Ly * inv_f, -f - Rx * m * inv_f, Ly))
-        rows.append((zero, a, Ly * inv_Z, f + Ly * Ly * inv_f, -Ly * m * inv_f, -m))
-        rows.append((zero, a, Ry * inv_Z, f + Ry * Ly * inv_f, -Ry * m * inv_f, -m))
-    return np.array(rows, dtype=s.dtype)
+        # Rows Lx, Rx, Ly, Ry of this point, flat.
+        entries += (
+            a, zero, Lx * inv_Z, Lx * Ly * inv_f, -f - Lx * m * inv_f, Ly,
+            a, zero, Rx * inv_Z, Rx * Ly * inv_f, -f - Rx * m * inv_f, Ly,
+            zero, a, Ly * inv_Z, f + Ly * Ly * inv_f, -Ly * m * inv_f, -m,
+            zero, a, Ry * inv_Z, f + Ry * Ly * inv_f, -Ry * m * inv_f, -m,
+        )  # fmt: skip
+    return np.array(entries, dtype=s.dtype).reshape(len(values), 6)
 
 
 def mono_interaction_matrix(s, Z, f):
