@@ -88,6 +88,10 @@ def IbvsController_(T):
             latency_periods: 0 or 1.
             rank_tolerance: the smallest allowed ``sigma_min / sigma_max`` of the Jacobian.
             max_error_norm: ``||s - s_d||`` above which the loop is declared diverged (m).
+            twist_selection: the twist components the robot can make (indices into
+                ``(vx, vy, vz, wx, wy, wz)``; None: all six). The law then uses those columns of the
+                Jacobian only, ``V_S = -lambda (J S)^+ e``, and outputs zero in the others (a
+                4-axis SCARA: ``(0, 1, 2, 5)``).
         """
 
         def _construct(
@@ -102,6 +106,7 @@ def IbvsController_(T):
             latency_periods=0,
             rank_tolerance=1e-6,
             max_error_norm=np.inf,
+            twist_selection=None,
             converter=None,
         ):
             LeafSystem_[T].__init__(self, converter)
@@ -118,6 +123,12 @@ def IbvsController_(T):
             self.rank_tolerance = float(rank_tolerance)
             self.max_error_norm = float(max_error_norm)
             self._max_error_norm_squared = self.max_error_norm**2
+            self.twist_selection = None if twist_selection is None else tuple(twist_selection)
+            if self.twist_selection is not None and (
+                len(set(self.twist_selection)) != len(self.twist_selection)
+                or not set(self.twist_selection) <= set(range(6))
+            ):
+                raise ValueError(f"twist_selection must be distinct indices 0..5: {twist_selection}")
             self._is_stereo = self.kind.is_stereo
             if self.kind.is_stereo and self.baseline is None:
                 raise ValueError("the stereo Jacobian needs a baseline")
@@ -182,6 +193,7 @@ def IbvsController_(T):
                 other.latency_periods,
                 other.rank_tolerance,
                 other.max_error_norm,
+                other.twist_selection,
                 converter=converter,
             )
 
@@ -240,10 +252,16 @@ def IbvsController_(T):
             if self._is_stereo and min(_values(geometry.disparities(s)).tolist()) <= 0.0:
                 return zero, Status.INVALID_DISPARITY
             J = self.jacobian(s, s_desired, point_depths)
+            if self.twist_selection is not None:
+                J = J[:, list(self.twist_selection)]
             E = geometry.pseudo_inverse_apply(J, e, self.rank_tolerance)
             if E is None:
                 return zero, Status.SINGULAR_JACOBIAN
-            return -gain * E, Status.RUNNING
+            if self.twist_selection is None:
+                return -gain * E, Status.RUNNING
+            V = zero.copy()
+            V[list(self.twist_selection)] = -gain * E
+            return V, Status.RUNNING
 
     return Impl
 

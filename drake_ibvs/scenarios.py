@@ -17,6 +17,7 @@ Drake's RollPitchYaw (extrinsic x-y-z).
 """
 
 import dataclasses
+import types
 import typing
 from pathlib import Path
 
@@ -27,11 +28,11 @@ from pydrake.math import RigidTransform
 
 from drake_ibvs.camera import ImageSensor
 from drake_ibvs.controller import JacobianKind
+from drake_ibvs.paths import SCENARIOS_DIR
 from drake_ibvs.geometry import mono_project, stereo_project
 
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
-SCENARIOS_DIR = MODELS_DIR / "scenarios"
-ROBOTS = ("free_camera",)
+ROBOTS = ("free_camera", "scara_kinematic", "scara_dynamic")
+ARM_LAWS = ("consistent", "naive")
 
 
 class ScenarioError(ValueError):
@@ -76,7 +77,38 @@ class TargetConfig:
     """The target's feature points ``p_OP`` in the object frame O (m), at least 3."""
 
     points: list[list[float]] = dataclasses.field(default_factory=lambda: _square(0.2))
+    # X_WO: the target's pose in the world (for a SCARA, the robot's base frame). Default W = O.
+    X_WO: Transform = dataclasses.field(default_factory=Transform)
 
+
+@dataclasses.dataclass
+class CalibrationConfig:
+    """What the controllers assume, where it differs from the truth (None / identity: exact).
+
+    The camera always uses the true values (``camera``); the IBVS law uses these, and the robot
+    controller maps twists with the URDF's head frame while the true head sits at
+    ``head_mounting_error`` from it.
+    """
+
+    focal_length: float | None = None  # the f the IBVS law assumes (m)
+    baseline: float | None = None  # the d it assumes (m)
+    # X_HnHt: the true head frame in the nominal (URDF) one. SCARA robots only.
+    head_mounting_error: Transform = dataclasses.field(default_factory=Transform)
+
+
+@dataclasses.dataclass
+class ScaraConfig:
+    """The SCARA robot (``robot: scara_kinematic`` or ``scara_dynamic``)."""
+
+    # consistent: the IBVS law on the arm's 4 twist components, solved exactly by the arm;
+    # naive: the 6-D IBVS twist, least squares on the 4 joints.
+    law: str = "consistent"
+    elbow: int = 1  # +1 or -1: the sign of the elbow angle at the start (inverse kinematics)
+    # scara_dynamic only: the MultibodyPlant's time step (s) and the joint velocity servo's gain
+    # (1/s): inverse dynamics with the acceleration Kv (qdot_cmd - qdot), torques saturated at the
+    # URDF's effort limits.
+    plant_time_step: float = 0.001
+    velocity_gain: float = 100.0
 
 @dataclasses.dataclass
 class ControllerConfig:
@@ -105,7 +137,9 @@ class Scenario:
     # X_err, in X_OC_initial = X_OC_desired * X_err.
     initial_error: Transform = dataclasses.field(default_factory=Transform)
     controller: ControllerConfig = dataclasses.field(default_factory=ControllerConfig)
+    calibration: CalibrationConfig = dataclasses.field(default_factory=CalibrationConfig)
     robot: str = "free_camera"
+    scara: ScaraConfig = dataclasses.field(default_factory=ScaraConfig)
     duration: float = 20.0  # s
     # Converged: final ||s - s_d|| at most this fraction of the initial one.
     convergence_tolerance: float = 1e-6
@@ -129,6 +163,28 @@ class Scenario:
     @property
     def X_OC_initial(self) -> RigidTransform:
         return self.X_CO_desired.inverse() @ self.initial_error.GetDeterministicValue()
+
+    @property
+    def X_WO(self) -> RigidTransform:
+        return self.target.X_WO.GetDeterministicValue()
+
+    @property
+    def is_scara(self) -> bool:
+        return self.robot.startswith("scara")
+
+    @property
+    def assumed_focal_length(self) -> float:
+        f = self.calibration.focal_length
+        return self.camera.focal_length if f is None else f
+
+    @property
+    def assumed_baseline(self) -> float:
+        d = self.calibration.baseline
+        return self.camera.baseline if d is None else d
+
+    @property
+    def head_mounting_error(self) -> RigidTransform:
+        return self.calibration.head_mounting_error.GetDeterministicValue()
 
     @property
     def image_sensor(self) -> ImageSensor | None:
@@ -179,7 +235,7 @@ def _is_number(value):
 def _check_shape(value, schema, field):
     """Checks a raw YAML value against the schema's types, so errors name the field."""
     origin = typing.get_origin(schema)
-    if origin is typing.Union:  # Optional[X]
+    if origin in (typing.Union, types.UnionType):  # X | None
         if value is None:
             return
         (schema,) = [a for a in typing.get_args(schema) if a is not type(None)]
@@ -304,8 +360,12 @@ def validate(scenario: Scenario) -> None:
         "the points must not all lie on one line",
     )
 
-    for field in ("desired", "initial_error"):
-        transform = getattr(scenario, field)
+    for field, transform in (
+        ("desired", scenario.desired),
+        ("initial_error", scenario.initial_error),
+        ("target.X_WO", scenario.target.X_WO),
+        ("calibration.head_mounting_error", scenario.calibration.head_mounting_error),
+    ):
         _require(
             transform.base_frame is None,
             f"{field}.base_frame",
@@ -370,4 +430,38 @@ def validate(scenario: Scenario) -> None:
         scenario.divergence_ratio > 1.0,
         "divergence_ratio",
         f"must be > 1 (got {scenario.divergence_ratio})",
+    )
+
+
+def _validate_scara(scenario: Scenario) -> None:
+    from drake_ibvs import scara  # the robot's model, loaded only for SCARA scenarios
+
+    config = scenario.scara
+    _require(config.law in ARM_LAWS, "scara.law", f"must be one of {', '.join(ARM_LAWS)} (got {config.law!r})")
+    _require(config.elbow in (-1, 1), "scara.elbow", f"must be +1 or -1 (got {config.elbow})")
+    _positive(config.plant_time_step, "scara.plant_time_step", "s")
+    _require(
+        config.plant_time_step <= scenario.controller.period,
+        "scara.plant_time_step",
+        f"must be at most controller.period ({scenario.controller.period} s)",
+    )
+    steps = scenario.controller.period / config.plant_time_step
+    _require(
+        abs(steps - round(steps)) < 1e-9,
+        "scara.plant_time_step",
+        f"must divide controller.period ({scenario.controller.period} s) into whole steps",
+    )
+    _positive(config.velocity_gain, "scara.velocity_gain", "1/s")
+    _require(
+        config.velocity_gain * config.plant_time_step < 1.0,
+        "scara.velocity_gain",
+        f"times scara.plant_time_step must be < 1 for a stable discrete servo (got {config.velocity_gain * config.plant_time_step:g})",
+    )
+    X_WHn = scenario.X_WO @ scenario.X_OC_initial @ scenario.head_mounting_error.inverse()
+    q0 = scara.inverse_kinematics(X_WHn, config.elbow, scara.JointLimits(), tilt_tolerance=1e-6)
+    _require(
+        q0 is not None,
+        "initial_error",
+        "the SCARA cannot place its head there (it needs a tilt of "
+        f"{np.degrees(scara.head_tilt(X_WHn)):.3g} deg, or is out of reach or of a joint's range)",
     )

@@ -2,7 +2,8 @@
 
 A status travels through the diagram as a 1-vector (Drake vector ports carry the scalar type), so
 the codes are small integers. ``RUNNING`` (0) means "no failure so far"; the others stop the loop,
-except ``CONVERGED``, ``MAX_TIME`` and ``DIVERGED``, which ``simulate`` assigns when a run ends.
+except ``CONVERGED``, ``MAX_TIME``, ``DIVERGED``, ``JOINT_LIMIT`` and ``UNREACHABLE``, which
+``simulate`` assigns when a run ends (``DIVERGED`` also stops a loop whose error blows up).
 """
 
 import enum
@@ -17,6 +18,9 @@ class Status(enum.IntEnum):
     FEATURE_OUT_OF_VIEW = 5
     SINGULAR_JACOBIAN = 6
     INVALID_DISPARITY = 7
+    JOINT_LIMIT = 8
+    UNREACHABLE = 9
+    ARM_SINGULARITY = 10
 
     @property
     def label(self) -> str:

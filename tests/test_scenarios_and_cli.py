@@ -85,6 +85,8 @@ def test_initial_pose_convention():
             "camera.sensor",
         ),
         (("baseline: 0.130}", "baseline: 0.130, sensor: {width: 0}}"), "camera.sensor.width"),
+        (("baseline: 0.130}", "baseline: 0.130, sensor: [640, 480]}"), "camera.sensor"),
+        (("baseline: 0.130}", "baseline: 0.130, sensor: {width: 6.5}}"), "camera.sensor.width"),
         (("latency_periods: 0", "latency_periods: 3"), "controller.latency_periods"),
     ],
 )

@@ -1,0 +1,176 @@
+"""The SCARA robot: its MultibodyPlant (``models/scara.urdf``), head kinematics and inverse kinematics.
+
+Joints q = (shoulder, elbow, quill, wrist): two revolute joints about the vertical, a prismatic
+quill (q3 > 0 moves the tool down) and a revolute wrist about the vertical. The stereo head frame
+C ("stereo_head" in the URDF) looks straight down, its baseline along the tool's x axis, so the arm
+moves it with four of the six twist components: (vx, vy, vz, wz) in C.
+"""
+
+import math
+
+import numpy as np
+from pydrake.autodiffutils import AutoDiffXd
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant, MultibodyPlant_
+from pydrake.systems.framework import LeafSystem_
+from pydrake.systems.scalar_conversion import TemplateSystem
+
+from drake_ibvs import geometry
+from drake_ibvs.paths import MODELS_DIR
+
+SCARA_URDF = MODELS_DIR / "scara.urdf"
+HEAD_FRAME = "stereo_head"
+NUM_JOINTS = 4
+# The URDF's geometry, for the closed-form inverse kinematics (tests check them against the plant).
+SHOULDER_TO_ELBOW = 0.325  # m
+ELBOW_TO_QUILL = 0.225  # m
+HEAD_HEIGHT_AT_ZERO = 0.23  # z of C in the base frame at q3 = 0 (m)
+# Head orientation at zero wrist angle: x along the arm's x, z down.
+R_TOOL_HEAD = RotationMatrix.MakeXRotation(math.pi)
+
+
+def make_scara_plant(time_step: float = 0.0, scene_graph=None, builder=None):
+    """A finalised MultibodyPlant of the SCARA, its base welded to the world.
+
+    With ``builder`` (and optionally ``scene_graph``), the plant is added to it (``AddMultibodyPlant``
+    style); otherwise a standalone plant (no geometry registered).
+    """
+    if builder is not None:
+        from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+
+        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step)
+    else:
+        plant = MultibodyPlant(time_step)
+    Parser(plant).AddModels(str(SCARA_URDF))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base"))
+    plant.Finalize()
+    return plant if builder is None else (plant, scene_graph)
+
+
+def plant_of_scalar(T):
+    """A standalone SCARA MultibodyPlant_[T]."""
+    plant = make_scara_plant()
+    return plant if T is float else plant.ToAutoDiffXd()
+
+
+class JointLimits:
+    """Position and velocity limits of the SCARA's joints, read from the URDF (SI)."""
+
+    def __init__(self, plant=None):
+        plant = make_scara_plant() if plant is None else plant
+        self.lower = plant.GetPositionLowerLimits()
+        self.upper = plant.GetPositionUpperLimits()
+        self.velocity = plant.GetVelocityUpperLimits()
+        self.effort = plant.GetEffortUpperLimits()
+
+
+def head_pose(q) -> RigidTransform:
+    """X_WC of the nominal head frame at joint positions q, in closed form (float)."""
+    q1, q2, q3, q4 = q
+    x = SHOULDER_TO_ELBOW * math.cos(q1) + ELBOW_TO_QUILL * math.cos(q1 + q2)
+    y = SHOULDER_TO_ELBOW * math.sin(q1) + ELBOW_TO_QUILL * math.sin(q1 + q2)
+    R = RotationMatrix.MakeZRotation(q1 + q2 + q4) @ R_TOOL_HEAD
+    return RigidTransform(R, [x, y, HEAD_HEIGHT_AT_ZERO - q3])
+
+
+def head_tilt(X_WC: RigidTransform) -> float:
+    """The angle between the head's optical axis and the downward vertical (rad)."""
+    z = X_WC.rotation().col(2)
+    return float(math.acos(max(-1.0, min(1.0, -z[2]))))
+
+
+def inverse_kinematics(X_WC: RigidTransform, elbow: int = 1, limits: JointLimits = None, tilt_tolerance=1e-9):
+    """Joint positions placing the nominal head frame at X_WC, or None when the arm cannot.
+
+    Args:
+        X_WC: the head's pose; it must look straight down (tilt below ``tilt_tolerance`` rad).
+        elbow: +1 or -1, the sign of the elbow angle (the two arm configurations).
+        limits: joint limits to respect (None: no check).
+
+    Returns:
+        q (4,) within the limits (the wrist angle wrapped into its range), or None: tilted head,
+        out of reach, or out of a joint's range.
+    """
+    if head_tilt(X_WC) > tilt_tolerance:
+        return None
+    x, y, z = X_WC.translation()
+    r2 = x * x + y * y
+    c2 = (r2 - SHOULDER_TO_ELBOW**2 - ELBOW_TO_QUILL**2) / (2 * SHOULDER_TO_ELBOW * ELBOW_TO_QUILL)
+    if abs(c2) > 1.0:
+        return None
+    q2 = elbow * math.acos(c2)
+    q1 = math.atan2(y, x) - math.atan2(ELBOW_TO_QUILL * math.sin(q2), SHOULDER_TO_ELBOW + ELBOW_TO_QUILL * math.cos(q2))
+    q3 = HEAD_HEIGHT_AT_ZERO - z
+    # Yaw of the head's x axis: R_WC = Rz(psi) Rx(pi), so x_C = (cos psi, sin psi, 0).
+    x_axis = X_WC.rotation().col(0)
+    psi = math.atan2(x_axis[1], x_axis[0])
+    q4 = psi - q1 - q2
+    q = np.array([_wrap(q1), q2, q3, _wrap(q4)])
+    if limits is not None:
+        # The wrist has a range of more than one turn: pick the equivalent angle nearest zero.
+        for k in (0.0, 2 * math.pi, -2 * math.pi):
+            if limits.lower[3] <= q[3] + k <= limits.upper[3]:
+                q[3] += k
+                break
+        if np.any(q < limits.lower) or np.any(q > limits.upper):
+            return None
+    return q
+
+
+def _wrap(angle):
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+@TemplateSystem.define("HeadKinematics_", T_list=[float, AutoDiffXd])
+def HeadKinematics_(T):
+    class Impl(LeafSystem_[T]):
+        """Forward kinematics of the SCARA's stereo head, with the plant's own kinematics.
+
+        .. pydrake_system::
+
+            name: HeadKinematics
+            input_ports:
+            - joint_positions
+            output_ports:
+            - X_WC
+
+        ``X_WC`` is the true head frame, ``[qw, qx, qy, qz, px, py, pz]``: the URDF's head frame
+        moved by ``mounting_error`` (X_HnHt, the true head frame in the nominal one), so that a
+        mounting the robot controller does not know about can be simulated.
+
+        Args:
+            mounting_error: a float RigidTransform (identity: the head is where the URDF says).
+        """
+
+        def _construct(self, mounting_error=None, converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            self.mounting_error = RigidTransform() if mounting_error is None else mounting_error
+            self._plant = plant_of_scalar(T)
+            self._plant_context = self._plant.CreateDefaultContext()
+            self._head = self._plant.GetFrameByName(HEAD_FRAME)
+            self._mount = self.mounting_error if T is float else self.mounting_error.cast[AutoDiffXd]()
+            self._q = self.DeclareVectorInputPort("joint_positions", NUM_JOINTS)
+            self.DeclareVectorOutputPort("X_WC", 7, self._calc_X_WC)
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other.mounting_error, converter=converter)
+
+        def _calc_X_WC(self, context, output):
+            self._plant.SetPositions(self._plant_context, self._q.Eval(context))
+            X_WHn = self._plant.CalcRelativeTransform(
+                self._plant_context, self._plant.world_frame(), self._head
+            )
+            X = X_WHn @ self._mount
+            q = X.rotation().ToQuaternion()
+            output.SetFromVector(np.concatenate([[q.w(), q.x(), q.y(), q.z()], X.translation()]))
+
+    return Impl
+
+
+HeadKinematics = HeadKinematics_[None]
+
+
+def true_head_pose_vector(q, mounting_error: RigidTransform) -> np.ndarray:
+    """X_WC (7-vector) of the true head at q (float), as ``HeadKinematics`` computes it."""
+    return geometry.pose_vector(head_pose(q) @ mounting_error)
