@@ -128,7 +128,9 @@ def IbvsController_(T):
                 len(set(self.twist_selection)) != len(self.twist_selection)
                 or not set(self.twist_selection) <= set(range(6))
             ):
-                raise ValueError(f"twist_selection must be distinct indices 0..5: {twist_selection}")
+                raise ValueError(
+                    f"twist_selection must be distinct indices 0..5: {twist_selection}"
+                )
             self._is_stereo = self.kind.is_stereo
             if self.kind.is_stereo and self.baseline is None:
                 raise ValueError("the stereo Jacobian needs a baseline")
@@ -267,3 +269,43 @@ def IbvsController_(T):
 
 
 IbvsController = IbvsController_[None]
+
+
+@TemplateSystem.define("DesiredFeatures_", T_list=[float, AutoDiffXd])
+def DesiredFeatures_(T):
+    class Impl(LeafSystem_[T]):
+        """The desired features s* as a source, held in a numeric parameter.
+
+        .. pydrake_system::
+
+            name: DesiredFeatures
+            output_ports:
+            - desired_features
+
+        Unlike ``ConstantVectorSource``, its output depends on its parameter only, not on time, so
+        the controller's cached command stays valid between control samples (a loop whose plant
+        steps faster than the controller would otherwise recompute the law at every plant step).
+        Set ``context.get_mutable_numeric_parameter(0)`` to teach new desired features.
+
+        Args:
+            value: s* (the features at the goal).
+        """
+
+        def _construct(self, value, converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            self.value = np.array(value, dtype=float)
+            index = self.DeclareNumericParameter(BasicVector_[T](self.value))
+            self.DeclareVectorOutputPort(
+                "desired_features",
+                len(self.value),
+                lambda context, out: out.SetFrom(context.get_numeric_parameter(index)),
+                prerequisites_of_calc={self.all_parameters_ticket()},
+            )
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other.value, converter=converter)
+
+    return Impl
+
+
+DesiredFeatures = DesiredFeatures_[None]

@@ -21,11 +21,10 @@ import time
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 from pydrake.systems.controllers import InverseDynamics
+from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
     Adder,
-    ConstantVectorSource,
     DiscreteTimeIntegrator,
     Gain,
     LogVectorOutput,
@@ -35,11 +34,12 @@ from pydrake.systems.primitives import (
 
 from drake_ibvs import geometry, scara
 from drake_ibvs.camera import GeometricCamera_
-from drake_ibvs.controller import IbvsController_
+from drake_ibvs.controller import DesiredFeatures_, IbvsController_
 from drake_ibvs.plant import FreeCamera_
 from drake_ibvs.robot_controller import SCARA_TWIST_SELECTION, ArmLaw, RobotController_
 from drake_ibvs.scenarios import Scenario
 from drake_ibvs.status import Status
+from drake_ibvs.supervisor import LoopSupervisor_
 
 
 @dataclasses.dataclass
@@ -54,6 +54,7 @@ class LoopSystems:
     desired_features: np.ndarray
     X_WO: RigidTransform
     loggers: dict  # name -> VectorLogSink, empty without loggers
+    supervisor: object = None
     robot_controller: object = None  # SCARA only
     head_kinematics: object = None  # SCARA only
     q_initial: np.ndarray | None = None  # SCARA only
@@ -75,12 +76,8 @@ class LoopSystems:
             )
 
     def status_code(self, root_context) -> float:
-        """The loop's status code at this context (0: running): the IBVS law's, then the arm's."""
-        code = self.controller.evaluate_command(self.controller.GetMyContextFromRoot(root_context))[6]
-        if code == 0.0 and self.robot_controller is not None:
-            robot_context = self.robot_controller.GetMyContextFromRoot(root_context)
-            code = self.robot_controller.evaluate_command(robot_context)[6]
-        return float(code)
+        """The loop's status code at this context (0: running), as the supervisor reads it."""
+        return self.supervisor.status_code(self.supervisor.GetMyContextFromRoot(root_context))
 
 
 def initial_pose_vector(scenario: Scenario, X_WO: RigidTransform) -> np.ndarray:
@@ -161,7 +158,7 @@ def build_loop(
             SCARA_TWIST_SELECTION if consistent_arm else None,
         ),
     )
-    source = builder.AddNamedSystem("desired_features", ConstantVectorSource(s_desired))
+    source = builder.AddNamedSystem("desired_features", DesiredFeatures_[float](s_desired))
     builder.Connect(camera.GetOutputPort("features"), controller.GetInputPort("features"))
     builder.Connect(
         camera.GetOutputPort("feature_status"), controller.GetInputPort("feature_status")
@@ -178,7 +175,9 @@ def build_loop(
         plant = builder.AddNamedSystem(
             "free_camera", FreeCamera_[float](ctl.period, initial_pose_vector(scenario, X_WO))
         )
-        builder.Connect(controller.GetOutputPort("camera_twist"), plant.GetInputPort("camera_twist"))
+        builder.Connect(
+            controller.GetOutputPort("camera_twist"), plant.GetInputPort("camera_twist")
+        )
         X_WC_port = plant.GetOutputPort("X_WC")
     else:
         q_initial = scara_initial_joints(scenario, X_WO)
@@ -194,7 +193,9 @@ def build_loop(
             plant, q_port = _add_dynamic_scara(builder, scenario, robot_controller)
         else:
             # The ideal velocity servo: q[k+1] = q[k] + T qdot_cmd[k].
-            plant = builder.AddNamedSystem("joint_integrator", DiscreteTimeIntegrator(4, ctl.period))
+            plant = builder.AddNamedSystem(
+                "joint_integrator", DiscreteTimeIntegrator(4, ctl.period)
+            )
             builder.Connect(
                 robot_controller.GetOutputPort("joint_velocity_command"), plant.get_input_port()
             )
@@ -207,13 +208,23 @@ def build_loop(
         X_WC_port = head.GetOutputPort("X_WC")
         exported["joint_positions"] = q_port
     builder.Connect(X_WC_port, camera.GetInputPort("X_WC"))
+    statuses = [controller.GetOutputPort("status")]
+    if robot_controller is not None:
+        statuses.append(robot_controller.GetOutputPort("status"))
+    supervisor = builder.AddNamedSystem(
+        "supervisor", LoopSupervisor_[float](ctl.period, len(statuses))
+    )
+    for i, port in enumerate(statuses):
+        builder.Connect(port, supervisor.get_input_port(i))
 
-    exported.update({
-        "X_WC": X_WC_port,
-        "features": camera.GetOutputPort("features"),
-        "camera_twist": controller.GetOutputPort("camera_twist"),
-        "status": controller.GetOutputPort("status"),
-    })
+    exported.update(
+        {
+            "X_WC": X_WC_port,
+            "features": camera.GetOutputPort("features"),
+            "camera_twist": controller.GetOutputPort("camera_twist"),
+            "status": controller.GetOutputPort("status"),
+        }
+    )
     for name, port in exported.items():
         builder.ExportOutput(port, name)
     sinks = {}
@@ -229,7 +240,7 @@ def build_loop(
     diagram.set_name(f"ibvs_{kind.value}_{scenario.robot}")
     return LoopSystems(
         scenario, diagram, plant, camera, controller, s_desired, X_WO, sinks,
-        robot_controller, head, q_initial,
+        supervisor, robot_controller, head, q_initial,
     )  # fmt: skip
 
 
@@ -273,9 +284,12 @@ def _add_dynamic_scara(builder, scenario: Scenario, robot_controller):
     builder.Connect(kv_command.get_output_port(), desired_acceleration.get_input_port(0))
     builder.Connect(minus_kv_v.get_output_port(), desired_acceleration.get_input_port(1))
     builder.Connect(
-        desired_acceleration.get_output_port(), inverse_dynamics.get_input_port_desired_acceleration()
+        desired_acceleration.get_output_port(),
+        inverse_dynamics.get_input_port_desired_acceleration(),
     )
-    builder.Connect(inverse_dynamics.get_output_port_generalized_force(), saturation.get_input_port())
+    builder.Connect(
+        inverse_dynamics.get_output_port_generalized_force(), saturation.get_input_port()
+    )
     builder.Connect(saturation.get_output_port(), plant.get_actuation_input_port())
     return plant, q_of_state.get_output_port()
 
@@ -413,45 +427,19 @@ def simulate(scenario: Scenario, loop: LoopSystems | None = None) -> Result:
     simulator = Simulator(loop.diagram)
     root = simulator.get_mutable_context()
     loop.initialize(root)
-    # The cached commands of the IBVS law (and of the arm): reading them adds no computation, as
-    # the loop evaluates them at every control sample anyway.
-    sources = [(loop.controller, loop.controller.GetMyContextFromRoot(root))]
-    if loop.robot_controller is not None:
-        sources.append((loop.robot_controller, loop.robot_controller.GetMyContextFromRoot(root)))
-
-    def status_code():
-        for system, context in sources:
-            code = system.evaluate_command(context)[-1]
-            if code != 0.0:
-                return code
-        return 0.0
-
-    if scenario.robot == "scara_dynamic":
-        # The simulator steps at the plant's rate; the loop's status changes at samples only.
-        def monitor(context):
-            k = context.get_time() / period
-            if abs(k - round(k)) < 1e-6 and status_code() != 0.0:
-                return EventStatus.ReachedTermination(loop.diagram, "loop status")
-            return EventStatus.Succeeded()
-    else:
-
-        def monitor(context):
-            if status_code() != 0.0:
-                return EventStatus.ReachedTermination(loop.diagram, "loop status")
-            return EventStatus.Succeeded()
-
-    simulator.set_monitor(monitor)
+    supervisor_context = loop.supervisor.GetMyContextFromRoot(root)
     start = time.perf_counter()
     simulator.Initialize()
-    # The monitor runs after each step, not at initialisation: check the initial sample here.
-    if status_code() == 0.0:
+    # The supervisor stops AdvanceTo at the first failing sample; Initialize does not stop, so
+    # the sample at t = 0 is checked here.
+    if loop.supervisor.status_code(supervisor_context) == 0.0:
         simulator.AdvanceTo(num_steps * period)
     wall_time = time.perf_counter() - start
 
     logs = loop.logs(root)
     times = logs["X_WC"].sample_times()
     data = {name: log.data().T for name, log in logs.items()}
-    failure = Status.from_code(status_code())
+    failure = Status.from_code(loop.supervisor.status_code(supervisor_context))
     error_norms = np.linalg.norm(data["features"] - loop.desired_features, axis=1)
     joints = {}
     goal_reachable = True
@@ -459,7 +447,10 @@ def simulate(scenario: Scenario, loop: LoopSystems | None = None) -> Result:
         q = data["joint_positions"]
         # The command computed at each t_k (the robot controller's law is a pure function of the
         # logged twist and joints; the dynamic loop latches exactly this value at t_k).
-        commands = [loop.robot_controller.joint_velocities(V, qk) for V, qk in zip(data["camera_twist"], q, strict=True)]
+        commands = [
+            loop.robot_controller.joint_velocities(V, qk)
+            for V, qk in zip(data["camera_twist"], q, strict=True)
+        ]
         joints = {
             "joint_positions": q,
             "joint_velocity_commands": np.array([c[0] for c in commands]),

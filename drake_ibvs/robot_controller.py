@@ -98,11 +98,31 @@ def RobotController_(T):
                 prerequisites_of_calc={self.all_input_ports_ticket()},
             ).cache_index()
             if self.hold:
-                state = self.DeclareDiscreteState(NUM_JOINTS + 3)
+                # Two groups, so the servo reads the command through a C++ state port, with no
+                # Python call at the plant's rate: [qdot] and [flags, status].
+                command = self.DeclareDiscreteState(NUM_JOINTS)
+                report = self.DeclareDiscreteState(3)
                 self.DeclarePeriodicDiscreteUpdateEvent(
                     period_sec=self.period, offset_sec=0.0, update=self._latch
                 )
-                self._state_outputs(state)
+                self.DeclareStateOutputPort("joint_velocity_command", command)
+                after = {self.discrete_state_ticket(report)}
+                self.DeclareVectorOutputPort(
+                    "limit_flags",
+                    2,
+                    lambda context, out: out.SetFromVector(
+                        context.get_discrete_state(1).CopyToVector()[:2]
+                    ),
+                    prerequisites_of_calc=after,
+                )
+                self.DeclareVectorOutputPort(
+                    "status",
+                    1,
+                    lambda context, out: out.SetFromVector(
+                        context.get_discrete_state(1).CopyToVector()[2:]
+                    ),
+                    prerequisites_of_calc=after,
+                )
             else:
                 self._feedthrough_outputs()
 
@@ -123,18 +143,6 @@ def RobotController_(T):
                     prerequisites_of_calc=after,
                 )
 
-        def _state_outputs(self, state):
-            after = {self.discrete_state_ticket(state)}
-            for name, start, size in self._layout():
-                self.DeclareVectorOutputPort(
-                    name,
-                    size,
-                    lambda context, out, a=start, b=start + size: out.SetFromVector(
-                        context.get_discrete_state(0).CopyToVector()[a:b]
-                    ),
-                    prerequisites_of_calc=after,
-                )
-
         @staticmethod
         def _layout():
             return (
@@ -148,7 +156,9 @@ def RobotController_(T):
             return self.get_cache_entry(self._command).Eval(context)
 
         def _latch(self, context, discrete_state):
-            discrete_state.get_mutable_vector(0).SetFromVector(self.evaluate_command(context))
+            command = self.evaluate_command(context)
+            discrete_state.get_mutable_vector(0).SetFromVector(command[:NUM_JOINTS])
+            discrete_state.get_mutable_vector(1).SetFromVector(command[NUM_JOINTS:])
 
         def head_jacobian(self, q):
             """The head's 6 x 4 Jacobian, rows ``[v; w]`` of C in C, columns qdot."""
@@ -167,7 +177,9 @@ def RobotController_(T):
             q = self._q.Eval(context)
             qdot, scaled, stopped, status = self.joint_velocities(self._twist.Eval(context), q)
             zero = 0.0 * q[0]
-            output.set_value(np.concatenate([qdot, [zero + scaled, zero + stopped, zero + float(status)]]))
+            output.set_value(
+                np.concatenate([qdot, [zero + scaled, zero + stopped, zero + float(status)]])
+            )
 
         def joint_velocities(self, V, q):
             """``(qdot, velocity_scaled, joints_stopped, status)`` for the head twist V at q."""
@@ -184,7 +196,9 @@ def RobotController_(T):
 
         def apply_limits(self, qdot, q):
             """``(qdot, velocity_scaled, joints_stopped)``: velocity limits, then position limits."""
-            ratio = max(abs(_value(v)) / limit for v, limit in zip(qdot, self.limits.velocity, strict=True))
+            ratio = max(
+                abs(_value(v)) / limit for v, limit in zip(qdot, self.limits.velocity, strict=True)
+            )
             scaled = ratio > 1.0
             if scaled:
                 qdot = qdot / ratio

@@ -12,7 +12,7 @@ import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import MultibodyPlant, MultibodyPlant_
+from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
@@ -44,6 +44,10 @@ def make_scara_plant(time_step: float = 0.0, scene_graph=None, builder=None):
         plant = MultibodyPlant(time_step)
     Parser(plant).AddModels(str(SCARA_URDF))
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base"))
+    if time_step > 0.0:
+        # No contact in this model: TAMSI steps it 4x faster than SAP here, and still keeps the
+        # joints in their ranges (as compliant limits: a stiff stop, not an exact constraint).
+        plant.set_discrete_contact_approximation(DiscreteContactApproximation.kTamsi)
     plant.Finalize()
     return plant if builder is None else (plant, scene_graph)
 
@@ -80,7 +84,9 @@ def head_tilt(X_WC: RigidTransform) -> float:
     return float(math.acos(max(-1.0, min(1.0, -z[2]))))
 
 
-def inverse_kinematics(X_WC: RigidTransform, elbow: int = 1, limits: JointLimits = None, tilt_tolerance=1e-9):
+def inverse_kinematics(
+    X_WC: RigidTransform, elbow: int = 1, limits: JointLimits = None, tilt_tolerance=1e-9
+):
     """Joint positions placing the nominal head frame at X_WC, or None when the arm cannot.
 
     Args:
@@ -100,7 +106,9 @@ def inverse_kinematics(X_WC: RigidTransform, elbow: int = 1, limits: JointLimits
     if abs(c2) > 1.0:
         return None
     q2 = elbow * math.acos(c2)
-    q1 = math.atan2(y, x) - math.atan2(ELBOW_TO_QUILL * math.sin(q2), SHOULDER_TO_ELBOW + ELBOW_TO_QUILL * math.cos(q2))
+    q1 = math.atan2(y, x) - math.atan2(
+        ELBOW_TO_QUILL * math.sin(q2), SHOULDER_TO_ELBOW + ELBOW_TO_QUILL * math.cos(q2)
+    )
     q3 = HEAD_HEIGHT_AT_ZERO - z
     # Yaw of the head's x axis: R_WC = Rz(psi) Rx(pi), so x_C = (cos psi, sin psi, 0).
     x_axis = X_WC.rotation().col(0)
@@ -149,9 +157,18 @@ def HeadKinematics_(T):
             self._plant = plant_of_scalar(T)
             self._plant_context = self._plant.CreateDefaultContext()
             self._head = self._plant.GetFrameByName(HEAD_FRAME)
-            self._mount = self.mounting_error if T is float else self.mounting_error.cast[AutoDiffXd]()
+            self._mount = (
+                self.mounting_error if T is float else self.mounting_error.cast[AutoDiffXd]()
+            )
             self._q = self.DeclareVectorInputPort("joint_positions", NUM_JOINTS)
-            self.DeclareVectorOutputPort("X_WC", 7, self._calc_X_WC)
+            # A function of q alone: without this, Drake assumes the output depends on time too, and
+            # recomputes it (and all it feeds) at every plant step.
+            self.DeclareVectorOutputPort(
+                "X_WC",
+                7,
+                self._calc_X_WC,
+                prerequisites_of_calc={self.input_port_ticket(self._q.get_index())},
+            )
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.mounting_error, converter=converter)

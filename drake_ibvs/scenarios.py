@@ -28,8 +28,8 @@ from pydrake.math import RigidTransform
 
 from drake_ibvs.camera import ImageSensor
 from drake_ibvs.controller import JacobianKind
-from drake_ibvs.paths import SCENARIOS_DIR
 from drake_ibvs.geometry import mono_project, stereo_project
+from drake_ibvs.paths import SCENARIOS_DIR
 
 ROBOTS = ("free_camera", "scara_kinematic", "scara_dynamic")
 ARM_LAWS = ("consistent", "naive")
@@ -109,6 +109,7 @@ class ScaraConfig:
     # URDF's effort limits.
     plant_time_step: float = 0.001
     velocity_gain: float = 100.0
+
 
 @dataclasses.dataclass
 class ControllerConfig:
@@ -437,7 +438,11 @@ def _validate_scara(scenario: Scenario) -> None:
     from drake_ibvs import scara  # the robot's model, loaded only for SCARA scenarios
 
     config = scenario.scara
-    _require(config.law in ARM_LAWS, "scara.law", f"must be one of {', '.join(ARM_LAWS)} (got {config.law!r})")
+    _require(
+        config.law in ARM_LAWS,
+        "scara.law",
+        f"must be one of {', '.join(ARM_LAWS)} (got {config.law!r})",
+    )
     _require(config.elbow in (-1, 1), "scara.elbow", f"must be +1 or -1 (got {config.elbow})")
     _positive(config.plant_time_step, "scara.plant_time_step", "s")
     _require(
