@@ -1,6 +1,6 @@
 """The ``drake-ibvs`` command line.
 
-    drake-ibvs simulate SCENARIO [--jacobian KIND] [--out DIR]
+    drake-ibvs simulate SCENARIO [--jacobian KIND] [--out DIR] [--meshcat-html FILE]
     drake-ibvs compare SCENARIO [--out DIR]
     drake-ibvs reproduce [--out DIR]
     drake-ibvs scenarios
@@ -40,15 +40,24 @@ def cmd_simulate(args):
     from drake_ibvs.records import write_run
 
     scenario = _load(args)
+    if args.meshcat_html and not scenario.is_scara:
+        raise ScenarioError(
+            "robot",
+            "--meshcat-html shows SCARA runs only (robot: scara_kinematic or scara_dynamic)",
+        )
     out = Path(args.out or f"out/{scenario.name}-{scenario.controller.jacobian}")
     result = simulate(scenario)
     summary = write_run(result, out)
     plot_run(result, out / "run.png")
     print(
-        f"{scenario.name} [{result.jacobian}]: {result.status.label} after {result.steps} steps "
-        f"({result.times[-1]:g} s), error {result.initial_error_norm:.4g} -> "
+        f"{scenario.name} [{result.jacobian}, {scenario.robot}]: {result.status.label} after "
+        f"{result.steps} steps ({result.times[-1]:g} s), error {result.initial_error_norm:.4g} -> "
         f"{result.final_error_norm:.4g} m; wrote {out}/summary.json, trajectory.csv, run.png"
     )
+    if args.meshcat_html:
+        from drake_ibvs.visualization import record_html
+
+        print(f"wrote {record_html(result, Path(args.meshcat_html))} (Meshcat recording)")
     return summary
 
 
@@ -101,6 +110,9 @@ def make_parser():
     p.add_argument("scenario", help="built-in name or YAML path")
     p.add_argument("--jacobian", choices=kinds, help="override controller.jacobian")
     p.add_argument("--out", help="output folder (default out/SCENARIO-JACOBIAN)")
+    p.add_argument(
+        "--meshcat-html", metavar="FILE", help="SCARA runs: save a 3D replay as standalone HTML"
+    )
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("compare", help="run every Jacobian choice on one scenario")

@@ -20,7 +20,7 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 from pydrake.systems.framework import InputPortSelection, OutputPortSelection
 from pydrake.systems.primitives import Linearize
 
-from drake_ibvs import geometry
+from drake_ibvs import geometry, scara
 from drake_ibvs.diagrams import LoopSystems, build_loop
 from drake_ibvs.scenarios import Scenario
 
@@ -63,11 +63,29 @@ def set_discrete_state(context, x) -> None:
 
 
 def goal_context(loop: LoopSystems, scenario: Scenario):
-    """A float context of the loop at its equilibrium: the camera at the goal, no held command."""
+    """A float context of the loop at its equilibrium: the camera at the goal, no held command.
+
+    For a SCARA, the joints that put the head at the goal (inverse kinematics, same elbow sign as
+    the start); the arm at rest.
+    """
     context = loop.diagram.CreateDefaultContext()
     plant_context = loop.plant.GetMyContextFromRoot(context)
-    x_goal = geometry.pose_vector(loop.X_WO @ scenario.X_CO_desired.inverse())
-    plant_context.get_mutable_discrete_state_vector().SetFromVector(x_goal)
+    X_WC_goal = loop.X_WO @ scenario.X_CO_desired.inverse()
+    if loop.q_initial is None:
+        plant_context.get_mutable_discrete_state_vector().SetFromVector(
+            geometry.pose_vector(X_WC_goal)
+        )
+    else:
+        X_WHn = X_WC_goal @ scenario.head_mounting_error.inverse()
+        q_goal = scara.inverse_kinematics(X_WHn, scenario.scara.elbow, scara.JointLimits(), 1e-6)
+        if q_goal is None:
+            raise ValueError("the SCARA cannot reach the goal: no equilibrium to linearise at")
+        if scenario.robot == "scara_kinematic":
+            plant_context.get_mutable_discrete_state(0).SetFromVector(q_goal)
+        else:
+            loop.plant.SetPositionsAndVelocities(
+                plant_context, np.concatenate([q_goal, np.zeros(4)])
+            )
     controller_context = loop.controller.GetMyContextFromRoot(context)
     if controller_context.num_discrete_state_groups():
         controller_context.get_mutable_discrete_state_vector().SetFromVector(np.zeros(6))

@@ -4,8 +4,10 @@
 frame, m); ``rpy_OC_roll, rpy_OC_pitch, rpy_OC_yaw`` (R_OC as Drake's RollPitchYaw, rad);
 ``v_x, v_y, v_z, w_x, w_y, w_z`` (the twist commanded at t_k, in C, m/s and rad/s);
 ``error_norm`` (||s - s*||, m on the image plane); then the features (m): ``Lx_i, Rx_i, Ly_i,
-Ry_i`` for stereo, ``x_i, y_i`` for monocular runs (i from 1). The row for t_k holds the pose at
-t_k and the twist computed from it.
+Ry_i`` for stereo, ``x_i, y_i`` for monocular runs (i from 1); for a SCARA, then
+``q_0..q_3`` (joint positions at t_k; rad, m for the quill) and ``qdot_cmd_0..qdot_cmd_3`` (the
+joint velocity command computed at t_k). The row for t_k holds the pose at t_k and the twist
+computed from it.
 """
 
 import csv
@@ -29,17 +31,12 @@ def feature_columns(result: Result) -> list:
 def trajectory_table(result: Result):
     """(column names, rows as an array) of ``trajectory.csv``."""
     columns = ["t", *POSE_COLUMNS, *TWIST_COLUMNS, "error_norm", *feature_columns(result)]
-    table = np.column_stack(
-        [
-            result.times,
-            result.p_OC,
-            result.rpy_OC,
-            result.twists,
-            result.error_norms,
-            result.features,
-        ]
-    )
-    return columns, table
+    blocks = [result.times, result.p_OC, result.rpy_OC, result.twists, result.error_norms]
+    blocks.append(result.features)
+    if result.joint_positions is not None:
+        columns += [f"q_{i}" for i in range(4)] + [f"qdot_cmd_{i}" for i in range(4)]
+        blocks += [result.joint_positions, result.joint_velocity_commands]
+    return columns, np.column_stack(blocks)
 
 
 def write_trajectory_csv(result: Result, path: Path) -> Path:

@@ -30,11 +30,14 @@ HEAD_HEIGHT_AT_ZERO = 0.23  # z of C in the base frame at q3 = 0 (m)
 R_TOOL_HEAD = RotationMatrix.MakeXRotation(math.pi)
 
 
-def make_scara_plant(time_step: float = 0.0, scene_graph=None, builder=None):
+def make_scara_plant(time_step: float = 0.0, builder=None, before_finalize=None):
     """A finalised MultibodyPlant of the SCARA, its base welded to the world.
 
-    With ``builder`` (and optionally ``scene_graph``), the plant is added to it (``AddMultibodyPlant``
-    style); otherwise a standalone plant (no geometry registered).
+    Args:
+        time_step: 0 for a continuous plant (kinematics only), else the discrete step (s).
+        builder: if given, the plant and a SceneGraph are added to it (geometry registered) and
+            ``(plant, scene_graph)`` is returned; otherwise a standalone plant, no geometry.
+        before_finalize: a function of the plant, called before ``Finalize`` (to add geometry).
     """
     if builder is not None:
         from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
@@ -48,6 +51,8 @@ def make_scara_plant(time_step: float = 0.0, scene_graph=None, builder=None):
         # No contact in this model: TAMSI steps it 4x faster than SAP here, and still keeps the
         # joints in their ranges (as compliant limits: a stiff stop, not an exact constraint).
         plant.set_discrete_contact_approximation(DiscreteContactApproximation.kTamsi)
+    if before_finalize is not None:
+        before_finalize(plant)
     plant.Finalize()
     return plant if builder is None else (plant, scene_graph)
 
