@@ -183,6 +183,7 @@ def RobotController_(T):
 
         def joint_velocities(self, V, q):
             """``(qdot, velocity_scaled, joints_stopped, status)`` for the head twist V at q."""
+            q, V = np.asarray(q), np.asarray(V)
             J = self.head_jacobian(q)
             zero = 0.0 * q
             if self.law is ArmLaw.CONSISTENT:

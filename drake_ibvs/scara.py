@@ -108,9 +108,9 @@ def inverse_kinematics(
     x, y, z = X_WC.translation()
     r2 = x * x + y * y
     c2 = (r2 - SHOULDER_TO_ELBOW**2 - ELBOW_TO_QUILL**2) / (2 * SHOULDER_TO_ELBOW * ELBOW_TO_QUILL)
-    if abs(c2) > 1.0:
+    if abs(c2) > 1.0 + 1e-12:
         return None
-    q2 = elbow * math.acos(c2)
+    q2 = elbow * math.acos(max(-1.0, min(1.0, c2)))  # round-off at the stretched or folded arm
     q1 = math.atan2(y, x) - math.atan2(
         ELBOW_TO_QUILL * math.sin(q2), SHOULDER_TO_ELBOW + ELBOW_TO_QUILL * math.cos(q2)
     )

@@ -416,6 +416,18 @@ def validate(scenario: Scenario) -> None:
         "robot",
         f"must be one of {', '.join(ROBOTS)} (got {scenario.robot!r})",
     )
+    for field in ("focal_length", "baseline"):
+        value = getattr(scenario.calibration, field)
+        if value is not None:
+            _positive(value, f"calibration.{field}", "m")
+    if scenario.is_scara:
+        _validate_scara(scenario)
+    else:
+        _require(
+            scenario.head_mounting_error.IsExactlyIdentity(),
+            "calibration.head_mounting_error",
+            "applies to SCARA robots only",
+        )
     _positive(scenario.duration, "duration", "s")
     _require(
         scenario.duration >= ctl.period,
