@@ -4,7 +4,7 @@ Runs each variant (stereo and the monocular Jacobians, on a built-in scenario) f
 control steps, several times, and prints the median and the best figure per variant in one table,
 with the cost of the controller update alone beside it. Not a test: nothing is asserted.
 
-    python3 analysis/benchmark.py [--scenario paper-case1] [--steps 4000] [--repeats 5]
+    python3 analysis/benchmark.py [--scenario paper-case1] [--steps 400] [--repeats 5]
 """
 
 import argparse
@@ -34,7 +34,9 @@ def time_loop(scenario, steps, repeats):
 def time_controller_update(scenario, repeats, calls=20000):
     """Seconds per controller update alone (``compute_twist`` at the initial features)."""
     loop = build_loop(scenario, loggers=False)
-    camera_context = loop.camera.GetMyContextFromRoot(loop.diagram.CreateDefaultContext())
+    context = loop.diagram.CreateDefaultContext()
+    loop.initialize(context)
+    camera_context = loop.camera.GetMyContextFromRoot(context)
     features = loop.camera.GetOutputPort("features").Eval(camera_context)
     depths = loop.camera.GetOutputPort("point_depths").Eval(camera_context)
     if not scenario.jacobian_kind.needs_depths:
@@ -51,39 +53,52 @@ def time_controller_update(scenario, repeats, calls=20000):
     return figures
 
 
+def variants(args):
+    """(label, scenario) pairs: the free camera with every Jacobian, then the SCARA loops."""
+    free = load_scenario(args.scenario)
+    for kind in JacobianKind:
+        yield f"free/{kind.value}", free.with_jacobian(kind)
+    experiment = load_scenario("paper-experiment")
+    for robot, kinds in (
+        ("scara_kinematic", ("stereo", "mono_desired")),
+        ("scara_dynamic", ("stereo",)),
+    ):
+        for kind in kinds:
+            label = f"{robot.removeprefix('scara_')}/{kind}"
+            yield label, dataclasses.replace(experiment, robot=robot).with_jacobian(kind)
+
+
 def main():
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--scenario", default="paper-case1")
-    parser.add_argument("--steps", type=int, default=4000, help="control steps per run")
+    parser.add_argument("--scenario", default="paper-case1", help="free-camera scenario")
+    parser.add_argument("--steps", type=int, default=400, help="control steps per run (20 s)")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
 
-    base = load_scenario(args.scenario)
-    period = base.controller.period
     print(
-        f"scenario {base.name}: {len(base.p_OP)} points, T = {period * 1e3:g} ms, "
-        f"{args.steps} steps x {args.repeats} runs per variant"
+        f"free camera: {args.scenario}; SCARA: paper-experiment (3 points); T = 50 ms; "
+        f"{args.steps} control steps x {args.repeats} runs per variant (median and best)"
     )
     header = (
-        f"{'variant':<14}{'us/step med':>12}{'us/step best':>13}{'steps/s':>10}"
+        f"{'variant':<22}{'us/step med':>12}{'us/step best':>13}{'steps/s':>10}"
         f"{'x real time':>12}{'ctrl us':>9}"
     )
     print(header)
     print("-" * len(header))
-    for kind in JacobianKind:
-        scenario = base.with_jacobian(kind)
+    for label, scenario in variants(args):
+        period = scenario.controller.period
         loop_figures = time_loop(scenario, args.steps, args.repeats)
         ctrl_figures = time_controller_update(scenario, args.repeats)
         med = statistics.median(loop_figures)
         print(
-            f"{kind.value:<14}{med * 1e6:>12.1f}{min(loop_figures) * 1e6:>13.1f}"
-            f"{1.0 / med:>10.0f}{period / med:>12.0f}{statistics.median(ctrl_figures) * 1e6:>9.1f}"
+            f"{label:<22}{med * 1e6:>12.1f}{min(loop_figures) * 1e6:>13.1f}"
+            f"{1.0 / med:>10.0f}{period / med:>12.1f}{statistics.median(ctrl_figures) * 1e6:>9.1f}"
         )
     print(
-        "us/step: whole closed loop (plant update, camera, controller, monitor, loggers);"
-        " ctrl us: the controller's compute_twist alone."
+        "us/step: wall time per 50 ms control step of the whole closed loop (for scara_dynamic,"
+        " 50 plant steps of 1 ms each); ctrl us: the IBVS law's compute_twist alone."
     )
 
 

@@ -41,6 +41,13 @@ def _value(x):
     return x.value() if isinstance(x, AutoDiffXd) else float(x)
 
 
+def _values(a):
+    return a if a.dtype != object else np.array([_value(x) for x in a])
+
+
+_PAPER_ROWS = [3, 4, 5, 0, 1, 2]
+
+
 @TemplateSystem.define("RobotController_", T_list=[float, AutoDiffXd])
 def RobotController_(T):
     class Impl(LeafSystem_[T]):
@@ -171,7 +178,7 @@ def RobotController_(T):
                 self._plant.world_frame(),
                 self._head,
             )
-            return np.vstack([J_wv[3:], J_wv[:3]])  # Drake's [w; v] to the paper's [v; w]
+            return J_wv[_PAPER_ROWS]  # Drake's [w; v] to the paper's [v; w]
 
         def _calc_command(self, context, output):
             q = self._q.Eval(context)
@@ -197,22 +204,23 @@ def RobotController_(T):
 
         def apply_limits(self, qdot, q):
             """``(qdot, velocity_scaled, joints_stopped)``: velocity limits, then position limits."""
-            ratio = max(
-                abs(_value(v)) / limit for v, limit in zip(qdot, self.limits.velocity, strict=True)
-            )
+            values = _values(qdot)
+            ratio = float(np.max(np.abs(values) / self.limits.velocity))
             scaled = ratio > 1.0
             if scaled:
                 qdot = qdot / ratio
-            stopped = 0
-            qdot = np.array(qdot)
-            for i in range(NUM_JOINTS):
-                q_next = _value(q[i]) + self.period * _value(qdot[i])
-                if q_next > self.limits.upper[i]:
+                values = values / ratio
+            q_values = _values(q)
+            q_next = q_values + self.period * values
+            above = q_next > self.limits.upper
+            below = q_next < self.limits.lower
+            stopped = int(np.count_nonzero(above | below))
+            if stopped:
+                qdot = np.array(qdot)
+                for i in np.nonzero(above)[0]:
                     qdot[i] = (self.limits.upper[i] - q[i]) / self.period
-                    stopped += 1
-                elif q_next < self.limits.lower[i]:
+                for i in np.nonzero(below)[0]:
                     qdot[i] = (self.limits.lower[i] - q[i]) / self.period
-                    stopped += 1
             return qdot, int(scaled), stopped
 
     return Impl
