@@ -3,6 +3,8 @@
     drake-ibvs simulate SCENARIO [--jacobian KIND] [--out DIR] [--meshcat-html FILE]
     drake-ibvs compare SCENARIO [--out DIR]
     drake-ibvs reproduce [--out DIR]
+    drake-ibvs sweep SCENARIO [--slice S] [--grid N] [--jacobians K ...] [--sensor on|off|both]
+    drake-ibvs analyse [--out DIR] [--grid N]
     drake-ibvs scenarios
 
 SCENARIO is a built-in name (``drake-ibvs scenarios`` lists them) or a YAML file. Exit status: 0
@@ -94,6 +96,60 @@ def cmd_reproduce(args):
     print(f"wrote {out}/report.md, {out}/reproduce.json and the figures")
 
 
+def cmd_sweep(args):
+    from drake_ibvs.sweeps import SweepSpec, plot_sweep, run_sweep, save_sweep
+
+    scenario = load_scenario(args.scenario)
+    sensors = {"off": (False,), "on": (True,), "both": (False, True)}[args.sensor]
+    for name, value in (
+        ("--grid", args.grid),
+        ("--samples", args.samples),
+        ("--workers", args.workers or 1),
+    ):
+        if value < 1:
+            raise ScenarioError(name, f"must be at least 1 (got {value})")
+    for name, value in (
+        ("--focal-factor", args.focal_factor),
+        ("--baseline-factor", args.baseline_factor),
+    ):
+        if not value > 0:
+            raise ScenarioError(name, f"must be > 0 (got {value})")
+    spec = SweepSpec(
+        slice=args.slice,
+        grid=args.grid,
+        samples=args.samples,
+        seed=args.seed,
+        jacobians=tuple(args.jacobians),
+        sensors=sensors,
+        focal_factor=args.focal_factor,
+        baseline_factor=args.baseline_factor,
+    )
+    out = Path(args.out or f"out/sweep-{scenario.name}-{args.slice}")
+    result = run_sweep(scenario, spec, workers=args.workers)
+    files = save_sweep(result, out)
+    if args.slice != "random":
+        files.append(plot_sweep(result, out / "sweep.png"))
+    for kind, fractions in result.fraction_converged().items():
+        text = ", ".join(f"{k} {v:.1%}" for k, v in fractions.items())
+        print(f"{kind:<13} converged: {text}")
+    print(
+        f"{len(result.rows)} runs in {result.elapsed:.1f} s ({result.throughput:.1f} runs/s, "
+        f"{result.workers} workers); wrote {', '.join(str(f) for f in files)}"
+    )
+
+
+def cmd_analyse(args):
+    from drake_ibvs.analysis_report import analyse
+
+    out = Path(args.out or "out/analysis")
+    data = analyse(
+        out, grid=args.grid, samples=args.samples, workers=args.workers, quick=args.quick
+    )
+    for claim in data["claims"]:
+        print(f"[{claim['verdict']}] {claim['claim']}")
+    print(f"wrote {out}/report.md, {out}/analysis.json and the figures ({data['elapsed_s']:.0f} s)")
+
+
 def cmd_scenarios(args):
     for name in builtin_scenarios():
         print(f"{name:<16} {load_scenario(name).description}")
@@ -123,6 +179,34 @@ def make_parser():
     p = sub.add_parser("reproduce", help="the paper's simulation cases, figures and a report")
     p.add_argument("--out", help="output folder (default out/reproduce)")
     p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("sweep", help="basins of attraction: nonlinear runs over initial errors")
+    p.add_argument("scenario", help="built-in name or YAML path (the base case)")
+    p.add_argument(
+        "--slice", choices=["depth_roll", "lateral_tilt", "random"], default="depth_roll"
+    )
+    p.add_argument("--grid", type=int, default=13, help="points per axis of a slice")
+    p.add_argument("--samples", type=int, default=200, help="random samples")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--jacobians", nargs="+", choices=kinds, default=["stereo", "mono_desired", "mono_mean"]
+    )
+    p.add_argument("--sensor", choices=["off", "on", "both"], default="both", help="finite sensor")
+    p.add_argument("--focal-factor", type=float, default=1.0, help="assumed f / true f")
+    p.add_argument("--baseline-factor", type=float, default=1.0, help="assumed d / true d")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
+    p.add_argument("--out", help="output folder (default out/sweep-SCENARIO-SLICE)")
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser(
+        "analyse", help="stability analysis: linearisations, gain limits, eq. 18, basins"
+    )
+    p.add_argument("--out", help="output folder (default out/analysis)")
+    p.add_argument("--grid", type=int, default=13, help="points per axis of the sweeps")
+    p.add_argument("--samples", type=int, default=200, help="random samples")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--quick", action="store_true", help="coarser gain sweeps")
+    p.set_defaults(func=cmd_analyse)
 
     p = sub.add_parser("scenarios", help="list the built-in scenarios")
     p.set_defaults(func=cmd_scenarios)
