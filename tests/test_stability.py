@@ -1,0 +1,223 @@
+"""Stability analysis: step maps, gain limits against closed forms, eq. 18, basin sweeps."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from drake_ibvs import stability
+from drake_ibvs.cli import main
+from drake_ibvs.diagrams import build_loop, simulate
+from drake_ibvs.linearization import goal_context, step_map_jacobian
+from drake_ibvs.scenarios import load_scenario
+from drake_ibvs.status import Status
+from drake_ibvs.sweeps import SweepSpec, run_sample, run_sweep, sample_scenario, save_sweep
+
+
+@pytest.fixture(scope="module")
+def case2():
+    return load_scenario("paper-case2")
+
+
+@pytest.fixture(scope="module")
+def experiment():
+    return load_scenario("paper-experiment")
+
+
+def test_dynamic_scara_step_map_autodiff_matches_finite_differences(experiment):
+    loop = build_loop(experiment, loggers=False)
+    context = goal_context(loop, experiment)
+    A_ad = stability.step_map_jacobian_by_simulation(loop, context, 0.05, "autodiff")
+    A_fd = stability.step_map_jacobian_by_simulation(loop, context, 0.05, "fd")
+    np.testing.assert_allclose(A_ad, A_fd, atol=1e-6)
+    # Four slow modes (the pose through the servo), close to the ideal 1 - lambda T = 0.95.
+    slow = np.sort(np.abs(np.linalg.eigvals(A_ad)))[-4:]
+    np.testing.assert_allclose(slow, 0.95, atol=2e-3)
+    assert np.max(slow) < 1.0
+
+
+def test_dynamic_scara_step_map_off_the_goal_agrees_too(experiment):
+    loop = build_loop(experiment, loggers=False)
+    context = goal_context(loop, experiment)
+    loop.initialize(context)  # the start, away from the goal
+    A_ad = stability.step_map_jacobian_by_simulation(loop, context, 0.05, "autodiff")
+    A_fd = stability.step_map_jacobian_by_simulation(loop, context, 0.05, "fd")
+    np.testing.assert_allclose(A_ad, A_fd, atol=1e-6)
+
+
+def test_servo_poles_are_one_minus_kv_dt(experiment):
+    from drake_ibvs.analysis_report import servo_poles
+
+    poles = np.sort(np.abs(servo_poles(experiment)))
+    kv, dt = experiment.scara.velocity_gain, experiment.scara.plant_time_step
+    np.testing.assert_allclose(poles[:4], 1.0 - kv * dt, atol=1e-6)  # the velocity loops
+    np.testing.assert_allclose(poles[4:], 1.0, atol=1e-9)  # positions and held command
+
+
+@pytest.mark.parametrize("latency, closed_form", [(0, 2.0), (1, 1.0)])
+def test_largest_stable_gain_matches_the_closed_form(case2, latency, closed_form):
+    found = stability.max_stable_gain(case2, latency, coarse=np.linspace(0.05, 3.0, 15))
+    assert found == pytest.approx(closed_form, rel=0.01)
+
+
+def test_gain_sweep_follows_one_minus_lambda_T(case2):
+    gains_T = np.array([0.1, 0.5, 1.0, 1.5, 1.9, 2.1])
+    radii = stability.gain_sweep(case2, gains_T, 0)
+    np.testing.assert_allclose(radii, np.abs(1.0 - gains_T), atol=1e-9)
+    radii_latency = stability.gain_sweep(case2, gains_T, 1)
+    expected = [max(abs(np.roots([1.0, -1.0, g]))) for g in gains_T]
+    np.testing.assert_allclose(radii_latency, expected, atol=1e-8)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    t=st.tuples(st.floats(-0.2, 0.2), st.floats(-0.2, 0.2), st.floats(-0.8, 0.3)),
+    rpy=st.tuples(st.floats(-0.6, 0.6), st.floats(-0.6, 0.6), st.floats(-3.1, 3.1)),
+)
+def test_stereo_condition_eigenvalues_are_exactly_one_with_exact_calibration(t, rpy):
+    scenario = load_scenario("paper-case2")
+    X_CO = (scenario.X_CO_desired.inverse() @ RigidTransform(RollPitchYaw(*rpy), list(t))).inverse()
+    eigenvalues = stability.condition_eigenvalues(scenario, X_CO)
+    if eigenvalues is None:  # a point behind the camera: no image
+        return
+    np.testing.assert_allclose(eigenvalues, 1.0, atol=1e-9)
+
+
+def test_monocular_condition_is_exact_at_the_goal_and_not_away(case2):
+    X_CO_goal = case2.X_CO_desired
+    start = (case2.X_CO_desired.inverse() @ case2.initial_error.GetDeterministicValue()).inverse()
+    for kind in ("mono_desired", "mono_mean"):
+        np.testing.assert_allclose(
+            stability.condition_eigenvalues(case2.with_jacobian(kind), X_CO_goal), 1.0, atol=1e-9
+        )
+    assert (
+        stability.condition_eigenvalues(case2.with_jacobian("mono_desired"), start)[0] < 1.0 - 1e-3
+    )
+
+
+def test_taylor_approximation_off_the_goal_matches_the_step_map(case2):
+    loop = build_loop(case2, loggers=False)
+    context = loop.diagram.CreateDefaultContext()  # the initial pose: far from the goal
+    linear = stability.linearize_at(loop, context, 0.05)
+    assert linear.method == "FirstOrderTaylorApproximation"
+    np.testing.assert_allclose(linear.A, step_map_jacobian(loop, context), atol=1e-10)
+
+
+def test_spectral_radius_along_a_run_ends_at_the_goals(case2):
+    scenario = dataclasses.replace(case2, duration=10.0)
+    loop = build_loop(scenario)
+    result = simulate(scenario, loop)
+    times, radii = stability.spectral_radius_along(loop, result, stride=20)
+    assert times[0] == 0.0 and len(times) == len(result.times[::20])
+    assert radii[-1] == pytest.approx(0.95, abs=1e-6)
+
+
+def test_one_sweep_sample_equals_a_single_simulate(case2):
+    spec = SweepSpec(slice="depth_roll", grid=3, jacobians=("mono_desired",), sensors=(True,))
+    point = spec.points()[4]
+    outcome = run_sample(case2, spec, point, "mono_desired", True)
+    direct = simulate(sample_scenario(case2, spec, point, "mono_desired", True))
+    assert outcome["status"] == direct.status.label and outcome["steps"] == direct.steps
+    assert outcome["final_error_ratio"] == direct.final_error_norm / direct.initial_error_norm
+    assert direct.scenario.camera.sensor is not None
+
+
+def test_parallel_and_serial_sweeps_agree_and_save(case2, tmp_path):
+    spec = SweepSpec(
+        slice="depth_roll",
+        grid=3,
+        jacobians=("stereo", "mono_desired"),
+        sensors=(False,),
+        duration=4.0,
+    )
+    serial = run_sweep(case2, spec, workers=1, progress=False)
+    parallel = run_sweep(case2, spec, workers=2, progress=False)
+    assert [(r["index"], r["jacobian"], r["status"], r["steps"]) for r in serial.rows] == [
+        (r["index"], r["jacobian"], r["status"], r["steps"]) for r in parallel.rows
+    ]
+    csv_path, npz_path, json_path = save_sweep(serial, tmp_path)
+    assert len(csv_path.read_text().splitlines()) == 1 + 2 * 9
+    meta = json.loads(json_path.read_text())
+    assert set(meta["fraction_converged"]) == {"stereo", "mono_desired"}
+    assert meta["num_runs"] == 18 and meta["runs_per_second"] > 0
+    grids = np.load(npz_path)
+    assert grids["status_stereo_unbounded"].shape == (3, 3)
+    assert set(np.unique(grids["status_stereo_unbounded"])) <= {s.value for s in Status}
+
+
+def test_random_sweep_is_reproducible(case2):
+    spec = SweepSpec(
+        slice="random", samples=4, seed=3, jacobians=("stereo",), sensors=(False,), duration=2.0
+    )
+    a = run_sweep(case2, spec, workers=1, progress=False)
+    b = run_sweep(case2, spec, workers=1, progress=False)
+    assert [r["point"] for r in a.rows] == [r["point"] for r in b.rows]
+    assert [r["status"] for r in a.rows] == [r["status"] for r in b.rows]
+
+
+def test_cli_sweep_and_bad_arguments(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert (
+        main(
+            [
+                "sweep",
+                "paper-case1",
+                "--grid",
+                "2",
+                "--jacobians",
+                "stereo",
+                "--sensor",
+                "off",
+                "--workers",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    assert (out / "sweep.csv").exists() and (out / "sweep.png").exists()
+    assert main(["sweep", "paper-case1", "--grid", "0"]) == 2
+    assert "--grid" in capsys.readouterr().err
+
+
+def test_cli_analyse_writes_the_documented_keys(tmp_path):
+    out = tmp_path / "analysis"
+    assert (
+        main(
+            [
+                "analyse",
+                "--out",
+                str(out),
+                "--grid",
+                "3",
+                "--samples",
+                "4",
+                "--quick",
+                "--workers",
+                "2",
+            ]
+        )
+        == 0
+    )
+    data = json.loads((out / "analysis.json").read_text())
+    for key in (
+        "free_camera/stereo",
+        "free_camera/mono_desired",
+        "scara_kinematic/stereo",
+        "scara_dynamic/stereo",
+    ):
+        loop = data["loops"][key]
+        assert {"eigenvalues_at_goal", "spectral_radius_at_goal", "max_stable_gain_T"} <= set(loop)
+        assert all(len(pair) == 2 for pair in loop["eigenvalues_at_goal"])
+    assert data["loops"]["free_camera/stereo"]["max_stable_gain_T"]["1"] == pytest.approx(
+        1.0, rel=0.01
+    )
+    for sweep in data["sweeps"].values():
+        assert set(sweep["fraction_converged"]) == {"stereo", "mono_desired", "mono_mean"}
+    assert (out / "report.md").read_text().count("| ") > 20
+    assert len(data["claims"]) == 5
