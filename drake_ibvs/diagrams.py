@@ -32,7 +32,7 @@ from pydrake.systems.primitives import (
     Saturation,
 )
 
-from drake_ibvs import geometry, scara
+from drake_ibvs import features, geometry, rendering, scara
 from drake_ibvs.camera import GeometricCamera_
 from drake_ibvs.controller import DesiredFeatures_, IbvsController_
 from drake_ibvs.plant import FreeCamera_
@@ -159,9 +159,13 @@ def build_loop(
         ),
     )
     source = builder.AddNamedSystem("desired_features", DesiredFeatures_[float](s_desired))
-    builder.Connect(camera.GetOutputPort("features"), controller.GetInputPort("features"))
+    rendered = None
+    feature_source = camera
+    if scenario.vision == "rendered":
+        rendered, feature_source = _add_rendered_vision(builder, scenario, camera, s_initial, X_WO)
+    builder.Connect(feature_source.GetOutputPort("features"), controller.GetInputPort("features"))
     builder.Connect(
-        camera.GetOutputPort("feature_status"), controller.GetInputPort("feature_status")
+        feature_source.GetOutputPort("feature_status"), controller.GetInputPort("feature_status")
     )
     builder.Connect(source.get_output_port(), controller.GetInputPort("desired_features"))
     if kind.needs_depths:
@@ -208,6 +212,8 @@ def build_loop(
         X_WC_port = head.GetOutputPort("X_WC")
         exported["joint_positions"] = q_port
     builder.Connect(X_WC_port, camera.GetInputPort("X_WC"))
+    if rendered is not None:
+        builder.Connect(X_WC_port, rendered.head_pose.GetInputPort("X_WC"))
     statuses = [controller.GetOutputPort("status")]
     if robot_controller is not None:
         statuses.append(robot_controller.GetOutputPort("status"))
@@ -220,7 +226,7 @@ def build_loop(
     exported.update(
         {
             "X_WC": X_WC_port,
-            "features": camera.GetOutputPort("features"),
+            "features": feature_source.GetOutputPort("features"),
             "camera_twist": controller.GetOutputPort("camera_twist"),
             "status": controller.GetOutputPort("status"),
         }
@@ -242,6 +248,47 @@ def build_loop(
         scenario, diagram, plant, camera, controller, s_desired, X_WO, sinks,
         supervisor, robot_controller, head, q_initial,
     )  # fmt: skip
+
+
+def _add_rendered_vision(builder, scenario: Scenario, camera, s_initial, X_WO):
+    """The rendered head (Drake RgbdSensors on the target's model) and the feature extractor.
+
+    The extractor's correspondence at the first sample is the nominal projection of the initial
+    pose (the paper: "the stereo correspondence of the feature point was provided in the first
+    sampling"). The geometric camera stays in the loop for the true depths of the monocular
+    oracles only.
+
+    Returns:
+        (RenderedHead, FeatureExtractor).
+    """
+    sensor = scenario.image_sensor
+    stereo = camera.is_stereo
+    head = rendering.add_rendered_head(
+        builder,
+        sensor,
+        scenario.camera.focal_length,
+        scenario.camera.baseline if stereo else None,
+        scenario.p_OP,
+        scenario.target.disc_radius,
+        X_WO,
+    )
+    ext = scenario.extraction
+    extractor = builder.AddNamedSystem(
+        "feature_extractor",
+        features.FeatureExtractor(
+            sensor,
+            len(scenario.p_OP),
+            stereo,
+            features.pixels_of_features(s_initial, sensor, stereo),
+            scenario.controller.period,
+            features.ExtractionParameters(
+                ext.threshold, ext.min_blob_area, ext.search_radius, ext.epipolar_tolerance
+            ),
+        ),
+    )
+    for rgbd, port in zip(head.sensors, extractor._images, strict=True):
+        builder.Connect(rgbd.color_image_output_port(), port)
+    return head, extractor
 
 
 def _add_dynamic_scara(builder, scenario: Scenario, robot_controller):

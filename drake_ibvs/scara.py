@@ -51,6 +51,9 @@ def make_scara_plant(time_step: float = 0.0, builder=None, before_finalize=None)
         # No contact in this model: TAMSI steps it 4x faster than SAP here, and still keeps the
         # joints in their ranges (as compliant limits: a stiff stop, not an exact constraint).
         plant.set_discrete_contact_approximation(DiscreteContactApproximation.kTamsi)
+        # Outputs from the current state: with sampled output ports (Drake's default) the state
+        # output lags the state, and the 50 ms systems would see two states at one instant.
+        plant.SetUseSampledOutputPorts(False)
     if before_finalize is not None:
         before_finalize(plant)
     plant.Finalize()

@@ -33,6 +33,7 @@ from drake_ibvs.paths import SCENARIOS_DIR
 
 ROBOTS = ("free_camera", "scara_kinematic", "scara_dynamic")
 ARM_LAWS = ("consistent", "naive")
+VISIONS = ("geometric", "rendered")
 
 
 class ScenarioError(ValueError):
@@ -79,6 +80,18 @@ class TargetConfig:
     points: list[list[float]] = dataclasses.field(default_factory=lambda: _square(0.2))
     # X_WO: the target's pose in the world (for a SCARA, the robot's base frame). Default W = O.
     X_WO: Transform = dataclasses.field(default_factory=Transform)
+    # The radius of the white discs centred on the points (m): what the rendered cameras see.
+    disc_radius: float = 0.02
+
+
+@dataclasses.dataclass
+class ExtractionConfig:
+    """Feature extraction from rendered images (``vision: rendered``)."""
+
+    threshold: float = 0.5  # binary threshold, fraction of full scale
+    min_blob_area: int = 20  # px: smaller blobs are noise
+    search_radius: float = 40.0  # px: the largest motion of a blob between two samples
+    epipolar_tolerance: float = 2.0  # px: |v_left - v_right| allowed for a stereo pair
 
 
 @dataclasses.dataclass
@@ -141,6 +154,9 @@ class Scenario:
     calibration: CalibrationConfig = dataclasses.field(default_factory=CalibrationConfig)
     robot: str = "free_camera"
     scara: ScaraConfig = dataclasses.field(default_factory=ScaraConfig)
+    # geometric: features projected from the pose; rendered: Drake's cameras and the extractor.
+    vision: str = "geometric"
+    extraction: ExtractionConfig = dataclasses.field(default_factory=ExtractionConfig)
     duration: float = 20.0  # s
     # Converged: final ||s - s_d|| at most this fraction of the initial one.
     convergence_tolerance: float = 1e-6
@@ -428,6 +444,27 @@ def validate(scenario: Scenario) -> None:
             "calibration.head_mounting_error",
             "applies to SCARA robots only",
         )
+    _require(
+        scenario.vision in VISIONS,
+        "vision",
+        f"must be one of {', '.join(VISIONS)} (got {scenario.vision!r})",
+    )
+    _positive(scenario.target.disc_radius, "target.disc_radius", "m")
+    if scenario.vision == "rendered":
+        _require(cam.sensor is not None, "camera.sensor", "is required with vision: rendered")
+        ext = scenario.extraction
+        _require(
+            0.0 < ext.threshold < 1.0,
+            "extraction.threshold",
+            f"must be in (0, 1) (got {ext.threshold})",
+        )
+        _require(
+            ext.min_blob_area >= 1,
+            "extraction.min_blob_area",
+            f"must be >= 1 px (got {ext.min_blob_area})",
+        )
+        _positive(ext.search_radius, "extraction.search_radius", "px")
+        _positive(ext.epipolar_tolerance, "extraction.epipolar_tolerance", "px")
     _positive(scenario.duration, "duration", "s")
     _require(
         scenario.duration >= ctl.period,

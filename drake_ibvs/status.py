@@ -21,6 +21,7 @@ class Status(enum.IntEnum):
     JOINT_LIMIT = 8
     UNREACHABLE = 9
     ARM_SINGULARITY = 10
+    FEATURE_LOST = 11
 
     @property
     def label(self) -> str:

@@ -1,0 +1,223 @@
+"""Feature extraction from images, as the paper's experiment did it.
+
+Binary image by a threshold, the centre of gravity of each blob (sub-pixel), the stereo
+correspondence given at the first sample (the nominal projection of the scenario's initial pose),
+then stereo and temporal correspondence by searching near the previous positions. A feature whose
+blob is lost, merged with another, split, or touching the image's border (leaving it), or a stereo
+pair off its epipolar line, stops the loop with ``Status.FEATURE_LOST``: never a silent
+mis-assignment. Labelling and centroids are ``scipy.ndimage``'s.
+"""
+
+import dataclasses
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.systems.sensors import ImageRgba8U
+from scipy import ndimage
+
+from drake_ibvs.camera import ImageSensor
+from drake_ibvs.rendering import PIXEL_CENTRE_OFFSET, image_array
+from drake_ibvs.status import Status
+
+
+@dataclasses.dataclass(frozen=True)
+class Blobs:
+    """Blobs of one binary image: centroids (m, 2) as (u, v) pixel indices, areas (px), and
+    whether each touches the image's border."""
+
+    centroids: np.ndarray
+    areas: np.ndarray
+    on_border: np.ndarray
+
+
+def detect_blobs(image: np.ndarray, threshold: float, min_area: int) -> Blobs:
+    """Blobs brighter than ``threshold`` (0..1 of full scale) with at least ``min_area`` pixels.
+
+    The binary image is the first channel's (the targets are white on dark: every channel carries
+    the same blobs). Centroids are the mean pixel index of each blob, computed inside its bounding
+    box: the cost follows the blobs' size, not the image's.
+    """
+    channel = image[..., 0] if image.ndim == 3 else image
+    binary = channel >= threshold * 255.0
+    labels, count = ndimage.label(binary)
+    height, width = binary.shape
+    centroids, areas, on_border = [], [], []
+    for label, box in enumerate(ndimage.find_objects(labels), start=1):
+        rows, cols = box
+        mask = labels[box] == label
+        area = int(np.count_nonzero(mask))
+        if area < min_area:
+            continue
+        v, u = np.nonzero(mask)
+        centroids.append((cols.start + u.mean(), rows.start + v.mean()))
+        areas.append(area)
+        on_border.append(
+            rows.start == 0 or cols.start == 0 or rows.stop == height or cols.stop == width
+        )
+    if not centroids:
+        return Blobs(np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=bool))
+    return Blobs(np.array(centroids), np.array(areas, dtype=float), np.array(on_border))
+
+
+def match(expected: np.ndarray, blobs: Blobs, radius: float):
+    """Assigns one blob to each expected position (n, 2), or explains why not.
+
+    Returns:
+        (positions (n, 2), None) or (None, reason): a feature with no blob within ``radius``
+        pixels is lost, with two is split (ambiguous); two features on one blob are merged; a blob
+        on the border is leaving the image.
+    """
+    if len(blobs.centroids) == 0:
+        return None, "no blob in the image"
+    distance = np.linalg.norm(expected[:, None, :] - blobs.centroids[None, :, :], axis=2)
+    near = distance < radius
+    counts = near.sum(axis=1)
+    if np.any(counts == 0):
+        return None, f"feature {int(np.argmin(counts)) + 1} lost (no blob within {radius:g} px)"
+    if np.any(counts > 1):
+        return None, f"feature {int(np.argmax(counts)) + 1} ambiguous (split, or blobs too close)"
+    chosen = near.argmax(axis=1)
+    if len(set(chosen.tolist())) < len(chosen):
+        return None, "two features on one blob (merged)"
+    if np.any(blobs.on_border[chosen]):
+        return None, "a blob touches the image's border (leaving the image)"
+    return blobs.centroids[chosen], None
+
+
+@dataclasses.dataclass(frozen=True)
+class ExtractionParameters:
+    threshold: float = 0.5  # of full scale
+    min_blob_area: int = 20  # px
+    search_radius: float = 40.0  # px: the largest motion of a blob between two samples
+    epipolar_tolerance: float = 2.0  # px: |v_left - v_right| of a rectified stereo pair
+
+
+class FeatureExtractor(LeafSystem):
+    """Features (same units and order as the geometric camera) and a status, from colour images.
+
+    .. pydrake_system::
+
+        name: FeatureExtractor
+        input_ports:
+        - left_image (or image, for one camera)
+        - right_image (stereo)
+        output_ports:
+        - features
+        - feature_status
+
+    The features at t_k come from the images at t_k (direct feedthrough, no added latency); the
+    tracked pixel positions are discrete state, updated every ``period`` from the current
+    measurement (the search at t_k+1 starts from them). After a failure, the output holds the last
+    good features (finite) and ``feature_status`` is ``FEATURE_LOST``.
+
+    Args:
+        sensor: the cameras' ``ImageSensor`` (pixel size, principal point).
+        num_points: n.
+        stereo: two images (left, right) or one.
+        initial_pixels: (cameras, n, 2) the expected (u, v) pixel indices at the first sample
+            (the stereo correspondence given at the start).
+        period: T (s).
+        parameters: ``ExtractionParameters``.
+    """
+
+    def __init__(
+        self, sensor: ImageSensor, num_points, stereo, initial_pixels, period, parameters=None
+    ):
+        super().__init__()
+        self.sensor = sensor
+        self.n = int(num_points)
+        self.stereo = bool(stereo)
+        self.parameters = parameters or ExtractionParameters()
+        self.cameras = 2 if self.stereo else 1
+        initial = np.asarray(initial_pixels, dtype=float).reshape(self.cameras, self.n, 2)
+        names = ["left_image", "right_image"] if self.stereo else ["image"]
+        self._images = [
+            self.DeclareAbstractInputPort(name, AbstractValue.Make(ImageRgba8U())) for name in names
+        ]
+        # The tracked positions, (cameras, n, 2) flattened.
+        self._tracked = self.DeclareDiscreteState(initial.reshape(-1))
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period_sec=period, offset_sec=0.0, update=self._update
+        )
+        self._measurement = self.DeclareCacheEntry(
+            "measurement",
+            ValueProducer(
+                allocate=AbstractValue.Make((None, None, None)).Clone, calc=self._calc_measurement
+            ),
+            prerequisites_of_calc={
+                self.all_input_ports_ticket(),
+                self.discrete_state_ticket(self._tracked),
+            },
+        )
+        after = {self._measurement.ticket()}
+        self.DeclareVectorOutputPort(
+            "features",
+            (4 if self.stereo else 2) * self.n,
+            self._calc_features,
+            prerequisites_of_calc=after,
+        )
+        self.DeclareVectorOutputPort(
+            "feature_status", 1, self._calc_status, prerequisites_of_calc=after
+        )
+        self.last_reason = None
+
+    def measure(self, images, tracked):
+        """(pixels (cameras, n, 2), status, reason) from the images and the tracked positions."""
+        p = self.parameters
+        found = []
+        for image, expected in zip(images, tracked, strict=True):
+            positions, reason = match(
+                expected, detect_blobs(image, p.threshold, p.min_blob_area), p.search_radius
+            )
+            if positions is None:
+                return tracked, Status.FEATURE_LOST, reason
+            found.append(positions)
+        pixels = np.array(found)
+        if self.stereo:
+            if np.any(np.abs(pixels[0, :, 1] - pixels[1, :, 1]) > p.epipolar_tolerance):
+                return tracked, Status.FEATURE_LOST, "a stereo pair is off its epipolar line"
+            if np.any(pixels[0, :, 0] <= pixels[1, :, 0]):
+                return tracked, Status.FEATURE_LOST, "a stereo pair has no positive disparity"
+        return pixels, Status.RUNNING, None
+
+    def _calc_measurement(self, context, value):
+        images = [image_array(port.Eval(context)) for port in self._images]
+        tracked = context.get_discrete_state(0).CopyToVector().reshape(self.cameras, self.n, 2)
+        pixels, status, reason = self.measure(images, tracked)
+        self.last_reason = reason
+        value.set_value((pixels, status, self.to_features(pixels)))
+
+    def to_features(self, pixels) -> np.ndarray:
+        """Metric features from pixel indices: ``x = (u + 0.5 - cx) px`` (see ``rendering``)."""
+        s = self.sensor
+        x = (pixels[..., 0] + PIXEL_CENTRE_OFFSET - s.cx) * s.pixel_size
+        y = (pixels[..., 1] + PIXEL_CENTRE_OFFSET - s.cy) * s.pixel_size
+        if self.stereo:  # (Lx, Rx, Ly, Ry) per point
+            return np.column_stack([x[0], x[1], y[0], y[1]]).reshape(-1)
+        return np.column_stack([x[0], y[0]]).reshape(-1)
+
+    def _calc_features(self, context, output):
+        output.SetFromVector(self._measurement.Eval(context)[2])
+
+    def _calc_status(self, context, output):
+        output.SetAtIndex(0, float(self._measurement.Eval(context)[1]))
+
+    def _update(self, context, discrete_state):
+        pixels, status, _ = self._measurement.Eval(context)
+        if status == Status.RUNNING:
+            discrete_state.get_mutable_vector(0).SetFromVector(pixels.reshape(-1))
+
+
+def pixels_of_features(features, sensor: ImageSensor, stereo: bool) -> np.ndarray:
+    """(cameras, n, 2) pixel indices of metric features (the inverse of ``to_features``)."""
+    s = np.asarray(features, dtype=float)
+    if stereo:
+        s4 = s.reshape(-1, 4)
+        x, y = np.stack([s4[:, 0], s4[:, 1]]), np.stack([s4[:, 2], s4[:, 3]])
+    else:
+        s2 = s.reshape(-1, 2)
+        x, y = s2[None, :, 0], s2[None, :, 1]
+    u = sensor.cx + x / sensor.pixel_size - PIXEL_CENTRE_OFFSET
+    v = sensor.cy + y / sensor.pixel_size - PIXEL_CENTRE_OFFSET
+    return np.stack([u, v], axis=-1)
