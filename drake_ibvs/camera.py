@@ -21,11 +21,13 @@ from drake_ibvs.status import Status
 
 @dataclasses.dataclass(frozen=True)
 class ImageSensor:
-    """A finite image sensor, in Drake's pixel convention.
+    """A finite image sensor.
 
-    The centre of pixel (i, j) is at pixel coordinates (i, j), so a ``width``-pixel row spans
-    [-0.5, width - 0.5] and its centre is at ``width / 2 - 0.5`` (Drake's ``CameraInfo``). Metric
-    image coordinates map to pixels as ``u = cx + x / pixel_size``, ``v = cy + y / pixel_size``.
+    Metric image coordinates map to pinhole pixel coordinates as ``u = cx + x / pixel_size``,
+    ``v = cy + y / pixel_size`` (the principal point defaults to ``(width / 2 - 0.5,
+    height / 2 - 0.5)``, Drake's ``CameraInfo`` convention). Drake's rendered images span
+    ``0 <= u <= width`` of those coordinates (measured: pixel i covers [i, i + 1); see
+    ``rendering``), so a feature is on the sensor when its pinhole coordinates are in that range.
     """
 
     width: int
@@ -48,7 +50,7 @@ class ImageSensor:
     def contains(self, x, y) -> np.ndarray:
         """Which metric image points (arrays x, y) fall on the sensor. Float result."""
         u, v = self.to_pixels(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
-        return (u >= -0.5) & (u <= self.width - 0.5) & (v >= -0.5) & (v <= self.height - 0.5)
+        return (u >= 0.0) & (u <= self.width) & (v >= 0.0) & (v <= self.height)
 
 
 def _values(a):

@@ -1,6 +1,7 @@
 """The ``drake-ibvs`` command line.
 
     drake-ibvs simulate SCENARIO [--jacobian KIND] [--out DIR] [--meshcat-html FILE]
+                        [--save-frames DIR]
     drake-ibvs compare SCENARIO [--out DIR]
     drake-ibvs reproduce [--out DIR]
     drake-ibvs sweep SCENARIO [--slice S] [--grid N] [--jacobians K ...] [--sensor on|off|both]
@@ -42,6 +43,8 @@ def cmd_simulate(args):
     from drake_ibvs.records import write_run
 
     scenario = _load(args)
+    if args.save_frames and scenario.camera.sensor is None:
+        raise ScenarioError("camera.sensor", "--save-frames needs a finite sensor")
     if args.meshcat_html and not scenario.is_scara:
         raise ScenarioError(
             "robot",
@@ -60,6 +63,11 @@ def cmd_simulate(args):
         from drake_ibvs.visualization import record_html
 
         print(f"wrote {record_html(result, Path(args.meshcat_html))} (Meshcat recording)")
+    if args.save_frames:
+        from drake_ibvs.rendering import save_frames
+
+        frames = save_frames(result, Path(args.save_frames))
+        print(f"wrote {len(frames)} frames in {args.save_frames}")
     return summary
 
 
@@ -168,6 +176,11 @@ def make_parser():
     p.add_argument("--out", help="output folder (default out/SCENARIO-JACOBIAN)")
     p.add_argument(
         "--meshcat-html", metavar="FILE", help="SCARA runs: save a 3D replay as standalone HTML"
+    )
+    p.add_argument(
+        "--save-frames",
+        metavar="DIR",
+        help="save rendered frames with the detected and desired features",
     )
     p.set_defaults(func=cmd_simulate)
 

@@ -63,10 +63,10 @@ def plot_image_trajectories(ax, result: Result, image: str):
     sensor = result.scenario.image_sensor
     if sensor is not None:
         # The sensor's edges in metric coordinates.
-        x0 = (-0.5 - sensor.cx) * sensor.pixel_size * MM
-        x1 = (sensor.width - 0.5 - sensor.cx) * sensor.pixel_size * MM
-        y0 = (-0.5 - sensor.cy) * sensor.pixel_size * MM
-        y1 = (sensor.height - 0.5 - sensor.cy) * sensor.pixel_size * MM
+        x0 = -sensor.cx * sensor.pixel_size * MM
+        x1 = (sensor.width - sensor.cx) * sensor.pixel_size * MM
+        y0 = -sensor.cy * sensor.pixel_size * MM
+        y1 = (sensor.height - sensor.cy) * sensor.pixel_size * MM
         ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], "k-", lw=0.8)
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")

@@ -66,6 +66,20 @@ SLICES = {
 # Half-widths of the random sampling box: translations (m), angles (deg).
 RANDOM_BOX = {"tx": 0.3, "ty": 0.3, "tz": 0.4, "roll": 45.0, "pitch": 45.0, "yaw": 180.0}
 STATUS_ORDER = [s.label for s in Status if s is not Status.RUNNING]
+STATUS_COLOURS = {
+    Status.RUNNING: "#ffffff",
+    Status.CONVERGED: "#2e7d32",
+    Status.MAX_TIME: "#fbc02d",
+    Status.DIVERGED: "#c62828",
+    Status.POINT_BEHIND_CAMERA: "#6a1b9a",
+    Status.FEATURE_OUT_OF_VIEW: "#ef6c00",
+    Status.SINGULAR_JACOBIAN: "#1565c0",
+    Status.INVALID_DISPARITY: "#00838f",
+    Status.JOINT_LIMIT: "#5d4037",
+    Status.UNREACHABLE: "#9e9e9e",
+    Status.ARM_SINGULARITY: "#000000",
+    Status.FEATURE_LOST: "#f06292",
+}
 
 
 def fitted_sensor(scenario: Scenario, margin=1.25, pixel_size=10e-6) -> SensorConfig:
@@ -339,19 +353,7 @@ def plot_sweep(result: SweepResult, path: Path) -> Path:
         raise ValueError("maps are for slice sweeps")
     (n0, u0, lo0, hi0), (n1, u1, lo1, hi1) = SLICES[spec.slice].axes
     codes = [s.value for s in Status]
-    colours = [
-        "#ffffff",
-        "#2e7d32",
-        "#fbc02d",
-        "#c62828",
-        "#6a1b9a",
-        "#ef6c00",
-        "#1565c0",
-        "#00838f",
-        "#5d4037",
-        "#9e9e9e",
-        "#000000",
-    ]
+    colours = [STATUS_COLOURS[s] for s in Status]
     cmap = ListedColormap(colours[: len(codes)])
     norm = BoundaryNorm(np.arange(len(codes) + 1) - 0.5, cmap.N)
     panels = [(k, s) for k in spec.jacobians for s in spec.sensors]
