@@ -68,6 +68,58 @@ def variants(args):
             yield label, dataclasses.replace(experiment, robot=robot).with_jacobian(kind)
 
 
+def rendered_variants():
+    """The rendered experiment at 640 x 480 (20 um pixels) and 320 x 240 (40 um: the same field)."""
+    base = load_scenario("paper-experiment-rendered")
+    for width, height, pixel in ((640, 480, 20e-6), (320, 240, 40e-6)):
+        sensor = dataclasses.replace(
+            base.camera.sensor, width=width, height=height, pixel_size=pixel
+        )
+        camera = dataclasses.replace(base.camera, sensor=sensor)
+        # Blob areas scale with the pixel count.
+        extraction = dataclasses.replace(base.extraction, min_blob_area=max(5, 20 * width // 640))
+        for robot in ("scara_kinematic", "scara_dynamic"):
+            label = f"rendered {width}x{height} {robot.removeprefix('scara_')}"
+            yield (
+                label,
+                dataclasses.replace(base, camera=camera, robot=robot, extraction=extraction),
+            )
+
+
+def time_render_and_extraction(scenario, repeats=20):
+    """(seconds per stereo render, seconds per extraction of the pair) at the start pose."""
+    from drake_ibvs.rendering import image_array
+
+    loop = build_loop(scenario, loggers=False)
+    context = loop.diagram.CreateDefaultContext()
+    loop.initialize(context)
+    sensors = [loop.diagram.GetSubsystemByName(n) for n in ("left_camera", "right_camera")]
+    extractor = loop.diagram.GetSubsystemByName("feature_extractor")
+    head = loop.diagram.GetSubsystemByName("head_pose_source")
+    head_context = head.GetMyContextFromRoot(context)
+    x = head.GetInputPort("X_WC").Eval(head_context).copy()
+    render_times, extract_times, setup = [], [], None
+    for i in range(repeats + 1):
+        # A fresh pose each time, so nothing is cached.
+        head.GetInputPort("X_WC").FixValue(head_context, x + [0, 0, 0, 0, 1e-7 * i, 0, 0])
+        start = time.perf_counter()
+        images = [
+            image_array(s.color_image_output_port().Eval(s.GetMyContextFromRoot(context)))
+            for s in sensors
+        ]
+        middle = time.perf_counter()
+        extractor_context = extractor.GetMyContextFromRoot(context)
+        tracked = extractor_context.get_discrete_state(0).CopyToVector().reshape(2, -1, 2)
+        extractor.measure(images, tracked)
+        end = time.perf_counter()
+        if i:  # the first render sets up VTK
+            render_times.append(middle - start)
+            extract_times.append(end - middle)
+        else:
+            setup = middle - start
+    return statistics.median(render_times), statistics.median(extract_times), setup
+
+
 def main():
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -75,6 +127,10 @@ def main():
     parser.add_argument("--scenario", default="paper-case1", help="free-camera scenario")
     parser.add_argument("--steps", type=int, default=400, help="control steps per run (20 s)")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--vision", action="store_true", help="also the rendered loops")
+    parser.add_argument(
+        "--vision-steps", type=int, default=200, help="control steps per rendered run"
+    )
     args = parser.parse_args()
 
     print(
@@ -100,6 +156,27 @@ def main():
         "us/step: wall time per 50 ms control step of the whole closed loop (for scara_dynamic,"
         " 50 plant steps of 1 ms each); ctrl us: the IBVS law's compute_twist alone."
     )
+    if args.vision:
+        print()
+        header = (
+            f"{'rendered loop':<32}{'ms/step med':>12}{'x real time':>12}{'render ms':>11}"
+            f"{'extract ms':>11}{'setup s':>9}"
+        )
+        print(header)
+        print("-" * len(header))
+        for label, scenario in rendered_variants():
+            figures = time_loop(scenario, args.vision_steps, max(1, args.repeats // 2))
+            render, extract, setup = time_render_and_extraction(scenario)
+            med = statistics.median(figures)
+            print(
+                f"{label:<32}{med * 1e3:>12.1f}{scenario.controller.period / med:>12.2f}"
+                f"{render * 1e3:>11.1f}{extract * 1e3:>11.2f}{setup:>9.2f}"
+            )
+        print(
+            "ms/step includes the renderer's one-time setup (setup s, amortised over the run);"
+            " render ms: one stereo pair (two RgbdSensor colour images); extract ms: blobs,"
+            " centroids and matching for the pair."
+        )
 
 
 if __name__ == "__main__":

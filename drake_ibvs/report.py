@@ -179,12 +179,66 @@ def reproduce(out_dir: Path, progress=print) -> dict:
             "method": linear.method,
         }
 
+    experiment_section = _experiment(data, out_dir, progress)
+
     verdict = _verdict(data)
     data["verdict"] = verdict
     report = _report_markdown(sections, sweep_tables, flipped_rows, data, verdict)
+    report += experiment_section
     (out_dir / "report.md").write_text(report)
     (out_dir / "reproduce.json").write_text(json.dumps(data, indent=2) + "\n")
     return data
+
+
+def _experiment(data, out_dir: Path, progress) -> str:
+    """The paper's experiment (Fig. 6): the SCARA, on geometric features and on rendered images,
+    exactly calibrated and not."""
+    experiment = load_scenario("paper-experiment")
+    progress("paper-experiment: every Jacobian choice on the dynamic SCARA")
+    results = run_all_jacobians(experiment)
+    runs = {"geometric": results}
+    progress("paper-experiment: on rendered images (stereo)")
+    rendered = simulate(load_scenario("paper-experiment-rendered"))
+    calibration = dataclasses.replace(
+        experiment.calibration,
+        focal_length=experiment.camera.focal_length * 1.15,
+        baseline=experiment.camera.baseline * 0.85,
+        head_mounting_error=Transform(
+            translation=[0.004, -0.003, 0.002], rotation=Rotation(RollPitchYaw(0.0, 0.0, 0.05))
+        ),
+    )
+    progress("paper-experiment: with calibration errors (stereo)")
+    miscalibrated = simulate(dataclasses.replace(experiment, calibration=calibration))
+    figures = plot_comparison(results, out_dir, "paper-experiment")
+    figures += plot_comparison([rendered], out_dir, "paper-experiment-rendered")
+    rows, table = [], {}
+    labelled = [(f"geometric, `{r.jacobian}`", r) for r in results]
+    labelled += [("rendered images, `stereo`", rendered)]
+    labelled += [
+        ("geometric, `stereo`, f x 1.15, d x 0.85, head 5 mm / 2.9 deg off", miscalibrated)
+    ]
+    for label, result in labelled:
+        metrics = run_metrics(result)
+        table[label] = {**result.summary(), **metrics}
+        rows.append(
+            f"| {label} | **{result.status.label}** | {result.initial_error_norm * 1e3:.3f} | "
+            f"{result.final_error_norm * 1e3:.3g} | {_fmt(metrics['time_to_1_percent'])} | "
+            f"{np.linalg.norm(result.p_OC[-1] - [0, 0, -0.5]) * 1e3:.3g} | {result.joint_limit_hits} |"
+        )
+    data["experiment"] = table
+    del runs
+    return (
+        "\n## The experiment (section 3, Fig. 6)\n\n"
+        "The SCARA (`models/scara.urdf`, the 1 ms dynamic plant with its velocity servo), three discs "
+        "of radius 20 mm on an 87 mm triangle, desired (0, 0, 500) mm, initial error (50, 50, 50) mm. "
+        "The paper reports that the arm converges although the head was not precisely calibrated.\n\n"
+        "| run | status | initial error (mm) | final error (mm) | t to 1 % (s) | final position error (mm) | joint-limit hits |\n"
+        "|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
+        "On images the features settle at a sub-pixel floor (rasterised discs): the rendered scenario's "
+        "convergence tolerance is 1e-3 of the initial error.\n\n"
+        + "\n".join(f"![{f.stem}]({f.name})" for f in figures)
+        + "\n"
+    )
 
 
 def _verdict(data) -> dict:
