@@ -53,10 +53,6 @@ class ImageSensor:
         return (u >= 0.0) & (u <= self.width) & (v >= 0.0) & (v <= self.height)
 
 
-def _values(a):
-    return a if a.dtype != object else np.array([x.value() for x in a])
-
-
 @TemplateSystem.define("GeometricCamera_", T_list=[float, AutoDiffXd])
 def GeometricCamera_(T):
     class Impl(LeafSystem_[T]):
@@ -155,7 +151,7 @@ def GeometricCamera_(T):
         def _calc_feature_status(self, context, output):
             p_CP = self._p_CP(context)
             if p_CP.dtype == object:
-                p_CP = _values(p_CP.reshape(-1)).reshape(-1, 3)
+                p_CP = geometry.values(p_CP.reshape(-1)).reshape(-1, 3)
             output.SetAtIndex(0, float(self.status_of(p_CP)))
 
         def status_of(self, p_CP) -> Status:

@@ -39,14 +39,6 @@ class JacobianKind(enum.Enum):
         return self in (JacobianKind.MONO_CURRENT, JacobianKind.MONO_MEAN)
 
 
-def _value(x):
-    return x.value() if isinstance(x, AutoDiffXd) else float(x)
-
-
-def _values(a):
-    return a if a.dtype != object else np.array([_value(x) for x in a])
-
-
 @TemplateSystem.define("IbvsController_", T_list=[float, AutoDiffXd])
 def IbvsController_(T):
     class Impl(LeafSystem_[T]):
@@ -247,11 +239,11 @@ def IbvsController_(T):
             """``(V, status)``: the twist (6) and the ``Status`` at these inputs."""
             zero = 0.0 * s[:6]  # of s's scalar type
             if feature_status != 0.0:
-                return zero, Status.from_code(_value(feature_status))
+                return zero, Status.from_code(geometry.scalar_value(feature_status))
             e = s - s_desired
-            if _value(e @ e) > self._max_error_norm_squared:
+            if geometry.scalar_value(e @ e) > self._max_error_norm_squared:
                 return zero, Status.DIVERGED
-            if self._is_stereo and min(_values(geometry.disparities(s)).tolist()) <= 0.0:
+            if self._is_stereo and min(geometry.values(geometry.disparities(s)).tolist()) <= 0.0:
                 return zero, Status.INVALID_DISPARITY
             J = self.jacobian(s, s_desired, point_depths)
             if self.twist_selection is not None:

@@ -112,7 +112,7 @@ def integrate_body_twist(x_WC, V_C, dt):
     vx, vy, vz = V[0] * dt, V[1] * dt, V[2] * dt
     px, py, pz = V[3] * dt, V[4] * dt, V[5] * dt  # phi = w dt
     theta2 = px * px + py * py + pz * pz
-    if _value(theta2) < _SMALL_ANGLE_SQUARED:
+    if scalar_value(theta2) < _SMALL_ANGLE_SQUARED:
         # Taylor series, exact to O(theta^6).
         half_cos = 1.0 - theta2 / 8.0 + theta2 * theta2 / 384.0  # cos(theta/2)
         half_sinc = 0.5 - theta2 / 48.0 + theta2 * theta2 / 3840.0  # sin(theta/2) / theta
@@ -143,8 +143,15 @@ def integrate_body_twist(x_WC, V_C, dt):
     return np.array(out)
 
 
-def _value(x):
-    return x.value() if isinstance(x, AutoDiffXd) else x
+def scalar_value(x) -> float:
+    """The float value of a float or an AutoDiffXd scalar."""
+    return x.value() if isinstance(x, AutoDiffXd) else float(x)
+
+
+def values(a) -> np.ndarray:
+    """The float values of a float array or of an object array of AutoDiffXd."""
+    a = np.asarray(a)
+    return a if a.dtype != object else np.vectorize(scalar_value, otypes=[float])(a)
 
 
 def points_in_camera(x_WC, p_WP):
@@ -273,13 +280,9 @@ def mono_interaction_matrix(s, Z, f):
 
 def singular_value_ratio(J):
     """``sigma_min / sigma_max`` of J's values (0 for a zero matrix). Float result."""
-    values = J if _is_float_array(J) else _values_of(J)
-    sigma = np.linalg.svd(values, compute_uv=False)
+    values_J = values(J)
+    sigma = np.linalg.svd(values_J, compute_uv=False)
     return float(sigma[-1] / sigma[0]) if sigma[0] > 0.0 else 0.0
-
-
-def _values_of(a):
-    return np.vectorize(_value, otypes=[float])(a)
 
 
 def pseudo_inverse_apply(J, e, rank_tolerance):

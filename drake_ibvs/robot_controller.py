@@ -37,14 +37,6 @@ class ArmLaw(enum.Enum):
     CONSISTENT = "consistent"
 
 
-def _value(x):
-    return x.value() if isinstance(x, AutoDiffXd) else float(x)
-
-
-def _values(a):
-    return a if a.dtype != object else np.array([_value(x) for x in a])
-
-
 _PAPER_ROWS = [3, 4, 5, 0, 1, 2]
 
 
@@ -204,13 +196,13 @@ def RobotController_(T):
 
         def apply_limits(self, qdot, q):
             """``(qdot, velocity_scaled, joints_stopped)``: velocity limits, then position limits."""
-            values = _values(qdot)
+            values = geometry.values(qdot)
             ratio = float(np.max(np.abs(values) / self.limits.velocity))
             scaled = ratio > 1.0
             if scaled:
                 qdot = qdot / ratio
                 values = values / ratio
-            q_values = _values(q)
+            q_values = geometry.values(q)
             q_next = q_values + self.period * values
             above = q_next > self.limits.upper
             below = q_next < self.limits.lower

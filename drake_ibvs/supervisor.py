@@ -4,9 +4,7 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import EventStatus, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-
-def _value(x):
-    return x.value() if isinstance(x, AutoDiffXd) else float(x)
+from drake_ibvs.geometry import scalar_value
 
 
 @TemplateSystem.define("LoopSupervisor_", T_list=[float, AutoDiffXd])
@@ -49,7 +47,7 @@ def LoopSupervisor_(T):
         def status_code(self, context) -> float:
             """The first non-zero status code among the inputs, or 0."""
             for port in self._inputs:
-                code = _value(port.Eval(context)[0])
+                code = scalar_value(port.Eval(context)[0])
                 if code != 0.0:
                     return code
             return 0.0
