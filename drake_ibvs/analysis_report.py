@@ -16,7 +16,8 @@
   ``fraction_positive`` and ``minimum`` over the depth-roll slice and the basin's
   ``fraction_converged``.
 - ``sweeps``: per sweep name, ``fraction_converged`` ({jacobian: {unbounded, sensor}}),
-  ``counts``, ``runs_per_second``, ``num_runs``.
+  ``counts``, ``runs_per_second``, ``num_runs``, ``stereo_vs_mono_desired`` (per image setting,
+  how many runs converge with one and not the other, with example initial errors).
 - ``trajectory_spectral_radius``: per Jacobian, the largest and final spectral radius of the
   Taylor approximation along the case 2 run.
 - ``claims``: the paper's claims with ``verdict`` and ``evidence``.
@@ -234,9 +235,14 @@ def analyse_sweeps(data, out_dir, grid, samples, workers, progress) -> list:
         if spec.slice != "random":
             files.append(plot_sweep(result, Path(out_dir) / f"sweep_{name}.png"))
         meta = result.metadata()
-        data["sweeps"][name] = {
-            k: meta[k] for k in ("fraction_converged", "counts", "runs_per_second", "num_runs")
-        }
+        keys = (
+            "fraction_converged",
+            "counts",
+            "runs_per_second",
+            "num_runs",
+            "stereo_vs_mono_desired",
+        )
+        data["sweeps"][name] = {k: meta[k] for k in keys}
     return files
 
 
@@ -278,6 +284,8 @@ def _claims(data) -> list:
     depth_roll = sweeps["depth_roll"]["fraction_converged"]
     exact = data["condition"]["depth_roll"]["stereo"]
     worst_cal = min(data["calibration"].values(), key=lambda v: v["condition_minimum"])
+    smallest_basin = min(data["calibration"].values(), key=lambda v: v["fraction_converged"])
+    exact_basin = data["calibration"]["f1_d1"]["fraction_converged"]
     free = data["loops"]["free_camera/stereo"]
     mono = data["loops"]["free_camera/mono_desired"]
     return [
@@ -316,13 +324,21 @@ def _claims(data) -> list:
         },
         {
             "claim": "The loop converges even though the stereo head is not precisely calibrated.",
-            "verdict": "confirmed within +-30 %"
-            if worst_cal["fraction_converged"] >= depth_roll["stereo"]["unbounded"] - 0.1
-            else "partly confirmed",
+            "verdict": (
+                "confirmed within +-30 %"
+                if worst_cal["condition_minimum"] > 0
+                and smallest_basin["fraction_converged"] >= exact_basin - 0.05
+                else "partly confirmed"
+            ),
             "evidence": (
-                f"worst case f x {worst_cal['focal_factor']:g}, d x {worst_cal['baseline_factor']:g}: eq. 18 positive on "
-                f"{worst_cal['condition_fraction_positive']:.0%} of the depth-roll slice (minimum {worst_cal['condition_minimum']:.3f}); "
-                f"the basin's converged fraction {worst_cal['fraction_converged']:.0%}"
+                f"eq. 18 stays positive on the whole depth-roll slice for every f, d error tried (worst "
+                f"f x {worst_cal['focal_factor']:g}, d x {worst_cal['baseline_factor']:g}: minimum "
+                f"{worst_cal['condition_minimum']:.3f}); the basin shrinks most for f x "
+                f"{smallest_basin['focal_factor']:g}, d x {smallest_basin['baseline_factor']:g}: "
+                f"{smallest_basin['fraction_converged']:.0%} converge against {exact_basin:.0%} exactly calibrated"
+                if worst_cal["condition_minimum"] > 0
+                else f"eq. 18 fails for f x {worst_cal['focal_factor']:g}, d x {worst_cal['baseline_factor']:g} "
+                f"(minimum {worst_cal['condition_minimum']:.3f})"
             ),
         },
     ]
@@ -424,6 +440,16 @@ def _report(data, files) -> str:
             lines.append(
                 f"| {name} | `{kind}` | {fr['unbounded']:.3f} | {fr['sensor']:.3f} | {sweep['runs_per_second']:.1f} |"
             )
+    lines += [
+        "",
+        "Where one method converges and the other does not (runs of each sweep):",
+        "",
+        "| sweep | image | stereo converges, mono_desired does not | mono_desired converges, stereo does not |",
+        "|---|---|---|---|",
+    ]
+    for name, sweep in data["sweeps"].items():
+        for image, d in sweep["stereo_vs_mono_desired"].items():
+            lines.append(f"| {name} | {image} | {d['stereo_only']} | {d['mono_desired_only']} |")
     lines += [
         "",
         "## Calibration robustness (stereo, depth-roll slice)",

@@ -197,6 +197,35 @@ class SweepResult:
         n = self.spec.grid
         return codes.reshape(n, n)
 
+    def disagreements(self, a: str = "stereo", b: str = "mono_desired", examples: int = 5) -> dict:
+        """Where one Jacobian choice converges and the other does not, per sensor setting:
+        counts and a few initial errors (the sweep's coordinates) of each kind."""
+        out = {}
+        if a not in self.spec.jacobians or b not in self.spec.jacobians:
+            return out
+        converged = Status.CONVERGED.label
+        for sensor in self.spec.sensors:
+            status = {
+                (r["jacobian"], r["index"]): r["status"] for r in self.rows if r["sensor"] == sensor
+            }
+            only_a = [
+                i for i in range(len(self.points)) if status[(a, i)] == converged != status[(b, i)]
+            ]
+            only_b = [
+                i for i in range(len(self.points)) if status[(b, i)] == converged != status[(a, i)]
+            ]
+            out["sensor" if sensor else "unbounded"] = {
+                f"{a}_only": len(only_a),
+                f"{b}_only": len(only_b),
+                f"{a}_only_examples": [
+                    {"point": self.points[i].tolist(), b: status[(b, i)]} for i in only_a[:examples]
+                ],
+                f"{b}_only_examples": [
+                    {"point": self.points[i].tolist(), a: status[(a, i)]} for i in only_b[:examples]
+                ],
+            }
+        return out
+
     @property
     def throughput(self) -> float:
         return len(self.rows) / self.elapsed if self.elapsed > 0 else float("nan")
@@ -219,6 +248,7 @@ class SweepResult:
             "runs_per_second": self.throughput,
             "fraction_converged": self.fraction_converged(),
             "counts": self.counts(),
+            "stereo_vs_mono_desired": self.disagreements(),
         }
 
 

@@ -219,5 +219,6 @@ def test_cli_analyse_writes_the_documented_keys(tmp_path):
     )
     for sweep in data["sweeps"].values():
         assert set(sweep["fraction_converged"]) == {"stereo", "mono_desired", "mono_mean"}
+        assert set(sweep["stereo_vs_mono_desired"]) == {"unbounded", "sensor"}
     assert (out / "report.md").read_text().count("| ") > 20
     assert len(data["claims"]) == 5
