@@ -9,7 +9,9 @@ Loop (free camera)::
     └────────────┘      └──────────┘ status…  └────────────┘              └────────────┘
 
 Exported outputs: ``X_WC``, ``features``, ``camera_twist``, ``status``. Everything in the loop is
-scalar-convertible, so ``diagram.ToAutoDiffXd()`` and ``Linearize`` work on the closed loop.
+scalar-convertible in the geometric loops (``vision: geometric``), so ``diagram.ToAutoDiffXd()``
+and ``Linearize`` work on them; the rendered loops (Drake's cameras, the image feature extractor)
+are simulated only.
 
 Timing: the plant and (with latency) the controller update every period T at t_k = k T; the
 twist computed from the image at t_k acts over [t_k, t_k+1). Loggers record one row per t_k.
@@ -33,7 +35,7 @@ from pydrake.systems.primitives import (
 )
 
 from drake_ibvs import features, geometry, rendering, scara
-from drake_ibvs.camera import GeometricCamera_
+from drake_ibvs.camera import MonoCamera, StereoCamera
 from drake_ibvs.controller import DesiredFeatures_, IbvsController_
 from drake_ibvs.plant import FreeCamera_
 from drake_ibvs.robot_controller import SCARA_TWIST_SELECTION, ArmLaw, RobotController_
@@ -75,10 +77,6 @@ class LoopSystems:
                 plant_context, np.concatenate([self.q_initial, np.zeros(4)])
             )
 
-    def status_code(self, root_context) -> float:
-        """The loop's status code at this context (0: running), as the supervisor reads it."""
-        return self.supervisor.status_code(self.supervisor.GetMyContextFromRoot(root_context))
-
 
 def initial_pose_vector(scenario: Scenario, X_WO: RigidTransform) -> np.ndarray:
     """The camera's initial X_WC as a 7-vector."""
@@ -94,7 +92,9 @@ def desired_features(scenario: Scenario, camera) -> np.ndarray:
 def scara_initial_joints(scenario: Scenario, X_WO: RigidTransform) -> np.ndarray:
     """The SCARA's joint positions at the initial head pose (inverse kinematics)."""
     X_WHn = X_WO @ scenario.X_OC_initial @ scenario.head_mounting_error.inverse()
-    q = scara.inverse_kinematics(X_WHn, scenario.scara.elbow, scara.JointLimits(), 1e-6)
+    q = scara.inverse_kinematics(
+        X_WHn, scenario.scara.elbow, scara.joint_limits(), scara.TILT_TOLERANCE
+    )
     if q is None:
         raise ValueError("the SCARA cannot reach the initial head pose")  # validate() catches it
     return q
@@ -103,8 +103,10 @@ def scara_initial_joints(scenario: Scenario, X_WO: RigidTransform) -> np.ndarray
 def scara_goal_reachable(scenario: Scenario, X_WO: RigidTransform) -> bool:
     """Whether the arm can hold its head at the goal (looking straight down, within its ranges)."""
     X_WHn = X_WO @ scenario.X_CO_desired.inverse() @ scenario.head_mounting_error.inverse()
-    return scara.inverse_kinematics(X_WHn, 1, scara.JointLimits(), 1e-6) is not None or (
-        scara.inverse_kinematics(X_WHn, -1, scara.JointLimits(), 1e-6) is not None
+    return any(
+        scara.inverse_kinematics(X_WHn, elbow, scara.joint_limits(), scara.TILT_TOLERANCE)
+        is not None
+        for elbow in (1, -1)
     )
 
 
@@ -129,13 +131,9 @@ def build_loop(
     # The camera sees with the true calibration; the law assumes the scenario's calibration.
     camera = builder.AddNamedSystem(
         "stereo_camera" if kind.is_stereo else "mono_camera",
-        GeometricCamera_[float](
-            p_WP,
-            cam.focal_length,
-            cam.baseline if kind.is_stereo else None,
-            scenario.image_sensor,
-            cam.min_depth,
-        ),
+        StereoCamera(p_WP, cam.focal_length, cam.baseline, scenario.image_sensor, cam.min_depth)
+        if kind.is_stereo
+        else MonoCamera(p_WP, cam.focal_length, scenario.image_sensor, cam.min_depth),
     )
     s_desired = desired_features(scenario, camera)
     p_CP_desired = scenario.X_CO_desired.multiply(scenario.p_OP.T).T

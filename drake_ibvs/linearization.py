@@ -77,7 +77,9 @@ def goal_context(loop: LoopSystems, scenario: Scenario):
         )
     else:
         X_WHn = X_WC_goal @ scenario.head_mounting_error.inverse()
-        q_goal = scara.inverse_kinematics(X_WHn, scenario.scara.elbow, scara.JointLimits(), 1e-6)
+        q_goal = scara.inverse_kinematics(
+            X_WHn, scenario.scara.elbow, scara.joint_limits(), scara.TILT_TOLERANCE
+        )
         if q_goal is None:
             raise ValueError("the SCARA cannot reach the goal: no equilibrium to linearise at")
         if scenario.robot == "scara_kinematic":

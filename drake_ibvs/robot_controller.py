@@ -25,7 +25,7 @@ from pydrake.systems.framework import LeafSystem_, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from drake_ibvs import geometry
-from drake_ibvs.scara import HEAD_FRAME, NUM_JOINTS, JointLimits, plant_of_scalar
+from drake_ibvs.scara import HEAD_FRAME, NUM_JOINTS, joint_limits, plant_of_scalar
 from drake_ibvs.status import Status
 
 # The twist components a SCARA with a downward-looking head can make: vx, vy, vz, wz.
@@ -85,7 +85,7 @@ def RobotController_(T):
             self._plant = plant_of_scalar(T)
             self._plant_context = self._plant.CreateDefaultContext()
             self._head = self._plant.GetFrameByName(HEAD_FRAME)
-            self.limits = JointLimits(plant_of_scalar(float))
+            self.limits = joint_limits()
             self._twist = self.DeclareVectorInputPort("camera_twist", 6)
             self._q = self.DeclareVectorInputPort("joint_positions", NUM_JOINTS)
             self._command = self.DeclareCacheEntry(

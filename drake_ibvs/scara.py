@@ -6,6 +6,7 @@ C ("stereo_head" in the URDF) looks straight down, its baseline along the tool's
 moves it with four of the six twist components: (vx, vy, vz, wz) in C.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -16,7 +17,6 @@ from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from drake_ibvs import geometry
 from drake_ibvs.paths import MODELS_DIR
 
 SCARA_URDF = MODELS_DIR / "scara.urdf"
@@ -66,6 +66,11 @@ def plant_of_scalar(T):
     return plant if T is float else plant.ToAutoDiffXd()
 
 
+# The tilt (rad) below which a head pose counts as looking straight down, for the inverse
+# kinematics of poses computed in floating point from the scenario's transforms.
+TILT_TOLERANCE = 1e-6
+
+
 class JointLimits:
     """Position and velocity limits of the SCARA's joints, read from the URDF (SI)."""
 
@@ -75,6 +80,12 @@ class JointLimits:
         self.upper = plant.GetPositionUpperLimits()
         self.velocity = plant.GetVelocityUpperLimits()
         self.effort = plant.GetEffortUpperLimits()
+
+
+@functools.cache
+def joint_limits() -> JointLimits:
+    """The URDF's joint limits (parsed once)."""
+    return JointLimits()
 
 
 def head_pose(q) -> RigidTransform:
@@ -194,8 +205,3 @@ def HeadKinematics_(T):
 
 
 HeadKinematics = HeadKinematics_[None]
-
-
-def true_head_pose_vector(q, mounting_error: RigidTransform) -> np.ndarray:
-    """X_WC (7-vector) of the true head at q (float), as ``HeadKinematics`` computes it."""
-    return geometry.pose_vector(head_pose(q) @ mounting_error)

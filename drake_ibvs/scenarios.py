@@ -512,7 +512,7 @@ def _validate_scara(scenario: Scenario) -> None:
         f"times scara.plant_time_step must be < 1 for a stable discrete servo (got {config.velocity_gain * config.plant_time_step:g})",
     )
     X_WHn = scenario.X_WO @ scenario.X_OC_initial @ scenario.head_mounting_error.inverse()
-    q0 = scara.inverse_kinematics(X_WHn, config.elbow, scara.JointLimits(), tilt_tolerance=1e-6)
+    q0 = scara.inverse_kinematics(X_WHn, config.elbow, scara.joint_limits(), scara.TILT_TOLERANCE)
     _require(
         q0 is not None,
         "initial_error",

@@ -176,11 +176,6 @@ def max_stable_gain(
 # --------------------------------------------------------------------------------------------------
 
 
-def initial_error_transform(tx=0.0, ty=0.0, tz=0.0, roll=0.0, pitch=0.0, yaw=0.0) -> RigidTransform:
-    """X_err of a scenario from translations (m) and RollPitchYaw angles (rad), in the goal frame."""
-    return RigidTransform(RollPitchYaw(roll, pitch, yaw), [tx, ty, tz])
-
-
 def with_initial_error(scenario: Scenario, X_err: RigidTransform) -> Scenario:
     error = Transform(
         translation=X_err.translation(), rotation=Rotation(RollPitchYaw(X_err.rotation()))
