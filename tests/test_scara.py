@@ -17,8 +17,9 @@ from drake_ibvs import geometry, scara
 from drake_ibvs.cli import main
 from drake_ibvs.diagrams import simulate
 from drake_ibvs.linearization import linearize_at_goal
+from drake_ibvs.paths import SCENARIOS_DIR
 from drake_ibvs.robot_controller import RobotController_
-from drake_ibvs.scenarios import ScenarioError, load_scenario
+from drake_ibvs.scenarios import ScenarioError, load_scenario, parse_scenario
 from drake_ibvs.status import Status
 
 LIMITS = scara.JointLimits()
@@ -259,15 +260,11 @@ def test_calibration_errors_still_converge_to_the_taught_goal(experiment):
 
 
 def test_unreachable_initial_pose_is_a_scenario_error(experiment):
-    text = (
-        load_scenario.__globals__["SCENARIOS_DIR"] / "paper-experiment.scenario.yaml"
-    ).read_text()
+    text = (SCENARIOS_DIR / "paper-experiment.scenario.yaml").read_text()
     text = text.replace(
         "initial_error: {translation: [0.05, 0.05, 0.05], rotation: !Rpy { deg: [0, 0, 0] }}",
         "initial_error: {translation: [0.05, 0.05, 0.05], rotation: !Rpy { deg: [10, 0, 0] }}",
     )
-    from drake_ibvs.scenarios import parse_scenario
-
     with pytest.raises(ScenarioError, match="initial_error"):
         parse_scenario(text)
 
