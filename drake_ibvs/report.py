@@ -317,7 +317,7 @@ Claim: {verdict["claim"]} (paper, section 3, Fig. 5).
 ### One-dimensional sweeps of the initial error (outcome of each run)
 
 `max_time` means still converging at the end of the 20 s run (the error shrank, but not to 1e-6 of
-its initial value). The full maps over two-dimensional slices are the stability-analysis issue's.
+its initial value). Maps over two-dimensional slices, basins and the eq. 18 condition: `drake-ibvs analyse`.
 
 {chr(10).join(sweep_tables)}
 {where}
