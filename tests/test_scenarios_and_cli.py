@@ -233,3 +233,13 @@ def test_cli_reproduce_writes_report_with_the_numbers(tmp_path):
     eig = np.array(data["linearization_at_goal"]["stereo"]["eigenvalues"])
     np.testing.assert_allclose(np.sort(eig[:, 0])[1:], 0.95, atol=1e-9)
     assert (out / "paper-case2_errors.png").exists()
+
+
+def test_the_readme_scenario_example_is_valid():
+    from drake_ibvs.paths import MODELS_DIR
+
+    readme = (MODELS_DIR.parent / "README.md").read_text()
+    example = readme.split("```yaml\n", 1)[1].split("```", 1)[0]
+    scenario = parse_scenario(example)
+    assert scenario.name == "my-case" and scenario.calibration.focal_length == 0.0184
+    assert scenario.camera.sensor.width == 1920 and scenario.vision == "geometric"
