@@ -435,6 +435,10 @@ class Result:
         return summary
 
 
+# An image error norm this small is round-off (m on the image plane; 1e-7 pixel at 10 um).
+CONVERGENCE_FLOOR = 1e-12
+
+
 def classify(
     failure: Status,
     error_norms: np.ndarray,
@@ -446,7 +450,8 @@ def classify(
 
     ``unreachable`` when the robot cannot hold its head at the goal at all (the loop still ran: it
     ends at the best pose the arm can reach); ``converged`` when the final error is at most
-    ``tolerance`` times the initial one; ``joint_limit`` when it did not converge and a joint was
+    ``tolerance`` times the initial one, or below ``CONVERGENCE_FLOOR`` (round-off: a start at the
+    goal); ``joint_limit`` when it did not converge and a joint was
     stopped at a limit on the way; ``diverged`` when it ended above the initial error; ``max_time``
     otherwise (still on its way).
     """
@@ -455,7 +460,7 @@ def classify(
     if not goal_reachable:
         return Status.UNREACHABLE
     initial, final = error_norms[0], error_norms[-1]
-    if final <= tolerance * initial:
+    if final <= max(tolerance * initial, CONVERGENCE_FLOOR):
         return Status.CONVERGED
     if joint_limit_hits:
         return Status.JOINT_LIMIT

@@ -13,6 +13,8 @@ Slices (the initial error X_err, in the goal camera frame, ``X_OC_initial = X_OC
   large-rotation failure of point-feature IBVS.
 - ``lateral_tilt``: lateral offset ``tx`` (m) x tilt about the camera's y axis ``pitch`` (deg).
 - ``random``: uniform samples of all six components within ``RANDOM_BOX``.
+
+For a SCARA, a start that needs a tilt of the head is recorded ``unreachable`` without a run.
 """
 
 import concurrent.futures
@@ -31,7 +33,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_ibvs import geometry
 from drake_ibvs.diagrams import simulate
-from drake_ibvs.scenarios import Scenario, SensorConfig, parse_scenario
+from drake_ibvs.scenarios import Scenario, ScenarioError, SensorConfig, parse_scenario, validate
 from drake_ibvs.stability import with_initial_error
 from drake_ibvs.status import Status
 
@@ -144,8 +146,18 @@ def sample_scenario(base: Scenario, spec: SweepSpec, point, kind: str, sensor: b
 
 
 def run_sample(base: Scenario, spec: SweepSpec, point, kind: str, sensor: bool) -> dict:
-    """One sample: its simulation's outcome."""
+    """One sample: its simulation's outcome.
+
+    A start the robot cannot take (a SCARA asked to tilt its head) is not run: it is recorded as
+    ``unreachable`` with no step.
+    """
     scenario = sample_scenario(base, spec, point, kind, sensor)
+    try:
+        validate(scenario)
+    except ScenarioError as e:
+        if e.field != "initial_error":
+            raise
+        return {"status": Status.UNREACHABLE.label, "steps": 0, "final_error_ratio": 1.0}
     result = simulate(scenario)
     return {
         "status": result.status.label,

@@ -240,3 +240,12 @@ def test_object_frame_placement_does_not_change_the_relative_motion(case1):
     moved = simulate(scenario, build_loop(scenario, X_WO=X_WO))
     np.testing.assert_allclose(moved.features, base.features, atol=1e-12)
     np.testing.assert_allclose(moved.p_OC, base.p_OC, atol=1e-12)
+
+
+def test_a_start_at_the_goal_is_converged(case1):
+    from pydrake.common.schema import Transform
+
+    result = simulate(dataclasses.replace(case1, initial_error=Transform(), duration=1.0))
+    assert result.status is Status.CONVERGED
+    assert result.final_error_norm < 1e-12
+    np.testing.assert_allclose(result.twists, 0.0, atol=1e-12)
