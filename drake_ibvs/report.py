@@ -196,7 +196,6 @@ def _experiment(data, out_dir: Path, progress) -> str:
     experiment = load_scenario("paper-experiment")
     progress("paper-experiment: every Jacobian choice on the dynamic SCARA")
     results = run_all_jacobians(experiment)
-    runs = {"geometric": results}
     progress("paper-experiment: on rendered images (stereo)")
     rendered = simulate(load_scenario("paper-experiment-rendered"))
     calibration = dataclasses.replace(
@@ -226,7 +225,6 @@ def _experiment(data, out_dir: Path, progress) -> str:
             f"{np.linalg.norm(result.p_OC[-1] - [0, 0, -0.5]) * 1e3:.3g} | {result.joint_limit_hits} |"
         )
     data["experiment"] = table
-    del runs
     return (
         "\n## The experiment (section 3, Fig. 6)\n\n"
         "The SCARA (`models/scara.urdf`, the 1 ms dynamic plant with its velocity servo), three discs "

@@ -233,6 +233,12 @@ def load_scenario(name_or_path: str) -> Scenario:
             wrong type or out of range; the message starts with the offending field.
     """
     path = Path(name_or_path)
+    if not path.is_file() and not SCENARIOS_DIR.is_dir():
+        raise ScenarioError(
+            "scenario",
+            f"the built-in scenarios are not at {SCENARIOS_DIR}: install drake-ibvs from its "
+            "repository with `pip install -e .` (the models stay in the clone)",
+        )
     if not path.is_file():
         builtin = SCENARIOS_DIR / f"{name_or_path}.scenario.yaml"
         if not builtin.is_file():
