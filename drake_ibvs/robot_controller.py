@@ -85,6 +85,8 @@ def RobotController_(T):
             self._plant = plant_of_scalar(T)
             self._plant_context = self._plant.CreateDefaultContext()
             self._head = self._plant.GetFrameByName(HEAD_FRAME)
+            self._world = self._plant.world_frame()
+            self._origin = np.zeros(3)  # the head frame's origin, in the head frame
             self.limits = joint_limits()
             self._twist = self.DeclareVectorInputPort("camera_twist", 6)
             self._q = self.DeclareVectorInputPort("joint_positions", NUM_JOINTS)
@@ -166,8 +168,8 @@ def RobotController_(T):
                 self._plant_context,
                 JacobianWrtVariable.kV,
                 self._head,
-                np.zeros(3),
-                self._plant.world_frame(),
+                self._origin,
+                self._world,
                 self._head,
             )
             return J_wv[_PAPER_ROWS]  # Drake's [w; v] to the paper's [v; w]

@@ -176,8 +176,14 @@ def HeadKinematics_(T):
             self._plant = plant_of_scalar(T)
             self._plant_context = self._plant.CreateDefaultContext()
             self._head = self._plant.GetFrameByName(HEAD_FRAME)
+            self._world = self._plant.world_frame()
+            # None: the head is where the URDF puts it (no product to pay for at every sample).
             self._mount = (
-                self.mounting_error if T is float else self.mounting_error.cast[AutoDiffXd]()
+                None
+                if self.mounting_error.IsExactlyIdentity()
+                else self.mounting_error
+                if T is float
+                else self.mounting_error.cast[AutoDiffXd]()
             )
             self._q = self.DeclareVectorInputPort("joint_positions", NUM_JOINTS)
             # A function of q alone: without this, Drake assumes the output depends on time too, and
@@ -194,12 +200,12 @@ def HeadKinematics_(T):
 
         def _calc_X_WC(self, context, output):
             self._plant.SetPositions(self._plant_context, self._q.Eval(context))
-            X_WHn = self._plant.CalcRelativeTransform(
-                self._plant_context, self._plant.world_frame(), self._head
+            X = self._plant.CalcRelativeTransform(self._plant_context, self._world, self._head)
+            if self._mount is not None:
+                X = X @ self._mount
+            output.SetFromVector(
+                np.concatenate([X.rotation().ToQuaternion().wxyz(), X.translation()])
             )
-            X = X_WHn @ self._mount
-            q = X.rotation().ToQuaternion()
-            output.SetFromVector(np.concatenate([[q.w(), q.x(), q.y(), q.z()], X.translation()]))
 
     return Impl
 
