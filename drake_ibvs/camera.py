@@ -67,6 +67,7 @@ def GeometricCamera_(T):
             - features
             - feature_status
             - point_depths
+            - in_view
 
         - ``X_WC``: the head frame C in the world W, ``[qw, qx, qy, qz, px, py, pz]``.
         - ``features``: stereo ``(Lx1, Rx1, Ly1, Ry1, ...)`` (4n) or monocular ``(x1, y1, ...)``
@@ -75,6 +76,8 @@ def GeometricCamera_(T):
           front of the camera (and, with a sensor, inside both images), else
           ``POINT_BEHIND_CAMERA`` or ``FEATURE_OUT_OF_VIEW``. Features are still finite then.
         - ``point_depths``: each point's Z in C (m): what a monocular simulation's oracle uses.
+        - ``in_view``: 1 for each point in front of the camera and (with a sensor) inside every
+          image, else 0.
 
         Args:
             p_WP: target points in W, n x 3 (m).
@@ -122,6 +125,9 @@ def GeometricCamera_(T):
             self.DeclareVectorOutputPort(
                 "point_depths", n, self._calc_point_depths, prerequisites_of_calc=after_points
             )
+            self.DeclareVectorOutputPort(
+                "in_view", n, self._calc_in_view, prerequisites_of_calc=after_points
+            )
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(
@@ -154,18 +160,28 @@ def GeometricCamera_(T):
                 p_CP = geometry.values(p_CP.reshape(-1)).reshape(-1, 3)
             output.SetAtIndex(0, float(self.status_of(p_CP)))
 
-        def status_of(self, p_CP) -> Status:
-            """The feature status of points at ``p_CoP_C`` (n x 3, float)."""
-            if p_CP[:, 2].min() < self.min_depth:
-                return Status.POINT_BEHIND_CAMERA
-            if self.sensor is not None:
-                s = self.project(p_CP)
+        def _calc_in_view(self, context, output):
+            p_CP = geometry.values(self._p_CP(context).reshape(-1)).reshape(-1, 3)
+            output.SetFromVector(self.in_view(p_CP).astype(float))
+
+        def in_view(self, p_CP) -> np.ndarray:
+            """Which points (n, float p_CoP_C) are in front and, with a sensor, in every image."""
+            visible = p_CP[:, 2] >= self.min_depth
+            if self.sensor is not None and np.any(visible):
+                s = self.project(np.where(visible[:, None], p_CP, [0.0, 0.0, 1.0]))
                 if self.is_stereo:
                     xs, ys = s.reshape(-1, 4)[:, :2], s.reshape(-1, 4)[:, 2:]
                 else:
                     xs, ys = s.reshape(-1, 2)[:, :1], s.reshape(-1, 2)[:, 1:]
-                if not np.all(self.sensor.contains(xs, ys)):
-                    return Status.FEATURE_OUT_OF_VIEW
+                visible &= np.all(self.sensor.contains(xs, ys), axis=1)
+            return visible
+
+        def status_of(self, p_CP) -> Status:
+            """The feature status of points at ``p_CoP_C`` (n x 3, float)."""
+            if p_CP[:, 2].min() < self.min_depth:
+                return Status.POINT_BEHIND_CAMERA
+            if self.sensor is not None and not np.all(self.in_view(p_CP)):
+                return Status.FEATURE_OUT_OF_VIEW
             return Status.RUNNING
 
     return Impl

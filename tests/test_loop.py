@@ -249,3 +249,22 @@ def test_a_start_at_the_goal_is_converged(case1):
     assert result.status is Status.CONVERGED
     assert result.final_error_norm < 1e-12
     np.testing.assert_allclose(result.twists, 0.0, atol=1e-12)
+
+
+def test_camera_reports_which_features_are_in_view(case1):
+    from drake_ibvs.camera import ImageSensor, StereoCamera
+
+    # A 12.8 x 9.6 mm sensor; points straight ahead, one far to the side, one behind.
+    camera = StereoCamera(
+        [[0.0, 0.0, 0.5], [0.02, 0.01, 0.6], [0.3, 0.0, 0.5], [0.0, 0.0, -0.5]],
+        0.016,
+        0.13,
+        ImageSensor(640, 480, 20e-6),
+    )
+    context = camera.CreateDefaultContext()
+    camera.GetInputPort("X_WC").FixValue(context, [1, 0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(camera.GetOutputPort("in_view").Eval(context), [1, 1, 0, 0])
+    assert (
+        Status.from_code(camera.GetOutputPort("feature_status").Eval(context)[0])
+        is Status.POINT_BEHIND_CAMERA
+    )
