@@ -169,11 +169,8 @@ def GeometricCamera_(T):
             visible = p_CP[:, 2] >= self.min_depth
             if self.sensor is not None and np.any(visible):
                 s = self.project(np.where(visible[:, None], p_CP, [0.0, 0.0, 1.0]))
-                if self.is_stereo:
-                    xs, ys = s.reshape(-1, 4)[:, :2], s.reshape(-1, 4)[:, 2:]
-                else:
-                    xs, ys = s.reshape(-1, 2)[:, :1], s.reshape(-1, 2)[:, 1:]
-                visible &= np.all(self.sensor.contains(xs, ys), axis=1)
+                x, y = geometry.image_points(s, self.is_stereo)
+                visible &= np.all(self.sensor.contains(x, y), axis=0)
             return visible
 
         def status_of(self, p_CP) -> Status:

@@ -16,6 +16,7 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 from pydrake.systems.sensors import ImageRgba8U
 from scipy import ndimage
 
+from drake_ibvs import geometry
 from drake_ibvs.camera import ImageSensor
 from drake_ibvs.rendering import PIXEL_CENTRE_OFFSET, image_array
 from drake_ibvs.status import Status
@@ -193,9 +194,7 @@ class FeatureExtractor(LeafSystem):
         s = self.sensor
         x = (pixels[..., 0] + PIXEL_CENTRE_OFFSET - s.cx) * s.pixel_size
         y = (pixels[..., 1] + PIXEL_CENTRE_OFFSET - s.cy) * s.pixel_size
-        if self.stereo:  # (Lx, Rx, Ly, Ry) per point
-            return np.column_stack([x[0], x[1], y[0], y[1]]).reshape(-1)
-        return np.column_stack([x[0], y[0]]).reshape(-1)
+        return geometry.features_from_image_points(x, y, self.stereo)
 
     def _calc_features(self, context, output):
         output.SetFromVector(self._measurement.Eval(context)[2])
@@ -211,13 +210,5 @@ class FeatureExtractor(LeafSystem):
 
 def pixels_of_features(features, sensor: ImageSensor, stereo: bool) -> np.ndarray:
     """(cameras, n, 2) pixel indices of metric features (the inverse of ``to_features``)."""
-    s = np.asarray(features, dtype=float)
-    if stereo:
-        s4 = s.reshape(-1, 4)
-        x, y = np.stack([s4[:, 0], s4[:, 1]]), np.stack([s4[:, 2], s4[:, 3]])
-    else:
-        s2 = s.reshape(-1, 2)
-        x, y = s2[None, :, 0], s2[None, :, 1]
-    u = sensor.cx + x / sensor.pixel_size - PIXEL_CENTRE_OFFSET
-    v = sensor.cy + y / sensor.pixel_size - PIXEL_CENTRE_OFFSET
-    return np.stack([u, v], axis=-1)
+    u, v = sensor.to_pixels(*geometry.image_points(np.asarray(features, dtype=float), stereo))
+    return np.stack([u, v], axis=-1) - PIXEL_CENTRE_OFFSET

@@ -208,6 +208,27 @@ def stereo_triangulate(s, f, d):
     )
 
 
+def image_points(s, stereo: bool):
+    """Per-image coordinates of features: ``(x, y)``, each of shape (..., cameras, n).
+
+    Stereo features ``(Lx, Rx, Ly, Ry)`` per point give two images (left, right); monocular
+    ``(x, y)`` per point give one. Leading dimensions (e.g. one row per sample) are kept.
+    """
+    s = np.asarray(s)
+    if stereo:
+        s4 = s.reshape(*s.shape[:-1], -1, 4)
+        return np.moveaxis(s4[..., :2], -1, -2), np.moveaxis(s4[..., 2:], -1, -2)
+    s2 = s.reshape(*s.shape[:-1], -1, 2)
+    return s2[..., None, :, 0], s2[..., None, :, 1]
+
+
+def features_from_image_points(x, y, stereo: bool) -> np.ndarray:
+    """The feature vector of per-image coordinates (cameras, n): the inverse of image_points."""
+    if stereo:  # (Lx, Rx, Ly, Ry) per point
+        return np.column_stack([x[0], x[1], y[0], y[1]]).reshape(-1)
+    return np.column_stack([x[0], y[0]]).reshape(-1)
+
+
 def disparities(s):
     """Disparities ``Lx - Rx`` (n) of stereo features."""
     s4 = s.reshape(-1, 4)

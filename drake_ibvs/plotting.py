@@ -12,6 +12,7 @@ matplotlib.use("Agg")  # files only; no display on these machines
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from drake_ibvs import geometry  # noqa: E402
 from drake_ibvs.diagrams import Result  # noqa: E402
 
 MM = 1e3
@@ -19,14 +20,11 @@ MM = 1e3
 
 def image_coordinates(result: Result, image: str = "left"):
     """(x, y) arrays of shape (N+1, n) for one image: 'left' / 'right' (stereo) or 'mono'."""
-    features = result.features
-    desired = result.desired_features
-    if result.scenario.jacobian_kind.is_stereo:
-        column = {"left": (0, 2), "right": (1, 3)}[image]
-        f4, d4 = features.reshape(len(features), -1, 4), desired.reshape(-1, 4)
-        return f4[:, :, column[0]], f4[:, :, column[1]], d4[:, column[0]], d4[:, column[1]]
-    f2, d2 = features.reshape(len(features), -1, 2), desired.reshape(-1, 2)
-    return f2[:, :, 0], f2[:, :, 1], d2[:, 0], d2[:, 1]
+    stereo = result.scenario.jacobian_kind.is_stereo
+    c = {"left": 0, "right": 1, "mono": 0}[image]
+    x, y = geometry.image_points(result.features, stereo)
+    xd, yd = geometry.image_points(result.desired_features, stereo)
+    return x[:, c], y[:, c], xd[c], yd[c]
 
 
 def images_of(result: Result):

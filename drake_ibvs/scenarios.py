@@ -28,7 +28,7 @@ from pydrake.math import RigidTransform
 
 from drake_ibvs.camera import ImageSensor
 from drake_ibvs.controller import JacobianKind
-from drake_ibvs.geometry import mono_project, stereo_project
+from drake_ibvs.geometry import image_points, mono_project, stereo_project
 from drake_ibvs.paths import SCENARIOS_DIR
 
 ROBOTS = ("free_camera", "scara_kinematic", "scara_dynamic")
@@ -406,12 +406,9 @@ def validate(scenario: Scenario) -> None:
 
     sensor = scenario.image_sensor
     if sensor is not None:
-        s_goal = stereo_project(p_CP, cam.focal_length, cam.baseline).reshape(-1, 4)
-        s_mono = mono_project(p_CP, cam.focal_length).reshape(-1, 2)
-        inside = (
-            sensor.contains(s_goal[:, :2], s_goal[:, 2:]).all()
-            and sensor.contains(s_mono[:, :1], s_mono[:, 1:]).all()
-        )
+        stereo = image_points(stereo_project(p_CP, cam.focal_length, cam.baseline), True)
+        mono = image_points(mono_project(p_CP, cam.focal_length), False)
+        inside = sensor.contains(*stereo).all() and sensor.contains(*mono).all()
         _require(inside, "camera.sensor", "the target at the goal does not fit in the image")
 
     ctl = scenario.controller

@@ -89,10 +89,12 @@ def fitted_sensor(scenario: Scenario, margin=1.25, pixel_size=10e-6) -> SensorCo
     the monocular one), square pixels of ``pixel_size``, sizes rounded up to 16 pixels."""
     p_CP = scenario.X_CO_desired.multiply(scenario.p_OP.T).T
     cam = scenario.camera
-    s = geometry.stereo_project(p_CP, cam.focal_length, cam.baseline).reshape(-1, 4)
-    m = geometry.mono_project(p_CP, cam.focal_length).reshape(-1, 2)
-    half_x = max(np.abs(s[:, :2]).max(), np.abs(m[:, 0]).max()) * margin
-    half_y = max(np.abs(s[:, 2:]).max(), np.abs(m[:, 1]).max()) * margin
+    xs, ys = geometry.image_points(
+        geometry.stereo_project(p_CP, cam.focal_length, cam.baseline), True
+    )
+    xm, ym = geometry.image_points(geometry.mono_project(p_CP, cam.focal_length), False)
+    half_x = max(np.abs(xs).max(), np.abs(xm).max()) * margin
+    half_y = max(np.abs(ys).max(), np.abs(ym).max()) * margin
     width = int(16 * math.ceil(2 * half_x / pixel_size / 16))
     height = int(16 * math.ceil(2 * half_y / pixel_size / 16))
     return SensorConfig(width=width, height=height, pixel_size=pixel_size)

@@ -169,3 +169,17 @@ def test_pseudo_inverse_apply_refuses_rank_deficient(rank):
     J = rng.normal(size=(16, rank)) @ rng.normal(size=(rank, 6)) if rank else np.zeros((16, 6))
     assert geometry.pseudo_inverse_apply(J, rng.normal(size=16), 1e-6) is None
     assert geometry.singular_value_ratio(J) < 1e-12
+
+
+@pytest.mark.parametrize("stereo", [True, False])
+def test_image_points_split_the_feature_order_and_invert(stereo):
+    rng = np.random.default_rng(4)
+    p_CP = points_in_front(rng, 5)
+    s = geometry.stereo_project(p_CP, F, D) if stereo else geometry.mono_project(p_CP, F)
+    x, y = geometry.image_points(s, stereo)
+    cameras = 2 if stereo else 1
+    assert x.shape == y.shape == (cameras, 5)
+    np.testing.assert_array_equal(x[0], (s.reshape(5, -1)[:, 0]))  # Lx (or x) of each point
+    np.testing.assert_array_equal(geometry.features_from_image_points(x, y, stereo), s)
+    rows = np.vstack([s, 2 * s])  # leading dimensions are kept
+    np.testing.assert_array_equal(geometry.image_points(rows, stereo)[1][1], 2 * y)
