@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.common.schema import Rotation, Transform
-from pydrake.math import RollPitchYaw
+from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_ibvs import geometry
 from drake_ibvs.controller import JacobianKind
@@ -26,8 +26,8 @@ from drake_ibvs.status import Status
 PAPER_CASES = ("paper-case1", "paper-case2")
 
 
-def _error(translation, rpy_deg):
-    return Transform(translation=translation, rotation=Rotation(RollPitchYaw(np.radians(rpy_deg))))
+def _error(translation, rpy_deg) -> RigidTransform:
+    return RigidTransform(RollPitchYaw(np.radians(rpy_deg)), translation)
 
 
 # One-dimensional sweeps of case 2's initial error: (key, title, values, value -> X_err).
@@ -78,11 +78,9 @@ def scaled_error(scenario: Scenario, scale: float, sign: float = 1.0) -> Scenari
     """The scenario with its initial error's translation (times sign) and angles scaled."""
     X_err = scenario.initial_error.GetDeterministicValue()
     rpy = RollPitchYaw(X_err.rotation()).vector()
-    error = Transform(
-        translation=sign * scale * X_err.translation(),
-        rotation=Rotation(RollPitchYaw(scale * rpy)),
+    return scenario.with_initial_error(
+        RigidTransform(RollPitchYaw(scale * rpy), sign * scale * X_err.translation())
     )
-    return dataclasses.replace(scenario, initial_error=error)
 
 
 def _fmt(value, spec=".3g"):
@@ -146,7 +144,7 @@ def reproduce(out_dir: Path, progress=print) -> dict:
         for kind in JacobianKind:
             table[kind.value] = {
                 f"{v:g}": simulate(
-                    dataclasses.replace(case2, initial_error=make_error(v)).with_jacobian(kind)
+                    case2.with_initial_error(make_error(v)).with_jacobian(kind)
                 ).status.label
                 for v in values
             }

@@ -22,9 +22,9 @@ import typing
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.schema import Transform
+from pydrake.common.schema import Rotation, Transform
 from pydrake.common.yaml import yaml_load, yaml_load_typed
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_ibvs.camera import ImageSensor
 from drake_ibvs.controller import JacobianKind
@@ -210,6 +210,13 @@ class Scenario:
             return None
         pp = None if s.principal_point is None else tuple(s.principal_point)
         return ImageSensor(s.width, s.height, s.pixel_size, pp)
+
+    def with_initial_error(self, X_err: RigidTransform) -> "Scenario":
+        """A copy that starts at another initial error (X_err in the goal camera frame)."""
+        error = Transform(
+            translation=X_err.translation(), rotation=Rotation(RollPitchYaw(X_err.rotation()))
+        )
+        return dataclasses.replace(self, initial_error=error)
 
     def with_jacobian(self, kind) -> "Scenario":
         """A copy that uses another Jacobian choice."""

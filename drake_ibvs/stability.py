@@ -16,8 +16,7 @@ import dataclasses
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd, InitializeAutoDiff
-from pydrake.common.schema import Rotation, Transform
-from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator, Simulator_
 from pydrake.systems.framework import InputPortSelection, OutputPortSelection
 from pydrake.systems.primitives import FirstOrderTaylorApproximation
@@ -174,13 +173,6 @@ def max_stable_gain(
 # --------------------------------------------------------------------------------------------------
 # The paper's stability condition (eq. 18)
 # --------------------------------------------------------------------------------------------------
-
-
-def with_initial_error(scenario: Scenario, X_err: RigidTransform) -> Scenario:
-    error = Transform(
-        translation=X_err.translation(), rotation=Rotation(RollPitchYaw(X_err.rotation()))
-    )
-    return dataclasses.replace(scenario, initial_error=error)
 
 
 class ConditionModel:

@@ -34,7 +34,6 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from drake_ibvs import geometry
 from drake_ibvs.diagrams import simulate
 from drake_ibvs.scenarios import Scenario, ScenarioError, SensorConfig, parse_scenario, validate
-from drake_ibvs.stability import with_initial_error
 from drake_ibvs.status import Status
 
 
@@ -134,7 +133,7 @@ class SweepSpec:
 
 def sample_scenario(base: Scenario, spec: SweepSpec, point, kind: str, sensor: bool) -> Scenario:
     """The scenario of one sample."""
-    scenario = with_initial_error(base.with_jacobian(kind), spec.error(point))
+    scenario = base.with_jacobian(kind).with_initial_error(spec.error(point))
     camera = dataclasses.replace(base.camera, sensor=fitted_sensor(base) if sensor else None)
     calibration = dataclasses.replace(
         base.calibration,
