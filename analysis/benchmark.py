@@ -12,10 +12,10 @@ import dataclasses
 import statistics
 import time
 
-from drake_ibvs.controller import JacobianKind
-from drake_ibvs.diagrams import build_loop, simulate
+from drake_ibvs.conventions import Status
+from drake_ibvs.loop import build_loop, simulate
 from drake_ibvs.scenarios import load_scenario
-from drake_ibvs.status import Status
+from drake_ibvs.systems.controller import JacobianKind
 
 
 def time_loop(scenario, steps, repeats):
@@ -88,7 +88,7 @@ def rendered_variants():
 
 def time_render_and_extraction(scenario, repeats=20):
     """(seconds per stereo render, seconds per extraction of the pair) at the start pose."""
-    from drake_ibvs.rendering import image_array
+    from drake_ibvs.systems.rendered_head import image_array
 
     loop = build_loop(scenario, loggers=False)
     context = loop.diagram.CreateDefaultContext()

@@ -17,7 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from drake_ibvs.controller import JacobianKind
+from drake_ibvs.conventions import JacobianKind
 from drake_ibvs.scenarios import ScenarioError, builtin_scenarios, load_scenario
 
 EXIT_USAGE = 2
@@ -38,9 +38,9 @@ def _load(args):
 
 
 def cmd_simulate(args):
-    from drake_ibvs.diagrams import simulate
-    from drake_ibvs.plotting import plot_run
-    from drake_ibvs.records import write_run
+    from drake_ibvs.reporting.plotting import plot_run
+    from drake_ibvs.reporting.records import write_run
+    from drake_ibvs.simulation import simulate
 
     scenario = _load(args)
     if args.save_frames and scenario.camera.sensor is None:
@@ -60,11 +60,11 @@ def cmd_simulate(args):
         f"{result.final_error_norm:.4g} m; wrote {out}/summary.json, trajectory.csv, run.png"
     )
     if args.meshcat_html:
-        from drake_ibvs.visualization import record_html
+        from drake_ibvs.reporting.meshcat_replay import record_html
 
         print(f"wrote {record_html(result, Path(args.meshcat_html))} (Meshcat recording)")
     if args.save_frames:
-        from drake_ibvs.rendering import save_frames
+        from drake_ibvs.reporting.frames import save_frames
 
         frames = save_frames(result, Path(args.save_frames))
         print(f"wrote {len(frames)} frames in {args.save_frames}")
@@ -72,9 +72,9 @@ def cmd_simulate(args):
 
 
 def cmd_compare(args):
-    from drake_ibvs.plotting import plot_comparison
-    from drake_ibvs.records import write_run
-    from drake_ibvs.report import run_all_jacobians
+    from drake_ibvs.reporting.plotting import plot_comparison
+    from drake_ibvs.reporting.records import write_run
+    from drake_ibvs.reporting.reproduce import run_all_jacobians
 
     scenario = _load(args)
     out = Path(args.out or f"out/compare-{scenario.name}")
@@ -91,7 +91,7 @@ def cmd_compare(args):
 
 
 def cmd_reproduce(args):
-    from drake_ibvs.report import reproduce
+    from drake_ibvs.reporting.reproduce import reproduce
 
     out = Path(args.out or "out/reproduce")
     data = reproduce(out)
@@ -105,7 +105,7 @@ def cmd_reproduce(args):
 
 
 def cmd_sweep(args):
-    from drake_ibvs.sweeps import SweepSpec, plot_sweep, run_sweep, save_sweep
+    from drake_ibvs.stability.basins import SweepSpec, plot_sweep, run_sweep, save_sweep
 
     scenario = load_scenario(args.scenario)
     sensors = {"off": (False,), "on": (True,), "both": (False, True)}[args.sensor]
@@ -147,7 +147,7 @@ def cmd_sweep(args):
 
 
 def cmd_analyse(args):
-    from drake_ibvs.analysis_report import analyse
+    from drake_ibvs.reporting.stability_report import analyse
 
     out = Path(args.out or "out/analysis")
     data = analyse(

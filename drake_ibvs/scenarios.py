@@ -26,14 +26,13 @@ from pydrake.common.schema import Rotation, Transform
 from pydrake.common.yaml import yaml_load, yaml_load_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from drake_ibvs.camera import ImageSensor
-from drake_ibvs.controller import JacobianKind
-from drake_ibvs.geometry import image_points, mono_project, stereo_project
+from drake_ibvs.conventions import ArmLaw, JacobianKind, Robot, Vision
+from drake_ibvs.geometry import ImageSensor, image_points, mono_project, stereo_project
 from drake_ibvs.paths import SCENARIOS_DIR
 
-ROBOTS = ("free_camera", "scara_kinematic", "scara_dynamic")
-ARM_LAWS = ("consistent", "naive")
-VISIONS = ("geometric", "rendered")
+ROBOTS = tuple(r.value for r in Robot)
+ARM_LAWS = tuple(law.value for law in ArmLaw)
+VISIONS = tuple(v.value for v in Vision)
 
 
 class ScenarioError(ValueError):
@@ -165,9 +164,23 @@ class Scenario:
 
     # ---- derived quantities -------------------------------------------------------------------
 
+    # The schema's strings as enums: the one place they are converted (``validate`` checks them).
+
     @property
     def jacobian_kind(self) -> JacobianKind:
         return JacobianKind(self.controller.jacobian)
+
+    @property
+    def robot_kind(self) -> Robot:
+        return Robot(self.robot)
+
+    @property
+    def vision_kind(self) -> Vision:
+        return Vision(self.vision)
+
+    @property
+    def arm_law(self) -> ArmLaw:
+        return ArmLaw(self.scara.law)
 
     @property
     def p_OP(self) -> np.ndarray:
@@ -187,7 +200,7 @@ class Scenario:
 
     @property
     def is_scara(self) -> bool:
-        return self.robot.startswith("scara")
+        return self.robot_kind.is_scara
 
     @property
     def assumed_focal_length(self) -> float:
@@ -460,7 +473,7 @@ def validate(scenario: Scenario) -> None:
         f"must be one of {', '.join(VISIONS)} (got {scenario.vision!r})",
     )
     _positive(scenario.target.disc_radius, "target.disc_radius", "m")
-    if scenario.vision == "rendered":
+    if scenario.vision_kind is Vision.RENDERED:
         _require(cam.sensor is not None, "camera.sensor", "is required with vision: rendered")
         ext = scenario.extraction
         _require(
@@ -494,7 +507,7 @@ def validate(scenario: Scenario) -> None:
 
 
 def _validate_scara(scenario: Scenario) -> None:
-    from drake_ibvs import scara  # the robot's model, loaded only for SCARA scenarios
+    from drake_ibvs.systems import scara  # the robot's model, loaded only for SCARA scenarios
 
     config = scenario.scara
     _require(

@@ -7,8 +7,8 @@ from hypothesis import strategies as st
 from pydrake.autodiffutils import AutoDiffXd, ExtractValue, InitializeAutoDiff
 
 from drake_ibvs import geometry
-from drake_ibvs.controller import IbvsController_, JacobianKind
-from drake_ibvs.status import Status
+from drake_ibvs.conventions import JacobianKind, Status
+from drake_ibvs.systems.controller import IbvsController_, IbvsParameters
 
 F, D, GAIN, T = 0.016, 0.130, 1.3, 0.05
 
@@ -36,15 +36,18 @@ def evaluate(controller, s, s_desired, feature_status=0.0, depths=None, gain=Non
 
 def make(kind, T_scalar=float, **kwargs):
     desired_depths = kwargs.pop("desired_depths", square_points()[:, 2])
+    stereo = JacobianKind(kind).is_stereo
     return IbvsController_[T_scalar](
-        kind,
-        GAIN,
-        T,
-        F,
-        D if JacobianKind(kind).is_stereo else None,
-        4,
-        None if JacobianKind(kind).is_stereo else desired_depths,
-        **kwargs,
+        IbvsParameters(
+            kind=kind,
+            num_points=4,
+            period=T,
+            gain=GAIN,
+            focal_length=F,
+            baseline=D if stereo else None,
+            desired_depths=None if stereo else desired_depths,
+            **kwargs,
+        )
     )
 
 
@@ -144,7 +147,11 @@ def test_twist_is_invariant_to_image_units(scale, seed):
     s_d = geometry.stereo_project(square_points(), F, D)
     s = geometry.stereo_project(p_current, F, D)
     twist, _ = evaluate(make("stereo"), s, s_d)
-    scaled = IbvsController_[float]("stereo", GAIN, T, F * scale, D, 4)
+    scaled = IbvsController_[float](
+        IbvsParameters(
+            kind="stereo", num_points=4, period=T, gain=GAIN, focal_length=F * scale, baseline=D
+        )
+    )
     twist_scaled, _ = evaluate(scaled, s * scale, s_d * scale)
     np.testing.assert_allclose(twist_scaled, twist, rtol=1e-8, atol=1e-12)
 

@@ -9,18 +9,18 @@ from pydrake.common.schema import Rotation, Transform
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_ibvs import geometry
-from drake_ibvs.controller import JacobianKind
-from drake_ibvs.diagrams import build_loop, simulate
-from drake_ibvs.linearization import (
+from drake_ibvs.conventions import JacobianKind, Status
+from drake_ibvs.loop import build_loop
+from drake_ibvs.scenarios import SensorConfig, load_scenario
+from drake_ibvs.simulation import simulate
+from drake_ibvs.stability.linearization import (
     discrete_state,
-    goal_context,
-    linearize,
     linearize_at_goal,
+    linearize_loop,
+    state_context,
     step_map,
     step_map_jacobian,
 )
-from drake_ibvs.scenarios import SensorConfig, load_scenario
-from drake_ibvs.status import Status
 
 KINDS = [k.value for k in JacobianKind]
 
@@ -149,8 +149,10 @@ def test_closed_loop_converts_to_autodiff_and_linearizes_to_one_minus_lambda_T(c
 
 def test_step_map_jacobian_agrees_with_linearize_and_finite_differences(case1):
     loop = build_loop(case1, loggers=False)
-    context = goal_context(loop, case1)
-    A_linearize = linearize(loop, context, 0.05).A
+    context = state_context(loop)
+    linear = linearize_loop(loop, context)
+    assert linear.method == "Linearize"
+    A_linearize = linear.A
     A_autodiff = step_map_jacobian(loop, context)
     np.testing.assert_allclose(A_autodiff, A_linearize, atol=1e-10)
     # Off the goal too, against central differences of the float step map.
@@ -252,7 +254,7 @@ def test_a_start_at_the_goal_is_converged(case1):
 
 
 def test_camera_reports_which_features_are_in_view(case1):
-    from drake_ibvs.camera import ImageSensor, StereoCamera
+    from drake_ibvs.systems.camera import ImageSensor, StereoCamera
 
     # A 12.8 x 9.6 mm sensor; points straight ahead, one far to the side, one behind.
     camera = StereoCamera(
@@ -265,6 +267,6 @@ def test_camera_reports_which_features_are_in_view(case1):
     camera.GetInputPort("X_WC").FixValue(context, [1, 0, 0, 0, 0, 0, 0])
     np.testing.assert_array_equal(camera.GetOutputPort("in_view").Eval(context), [1, 1, 0, 0])
     assert (
-        Status.from_code(camera.GetOutputPort("feature_status").Eval(context)[0])
+        Status.from_code(camera.GetOutputPort("image_status").Eval(context)[0])
         is Status.POINT_BEHIND_CAMERA
     )

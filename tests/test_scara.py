@@ -13,14 +13,15 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
-from drake_ibvs import geometry, scara
+from drake_ibvs import geometry
 from drake_ibvs.cli import main
-from drake_ibvs.diagrams import simulate
-from drake_ibvs.linearization import linearize_at_goal
+from drake_ibvs.conventions import Status
 from drake_ibvs.paths import SCENARIOS_DIR
-from drake_ibvs.robot_controller import RobotController_
 from drake_ibvs.scenarios import ScenarioError, load_scenario, parse_scenario
-from drake_ibvs.status import Status
+from drake_ibvs.simulation import simulate
+from drake_ibvs.stability.linearization import linearize_at_goal
+from drake_ibvs.systems import scara
+from drake_ibvs.systems.robot_controller import RobotController_
 
 LIMITS = scara.JointLimits()
 joint = st.tuples(

@@ -9,13 +9,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from drake_ibvs import stability
 from drake_ibvs.cli import main
-from drake_ibvs.diagrams import build_loop, simulate
-from drake_ibvs.linearization import goal_context, step_map_jacobian
+from drake_ibvs.conventions import Status
+from drake_ibvs.loop import build_loop
 from drake_ibvs.scenarios import load_scenario
-from drake_ibvs.status import Status
-from drake_ibvs.sweeps import SweepSpec, run_sample, run_sweep, sample_scenario, save_sweep
+from drake_ibvs.simulation import simulate
+from drake_ibvs.stability import condition, linearization
+from drake_ibvs.stability.basins import (
+    SweepSpec,
+    run_sample,
+    run_sweep,
+    sample_scenario,
+    save_sweep,
+)
+from drake_ibvs.stability.linearization import state_context, step_map_jacobian
 
 
 @pytest.fixture(scope="module")
@@ -30,9 +37,9 @@ def experiment():
 
 def test_dynamic_scara_step_map_autodiff_matches_finite_differences(experiment):
     loop = build_loop(experiment, loggers=False)
-    context = goal_context(loop, experiment)
-    A_ad = stability.step_map_jacobian_by_simulation(loop, context, 0.05, "autodiff")
-    A_fd = stability.step_map_jacobian_by_simulation(loop, context, 0.05, "fd")
+    context = state_context(loop)
+    A_ad = linearization.step_map_jacobian_by_simulation(loop, context, 0.05, "autodiff")
+    A_fd = linearization.step_map_jacobian_by_simulation(loop, context, 0.05, "fd")
     np.testing.assert_allclose(A_ad, A_fd, atol=1e-6)
     # Four slow modes (the pose through the servo), close to the ideal 1 - lambda T = 0.95.
     slow = np.sort(np.abs(np.linalg.eigvals(A_ad)))[-4:]
@@ -42,15 +49,15 @@ def test_dynamic_scara_step_map_autodiff_matches_finite_differences(experiment):
 
 def test_dynamic_scara_step_map_off_the_goal_agrees_too(experiment):
     loop = build_loop(experiment, loggers=False)
-    context = goal_context(loop, experiment)
+    context = state_context(loop)
     loop.initialize(context)  # the start, away from the goal
-    A_ad = stability.step_map_jacobian_by_simulation(loop, context, 0.05, "autodiff")
-    A_fd = stability.step_map_jacobian_by_simulation(loop, context, 0.05, "fd")
+    A_ad = linearization.step_map_jacobian_by_simulation(loop, context, 0.05, "autodiff")
+    A_fd = linearization.step_map_jacobian_by_simulation(loop, context, 0.05, "fd")
     np.testing.assert_allclose(A_ad, A_fd, atol=1e-6)
 
 
 def test_servo_poles_are_one_minus_kv_dt(experiment):
-    from drake_ibvs.analysis_report import servo_poles
+    from drake_ibvs.reporting.stability_report import servo_poles
 
     poles = np.sort(np.abs(servo_poles(experiment)))
     kv, dt = experiment.scara.velocity_gain, experiment.scara.plant_time_step
@@ -60,15 +67,15 @@ def test_servo_poles_are_one_minus_kv_dt(experiment):
 
 @pytest.mark.parametrize("latency, closed_form", [(0, 2.0), (1, 1.0)])
 def test_largest_stable_gain_matches_the_closed_form(case2, latency, closed_form):
-    found = stability.max_stable_gain(case2, latency, coarse=np.linspace(0.05, 3.0, 15))
+    found = linearization.max_stable_gain(case2, latency, coarse=np.linspace(0.05, 3.0, 15))
     assert found == pytest.approx(closed_form, rel=0.01)
 
 
 def test_gain_sweep_follows_one_minus_lambda_T(case2):
     gains_T = np.array([0.1, 0.5, 1.0, 1.5, 1.9, 2.1])
-    radii = stability.gain_sweep(case2, gains_T, 0)
+    radii = linearization.gain_sweep(case2, gains_T, 0)
     np.testing.assert_allclose(radii, np.abs(1.0 - gains_T), atol=1e-9)
-    radii_latency = stability.gain_sweep(case2, gains_T, 1)
+    radii_latency = linearization.gain_sweep(case2, gains_T, 1)
     expected = [max(abs(np.roots([1.0, -1.0, g]))) for g in gains_T]
     np.testing.assert_allclose(radii_latency, expected, atol=1e-8)
 
@@ -81,7 +88,7 @@ def test_gain_sweep_follows_one_minus_lambda_T(case2):
 def test_stereo_condition_eigenvalues_are_exactly_one_with_exact_calibration(t, rpy):
     scenario = load_scenario("paper-case2")
     X_CO = (scenario.X_CO_desired.inverse() @ RigidTransform(RollPitchYaw(*rpy), list(t))).inverse()
-    eigenvalues = stability.condition_eigenvalues(scenario, X_CO)
+    eigenvalues = condition.condition_eigenvalues(scenario, X_CO)
     if eigenvalues is None:  # a point behind the camera: no image
         return
     np.testing.assert_allclose(eigenvalues, 1.0, atol=1e-9)
@@ -92,17 +99,17 @@ def test_monocular_condition_is_exact_at_the_goal_and_not_away(case2):
     start = (case2.X_CO_desired.inverse() @ case2.initial_error.GetDeterministicValue()).inverse()
     for kind in ("mono_desired", "mono_mean"):
         np.testing.assert_allclose(
-            stability.condition_eigenvalues(case2.with_jacobian(kind), X_CO_goal), 1.0, atol=1e-9
+            condition.condition_eigenvalues(case2.with_jacobian(kind), X_CO_goal), 1.0, atol=1e-9
         )
     assert (
-        stability.condition_eigenvalues(case2.with_jacobian("mono_desired"), start)[0] < 1.0 - 1e-3
+        condition.condition_eigenvalues(case2.with_jacobian("mono_desired"), start)[0] < 1.0 - 1e-3
     )
 
 
 def test_taylor_approximation_off_the_goal_matches_the_step_map(case2):
     loop = build_loop(case2, loggers=False)
     context = loop.diagram.CreateDefaultContext()  # the initial pose: far from the goal
-    linear = stability.linearize_at(loop, context, 0.05)
+    linear = linearization.linearize_loop(loop, context)
     assert linear.method == "FirstOrderTaylorApproximation"
     np.testing.assert_allclose(linear.A, step_map_jacobian(loop, context), atol=1e-10)
 
@@ -111,7 +118,7 @@ def test_spectral_radius_along_a_run_ends_at_the_goals(case2):
     scenario = dataclasses.replace(case2, duration=10.0)
     loop = build_loop(scenario)
     result = simulate(scenario, loop)
-    times, radii = stability.spectral_radius_along(loop, result, stride=20)
+    times, radii = linearization.spectral_radius_along(loop, result, stride=20)
     assert times[0] == 0.0 and len(times) == len(result.times[::20])
     assert radii[-1] == pytest.approx(0.95, abs=1e-6)
 

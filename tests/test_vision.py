@@ -8,18 +8,21 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_ibvs import geometry, rendering, targets
-from drake_ibvs.camera import ImageSensor
-from drake_ibvs.diagrams import simulate
-from drake_ibvs.features import (
+from drake_ibvs import geometry
+from drake_ibvs.conventions import Status
+from drake_ibvs.geometry import ImageSensor
+from drake_ibvs.reporting.frames import save_frames
+from drake_ibvs.scenarios import SensorConfig, load_scenario
+from drake_ibvs.simulation import simulate
+from drake_ibvs.systems import rendered_head as rendering
+from drake_ibvs.systems import targets
+from drake_ibvs.systems.feature_extraction import (
     ExtractionParameters,
     FeatureExtractor,
     detect_blobs,
+    image_array,
     match,
-    pixels_of_features,
 )
-from drake_ibvs.scenarios import SensorConfig, load_scenario
-from drake_ibvs.status import Status
 
 F, D = 0.016, 0.130
 
@@ -36,7 +39,7 @@ def render(sensor: ImageSensor, p_OP, X_WC, baseline=D, radius=0.02):
         head.head_pose.GetMyContextFromRoot(context), geometry.pose_vector(X_WC)
     )
     return [
-        rendering.image_array(s.color_image_output_port().Eval(s.GetMyContextFromRoot(context)))
+        image_array(s.color_image_output_port().Eval(s.GetMyContextFromRoot(context)))
         for s in head.sensors
     ]
 
@@ -67,7 +70,7 @@ def test_rendered_centroids_agree_with_the_pinhole_to_a_tenth_of_a_pixel(princip
     images = render(sensor, p_OP, X_WC)
     p_CP = X_WC.inverse().multiply(p_OP.T).T
     s = geometry.stereo_project(p_CP, F, D)
-    expected = pixels_of_features(s, sensor, stereo=True)  # (2, n, 2) pixel indices
+    expected = sensor.pixels_of_features(s, stereo=True)  # (2, n, 2) pixel indices
     for c, image in enumerate(images):
         blobs = detect_blobs(image, 0.5, 20)
         positions, reason = match(expected[c], blobs, 10.0)
@@ -86,7 +89,7 @@ def test_triangulated_rendered_points_within_half_a_millimetre_at_500_mm():
     X_WC = RigidTransform([0.004, 0.002, -0.5])
     images = render(sensor, p_OP, X_WC)
     p_CP = X_WC.inverse().multiply(p_OP.T).T
-    expected = pixels_of_features(geometry.stereo_project(p_CP, F, D), sensor, True)
+    expected = sensor.pixels_of_features(geometry.stereo_project(p_CP, F, D), True)
     extractor = FeatureExtractor(sensor, len(p_OP), True, expected, 0.05)
     pixels, status, _ = extractor.measure(images, expected)
     assert status is Status.RUNNING
@@ -194,5 +197,5 @@ def test_rendered_vision_needs_a_sensor():
 
 def test_save_frames_writes_pngs(tmp_path, rendered_experiment):
     result = simulate(dataclasses.replace(rendered_experiment, duration=0.5))
-    paths = rendering.save_frames(result, tmp_path, count=2)
+    paths = save_frames(result, tmp_path, count=2)
     assert len(paths) == 4 and all(p.stat().st_size > 5000 for p in paths)

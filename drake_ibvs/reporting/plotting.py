@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from drake_ibvs import geometry  # noqa: E402
-from drake_ibvs.diagrams import Result  # noqa: E402
+from drake_ibvs.simulation import Result  # noqa: E402
 
 MM = 1e3
 

@@ -32,9 +32,9 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_ibvs import geometry
-from drake_ibvs.diagrams import simulate
+from drake_ibvs.conventions import Status
 from drake_ibvs.scenarios import Scenario, ScenarioError, SensorConfig, parse_scenario, validate
-from drake_ibvs.status import Status
+from drake_ibvs.simulation import simulate
 
 
 @dataclasses.dataclass(frozen=True)

@@ -12,7 +12,9 @@ matrix) beside the paper's stereo method:
 - ``mono_mean``: the mean of the two above (ViSP's ``MEAN``; it uses the true current depths too).
 """
 
-import enum
+import dataclasses
+import functools
+import math
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
@@ -21,22 +23,70 @@ from pydrake.systems.framework import BasicVector_, LeafSystem_, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from drake_ibvs import geometry
-from drake_ibvs.status import Status
+from drake_ibvs.conventions import JacobianKind, Status
 
 
-class JacobianKind(enum.Enum):
-    STEREO = "stereo"
-    MONO_DESIRED = "mono_desired"
-    MONO_CURRENT = "mono_current"
-    MONO_MEAN = "mono_mean"
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class IbvsParameters:
+    """What an ``IbvsController`` is built with (keyword-only, immutable).
+
+    ``gain``, ``focal_length`` and ``baseline`` are only the defaults of the controller's numeric
+    parameters: a context can change them without rebuilding the diagram (gain and calibration
+    sweeps, as Drake's ``MonteCarloSimulation`` varies a context).
+
+    Attributes:
+        kind: a ``JacobianKind``.
+        num_points: n.
+        period: the control period T (s).
+        gain: lambda (1/s).
+        focal_length: the focal length f the law assumes (m).
+        baseline: the baseline d it assumes (m); stereo only.
+        desired_depths: the depths Z* of the points at the goal (m); monocular only.
+        latency_periods: 0 or 1.
+        rank_tolerance: the smallest allowed ``sigma_min / sigma_max`` of the Jacobian.
+        max_error_norm: ``||s - s_d||`` above which the loop is declared diverged (m).
+        twist_selection: the twist components the robot can make (indices into
+            ``(vx, vy, vz, wx, wy, wz)``; None: all six). The law then uses those columns of the
+            Jacobian only, ``V_S = -lambda (J S)^+ e``, and outputs zero in the others (a 4-axis
+            SCARA: ``(0, 1, 2, 5)``).
+    """
+
+    kind: JacobianKind
+    num_points: int
+    period: float
+    focal_length: float
+    gain: float = 1.0
+    baseline: float | None = None
+    desired_depths: tuple | None = None
+    latency_periods: int = 0
+    rank_tolerance: float = 1e-6
+    max_error_norm: float = math.inf
+    twist_selection: tuple | None = None
+
+    def __post_init__(self):
+        # Normalise the types once (a frozen dataclass sets its fields through object.__setattr__).
+        set_field = functools.partial(object.__setattr__, self)
+        set_field("kind", JacobianKind(self.kind))
+        if self.desired_depths is not None:
+            set_field("desired_depths", tuple(float(z) for z in self.desired_depths))
+        if self.twist_selection is not None:
+            set_field("twist_selection", tuple(int(i) for i in self.twist_selection))
+            if len(set(self.twist_selection)) != len(self.twist_selection) or not set(
+                self.twist_selection
+            ) <= set(range(6)):
+                raise ValueError(
+                    f"twist_selection must be distinct indices 0..5: {self.twist_selection}"
+                )
+        if self.kind.is_stereo and self.baseline is None:
+            raise ValueError("the stereo Jacobian needs a baseline")
+        if not self.kind.is_stereo and self.desired_depths is None:
+            raise ValueError(f"the {self.kind.value} Jacobian needs the desired depths")
+        if self.latency_periods not in (0, 1):
+            raise ValueError("latency_periods must be 0 or 1")
 
     @property
-    def is_stereo(self) -> bool:
-        return self is JacobianKind.STEREO
-
-    @property
-    def needs_depths(self) -> bool:
-        return self in (JacobianKind.MONO_CURRENT, JacobianKind.MONO_MEAN)
+    def num_features(self) -> int:
+        return (4 if self.kind.is_stereo else 2) * self.num_points
 
 
 @TemplateSystem.define("IbvsController_", T_list=[float, AutoDiffXd])
@@ -61,79 +111,37 @@ def IbvsController_(T):
           (direct feedthrough: the command from the image at t_k acts over [t_k, t_k + T)). With
           ``latency_periods = 1`` it is a discrete state updated every ``period`` (one sample late).
         - ``status``: ``Status.RUNNING`` (0) or the reason the law cannot be applied to the current
-          features: the camera's ``feature_status``, ``INVALID_DISPARITY`` (a stereo disparity at
-          or below zero), ``SINGULAR_JACOBIAN`` (``sigma_min / sigma_max`` below
+          features: the extractor's ``feature_status``, ``INVALID_DISPARITY`` (a stereo disparity
+          at or below zero), ``SINGULAR_JACOBIAN`` (``sigma_min / sigma_max`` below
           ``rank_tolerance``), ``DIVERGED`` (error norm above ``max_error_norm``). The twist is zero
           then; it is never computed from a rank-deficient Jacobian.
 
-        The gain lambda (1/s) is a numeric parameter (index 0), so it can be changed in a context
-        without rebuilding the diagram.
+        Numeric parameters (change them in a context, not in the diagram): ``gain`` (index 0,
+        lambda in 1/s) and ``calibration`` (index 1, ``[f, d]`` the law assumes, m; d is unused by
+        the monocular laws). See ``set_gain`` and ``set_calibration``.
 
         Args:
-            kind: a ``JacobianKind``.
-            gain: lambda (1/s).
-            period: the control period T (s).
-            focal_length: the focal length f the controller assumes (m).
-            baseline: the baseline d it assumes (m); stereo only.
-            num_points: n.
-            desired_depths: the depths Z* of the points at the goal (m); monocular only.
-            latency_periods: 0 or 1.
-            rank_tolerance: the smallest allowed ``sigma_min / sigma_max`` of the Jacobian.
-            max_error_norm: ``||s - s_d||`` above which the loop is declared diverged (m).
-            twist_selection: the twist components the robot can make (indices into
-                ``(vx, vy, vz, wx, wy, wz)``; None: all six). The law then uses those columns of the
-                Jacobian only, ``V_S = -lambda (J S)^+ e``, and outputs zero in the others (a
-                4-axis SCARA: ``(0, 1, 2, 5)``).
+            parameters: an ``IbvsParameters``.
         """
 
-        def _construct(
-            self,
-            kind,
-            gain,
-            period,
-            focal_length,
-            baseline=None,
-            num_points=4,
-            desired_depths=None,
-            latency_periods=0,
-            rank_tolerance=1e-6,
-            max_error_norm=np.inf,
-            twist_selection=None,
-            converter=None,
-        ):
+        def _construct(self, parameters: IbvsParameters, converter=None):
             LeafSystem_[T].__init__(self, converter)
-            self.kind = JacobianKind(kind)
-            self.gain = float(gain)
-            self.period = float(period)
-            self.focal_length = float(focal_length)
-            self.baseline = None if baseline is None else float(baseline)
-            self.num_points = int(num_points)
-            self.desired_depths = (
-                None if desired_depths is None else np.array(desired_depths, dtype=float)
+            self.parameters = parameters
+            self.kind = parameters.kind
+            self.period = parameters.period
+            self.num_points = parameters.num_points
+            self.num_features = parameters.num_features
+            self.twist_selection = parameters.twist_selection
+            self.rank_tolerance = parameters.rank_tolerance
+            self._desired_depths = (
+                None
+                if parameters.desired_depths is None
+                else np.array(parameters.desired_depths, dtype=float)
             )
-            self.latency_periods = int(latency_periods)
-            self.rank_tolerance = float(rank_tolerance)
-            self.max_error_norm = float(max_error_norm)
-            self._max_error_norm_squared = self.max_error_norm**2
-            self.twist_selection = None if twist_selection is None else tuple(twist_selection)
-            if self.twist_selection is not None and (
-                len(set(self.twist_selection)) != len(self.twist_selection)
-                or not set(self.twist_selection) <= set(range(6))
-            ):
-                raise ValueError(
-                    f"twist_selection must be distinct indices 0..5: {twist_selection}"
-                )
+            self._max_error_norm_squared = parameters.max_error_norm**2
             self._is_stereo = self.kind.is_stereo
-            if self.kind.is_stereo and self.baseline is None:
-                raise ValueError("the stereo Jacobian needs a baseline")
-            if not self.kind.is_stereo and self.desired_depths is None:
-                raise ValueError(f"the {self.kind.value} Jacobian needs the desired depths")
-            if self.latency_periods not in (0, 1):
-                raise ValueError("latency_periods must be 0 or 1")
-
             self._desired_cache = None
-            nf = (4 if self.kind.is_stereo else 2) * self.num_points
-            self.num_features = nf
+            nf = self.num_features
             self._features = self.DeclareVectorInputPort("features", nf)
             self._desired_features = self.DeclareVectorInputPort("desired_features", nf)
             self._feature_status = self.DeclareVectorInputPort("feature_status", 1)
@@ -142,7 +150,11 @@ def IbvsController_(T):
                 if self.kind.needs_depths
                 else None
             )
-            self._gain_index = self.DeclareNumericParameter(BasicVector_[T]([self.gain]))
+            self._gain_index = self.DeclareNumericParameter(BasicVector_[T]([parameters.gain]))
+            baseline = 0.0 if parameters.baseline is None else parameters.baseline
+            self._calibration_index = self.DeclareNumericParameter(
+                BasicVector_[T]([parameters.focal_length, baseline])
+            )
             # The command and status at the current features, computed once per context change.
             self._command = self.DeclareCacheEntry(
                 "command",
@@ -160,7 +172,7 @@ def IbvsController_(T):
                 lambda context, out: out.SetAtIndex(0, self.evaluate_command(context)[6]),
                 prerequisites_of_calc={self.cache_entry_ticket(self._command)},
             )
-            if self.latency_periods == 0:
+            if parameters.latency_periods == 0:
                 self.DeclareVectorOutputPort(
                     "camera_twist",
                     6,
@@ -175,21 +187,32 @@ def IbvsController_(T):
                 self.DeclareStateOutputPort("camera_twist", held)
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(
-                self,
-                other.kind,
-                other.gain,
-                other.period,
-                other.focal_length,
-                other.baseline,
-                other.num_points,
-                other.desired_depths,
-                other.latency_periods,
-                other.rank_tolerance,
-                other.max_error_norm,
-                other.twist_selection,
-                converter=converter,
-            )
+            Impl._construct(self, other.parameters, converter=converter)
+
+        # ---- numeric parameters ----------------------------------------------------------------
+
+        def set_gain(self, context, gain: float) -> None:
+            """Sets lambda (1/s) in this system's context."""
+            context.get_mutable_numeric_parameter(self._gain_index).SetAtIndex(0, gain)
+
+        def set_calibration(self, context, focal_length: float, baseline: float | None = None):
+            """Sets the f (and, for the stereo law, d) the law assumes (m) in this system's
+            context."""
+            calibration = context.get_mutable_numeric_parameter(self._calibration_index)
+            calibration.SetAtIndex(0, focal_length)
+            if baseline is not None:
+                calibration.SetAtIndex(1, baseline)
+
+        def gain(self, context):
+            return context.get_numeric_parameter(self._gain_index).GetAtIndex(0)
+
+        def calibration(self, context):
+            """``(f, d)`` the law assumes in this context."""
+            calibration = context.get_numeric_parameter(self._calibration_index)
+            # GetAtIndex gives Python scalars: numpy scalars would slow the Jacobian's arithmetic.
+            return calibration.GetAtIndex(0), calibration.GetAtIndex(1)
+
+        # ---- the law ---------------------------------------------------------------------------
 
         def evaluate_command(self, context):
             """``[V (6), status]`` at the current inputs (cached)."""
@@ -199,21 +222,28 @@ def IbvsController_(T):
             discrete_state.get_mutable_vector(0).SetFromVector(self.evaluate_command(context)[:6])
 
         def _calc_command(self, context, output):
+            focal_length, baseline = self.calibration(context)
             V, status = self.compute_twist(
                 self._features.Eval(context),
                 self._desired_features.Eval(context),
                 self._feature_status.Eval(context)[0],
                 None if self._point_depths is None else self._point_depths.Eval(context),
-                context.get_numeric_parameter(self._gain_index).GetAtIndex(0),
+                self.gain(context),
+                focal_length,
+                baseline,
             )
             output.set_value(np.concatenate([V, [0.0 * V[0] + float(status)]]))
 
-        def jacobian(self, s, s_desired, point_depths=None):
-            """The image Jacobian this controller uses at features s (4n x 6 or 2n x 6)."""
-            f = self.focal_length
+        def jacobian(
+            self, s, s_desired, point_depths=None, focal_length=None, baseline=None
+        ) -> np.ndarray:
+            """The image Jacobian this controller uses at features s (4n x 6 or 2n x 6), with the
+            assumed f and d (default: the values it was built with)."""
+            f = self.parameters.focal_length if focal_length is None else focal_length
             if self.kind is JacobianKind.STEREO:
-                return geometry.stereo_image_jacobian(s, f, self.baseline)
-            J_desired = self._desired_interaction_matrix(s_desired)
+                d = self.parameters.baseline if baseline is None else baseline
+                return geometry.stereo_image_jacobian(s, f, d)
+            J_desired = self._desired_interaction_matrix(s_desired, f)
             if self.kind is JacobianKind.MONO_DESIRED:
                 return J_desired
             J_current = geometry.mono_interaction_matrix(s, point_depths, f)
@@ -221,21 +251,19 @@ def IbvsController_(T):
                 return J_current
             return 0.5 * (J_current + J_desired)
 
-        def _desired_interaction_matrix(self, s_desired):
-            # Fixed while the desired features are: computed once per distinct value.
-            if s_desired.dtype == object:
-                return geometry.mono_interaction_matrix(
-                    s_desired, self.desired_depths, self.focal_length
-                )
-            key = s_desired.tobytes()
+        def _desired_interaction_matrix(self, s_desired, f):
+            # Fixed while the desired features and f are: computed once per distinct pair.
+            if s_desired.dtype == object or not isinstance(f, float):
+                return geometry.mono_interaction_matrix(s_desired, self._desired_depths, f)
+            key = (s_desired.tobytes(), f)
             if self._desired_cache is None or self._desired_cache[0] != key:
-                J = geometry.mono_interaction_matrix(
-                    s_desired, self.desired_depths, self.focal_length
-                )
+                J = geometry.mono_interaction_matrix(s_desired, self._desired_depths, f)
                 self._desired_cache = (key, J)
             return self._desired_cache[1]
 
-        def compute_twist(self, s, s_desired, feature_status, point_depths, gain):
+        def compute_twist(
+            self, s, s_desired, feature_status, point_depths, gain, focal_length=None, baseline=None
+        ):
             """``(V, status)``: the twist (6) and the ``Status`` at these inputs."""
             zero = 0.0 * s[:6]  # of s's scalar type
             if feature_status != 0.0:
@@ -245,7 +273,7 @@ def IbvsController_(T):
                 return zero, Status.DIVERGED
             if self._is_stereo and min(geometry.values(geometry.disparities(s)).tolist()) <= 0.0:
                 return zero, Status.INVALID_DISPARITY
-            J = self.jacobian(s, s_desired, point_depths)
+            J = self.jacobian(s, s_desired, point_depths, focal_length, baseline)
             if self.twist_selection is not None:
                 J = J[:, list(self.twist_selection)]
             E = geometry.pseudo_inverse_apply(J, e, self.rank_tolerance)

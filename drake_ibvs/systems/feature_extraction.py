@@ -1,4 +1,15 @@
-"""Feature extraction from images, as the paper's experiment did it.
+"""Feature extraction: from what the camera measures to the controller's features.
+
+Two extractors sit at the same place in the loop (camera -> feature extraction -> controller), both
+with the outputs ``features`` (paper eq. 2 order) and ``feature_status``:
+
+- ``GeometricFeatureExtractor`` (the geometric loops): features from the geometric camera's image
+  points. Scalar-convertible, so those loops still ``Linearize``. Where measurement models
+  (noise, quantisation, dropped frames) belong.
+- ``FeatureExtractor`` (rendered vision): features from colour images, as the paper's experiment
+  did it, described below.
+
+Feature extraction from images:
 
 Binary image by a threshold, the centre of gravity of each blob (sub-pixel), the stereo
 correspondence given at the first sample (the nominal projection of the scenario's initial pose),
@@ -11,15 +22,81 @@ mis-assignment. Labelling and centroids are ``scipy.ndimage``'s.
 import dataclasses
 
 import numpy as np
+from pydrake.autodiffutils import AutoDiffXd
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.systems.framework import LeafSystem, LeafSystem_, ValueProducer
+from pydrake.systems.scalar_conversion import TemplateSystem
 from pydrake.systems.sensors import ImageRgba8U
 from scipy import ndimage
 
-from drake_ibvs import geometry
-from drake_ibvs.camera import ImageSensor
-from drake_ibvs.rendering import PIXEL_CENTRE_OFFSET, image_array
-from drake_ibvs.status import Status
+from drake_ibvs.conventions import Status
+from drake_ibvs.geometry import ImageSensor
+from drake_ibvs.systems.camera import image_point_order
+
+
+@TemplateSystem.define("GeometricFeatureExtractor_", T_list=[float, AutoDiffXd])
+def GeometricFeatureExtractor_(T):
+    class Impl(LeafSystem_[T]):
+        """The controller's features from the geometric camera's image points.
+
+        .. pydrake_system::
+
+            name: GeometricFeatureExtractor
+            input_ports:
+            - image_points
+            - image_status
+            output_ports:
+            - features
+            - feature_status
+
+        - ``image_points``: per camera, ``(x1, y1, ..., xn, yn)`` (m; left then right for stereo).
+        - ``features``: stereo ``(Lx1, Rx1, Ly1, Ry1, ...)`` (4n) or monocular ``(x1, y1, ...)``
+          (2n): the stereo correspondence of an ideal extractor (point i in both images).
+        - ``feature_status``: the camera's ``image_status`` passed on.
+
+        Direct feedthrough, no state: the features at t_k are those of the image at t_k.
+
+        Args:
+            num_points: n.
+            stereo: two images or one.
+        """
+
+        def _construct(self, num_points, stereo, converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            self.num_points = int(num_points)
+            self.stereo = bool(stereo)
+            size = (4 if self.stereo else 2) * self.num_points
+            # features[order] = image_points, so features = image_points[inverse].
+            self._from_image_points = np.argsort(image_point_order(self.num_points, self.stereo))
+            self._image_points = self.DeclareVectorInputPort("image_points", size)
+            self._image_status = self.DeclareVectorInputPort("image_status", 1)
+            self.DeclareVectorOutputPort(
+                "features",
+                size,
+                lambda context, out: out.SetFromVector(
+                    self._image_points.Eval(context)[self._from_image_points]
+                ),
+                prerequisites_of_calc={self.input_port_ticket(self._image_points.get_index())},
+            )
+            self.DeclareVectorOutputPort(
+                "feature_status",
+                1,
+                lambda context, out: out.SetFromVector(self._image_status.Eval(context)),
+                prerequisites_of_calc={self.input_port_ticket(self._image_status.get_index())},
+            )
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other.num_points, other.stereo, converter=converter)
+
+    return Impl
+
+
+GeometricFeatureExtractor = GeometricFeatureExtractor_[None]
+
+
+def image_array(image) -> np.ndarray:
+    """An RGBA ``ImageRgba8U`` as an (height, width, 3) uint8 array."""
+    return np.asarray(image.data)[:, :, :3]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,7 +210,7 @@ class FeatureExtractor(LeafSystem):
         self.cameras = 2 if self.stereo else 1
         initial = np.asarray(initial_pixels, dtype=float).reshape(self.cameras, self.n, 2)
         names = ["left_image", "right_image"] if self.stereo else ["image"]
-        self._images = [
+        self.image_ports = [
             self.DeclareAbstractInputPort(name, AbstractValue.Make(ImageRgba8U())) for name in names
         ]
         # The tracked positions, (cameras, n, 2) flattened.
@@ -183,18 +260,15 @@ class FeatureExtractor(LeafSystem):
         return pixels, Status.RUNNING, None
 
     def _calc_measurement(self, context, value):
-        images = [image_array(port.Eval(context)) for port in self._images]
+        images = [image_array(port.Eval(context)) for port in self.image_ports]
         tracked = context.get_discrete_state(0).CopyToVector().reshape(self.cameras, self.n, 2)
         pixels, status, reason = self.measure(images, tracked)
         self.last_reason = reason
         value.set_value((pixels, status, self.to_features(pixels)))
 
     def to_features(self, pixels) -> np.ndarray:
-        """Metric features from pixel indices: ``x = (u + 0.5 - cx) px`` (see ``rendering``)."""
-        s = self.sensor
-        x = (pixels[..., 0] + PIXEL_CENTRE_OFFSET - s.cx) * s.pixel_size
-        y = (pixels[..., 1] + PIXEL_CENTRE_OFFSET - s.cy) * s.pixel_size
-        return geometry.features_from_image_points(x, y, self.stereo)
+        """Metric features from pixel indices (``ImageSensor.features_of_pixels``)."""
+        return self.sensor.features_of_pixels(pixels, self.stereo)
 
     def _calc_features(self, context, output):
         output.SetFromVector(self._measurement.Eval(context)[2])
@@ -206,9 +280,3 @@ class FeatureExtractor(LeafSystem):
         pixels, status, _ = self._measurement.Eval(context)
         if status == Status.RUNNING:
             discrete_state.get_mutable_vector(0).SetFromVector(pixels.reshape(-1))
-
-
-def pixels_of_features(features, sensor: ImageSensor, stereo: bool) -> np.ndarray:
-    """(cameras, n, 2) pixel indices of metric features (the inverse of ``to_features``)."""
-    u, v = sensor.to_pixels(*geometry.image_points(np.asarray(features, dtype=float), stereo))
-    return np.stack([u, v], axis=-1) - PIXEL_CENTRE_OFFSET

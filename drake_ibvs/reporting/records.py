@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_ibvs.diagrams import Result
+from drake_ibvs.simulation import Result
 
 POSE_COLUMNS = ["p_OC_x", "p_OC_y", "p_OC_z", "rpy_OC_roll", "rpy_OC_pitch", "rpy_OC_yaw"]
 TWIST_COLUMNS = ["v_x", "v_y", "v_z", "w_x", "w_y", "w_z"]

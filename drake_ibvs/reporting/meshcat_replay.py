@@ -21,8 +21,8 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.visualization import AddFrameTriadIllustration
 
-from drake_ibvs import scara
-from drake_ibvs.diagrams import Result
+from drake_ibvs.simulation import Result
+from drake_ibvs.systems import scara
 
 DISC_RADIUS = 0.020  # the experiment's discs (m); drawn for any target
 BOARD_MARGIN = 0.06  # m around the target's points

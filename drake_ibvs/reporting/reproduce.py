@@ -15,13 +15,12 @@ from pydrake.common.schema import Rotation, Transform
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_ibvs import geometry
-from drake_ibvs.controller import JacobianKind
-from drake_ibvs.diagrams import Result, simulate
-from drake_ibvs.linearization import linearize_at_goal
-from drake_ibvs.plotting import plot_comparison
-from drake_ibvs.records import write_run
+from drake_ibvs.conventions import JacobianKind, Status
+from drake_ibvs.reporting.plotting import plot_comparison
+from drake_ibvs.reporting.records import write_run
 from drake_ibvs.scenarios import Scenario, load_scenario
-from drake_ibvs.status import Status
+from drake_ibvs.simulation import Result, simulate
+from drake_ibvs.stability.linearization import linearize
 
 PAPER_CASES = ("paper-case1", "paper-case2")
 
@@ -169,7 +168,7 @@ def reproduce(out_dir: Path, progress=print) -> dict:
         flipped_rows.append(_run_row(result, metrics))
 
     for kind in (JacobianKind.STEREO, JacobianKind.MONO_DESIRED):
-        linear = linearize_at_goal(case2.with_jacobian(kind))
+        linear = linearize(case2.with_jacobian(kind))
         eig = np.sort_complex(linear.eigenvalues)
         data["linearization_at_goal"][kind.value] = {
             "eigenvalues": [[float(z.real), float(z.imag)] for z in eig],

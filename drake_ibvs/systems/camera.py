@@ -7,8 +7,6 @@ in the paper's simulation (and ViSP's and Corke's simulators); an optional finit
 reports features that leave the image.
 """
 
-import dataclasses
-
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.common.value import AbstractValue
@@ -16,41 +14,8 @@ from pydrake.systems.framework import LeafSystem_, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from drake_ibvs import geometry
-from drake_ibvs.status import Status
-
-
-@dataclasses.dataclass(frozen=True)
-class ImageSensor:
-    """A finite image sensor.
-
-    Metric image coordinates map to pinhole pixel coordinates as ``u = cx + x / pixel_size``,
-    ``v = cy + y / pixel_size`` (the principal point defaults to ``(width / 2 - 0.5,
-    height / 2 - 0.5)``, Drake's ``CameraInfo`` convention). Drake's rendered images span
-    ``0 <= u <= width`` of those coordinates (measured: pixel i covers [i, i + 1); see
-    ``rendering``), so a feature is on the sensor when its pinhole coordinates are in that range.
-    """
-
-    width: int
-    height: int
-    pixel_size: float
-    principal_point: tuple | None = None  # (cx, cy) in pixels; None: the image centre.
-
-    @property
-    def cx(self) -> float:
-        return self.principal_point[0] if self.principal_point else self.width / 2.0 - 0.5
-
-    @property
-    def cy(self) -> float:
-        return self.principal_point[1] if self.principal_point else self.height / 2.0 - 0.5
-
-    def to_pixels(self, x, y):
-        """Pixel coordinates (u, v) of metric image coordinates (x, y)."""
-        return self.cx + x / self.pixel_size, self.cy + y / self.pixel_size
-
-    def contains(self, x, y) -> np.ndarray:
-        """Which metric image points (arrays x, y) fall on the sensor. Float result."""
-        u, v = self.to_pixels(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
-        return (u >= 0.0) & (u <= self.width) & (v >= 0.0) & (v <= self.height)
+from drake_ibvs.conventions import Status
+from drake_ibvs.geometry import ImageSensor  # noqa: F401 (re-exported: part of the camera's API)
 
 
 @TemplateSystem.define("GeometricCamera_", T_list=[float, AutoDiffXd])
@@ -64,17 +29,21 @@ def GeometricCamera_(T):
             input_ports:
             - X_WC
             output_ports:
-            - features
-            - feature_status
+            - image_points
+            - image_status
             - point_depths
             - in_view
 
+        What a camera measures; the ``GeometricFeatureExtractor`` turns it into the controller's
+        features.
+
         - ``X_WC``: the head frame C in the world W, ``[qw, qx, qy, qz, px, py, pz]``.
-        - ``features``: stereo ``(Lx1, Rx1, Ly1, Ry1, ...)`` (4n) or monocular ``(x1, y1, ...)``
-          (2n), metric image coordinates (m).
-        - ``feature_status``: ``Status.RUNNING`` (0) when every point is at least ``min_depth`` in
+        - ``image_points``: each camera's image of the points, ``(x1, y1, ..., xn, yn)`` of the
+          left image then of the right one (stereo, 4n), or of the one image (2n); metric image
+          coordinates (m).
+        - ``image_status``: ``Status.RUNNING`` (0) when every point is at least ``min_depth`` in
           front of the camera (and, with a sensor, inside both images), else
-          ``POINT_BEHIND_CAMERA`` or ``FEATURE_OUT_OF_VIEW``. Features are still finite then.
+          ``POINT_BEHIND_CAMERA`` or ``FEATURE_OUT_OF_VIEW``. The image points are still finite.
         - ``point_depths``: each point's Z in C (m): what a monocular simulation's oracle uses.
         - ``in_view``: 1 for each point in front of the camera and (with a sensor) inside every
           image, else 0.
@@ -113,14 +82,17 @@ def GeometricCamera_(T):
                 prerequisites_of_calc={self.input_port_ticket(self._X_WC.get_index())},
             )
             after_points = {self._points.ticket()}
+            # Image points from the stereo projection reordered, so they are bitwise the same
+            # numbers as the paper's features (the extractor only reorders them back).
+            self._image_order = image_point_order(n, self.is_stereo)
             self.DeclareVectorOutputPort(
-                "features",
+                "image_points",
                 self.num_features,
-                self._calc_features,
+                self._calc_image_points,
                 prerequisites_of_calc=after_points,
             )
             self.DeclareVectorOutputPort(
-                "feature_status", 1, self._calc_feature_status, prerequisites_of_calc=after_points
+                "image_status", 1, self._calc_image_status, prerequisites_of_calc=after_points
             )
             self.DeclareVectorOutputPort(
                 "point_depths", n, self._calc_point_depths, prerequisites_of_calc=after_points
@@ -141,6 +113,7 @@ def GeometricCamera_(T):
             )
 
         def project(self, p_CP):
+            """The features (paper eq. 2 order) of points ``p_CoP_C`` (n x 3)."""
             if self.is_stereo:
                 return geometry.stereo_project(p_CP, self.focal_length, self.baseline)
             return geometry.mono_project(p_CP, self.focal_length)
@@ -148,13 +121,17 @@ def GeometricCamera_(T):
         def _p_CP(self, context):
             return self._points.Eval(context)
 
-        def _calc_features(self, context, output):
-            output.SetFromVector(self.project(self._p_CP(context)))
+        def image_points_of(self, p_CP):
+            """The image points (``image_points`` port layout) of points ``p_CoP_C``."""
+            return self.project(p_CP)[self._image_order]
+
+        def _calc_image_points(self, context, output):
+            output.SetFromVector(self.image_points_of(self._p_CP(context)))
 
         def _calc_point_depths(self, context, output):
             output.SetFromVector(self._p_CP(context)[:, 2])
 
-        def _calc_feature_status(self, context, output):
+        def _calc_image_status(self, context, output):
             p_CP = self._p_CP(context)
             if p_CP.dtype == object:
                 p_CP = geometry.values(p_CP.reshape(-1)).reshape(-1, 3)
@@ -174,7 +151,7 @@ def GeometricCamera_(T):
             return visible
 
         def status_of(self, p_CP) -> Status:
-            """The feature status of points at ``p_CoP_C`` (n x 3, float)."""
+            """The image status of points at ``p_CoP_C`` (n x 3, float)."""
             if p_CP[:, 2].min() < self.min_depth:
                 return Status.POINT_BEHIND_CAMERA
             if self.sensor is not None and not np.all(self.in_view(p_CP)):
@@ -185,6 +162,17 @@ def GeometricCamera_(T):
 
 
 GeometricCamera = GeometricCamera_[None]
+
+
+def image_point_order(num_points: int, stereo: bool) -> np.ndarray:
+    """Indices that take features (paper eq. 2 order) to image points (per camera, x and y of each
+    point): ``image_points = features[order]``."""
+    if not stereo:
+        return np.arange(2 * num_points)
+    # Features of point i: 4i + (Lx, Rx, Ly, Ry) = 4i + (0, 1, 2, 3).
+    left = [4 * i + k for i in range(num_points) for k in (0, 2)]
+    right = [4 * i + k for i in range(num_points) for k in (1, 3)]
+    return np.array(left + right)
 
 
 def StereoCamera(p_WP, focal_length, baseline, sensor=None, min_depth=1e-3, T=float):

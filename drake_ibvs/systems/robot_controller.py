@@ -15,8 +15,6 @@ direction kept) until every joint is within its velocity limit, and a joint that
 position limit within one period is commanded to stop at the limit. Both are reported, never silent.
 """
 
-import enum
-
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.common.value import AbstractValue
@@ -25,16 +23,11 @@ from pydrake.systems.framework import LeafSystem_, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from drake_ibvs import geometry
-from drake_ibvs.scara import HEAD_FRAME, NUM_JOINTS, joint_limits, plant_of_scalar
-from drake_ibvs.status import Status
+from drake_ibvs.conventions import ArmLaw, Status
+from drake_ibvs.systems.scara import HEAD_FRAME, NUM_JOINTS, joint_limits, plant_of_scalar
 
 # The twist components a SCARA with a downward-looking head can make: vx, vy, vz, wz.
 SCARA_TWIST_SELECTION = (0, 1, 2, 5)
-
-
-class ArmLaw(enum.Enum):
-    NAIVE = "naive"
-    CONSISTENT = "consistent"
 
 
 _PAPER_ROWS = [3, 4, 5, 0, 1, 2]

@@ -7,18 +7,13 @@
   x = -d/2 and +d/2 in C for a stereo head (parallel optical axes), at C for one camera. Only the
   colour images are ever evaluated: depth is rendered on demand, so never here.
 
-Pixel convention, measured and pinned by the tests (``tests/test_vision.py``, to 0.1 px, with
-centred and off-centre principal points): with ``CameraInfo(width, height, f/px, f/px, cx, cy)``,
-the image of a point whose pinhole projection is ``u = cx + f X / (Z px)`` is centred half a pixel
-before u in pixel indices: the renderer's pixel i spans [i, i + 1) of the pinhole coordinates, its
-centre at i + 0.5 (Drake's CameraInfo documents the centre at i; the images differ by the half
-pixel DRAKE_NOTES warned about). The feature extractor converts with
-``x = (u_index + 0.5 - cx) px``, so extracted and geometric features agree.
+The cameras' ``CameraInfo`` is ``(width, height, f/px, f/px, cx, cy)`` of the scenario's sensor; the
+pixel convention of the images they render is measured and written down in
+``geometry.image_sensor``.
 """
 
 import dataclasses
 
-import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     ClippingRange,
@@ -38,12 +33,11 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
-from drake_ibvs import geometry, targets
-from drake_ibvs.camera import ImageSensor
+from drake_ibvs import geometry
+from drake_ibvs.geometry import ImageSensor
+from drake_ibvs.systems import targets
 
 RENDERER = "vtk"
-# The index of a pixel is half a pixel before the continuous image coordinate of its centre.
-PIXEL_CENTRE_OFFSET = 0.5
 
 
 class HeadPoseSource(LeafSystem):
@@ -132,97 +126,3 @@ def add_rendered_head(
         builder.Connect(scene_graph.get_query_output_port(), rgbd.query_object_input_port())
         sensors.append(rgbd)
     return RenderedHead(scene_graph, head, sensors, offsets)
-
-
-def image_array(image) -> np.ndarray:
-    """An RGBA ``ImageRgba8U`` as an (height, width, 3) uint8 array."""
-    return np.asarray(image.data)[:, :, :3]
-
-
-def render_images(result, samples) -> dict:
-    """{k: [image per camera]} rendered at the logged poses of samples k of a run."""
-    from pydrake.systems.framework import DiagramBuilder
-
-    scenario = result.scenario
-    stereo = scenario.jacobian_kind.is_stereo
-    builder = DiagramBuilder()
-    head = add_rendered_head(
-        builder,
-        scenario.image_sensor,
-        scenario.camera.focal_length,
-        scenario.camera.baseline if stereo else None,
-        scenario.p_OP,
-        scenario.target.disc_radius,
-        result.X_WO,
-    )
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
-    head_context = head.head_pose.GetMyContextFromRoot(context)
-    images = {}
-    for k in samples:
-        head.head_pose.GetInputPort("X_WC").FixValue(head_context, result.x_WC[k])
-        images[k] = [
-            image_array(s.color_image_output_port().Eval(s.GetMyContextFromRoot(context))).copy()
-            for s in head.sensors
-        ]
-    return images
-
-
-def save_frames(result, out_dir, count: int = 4) -> list:
-    """PNGs of ``count`` samples of a run (first to last), each camera's image with the detected
-    centroids (+, with their index) and the desired positions (o). Needs ``camera.sensor``."""
-    from pathlib import Path
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from drake_ibvs.features import ExtractionParameters, detect_blobs, pixels_of_features
-
-    scenario = result.scenario
-    if scenario.image_sensor is None:
-        raise ValueError("frames need a finite sensor (camera.sensor)")
-    stereo = scenario.jacobian_kind.is_stereo
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    samples = sorted({int(round(i)) for i in np.linspace(0, result.steps, count)})
-    desired = pixels_of_features(result.desired_features, scenario.image_sensor, stereo)
-    params = ExtractionParameters(scenario.extraction.threshold, scenario.extraction.min_blob_area)
-    names = ["left", "right"] if stereo else ["mono"]
-    paths = []
-    for k, images in render_images(result, samples).items():
-        logged = pixels_of_features(result.features[k], scenario.image_sensor, stereo)
-        for c, (name, image) in enumerate(zip(names, images, strict=True)):
-            blobs = detect_blobs(image, params.threshold, params.min_blob_area)
-            fig, ax = plt.subplots(figsize=(image.shape[1] / 100, image.shape[0] / 100), dpi=100)
-            ax.imshow(image, interpolation="nearest")
-            ax.plot(
-                desired[c, :, 0],
-                desired[c, :, 1],
-                "o",
-                mfc="none",
-                mec="lime",
-                ms=10,
-                label="desired",
-            )
-            ax.plot(
-                blobs.centroids[:, 0],
-                blobs.centroids[:, 1],
-                "+",
-                color="red",
-                ms=12,
-                label="detected",
-            )
-            for i, (u, v) in enumerate(logged[c]):
-                ax.annotate(
-                    str(i + 1), (u, v), color="yellow", xytext=(6, -6), textcoords="offset points"
-                )
-            ax.set_title(f"{name} image, t = {result.times[k]:.2f} s", fontsize=9)
-            ax.axis("off")
-            ax.legend(loc="lower right", fontsize=7)
-            path = out_dir / f"frame_{k:04d}_{name}.png"
-            fig.savefig(path, dpi=100, bbox_inches="tight")
-            plt.close(fig)
-            paths.append(path)
-    return paths

@@ -34,11 +34,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from drake_ibvs import stability  # noqa: E402
-from drake_ibvs.diagrams import build_loop, simulate  # noqa: E402
-from drake_ibvs.linearization import goal_context  # noqa: E402
+from drake_ibvs.loop import build_loop  # noqa: E402
 from drake_ibvs.scenarios import load_scenario  # noqa: E402
-from drake_ibvs.sweeps import SLICES, SweepSpec, plot_sweep, run_sweep, save_sweep  # noqa: E402
+from drake_ibvs.simulation import simulate  # noqa: E402
+from drake_ibvs.stability import condition, linearization  # noqa: E402
+from drake_ibvs.stability.basins import SLICES, SweepSpec, plot_sweep, run_sweep, save_sweep  # noqa: E402
 
 CONDITION_KINDS = ("stereo", "mono_desired", "mono_mean")
 CALIBRATION_FACTORS = ((0.7, 1.0), (1.3, 1.0), (1.0, 0.7), (1.0, 1.3), (0.7, 1.3), (1.3, 0.7))
@@ -64,9 +64,9 @@ def servo_poles(scenario) -> np.ndarray:
     """Eigenvalues of the dynamic SCARA's 1 ms step at the goal, between control samples (the
     servo and plant alone, the held command constant)."""
     loop = build_loop(scenario, loggers=False)
-    context = goal_context(loop, scenario)
+    context = linearization.state_context(loop)
     context.SetTime(0.5 * scenario.scara.plant_time_step)  # no control sample in the step
-    A = stability.step_map_jacobian_by_simulation(loop, context, scenario.scara.plant_time_step)
+    A = linearization.step_map_jacobian_by_simulation(loop, context, scenario.scara.plant_time_step)
     return np.linalg.eigvals(A)
 
 
@@ -77,7 +77,7 @@ def analyse_loops(data, progress, quick):
     for key, scenario in loop_scenarios():
         progress(f"linearisation and gain limits: {key}")
         start = time.perf_counter()
-        linear = stability.linearize_loop_at_goal(build_loop(scenario, loggers=False))
+        linear = linearization.linearize(scenario)
         elapsed = time.perf_counter() - start
         entry = {
             "method": linear.method,
@@ -94,10 +94,10 @@ def analyse_loops(data, progress, quick):
             coarse = np.linspace(
                 0.05, upper, 12 if quick or scenario.robot == "scara_dynamic" else 30
             )
-            entry["max_stable_gain_T"][str(latency)] = stability.max_stable_gain(
+            entry["max_stable_gain_T"][str(latency)] = linearization.max_stable_gain(
                 scenario, latency, coarse=coarse, tolerance=1e-3 if quick else 1e-4
             )
-            sweep[str(latency)] = stability.gain_sweep(scenario, gains_T, latency).tolist()
+            sweep[str(latency)] = linearization.gain_sweep(scenario, gains_T, latency).tolist()
         if scenario.robot == "scara_dynamic":
             entry["servo_poles_1ms"] = _pairs(servo_poles(scenario))
         data["loops"][key] = entry
@@ -157,7 +157,7 @@ def analyse_condition(data, out_dir, grid, progress) -> list:
         )
         data["condition"][slice_name] = {}
         for ax, kind in zip(axes, CONDITION_KINDS, strict=True):
-            m = stability.condition_map(case2.with_jacobian(kind), values, spec.error)
+            m = condition.condition_map(case2.with_jacobian(kind), values, spec.error)
             finite = m[np.isfinite(m)]
             data["condition"][slice_name][kind] = {
                 "fraction_positive": float(np.mean(finite > 0)) if finite.size else None,
@@ -187,7 +187,7 @@ def analyse_condition(data, out_dir, grid, progress) -> list:
         files.append(path)
     start = (case2.X_CO_desired.inverse() @ case2.initial_error.GetDeterministicValue()).inverse()
     data["condition"]["case2_initial"] = {
-        kind: stability.condition_eigenvalues(case2.with_jacobian(kind), start).tolist()
+        kind: condition.condition_eigenvalues(case2.with_jacobian(kind), start).tolist()
         for kind in CONDITION_KINDS
     }
     return files
@@ -202,7 +202,7 @@ def analyse_trajectory(data, out_dir, progress) -> list:
         scenario = case2.with_jacobian(kind)
         loop = build_loop(scenario)
         result = simulate(scenario, loop)
-        times, radii = stability.spectral_radius_along(loop, result, stride=4)
+        times, radii = linearization.spectral_radius_along(loop, result, stride=4)
         ax.plot(times, radii, label=kind)
         data["trajectory_spectral_radius"][kind] = {
             "max": float(radii.max()),
@@ -258,7 +258,7 @@ def analyse_calibration(data, grid, workers, progress):
             case2.calibration, focal_length=0.016 * focal, baseline=0.130 * baseline
         )
         scenario = dataclasses.replace(case2, calibration=calibration)
-        m = stability.condition_map(scenario, values, spec_slice.error)
+        m = condition.condition_map(scenario, values, spec_slice.error)
         finite = m[np.isfinite(m)]
         spec = SweepSpec(
             slice="depth_roll",

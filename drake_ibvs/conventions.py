@@ -1,0 +1,97 @@
+"""Conventions and the choices a scenario makes, as types: written once, used everywhere.
+
+Frames (Drake's monogram notation): ``X_WC`` is the pose of the stereo head frame C in the world W,
+``p_CoP_C`` a point's position from Co expressed in C. C is at the baseline's midpoint, +x along the
+baseline towards the right camera, +z along the parallel optical axes, +y down in the image; the
+left and right camera centres are at x = -d/2 and x = +d/2. O is the target (object) frame; for the
+free camera W = O. SI units throughout (m, s, rad); degrees only in scenario files, inside ``!Rpy``.
+
+Feature order (paper eq. 2): stereo ``s = (Lx1, Rx1, Ly1, Ry1, ..., Lxn, Rxn, Lyn, Ryn)`` (4n),
+monocular ``s = (x1, y1, ..., xn, yn)`` (2n), metric image coordinates (m, image plane at f).
+Image points (what a camera measures, per camera): ``(x1, y1, ..., xn, yn)`` of the left image,
+then of the right one (stereo), or of the one image (mono).
+
+Twists ``V = (v, w)``, translation first, the camera's body velocity expressed in C. The error is
+``e = s - s*`` and the law ``V = -lambda J^+ e``. Pose 7-vectors ``[qw, qx, qy, qz, px, py, pz]``.
+
+The strings of a scenario file become these enums once, in ``scenarios`` (``Scenario.robot_kind``,
+``vision_kind``, ``arm_law``, ``jacobian_kind``): nothing below compares strings.
+
+Loop status codes: a status travels through the diagram as a 1-vector (Drake vector ports carry the
+scalar type), so the codes are small integers. ``RUNNING`` (0) means "no failure so far"; the others
+stop the loop, except ``CONVERGED``, ``MAX_TIME``, ``DIVERGED``, ``JOINT_LIMIT`` and
+``UNREACHABLE``, which ``simulate`` assigns when a run ends (``DIVERGED`` also stops a loop whose
+error blows up).
+"""
+
+import enum
+
+
+class JacobianKind(enum.Enum):
+    """The image Jacobian the IBVS law uses (ViSP's current / desired / mean, and the stereo one)."""
+
+    STEREO = "stereo"
+    MONO_DESIRED = "mono_desired"
+    MONO_CURRENT = "mono_current"
+    MONO_MEAN = "mono_mean"
+
+    @property
+    def is_stereo(self) -> bool:
+        return self is JacobianKind.STEREO
+
+    @property
+    def needs_depths(self) -> bool:
+        """Whether the law reads the true current depths (a simulation-only oracle)."""
+        return self in (JacobianKind.MONO_CURRENT, JacobianKind.MONO_MEAN)
+
+
+class Robot(enum.Enum):
+    """What moves the camera."""
+
+    FREE_CAMERA = "free_camera"  # the paper's 6-DoF simulation
+    SCARA_KINEMATIC = "scara_kinematic"  # the SCARA with an ideal velocity servo
+    SCARA_DYNAMIC = "scara_dynamic"  # the SCARA's MultibodyPlant with its velocity servo
+
+    @property
+    def is_scara(self) -> bool:
+        return self is not Robot.FREE_CAMERA
+
+
+class Vision(enum.Enum):
+    """Where the features come from."""
+
+    GEOMETRIC = "geometric"  # projected from the pose
+    RENDERED = "rendered"  # Drake's cameras and the image feature extractor
+
+
+class ArmLaw(enum.Enum):
+    """How the SCARA's controller maps the IBVS command to its four joints."""
+
+    NAIVE = "naive"  # the 6-D twist, least squares on the joints
+    CONSISTENT = "consistent"  # the IBVS law on (vx, vy, vz, wz), solved exactly
+
+
+class Status(enum.IntEnum):
+    RUNNING = 0
+    CONVERGED = 1
+    MAX_TIME = 2
+    DIVERGED = 3
+    POINT_BEHIND_CAMERA = 4
+    FEATURE_OUT_OF_VIEW = 5
+    SINGULAR_JACOBIAN = 6
+    INVALID_DISPARITY = 7
+    JOINT_LIMIT = 8
+    UNREACHABLE = 9
+    ARM_SINGULARITY = 10
+    FEATURE_LOST = 11
+
+    @property
+    def label(self) -> str:
+        """The name used in files and on the command line, e.g. ``point_behind_camera``."""
+        return self.name.lower()
+
+    @classmethod
+    def from_code(cls, code) -> "Status":
+        """The status of a code carried by a port (float, or AutoDiffXd after scalar conversion)."""
+        value = code.value() if hasattr(code, "value") and callable(code.value) else code
+        return cls(int(round(float(value))))
