@@ -39,16 +39,6 @@ def near_goal_ratios(result, low=1e-9, high=1e-3):
     return ratios[window]
 
 
-@pytest.fixture(scope="module")
-def case1():
-    return load_scenario("paper-case1")
-
-
-@pytest.fixture(scope="module")
-def case2():
-    return load_scenario("paper-case2")
-
-
 def test_rows_are_samples_and_the_twist_at_tk_moves_the_camera_over_the_period(case1):
     scenario = dataclasses.replace(case1, duration=1.0)
     loop = build_loop(scenario)

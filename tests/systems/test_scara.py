@@ -1,7 +1,6 @@
 """The SCARA: its URDF, kinematics, robot controller and closed loops."""
 
 import dataclasses
-import json
 import math
 
 import numpy as np
@@ -14,10 +13,9 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
 from drake_ibvs import geometry
-from drake_ibvs.cli import main
 from drake_ibvs.conventions import Status
 from drake_ibvs.paths import SCENARIOS_DIR
-from drake_ibvs.scenarios import ScenarioError, load_scenario, parse_scenario
+from drake_ibvs.scenarios import ScenarioError, parse_scenario
 from drake_ibvs.simulation import simulate
 from drake_ibvs.stability.linearization import linearize_at_goal
 from drake_ibvs.systems import scara
@@ -41,11 +39,6 @@ def closed_form_head(q):
         [[math.cos(psi), math.sin(psi), 0], [math.sin(psi), -math.cos(psi), 0], [0, 0, -1]]
     )
     return R, np.array([x, y, z])
-
-
-@pytest.fixture(scope="module")
-def experiment():
-    return load_scenario("paper-experiment")
 
 
 def test_urdf_loads_with_drakes_parser():
@@ -268,22 +261,6 @@ def test_unreachable_initial_pose_is_a_scenario_error(experiment):
     )
     with pytest.raises(ScenarioError, match="initial_error"):
         parse_scenario(text)
-
-
-def test_cli_simulate_experiment_with_joint_columns_and_meshcat(tmp_path):
-    out = tmp_path / "exp"
-    html = tmp_path / "view.html"
-    assert (
-        main(["simulate", "paper-experiment", "--out", str(out), "--meshcat-html", str(html)]) == 0
-    )
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "converged" and summary["joint_limit_hits"] == 0
-    assert summary["robot"] == "scara_dynamic"
-    header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
-    assert header[-8:] == [f"q_{i}" for i in range(4)] + [f"qdot_cmd_{i}" for i in range(4)]
-    text = html.read_text()
-    assert html.stat().st_size > 100_000 and "meshcat" in text.lower()
-    assert main(["simulate", "paper-case1", "--meshcat-html", str(tmp_path / "x.html")]) == 2
 
 
 def test_meshcat_listens_on_localhost_only():

@@ -9,7 +9,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from drake_ibvs.cli import main
 from drake_ibvs.conventions import Status
 from drake_ibvs.loop import build_loop
 from drake_ibvs.scenarios import load_scenario
@@ -23,16 +22,6 @@ from drake_ibvs.stability.basins import (
     save_sweep,
 )
 from drake_ibvs.stability.linearization import state_context, step_map_jacobian
-
-
-@pytest.fixture(scope="module")
-def case2():
-    return load_scenario("paper-case2")
-
-
-@pytest.fixture(scope="module")
-def experiment():
-    return load_scenario("paper-experiment")
 
 
 def test_dynamic_scara_step_map_autodiff_matches_finite_differences(experiment):
@@ -164,68 +153,3 @@ def test_random_sweep_is_reproducible(case2):
     b = run_sweep(case2, spec, workers=1, progress=False)
     assert [r["point"] for r in a.rows] == [r["point"] for r in b.rows]
     assert [r["status"] for r in a.rows] == [r["status"] for r in b.rows]
-
-
-def test_cli_sweep_and_bad_arguments(tmp_path, capsys):
-    out = tmp_path / "sweep"
-    assert (
-        main(
-            [
-                "sweep",
-                "paper-case1",
-                "--grid",
-                "2",
-                "--jacobians",
-                "stereo",
-                "--sensor",
-                "off",
-                "--workers",
-                "1",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
-    assert (out / "sweep.csv").exists() and (out / "sweep.png").exists()
-    assert main(["sweep", "paper-case1", "--grid", "0"]) == 2
-    assert "--grid" in capsys.readouterr().err
-
-
-def test_cli_analyse_writes_the_documented_keys(tmp_path):
-    out = tmp_path / "analysis"
-    assert (
-        main(
-            [
-                "analyse",
-                "--out",
-                str(out),
-                "--grid",
-                "3",
-                "--samples",
-                "4",
-                "--quick",
-                "--workers",
-                "2",
-            ]
-        )
-        == 0
-    )
-    data = json.loads((out / "analysis.json").read_text())
-    for key in (
-        "free_camera/stereo",
-        "free_camera/mono_desired",
-        "scara_kinematic/stereo",
-        "scara_dynamic/stereo",
-    ):
-        loop = data["loops"][key]
-        assert {"eigenvalues_at_goal", "spectral_radius_at_goal", "max_stable_gain_T"} <= set(loop)
-        assert all(len(pair) == 2 for pair in loop["eigenvalues_at_goal"])
-    assert data["loops"]["free_camera/stereo"]["max_stable_gain_T"]["1"] == pytest.approx(
-        1.0, rel=0.01
-    )
-    for sweep in data["sweeps"].values():
-        assert set(sweep["fraction_converged"]) == {"stereo", "mono_desired", "mono_mean"}
-        assert set(sweep["stereo_vs_mono_desired"]) == {"unbounded", "sensor"}
-    assert (out / "report.md").read_text().count("| ") > 20
-    assert len(data["claims"]) == 5

@@ -1,0 +1,218 @@
+"""The command line: files and fields written, exit codes, one-line errors naming the field."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from drake_ibvs.cli import main
+
+
+def test_cli_simulate_writes_summary_trajectory_and_plot(tmp_path, valid_yaml):
+    scenario = tmp_path / "s.yaml"
+    scenario.write_text(valid_yaml)
+    out = tmp_path / "run"
+    assert main(["simulate", str(scenario), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    for key in (
+        "scenario",
+        "jacobian",
+        "status",
+        "steps",
+        "initial_error_norm",
+        "final_error_norm",
+        "converged",
+    ):
+        assert key in summary
+    assert summary["jacobian"] == "stereo" and summary["steps"] == 40
+    assert summary["status"] == "max_time" and summary["converged"] is False
+    assert summary["final_error_norm"] < 0.2 * summary["initial_error_norm"]
+    with open(out / "trajectory.csv") as f:
+        rows = list(csv.reader(f))
+    header = rows[0]
+    assert header[:14] == [
+        "t",
+        "p_OC_x",
+        "p_OC_y",
+        "p_OC_z",
+        "rpy_OC_roll",
+        "rpy_OC_pitch",
+        "rpy_OC_yaw",
+        "v_x",
+        "v_y",
+        "v_z",
+        "w_x",
+        "w_y",
+        "w_z",
+        "error_norm",
+    ]
+    assert header[14:18] == ["Lx_1", "Rx_1", "Ly_1", "Ry_1"] and len(header) == 14 + 16
+    table = np.array(rows[1:], dtype=float)
+    assert table.shape[0] == 41
+    np.testing.assert_allclose(table[:, 0], 0.05 * np.arange(41), atol=1e-12)
+    np.testing.assert_allclose(table[0, 13], summary["initial_error_norm"])
+    np.testing.assert_allclose(table[-1, 13], summary["final_error_norm"])
+    np.testing.assert_allclose(
+        np.linalg.norm(table[:, 14:] - summary["desired_features"], axis=1), table[:, 13]
+    )
+    assert (out / "run.png").stat().st_size > 10_000
+
+
+def test_cli_jacobian_override_and_monocular_columns(tmp_path):
+    out = tmp_path / "mono"
+    assert main(["simulate", "paper-case1", "--jacobian", "mono_desired", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["jacobian"] == "mono_desired" and summary["status"] == "converged"
+    header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert header[14:] == [f"{c}_{i}" for i in range(1, 5) for c in ("x", "y")]
+
+
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (("focal_length: 0.016", "focal_length: -0.016"), "camera.focal_length"),
+        (("baseline: 0.130", "baseline: 0"), "camera.baseline"),
+        (("[0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]]}", "]}"), "target.points"),
+        (("translation: [0.1, 0.1, 0.5]", "translation: [0.1, 0.1, -0.5]"), "desired"),
+    ],
+)
+def test_cli_bad_scenario_exits_2_with_one_line_naming_the_field(
+    tmp_path, change, field, valid_yaml
+):
+    scenario = tmp_path / "bad.yaml"
+    scenario.write_text(valid_yaml.replace(*change))
+    process = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "drake_ibvs.cli",
+            "simulate",
+            str(scenario),
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert process.returncode == 2
+    lines = process.stderr.strip().splitlines()
+    assert len(lines) == 1 and field in lines[0] and "Traceback" not in process.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_unknown_scenario_and_bad_option_exit_2(capsys):
+    assert main(["simulate", "no-such-scenario"]) == 2
+    assert "scenario" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        main(["simulate", "paper-case1", "--jacobian", "quadnocular"])
+    assert info.value.code == 2
+
+
+def test_cli_compare_runs_every_jacobian(tmp_path):
+    out = tmp_path / "cmp"
+    assert main(["compare", "paper-case1", "--out", str(out)]) == 0
+    for kind in ("stereo", "mono_desired", "mono_current", "mono_mean"):
+        assert json.loads((out / kind / "summary.json").read_text())["status"] == "converged"
+    assert (out / "paper-case1_errors.png").exists()
+    assert (out / "paper-case1_image_trajectories.png").exists()
+
+
+def test_cli_reproduce_writes_report_with_the_numbers(tmp_path):
+    out = tmp_path / "repro"
+    assert main(["reproduce", "--out", str(out)]) == 0
+    data = json.loads((out / "reproduce.json").read_text())
+    report = (out / "report.md").read_text()
+    case2 = data["cases"]["paper-case2"]
+    # The report states the outcome it measured, whatever it is.
+    assert data["verdict"]["reproduced"] == (
+        case2["stereo"]["status"] == "converged" and case2["mono_desired"]["status"] != "converged"
+    )
+    assert ("**Reproduced.**" in report) == data["verdict"]["reproduced"]
+    assert f"{case2['mono_desired']['final_error_norm'] * 1e3:.3g}" in report
+    eig = np.array(data["linearization_at_goal"]["stereo"]["eigenvalues"])
+    np.testing.assert_allclose(np.sort(eig[:, 0])[1:], 0.95, atol=1e-9)
+    assert (out / "paper-case2_errors.png").exists()
+
+
+def test_cli_simulate_experiment_with_joint_columns_and_meshcat(tmp_path):
+    out = tmp_path / "exp"
+    html = tmp_path / "view.html"
+    assert (
+        main(["simulate", "paper-experiment", "--out", str(out), "--meshcat-html", str(html)]) == 0
+    )
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "converged" and summary["joint_limit_hits"] == 0
+    assert summary["robot"] == "scara_dynamic"
+    header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert header[-8:] == [f"q_{i}" for i in range(4)] + [f"qdot_cmd_{i}" for i in range(4)]
+    text = html.read_text()
+    assert html.stat().st_size > 100_000 and "meshcat" in text.lower()
+    assert main(["simulate", "paper-case1", "--meshcat-html", str(tmp_path / "x.html")]) == 2
+
+
+def test_cli_sweep_and_bad_arguments(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert (
+        main(
+            [
+                "sweep",
+                "paper-case1",
+                "--grid",
+                "2",
+                "--jacobians",
+                "stereo",
+                "--sensor",
+                "off",
+                "--workers",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    assert (out / "sweep.csv").exists() and (out / "sweep.png").exists()
+    assert main(["sweep", "paper-case1", "--grid", "0"]) == 2
+    assert "--grid" in capsys.readouterr().err
+
+
+def test_cli_analyse_writes_the_documented_keys(tmp_path):
+    out = tmp_path / "analysis"
+    assert (
+        main(
+            [
+                "analyse",
+                "--out",
+                str(out),
+                "--grid",
+                "3",
+                "--samples",
+                "4",
+                "--quick",
+                "--workers",
+                "2",
+            ]
+        )
+        == 0
+    )
+    data = json.loads((out / "analysis.json").read_text())
+    for key in (
+        "free_camera/stereo",
+        "free_camera/mono_desired",
+        "scara_kinematic/stereo",
+        "scara_dynamic/stereo",
+    ):
+        loop = data["loops"][key]
+        assert {"eigenvalues_at_goal", "spectral_radius_at_goal", "max_stable_gain_T"} <= set(loop)
+        assert all(len(pair) == 2 for pair in loop["eigenvalues_at_goal"])
+    assert data["loops"]["free_camera/stereo"]["max_stable_gain_T"]["1"] == pytest.approx(
+        1.0, rel=0.01
+    )
+    for sweep in data["sweeps"].values():
+        assert set(sweep["fraction_converged"]) == {"stereo", "mono_desired", "mono_mean"}
+        assert set(sweep["stereo_vs_mono_desired"]) == {"unbounded", "sensor"}
+    assert (out / "report.md").read_text().count("| ") > 20
+    assert len(data["claims"]) == 5
