@@ -1,43 +1,100 @@
-"""The ``drake-ibvs`` command line.
+"""The drake-ibvs command line: simulate, compare, linearise and analyse IBVS loops.
 
-    drake-ibvs simulate SCENARIO [--jacobian KIND] [--out DIR] [--meshcat-html FILE]
-                        [--save-frames DIR]
-    drake-ibvs compare SCENARIO [--out DIR]
-    drake-ibvs reproduce [--out DIR]
-    drake-ibvs sweep SCENARIO [--slice S] [--grid N] [--jacobians K ...] [--sensor on|off|both]
-    drake-ibvs analyse [--out DIR] [--grid N]
-    drake-ibvs scenarios
+  drake-ibvs simulate SCENARIO    one run: summary.json, trajectory.csv, scenario.yaml, run.png
+  drake-ibvs compare SCENARIO     every Jacobian choice on one scenario (the Fig. 5 / 6 analogue)
+  drake-ibvs linearize SCENARIO   the closed loop linearised at its goal: linearization.json
+  drake-ibvs reproduce            the paper's cases and experiment, figures and report.md
+  drake-ibvs analyse              stability analysis: poles, gain limits, eq. 18, basins
+  drake-ibvs sweep SCENARIO       one basin-of-attraction sweep
+  drake-ibvs scenarios            the built-in scenarios
 
-SCENARIO is a built-in name (``drake-ibvs scenarios`` lists them) or a YAML file. Exit status: 0
-when a simulation ran, whatever its outcome (read ``summary.json``'s ``status``); 2 with a one-line
-message on stderr for invalid input.
+SCENARIO is a built-in name (drake-ibvs scenarios lists them) or a YAML file; --set KEY=VALUE
+changes one value of it (dotted name, YAML value), e.g. --set controller.gain=2.0.
+
+Results go to stdout, progress and errors to stderr. Exit status: 0 when the command ran (a
+simulation that diverged ran: read summary.json's status), 1 for an internal error (one line;
+--debug shows the traceback), 2 for invalid input (one line naming the field).
 """
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
 from drake_ibvs.conventions import JacobianKind
 from drake_ibvs.scenarios import ScenarioError, builtin_scenarios, load_scenario
+from drake_ibvs.version import __version__
 
+EXIT_OK = 0
+EXIT_INTERNAL_ERROR = 1
 EXIT_USAGE = 2
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Defaults shown in --help, descriptions kept as written."""
 
 
 class _Parser(argparse.ArgumentParser):
     """argparse, with its errors on one line (no usage dump) and exit status 2."""
 
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
 
 
+class _Console:
+    """Where the command's messages go: results on stdout, progress on stderr."""
+
+    def __init__(self, quiet: bool = False, progress: bool | None = None):
+        self.quiet = quiet
+        # Progress bars only on a terminal, unless asked for (--progress), never with --quiet.
+        self.bars = (not quiet) and (sys.stderr.isatty() if progress is None else progress)
+
+    def result(self, text: str) -> None:
+        if not self.quiet:
+            print(text, flush=True)
+
+    def progress(self, text: str) -> None:
+        if not self.quiet:
+            print(text, file=sys.stderr, flush=True)
+
+
+def _overrides(settings) -> dict:
+    """{dotted key: YAML text} from ``--set KEY=VALUE`` arguments."""
+    overrides = {}
+    for setting in settings or ():
+        key, sep, value = setting.partition("=")
+        if not sep or not key.strip():
+            raise ScenarioError("--set", f"must be KEY=VALUE (got {setting!r})")
+        overrides[key.strip()] = value.strip()
+    return overrides
+
+
 def _load(args):
     scenario = load_scenario(args.scenario)
+    overrides = _overrides(getattr(args, "set", None))
     if getattr(args, "jacobian", None):
-        scenario = scenario.with_jacobian(args.jacobian)
-    return scenario
+        overrides["controller.jacobian"] = args.jacobian
+    return scenario.with_overrides(overrides) if overrides else scenario
 
 
-def cmd_simulate(args):
+def _output_folder(path) -> Path:
+    """The output folder, created and checked writable before any work."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".drake-ibvs-write-check"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise ScenarioError("--out", f"cannot write to {out}: {e.strerror or e}") from None
+    return out
+
+
+def cmd_simulate(args, console):
     from drake_ibvs.reporting.plotting import plot_run
     from drake_ibvs.reporting.records import write_run
     from drake_ibvs.simulation import simulate
@@ -50,78 +107,110 @@ def cmd_simulate(args):
             "robot",
             "--meshcat-html shows SCARA runs only (robot: scara_kinematic or scara_dynamic)",
         )
-    out = Path(args.out or f"out/{scenario.name}-{scenario.controller.jacobian}")
+    out = _output_folder(args.out or f"out/{scenario.name}-{scenario.controller.jacobian}")
     result = simulate(scenario)
-    summary = write_run(result, out)
     plot_run(result, out / "run.png")
-    print(
-        f"{scenario.name} [{result.jacobian}, {scenario.robot}]: {result.status.label} after "
-        f"{result.steps} steps ({result.times[-1]:g} s), error {result.initial_error_norm:.4g} -> "
-        f"{result.final_error_norm:.4g} m; wrote {out}/summary.json, trajectory.csv, run.png"
+    write_run(result, out, extra_files=["run.png"])
+    reason = f" ({result.failure_reason})" if result.failure_reason else ""
+    console.result(
+        f"{scenario.name} [{result.jacobian}, {scenario.robot}]: {result.status.label}{reason} "
+        f"after {result.steps} steps ({result.times[-1]:g} s), error "
+        f"{result.initial_error_norm:.4g} -> {result.final_error_norm:.4g} m; wrote "
+        f"{out}/summary.json, trajectory.csv, scenario.yaml, run.png"
     )
     if args.meshcat_html:
         from drake_ibvs.reporting.meshcat_replay import record_html
 
-        print(f"wrote {record_html(result, Path(args.meshcat_html))} (Meshcat recording)")
+        console.result(f"wrote {record_html(result, Path(args.meshcat_html))} (Meshcat recording)")
     if args.save_frames:
         from drake_ibvs.reporting.frames import save_frames
 
         frames = save_frames(result, Path(args.save_frames))
-        print(f"wrote {len(frames)} frames in {args.save_frames}")
-    return summary
+        console.result(f"wrote {len(frames)} frames in {args.save_frames}")
 
 
-def cmd_compare(args):
+def cmd_compare(args, console):
     from drake_ibvs.reporting.plotting import plot_comparison
     from drake_ibvs.reporting.records import write_run
     from drake_ibvs.reporting.reproduce import run_all_jacobians
 
     scenario = _load(args)
-    out = Path(args.out or f"out/compare-{scenario.name}")
-    out.mkdir(parents=True, exist_ok=True)
+    out = _output_folder(args.out or f"out/compare-{scenario.name}")
     results = run_all_jacobians(scenario)
     for result in results:
         write_run(result, out / result.jacobian)
-        print(
+        console.result(
             f"{result.jacobian:<13} {result.status.label:<20} steps {result.steps:>4}  "
             f"error {result.initial_error_norm:.4g} -> {result.final_error_norm:.4g} m"
         )
     files = plot_comparison(results, out, scenario.name)
-    print(f"wrote {', '.join(str(f) for f in files)} and one folder per Jacobian in {out}")
+    console.result(f"wrote {', '.join(str(f) for f in files)} and one folder per Jacobian in {out}")
 
 
-def cmd_reproduce(args):
+def cmd_linearize(args, console):
+    from drake_ibvs.stability.linearization import LinearizationError, linearize
+
+    scenario = _load(args)
+    out = _output_folder(
+        args.out or f"out/linearize-{scenario.name}-{scenario.controller.jacobian}"
+    )
+    try:
+        linear = linearize(scenario)
+    except LinearizationError as e:
+        raise ScenarioError("scenario", str(e)) from None
+    data = {
+        "scenario": scenario.name,
+        "jacobian": scenario.controller.jacobian,
+        "robot": scenario.robot,
+        "at": "goal",
+        **linear.to_dict(),
+    }
+    path = out / "linearization.json"
+    path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+    eigenvalues = ", ".join(
+        f"{z.real:.6g}" + (f"{z.imag:+.6g}j" if abs(z.imag) > 1e-12 else "")
+        for z in linear.eigenvalues
+    )
+    console.result(
+        f"{scenario.name} [{scenario.controller.jacobian}, {scenario.robot}] at the goal, "
+        f"{linear.method}, T = {linear.period:g} s: spectral radius "
+        f"{linear.spectral_radius:.6g}; eigenvalues {eigenvalues}; wrote {path}"
+    )
+
+
+def cmd_reproduce(args, console):
     from drake_ibvs.reporting.reproduce import reproduce
 
-    out = Path(args.out or "out/reproduce")
-    data = reproduce(out)
+    out = _output_folder(args.out or "out/reproduce")
+    data = reproduce(out, progress=console.progress)
     verdict = data["verdict"]
-    print(f"claim: {verdict['claim']}")
-    print(
+    console.result(f"claim: {verdict['claim']}")
+    console.result(
         f"reproduced: {verdict['reproduced']} (stereo converges: {verdict['stereo_converges']}, "
         f"mono_desired diverges: {verdict['mono_desired_diverges']})"
     )
-    print(f"wrote {out}/report.md, {out}/reproduce.json and the figures")
+    console.result(f"wrote {out}/report.md, {out}/reproduce.json and the figures")
 
 
-def cmd_sweep(args):
+def _check_counts(*named):
+    for name, value, low in named:
+        if value is not None and value < low:
+            raise ScenarioError(name, f"must be at least {low} (got {value})")
+
+
+def cmd_sweep(args, console):
     from drake_ibvs.stability.basins import SweepSpec, plot_sweep, run_sweep, save_sweep
 
-    scenario = load_scenario(args.scenario)
-    sensors = {"off": (False,), "on": (True,), "both": (False, True)}[args.sensor]
-    for name, value in (
-        ("--grid", args.grid),
-        ("--samples", args.samples),
-        ("--workers", args.workers or 1),
-    ):
-        if value < 1:
-            raise ScenarioError(name, f"must be at least 1 (got {value})")
+    _check_counts(("--grid", args.grid, 2), ("--samples", args.samples, 1))
+    _check_counts(("--workers", args.workers, 1))
     for name, value in (
         ("--focal-factor", args.focal_factor),
         ("--baseline-factor", args.baseline_factor),
     ):
         if not value > 0:
             raise ScenarioError(name, f"must be > 0 (got {value})")
+    scenario = _load(args)
+    sensors = {"off": (False,), "on": (True,), "both": (False, True)}[args.sensor]
     spec = SweepSpec(
         slice=args.slice,
         grid=args.grid,
@@ -132,48 +221,82 @@ def cmd_sweep(args):
         focal_factor=args.focal_factor,
         baseline_factor=args.baseline_factor,
     )
-    out = Path(args.out or f"out/sweep-{scenario.name}-{args.slice}")
-    result = run_sweep(scenario, spec, workers=args.workers)
+    out = _output_folder(args.out or f"out/sweep-{scenario.name}-{args.slice}")
+    result = run_sweep(scenario, spec, workers=args.workers, progress=console.bars)
     files = save_sweep(result, out)
     if args.slice != "random":
         files.append(plot_sweep(result, out / "sweep.png"))
     for kind, fractions in result.fraction_converged().items():
         text = ", ".join(f"{k} {v:.1%}" for k, v in fractions.items())
-        print(f"{kind:<13} converged: {text}")
-    print(
+        console.result(f"{kind:<13} converged: {text}")
+    console.result(
         f"{len(result.rows)} runs in {result.elapsed:.1f} s ({result.throughput:.1f} runs/s, "
         f"{result.workers} workers); wrote {', '.join(str(f) for f in files)}"
     )
 
 
-def cmd_analyse(args):
+def cmd_analyse(args, console):
     from drake_ibvs.reporting.stability_report import analyse
 
-    out = Path(args.out or "out/analysis")
+    _check_counts(("--grid", args.grid, 2), ("--samples", args.samples, 1))
+    _check_counts(("--workers", args.workers, 1))
+    out = _output_folder(args.out or "out/analysis")
     data = analyse(
-        out, grid=args.grid, samples=args.samples, workers=args.workers, quick=args.quick
+        out,
+        grid=args.grid,
+        samples=args.samples,
+        workers=args.workers,
+        quick=args.quick,
+        progress=console.progress,
     )
     for claim in data["claims"]:
-        print(f"[{claim['verdict']}] {claim['claim']}")
-    print(f"wrote {out}/report.md, {out}/analysis.json and the figures ({data['elapsed_s']:.0f} s)")
+        console.result(f"[{claim['verdict']}] {claim['claim']}")
+    console.result(
+        f"wrote {out}/report.md, {out}/analysis.json and the figures ({data['elapsed_s']:.0f} s)"
+    )
 
 
-def cmd_scenarios(args):
+def cmd_scenarios(args, console):
     for name in builtin_scenarios():
-        print(f"{name:<16} {load_scenario(name).description}")
+        console.result(f"{name:<26} {load_scenario(name).description}")
+
+
+def _add_scenario_arguments(p, jacobian=True):
+    p.add_argument("scenario", help="a built-in name or a YAML file")
+    if jacobian:
+        p.add_argument(
+            "--jacobian",
+            choices=[k.value for k in JacobianKind],
+            help="override controller.jacobian",
+        )
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="change one scenario value (dotted key, YAML value); repeatable",
+    )
 
 
 def make_parser():
-    parser = _Parser(
-        prog="drake-ibvs", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    parser = _Parser(prog="drake-ibvs", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"drake-ibvs {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    common.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bars on stderr (default: only on a terminal)",
+    )
+    common.add_argument(
+        "--debug", action="store_true", help="show the traceback of an internal error"
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     kinds = [k.value for k in JacobianKind]
 
-    p = sub.add_parser("simulate", help="run one scenario")
-    p.add_argument("scenario", help="built-in name or YAML path")
-    p.add_argument("--jacobian", choices=kinds, help="override controller.jacobian")
-    p.add_argument("--out", help="output folder (default out/SCENARIO-JACOBIAN)")
+    p = sub.add_parser("simulate", parents=[common], help="run one scenario")
+    _add_scenario_arguments(p)
+    p.add_argument("--out", help="output folder (default: out/SCENARIO-JACOBIAN)")
     p.add_argument(
         "--meshcat-html", metavar="FILE", help="SCARA runs: save a 3D replay as standalone HTML"
     )
@@ -184,23 +307,32 @@ def make_parser():
     )
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("compare", help="run every Jacobian choice on one scenario")
-    p.add_argument("scenario", help="built-in name or YAML path")
-    p.add_argument("--out", help="output folder (default out/compare-SCENARIO)")
+    p = sub.add_parser("compare", parents=[common], help="run every Jacobian choice on a scenario")
+    _add_scenario_arguments(p, jacobian=False)
+    p.add_argument("--out", help="output folder (default: out/compare-SCENARIO)")
     p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("reproduce", help="the paper's simulation cases, figures and a report")
-    p.add_argument("--out", help="output folder (default out/reproduce)")
+    p = sub.add_parser("linearize", parents=[common], help="linearise the closed loop at its goal")
+    _add_scenario_arguments(p)
+    p.add_argument("--out", help="output folder (default: out/linearize-SCENARIO-JACOBIAN)")
+    p.set_defaults(func=cmd_linearize)
+
+    p = sub.add_parser(
+        "reproduce", parents=[common], help="the paper's simulation cases, figures and a report"
+    )
+    p.add_argument("--out", help="output folder (default: out/reproduce)")
     p.set_defaults(func=cmd_reproduce)
 
-    p = sub.add_parser("sweep", help="basins of attraction: nonlinear runs over initial errors")
-    p.add_argument("scenario", help="built-in name or YAML path (the base case)")
+    p = sub.add_parser(
+        "sweep", parents=[common], help="basins of attraction: nonlinear runs over initial errors"
+    )
+    _add_scenario_arguments(p, jacobian=False)
     p.add_argument(
         "--slice", choices=["depth_roll", "lateral_tilt", "random"], default="depth_roll"
     )
     p.add_argument("--grid", type=int, default=13, help="points per axis of a slice")
     p.add_argument("--samples", type=int, default=200, help="random samples")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the random samples")
     p.add_argument(
         "--jacobians", nargs="+", choices=kinds, default=["stereo", "mono_desired", "mono_mean"]
     )
@@ -208,35 +340,47 @@ def make_parser():
     p.add_argument("--focal-factor", type=float, default=1.0, help="assumed f / true f")
     p.add_argument("--baseline-factor", type=float, default=1.0, help="assumed d / true d")
     p.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
-    p.add_argument("--out", help="output folder (default out/sweep-SCENARIO-SLICE)")
+    p.add_argument("--out", help="output folder (default: out/sweep-SCENARIO-SLICE)")
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser(
-        "analyse", help="stability analysis: linearisations, gain limits, eq. 18, basins"
+        "analyse",
+        parents=[common],
+        help="stability analysis: linearisations, gain limits, eq. 18, basins",
     )
-    p.add_argument("--out", help="output folder (default out/analysis)")
+    p.add_argument("--out", help="output folder (default: out/analysis)")
     p.add_argument("--grid", type=int, default=13, help="points per axis of the sweeps")
     p.add_argument("--samples", type=int, default=200, help="random samples")
-    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
     p.add_argument("--quick", action="store_true", help="coarser gain sweeps")
     p.set_defaults(func=cmd_analyse)
 
-    p = sub.add_parser("scenarios", help="list the built-in scenarios")
+    p = sub.add_parser("scenarios", parents=[common], help="list the built-in scenarios")
     p.set_defaults(func=cmd_scenarios)
     return parser
 
 
-def main(argv=None):
+def main(argv=None) -> int:
     args = make_parser().parse_args(argv)
+    console = _Console(quiet=args.quiet, progress=args.progress)
     try:
-        args.func(args)
+        args.func(args, console)
     except ScenarioError as e:
         print(f"drake-ibvs: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as e:  # an unwritable --out, say
-        print(f"drake-ibvs: error: {e.strerror}: {e.filename}", file=sys.stderr)
+        print(f"drake-ibvs: error: {e.strerror or e}: {e.filename}", file=sys.stderr)
         return EXIT_USAGE
-    return 0
+    except Exception as e:  # noqa: BLE001 (one line, never a traceback by default)
+        if args.debug:
+            raise
+        message = " ".join(str(e).split()) or type(e).__name__
+        print(
+            f"drake-ibvs: internal error: {type(e).__name__}: {message} (--debug shows where)",
+            file=sys.stderr,
+        )
+        return EXIT_INTERNAL_ERROR
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -237,6 +237,79 @@ class Scenario:
         copy.controller = dataclasses.replace(self.controller, jacobian=JacobianKind(kind).value)
         return copy
 
+    def with_overrides(self, overrides: dict) -> "Scenario":
+        """A validated copy with some values changed, by dotted field name.
+
+        ``scenario.with_overrides({"controller.gain": 2.0, "camera.baseline": 0.1})``. A value may
+        be given as a Python value or as YAML text (``"2.0"``, ``"[0.1, 0, 0.5]"``,
+        ``"{translation: [0, 0, 0.5], rotation: !Rpy {deg: [0, 0, 10]}}"`` for a pose), which is
+        how ``drake-ibvs simulate --set controller.gain=2.0`` passes them. Setting a key inside an
+        optional section that is absent (``camera.sensor.width``) starts from that section's
+        defaults.
+
+        Raises:
+            ScenarioError: an unknown key, a value of the wrong type, or a value the validation
+                refuses; the message starts with the dotted field.
+        """
+        scenario = self
+        for path, value in overrides.items():
+            _require(isinstance(path, str) and path != "", "overrides", f"bad key {path!r}")
+            scenario = _override(scenario, path.split("."), value, path, "")
+        validate(scenario)
+        return scenario
+
+
+def _override(obj, keys, value, path, prefix):
+    """``obj`` (a dataclass or a Transform) with the field ``keys`` set to ``value``."""
+    key, rest = keys[0], keys[1:]
+    field = f"{prefix}.{key}" if prefix else key
+    if isinstance(obj, Transform):
+        known = {"translation": list[float], "rotation": Rotation}
+        _require(key in known and not rest, field, "unknown key (known: translation, rotation)")
+        translation, rotation = obj.translation, obj.rotation
+        if key == "translation":
+            translation = _decoded(value, list[float], field)
+            _require(len(translation) == 3, field, f"must be [x, y, z] in metres (got {value!r})")
+        else:
+            rotation = _decoded(value, Rotation, field)
+        return Transform(translation=translation, rotation=rotation)
+    _require(dataclasses.is_dataclass(obj), prefix, "has no fields to set")
+    types_ = {f.name: f.type for f in dataclasses.fields(obj)}
+    _require(key in types_, field, f"unknown key (known: {', '.join(types_)})")
+    schema = types_[key]
+    if not rest:
+        return dataclasses.replace(obj, **{key: _decoded(value, schema, field)})
+    current = getattr(obj, key)
+    if current is None:  # an absent optional section: start from its defaults
+        (schema,) = [a for a in typing.get_args(schema) if a is not type(None)]
+        current = schema()
+    return dataclasses.replace(obj, **{key: _override(current, rest, value, path, field)})
+
+
+def _decoded(value, schema, field):
+    """A value for a field of type ``schema``: checked, and parsed when given as YAML text."""
+    structured = dataclasses.is_dataclass(schema) or schema in (Transform, Rotation)
+    optional = typing.get_origin(schema) in (typing.Union, types.UnionType)
+    inner = [a for a in typing.get_args(schema) if a is not type(None)] if optional else [schema]
+    if isinstance(value, str) and schema is not str:
+        if structured or (len(inner) == 1 and dataclasses.is_dataclass(inner[0])):
+            target = schema if structured else inner[0]
+            try:
+                return yaml_load_typed(schema=target, data=value)
+            except Exception as e:  # Drake's loader names no field
+                raise ScenarioError(field, " ".join(str(e).split())) from None
+        try:
+            value = yaml_load(data=f"value: {value}")["value"]
+        except Exception as e:
+            raise ScenarioError(field, "not valid YAML: " + " ".join(str(e).split())) from None
+    if structured:
+        _require(isinstance(value, schema), field, f"must be YAML text or a {schema.__name__}")
+        return value
+    _check_shape(value, schema, field)
+    if schema is float and value is not None:
+        return float(value)
+    return value
+
 
 def builtin_scenarios() -> list[str]:
     """The names of the scenarios shipped in ``models/scenarios``."""

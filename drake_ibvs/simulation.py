@@ -1,6 +1,8 @@
 """Simulating a loop: ``simulate(scenario) -> Result``, and how a run's outcome is classified."""
 
 import dataclasses
+import importlib.metadata
+import platform
 import time
 
 import numpy as np
@@ -10,24 +12,50 @@ from pydrake.systems.analysis import Simulator
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.loop import LoopSystems, build_loop, scara_goal_reachable
-from drake_ibvs.scenarios import Scenario
+from drake_ibvs.scenarios import Scenario, validate
+from drake_ibvs.version import __version__
 
 
 @dataclasses.dataclass
 class Result:
-    """One simulated run, one row per control sample k = 0..N (``times[k] = k T``)."""
+    """One simulated run, one row per control sample k = 0..N (``times[k] = k T``).
+
+    The row for t_k holds the pose at t_k and the twist computed from the image at t_k. When a
+    failure stops the loop, the last row is the sample at which it was detected (zero twist).
+
+    Attributes:
+        scenario: the scenario that ran (validated).
+        status: the outcome (see ``classify``; the README's status table).
+        times: (N+1,) t_k (s).
+        x_WC: (N+1, 7) the camera's pose in the world, ``[qw, qx, qy, qz, px, py, pz]``.
+        twists: (N+1, 6) the twist ``(v, w)`` commanded at t_k, in the head frame C (m/s, rad/s).
+        features: (N+1, nf) the features the controller read at t_k (m on the image plane; 4n
+            stereo, 2n monocular; paper eq. 2 order).
+        desired_features: (nf,) s*, the true camera's image at the goal (taught).
+        X_WO: the target's pose in the world.
+        wall_time: seconds spent simulating (build and post-processing excluded).
+        failure_reason: a sentence saying why the run failed (which point, which image, which
+            bound), or None when it converged.
+        joint_positions: (N+1, 4) SCARA only: q at t_k (rad; m for the quill).
+        joint_velocity_commands: (N+1, 4) SCARA only: the joint velocity command computed at t_k.
+        limit_flags: (N+1, 2) SCARA only: ``[velocity_scaled, joints_stopped_at_a_position_limit]``
+            of the command at t_k.
+
+    Derived: ``steps``, ``error_norms``, ``initial_error_norm``, ``final_error_norm``,
+    ``converged``, ``joint_limit_hits``, ``velocity_limit_hits``, ``p_OC``, ``rpy_OC``, ``X_OC(k)``;
+    ``summary()`` is what ``summary.json`` holds.
+    """
 
     scenario: Scenario
     status: Status
-    times: np.ndarray  # (N+1,)
-    x_WC: np.ndarray  # (N+1, 7) camera pose [q; p]
-    twists: np.ndarray  # (N+1, 6) the twist commanded at t_k
-    features: np.ndarray  # (N+1, nf)
-    desired_features: np.ndarray  # (nf,)
+    times: np.ndarray
+    x_WC: np.ndarray
+    twists: np.ndarray
+    features: np.ndarray
+    desired_features: np.ndarray
     X_WO: RigidTransform
-    wall_time: float  # s, simulation only
-    # SCARA only: joint positions at t_k, the joint velocity command computed at t_k, and its
-    # limit flags [velocity_scaled, joints_stopped_at_a_position_limit].
+    wall_time: float
+    failure_reason: str | None = None
     joint_positions: np.ndarray | None = None
     joint_velocity_commands: np.ndarray | None = None
     limit_flags: np.ndarray | None = None
@@ -82,11 +110,13 @@ class Result:
         )
 
     def summary(self) -> dict:
+        """The run's figures, as written to ``summary.json`` (keys in the README)."""
         summary = {
             "scenario": self.scenario.name,
             "jacobian": self.jacobian,
             "robot": self.scenario.robot,
             "status": self.status.label,
+            "failure_reason": self.failure_reason,
             "converged": self.converged,
             "steps": self.steps,
             "period": self.scenario.controller.period,
@@ -98,6 +128,15 @@ class Result:
             "final_rpy_OC": self.rpy_OC[-1].tolist(),
             "desired_features": self.desired_features.tolist(),
             "wall_time": self.wall_time,
+            "camera": {
+                "focal_length": self.scenario.camera.focal_length,
+                "baseline": self.scenario.camera.baseline,
+            },
+            "assumed_calibration": {
+                "focal_length": self.scenario.assumed_focal_length,
+                "baseline": self.scenario.assumed_baseline,
+            },
+            "versions": versions(),
         }
         if self.joint_positions is not None:
             summary.update({
@@ -143,8 +182,32 @@ def classify(
     return Status.MAX_TIME
 
 
+def versions() -> dict:
+    """The versions that produced a result: drake-ibvs, Drake, Python."""
+    return {
+        "drake_ibvs": __version__,
+        "drake": _distribution_version("drake"),
+        "python": platform.python_version(),
+    }
+
+
+def _distribution_version(name: str) -> str | None:
+    try:
+        return importlib.metadata.version(name)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
 def simulate(scenario: Scenario, loop: LoopSystems | None = None) -> Result:
-    """Runs the scenario's closed loop for its duration, or until a failure status stops it."""
+    """Runs the scenario's closed loop for its duration, or until a failure status stops it.
+
+    Args:
+        scenario: the scenario; it is validated first (a hand-built or edited ``Scenario`` with a
+            bad value raises ``ScenarioError`` naming the field).
+        loop: the scenario's loop built by ``build_loop`` (with loggers), to reuse its systems;
+            default: built here.
+    """
+    validate(scenario)
     loop = build_loop(scenario) if loop is None else loop
     period = scenario.controller.period
     num_steps = int(round(scenario.duration / period))
@@ -181,13 +244,11 @@ def simulate(scenario: Scenario, loop: LoopSystems | None = None) -> Result:
             "limit_flags": np.array([[c[1], c[2]] for c in commands], dtype=float),
         }
         goal_reachable = scara_goal_reachable(scenario, loop.X_WO)
+    joint_limit_hits = int(np.count_nonzero(joints["limit_flags"][:, 1])) if joints else 0
     status = classify(
-        failure,
-        error_norms,
-        scenario.convergence_tolerance,
-        goal_reachable,
-        int(np.count_nonzero(joints["limit_flags"][:, 1])) if joints else 0,
+        failure, error_norms, scenario.convergence_tolerance, goal_reachable, joint_limit_hits
     )
+    reason = _failure_reason(loop, root, status, error_norms, scenario, joint_limit_hits)
     return Result(
         scenario=scenario,
         status=status,
@@ -198,5 +259,36 @@ def simulate(scenario: Scenario, loop: LoopSystems | None = None) -> Result:
         desired_features=loop.desired_features,
         X_WO=loop.X_WO,
         wall_time=wall_time,
+        failure_reason=reason,
         **joints,
     )
+
+
+def _failure_reason(loop, root, status, error_norms, scenario, joint_limit_hits) -> str | None:
+    """A sentence saying why the run did not converge: asked of the system that stopped the loop
+    (at the sample it stopped), or from the error history."""
+    if status is Status.CONVERGED:
+        return None
+    for system in (loop.feature_extraction, loop.camera, loop.controller, loop.robot_controller):
+        explain = getattr(system, "failure_reason", None)
+        if explain is not None:
+            reason = explain(system.GetMyContextFromRoot(root))
+            if reason:
+                return reason
+    initial, final = error_norms[0], error_norms[-1]
+    ratio = final / initial if initial > 0 else float("inf")
+    if status is Status.UNREACHABLE:
+        return "the arm cannot hold its head at the goal (it needs a tilt, or is out of reach)"
+    if status is Status.JOINT_LIMIT:
+        return (
+            f"a joint was stopped at a position limit at {joint_limit_hits} samples; the error "
+            f"ended at {ratio:.3g} of its initial value"
+        )
+    if status is Status.DIVERGED:
+        return f"the error ended at {ratio:.3g} times its initial value"
+    if status is Status.MAX_TIME:
+        return (
+            f"the error ended at {ratio:.3g} of its initial value after {scenario.duration:g} s, "
+            f"above convergence_tolerance = {scenario.convergence_tolerance:g}"
+        )
+    return None

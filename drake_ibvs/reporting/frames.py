@@ -3,8 +3,8 @@ the desired positions drawn (``drake-ibvs simulate --save-frames DIR``)."""
 
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_ibvs.systems.feature_extraction import ExtractionParameters, detect_blobs, image_array
@@ -56,7 +56,8 @@ def save_frames(result, out_dir, count: int = 4) -> list:
         logged = scenario.image_sensor.pixels_of_features(result.features[k], stereo)
         for c, (name, image) in enumerate(zip(names, images, strict=True)):
             blobs = detect_blobs(image, params.threshold, params.min_blob_area)
-            fig, ax = plt.subplots(figsize=(image.shape[1] / 100, image.shape[0] / 100), dpi=100)
+            fig = Figure(figsize=(image.shape[1] / 100, image.shape[0] / 100), dpi=100)
+            ax = fig.subplots()
             ax.imshow(image, interpolation="nearest")
             ax.plot(
                 desired[c, :, 0],
@@ -84,6 +85,5 @@ def save_frames(result, out_dir, count: int = 4) -> list:
             ax.legend(loc="lower right", fontsize=7)
             path = out_dir / f"frame_{k:04d}_{name}.png"
             fig.savefig(path, dpi=100, bbox_inches="tight")
-            plt.close(fig)
             paths.append(path)
     return paths

@@ -2,18 +2,20 @@
 
 Image coordinates are plotted in millimetres on the image plane (metric, as the paper's model);
 for a stereo run, the left and right images are drawn separately.
+
+Figures are ``matplotlib.figure.Figure`` objects made without pyplot: importing this module never
+selects a backend (a notebook keeps its own), nothing global is left open, and every function
+returns its figure (a notebook shows it; ``fig.savefig`` writes it). The axis-level functions draw
+into an ``ax`` the caller owns.
 """
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")  # files only; no display on these machines
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from drake_ibvs import geometry  # noqa: E402
-from drake_ibvs.simulation import Result  # noqa: E402
+from drake_ibvs import geometry
+from drake_ibvs.simulation import Result
 
 MM = 1e3
 
@@ -74,10 +76,16 @@ def plot_image_trajectories(ax, result: Result, image: str):
     ax.grid(alpha=0.3)
 
 
-def plot_run(result: Result, path: Path) -> Path:
-    """One run: feature errors, error norm, image trajectories and camera position."""
+def plot_run(result: Result, path: Path | None = None, fig: Figure | None = None) -> Figure:
+    """One run: feature errors, error norm, image trajectories and camera position.
+
+    Args:
+        path: if given, the figure is saved there.
+        fig: a figure to draw into (default: a new one, 12 x 9 in).
+    """
     images = images_of(result)
-    fig, axes = plt.subplots(2, 2, figsize=(12, 9))
+    fig = Figure(figsize=(12, 9)) if fig is None else fig
+    axes = fig.subplots(2, 2)
     plot_feature_errors(axes[0, 0], result, images[0])
     axes[0, 0].legend(fontsize=7, ncol=2)
     ax = axes[0, 1]
@@ -97,34 +105,40 @@ def plot_run(result: Result, path: Path) -> Path:
     ax.grid(alpha=0.3)
     fig.suptitle(f"{result.scenario.name}: {_label(result)}")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig
 
 
-def plot_comparison(results: list, out_dir: Path, name: str) -> list:
-    """The paper's Fig. 5 analogue (feature errors, monocular beside stereo) and the image
-    trajectories of every Jacobian choice. Returns the files written."""
-    out_dir = Path(out_dir)
+def comparison_figures(results: list, name: str) -> dict:
+    """{"errors": Figure, "image_trajectories": Figure}: the paper's Fig. 5 analogue (feature
+    errors, monocular beside stereo) and the image trajectories of every run given."""
     panels = [(r, image) for r in results for image in images_of(r)]
-    files = []
-    for kind, plot in (
-        ("errors", plot_feature_errors),
-        ("image_trajectories", plot_image_trajectories),
+    figures = {}
+    for kind, plot, title in (
+        ("errors", plot_feature_errors, "feature error in x (solid) and y (dashed)"),
+        ("image_trajectories", plot_image_trajectories, "image-plane trajectories"),
     ):
         columns = min(len(panels), 3)
         rows = int(np.ceil(len(panels) / columns))
-        fig, axes = plt.subplots(rows, columns, figsize=(5.2 * columns, 4.2 * rows), squeeze=False)
+        fig = Figure(figsize=(5.2 * columns, 4.2 * rows))
+        axes = fig.subplots(rows, columns, squeeze=False)
         for ax, (result, image) in zip(axes.ravel(), panels, strict=False):
             plot(ax, result, image)
         for ax in axes.ravel()[len(panels) :]:
             ax.set_visible(False)
-        fig.suptitle(
-            f"{name}: {'feature error in x (solid) and y (dashed)' if kind == 'errors' else 'image-plane trajectories'}"
-        )
+        fig.suptitle(f"{name}: {title}")
         fig.tight_layout()
-        path = out_dir / f"{name}_{kind}.png"
+        figures[kind] = fig
+    return figures
+
+
+def plot_comparison(results: list, out_dir: Path, name: str) -> list:
+    """Saves ``comparison_figures`` as ``NAME_errors.png`` and ``NAME_image_trajectories.png`` in
+    out_dir. Returns the files written."""
+    files = []
+    for kind, fig in comparison_figures(results, name).items():
+        path = Path(out_dir) / f"{name}_{kind}.png"
         fig.savefig(path, dpi=100)
-        plt.close(fig)
         files.append(path)
     return files

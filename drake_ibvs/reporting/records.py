@@ -1,4 +1,5 @@
-"""A run's files: ``trajectory.csv`` (one row per control sample) and ``summary.json``.
+"""A run's files: ``scenario.yaml`` (what ran), ``trajectory.csv`` (one row per control sample)
+and ``summary.json`` (written last: its presence marks a complete run).
 
 ``trajectory.csv`` columns: ``t``; ``p_OC_x, p_OC_y, p_OC_z`` (camera position in the object
 frame, m); ``rpy_OC_roll, rpy_OC_pitch, rpy_OC_yaw`` (R_OC as Drake's RollPitchYaw, rad);
@@ -11,12 +12,15 @@ computed from it.
 """
 
 import csv
+import io
 import json
+import os
 from pathlib import Path
 
 import numpy as np
+from pydrake.common.yaml import yaml_dump_typed
 
-from drake_ibvs.simulation import Result
+from drake_ibvs.simulation import Result, versions
 
 POSE_COLUMNS = ["p_OC_x", "p_OC_y", "p_OC_z", "rpy_OC_roll", "rpy_OC_pitch", "rpy_OC_yaw"]
 TWIST_COLUMNS = ["v_x", "v_y", "v_z", "w_x", "w_y", "w_z"]
@@ -39,26 +43,53 @@ def trajectory_table(result: Result):
     return columns, np.column_stack(blocks)
 
 
+def write_text_atomically(path: Path, text: str) -> Path:
+    """Writes a file under a temporary name, then renames it: a reader (or a full disk) never
+    leaves a cut file under the real name."""
+    path = Path(path)
+    temporary = path.with_name(f".{path.name}.partial")
+    temporary.write_text(text)
+    os.replace(temporary, path)
+    return path
+
+
 def write_trajectory_csv(result: Result, path: Path) -> Path:
     columns, table = trajectory_table(result)
-    with open(path, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(columns)
-        writer.writerows([[repr(float(v)) for v in row] for row in table])
-    return path
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(columns)
+    writer.writerows([[repr(float(v)) for v in row] for row in table])
+    return write_text_atomically(path, buffer.getvalue())
 
 
 def write_summary_json(summary: dict, path: Path) -> Path:
-    Path(path).write_text(json.dumps(summary, indent=2) + "\n")
-    return path
+    # allow_nan=False: a non-finite number is a bug to report, never "Infinity" in a JSON file.
+    return write_text_atomically(path, json.dumps(summary, indent=2, allow_nan=False) + "\n")
 
 
-def write_run(result: Result, out_dir: Path) -> dict:
-    """Writes ``summary.json`` and ``trajectory.csv`` into out_dir; returns the summary."""
+def write_scenario_yaml(scenario, path: Path) -> Path:
+    """The fully resolved scenario (defaults filled in), which ``drake-ibvs simulate PATH``
+    re-runs."""
+    header = (
+        f"# The scenario of this run, every default filled in (drake-ibvs {versions()['drake_ibvs']}, "
+        f"Drake {versions()['drake']}).\n# Re-run: drake-ibvs simulate {Path(path).name}\n"
+    )
+    return write_text_atomically(path, header + yaml_dump_typed(scenario))
+
+
+def write_run(result: Result, out_dir: Path, extra_files=()) -> dict:
+    """Writes ``scenario.yaml``, ``trajectory.csv`` and, last (it marks a complete run),
+    ``summary.json`` into out_dir; returns the summary.
+
+    Args:
+        extra_files: names of other files of this run in out_dir (figures), listed in the
+            summary's ``files``.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = result.summary()
-    summary["files"] = ["summary.json", "trajectory.csv"]
+    summary["files"] = ["scenario.yaml", "trajectory.csv", *extra_files, "summary.json"]
+    write_scenario_yaml(result.scenario, out_dir / "scenario.yaml")
     write_trajectory_csv(result, out_dir / "trajectory.csv")
     write_summary_json(summary, out_dir / "summary.json")
     return summary

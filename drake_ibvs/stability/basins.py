@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import tqdm
 from pydrake.common.yaml import yaml_dump_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
@@ -270,9 +271,13 @@ def default_workers() -> int:
 
 
 def run_sweep(
-    base: Scenario, spec: SweepSpec, workers: int | None = None, progress=True
+    base: Scenario, spec: SweepSpec, workers: int | None = None, progress: bool = False
 ) -> SweepResult:
-    """Runs every sample of the sweep, in ``workers`` processes (1: in this process)."""
+    """Runs every sample of the sweep, in ``workers`` processes (1: in this process).
+
+    Args:
+        progress: show a progress bar (``tqdm``, on stderr).
+    """
     workers = default_workers() if workers is None else workers
     points = spec.points()
     tasks = [
@@ -286,35 +291,26 @@ def run_sweep(
     start = time.perf_counter()
     chunk = max(1, min(32, len(tasks) // (4 * workers) or 1))
     chunks = [tasks[i : i + chunk] for i in range(0, len(tasks), chunk)]
-
-    def report(done):
-        if progress:
-            width = 30
-            filled = int(width * done / len(tasks))
-            rate = done / max(time.perf_counter() - start, 1e-9)
-            sys.stderr.write(
-                f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{len(tasks)} runs, {rate:.1f}/s "
-            )
-            sys.stderr.flush()
-
-    if workers == 1:
-        for c in chunks:
-            for key, outcome in _worker_local(base, spec, c):
-                results[key] = outcome
-            report(len(results))
-    else:
-        base_yaml = yaml_dump_typed(base)
-        context = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(
-            max_workers=workers, mp_context=context
-        ) as pool:
-            futures = [pool.submit(_worker, base_yaml, spec, c) for c in chunks]
-            for future in concurrent.futures.as_completed(futures):
-                for key, outcome in future.result():
-                    results[key] = outcome
-                report(len(results))
-    if progress:
-        sys.stderr.write("\n")
+    bar = tqdm.tqdm(
+        total=len(tasks), unit="run", desc=spec.slice, disable=not progress, file=sys.stderr
+    )
+    with bar:
+        if workers == 1:
+            for c in chunks:
+                outcomes = _worker_local(base, spec, c)
+                results.update(outcomes)
+                bar.update(len(outcomes))
+        else:
+            base_yaml = yaml_dump_typed(base)
+            context = multiprocessing.get_context("spawn")
+            with concurrent.futures.ProcessPoolExecutor(
+                max_workers=workers, mp_context=context
+            ) as pool:
+                futures = [pool.submit(_worker, base_yaml, spec, c) for c in chunks]
+                for future in concurrent.futures.as_completed(futures):
+                    outcomes = future.result()
+                    results.update(outcomes)
+                    bar.update(len(outcomes))
     elapsed = time.perf_counter() - start
     rows = []
     for (i, kind, sensor), outcome in sorted(
@@ -385,11 +381,9 @@ def save_sweep(result: SweepResult, out_dir: Path, name: str = "sweep") -> list:
 
 def plot_sweep(result: SweepResult, path: Path) -> Path:
     """Status maps of a slice sweep: one panel per Jacobian choice and sensor setting."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Rectangle
 
     spec = result.spec
     if spec.slice == "random":
@@ -400,12 +394,8 @@ def plot_sweep(result: SweepResult, path: Path) -> Path:
     cmap = ListedColormap(colours[: len(codes)])
     norm = BoundaryNorm(np.arange(len(codes) + 1) - 0.5, cmap.N)
     panels = [(k, s) for k in spec.jacobians for s in spec.sensors]
-    fig, axes = plt.subplots(
-        len(spec.sensors),
-        len(spec.jacobians),
-        figsize=(4.2 * len(spec.jacobians), 3.8 * len(spec.sensors)),
-        squeeze=False,
-    )
+    fig = Figure(figsize=(4.2 * len(spec.jacobians), 3.8 * len(spec.sensors)))
+    axes = fig.subplots(len(spec.sensors), len(spec.jacobians), squeeze=False)
     for (kind, sensor), ax in zip(panels, axes.T.ravel(), strict=True):
         grid = result.status_grid(kind, sensor)
         h0, h1 = (hi0 - lo0) / (2 * (spec.grid - 1)), (hi1 - lo1) / (2 * (spec.grid - 1))
@@ -426,7 +416,7 @@ def plot_sweep(result: SweepResult, path: Path) -> Path:
         ax.set_xlabel(f"{n0} ({u0})")
         ax.set_ylabel(f"{n1} ({u1})")
     present = sorted({c for k, s in panels for c in np.unique(result.status_grid(k, s))})
-    handles = [plt.Rectangle((0, 0), 1, 1, color=colours[c]) for c in present]
+    handles = [Rectangle((0, 0), 1, 1, color=colours[c]) for c in present]
     fig.legend(
         handles,
         [Status(c).label for c in present],
@@ -440,5 +430,4 @@ def plot_sweep(result: SweepResult, path: Path) -> Path:
     )
     fig.tight_layout(rect=(0, 0.06, 1, 0.95))
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return Path(path)

@@ -150,6 +150,30 @@ def GeometricCamera_(T):
                 visible &= np.all(self.sensor.contains(x, y), axis=0)
             return visible
 
+        def failure_reason(self, context) -> str | None:
+            """Why the image status at this context is not RUNNING (which point, which image), or
+            None."""
+            p_CP = geometry.values(self._p_CP(context).reshape(-1)).reshape(-1, 3)
+            status = self.status_of(p_CP)
+            if status is Status.POINT_BEHIND_CAMERA:
+                i = int(np.argmin(p_CP[:, 2]))
+                return (
+                    f"target point {i + 1} is at depth Z = {p_CP[i, 2]:.4g} m, nearer than "
+                    f"camera.min_depth = {self.min_depth:g} m"
+                )
+            if status is Status.FEATURE_OUT_OF_VIEW:
+                s = self.project(p_CP)
+                x, y = geometry.image_points(s, self.is_stereo)
+                inside = self.sensor.contains(x, y)  # (cameras, n)
+                names = ("left", "right") if self.is_stereo else ("the",)
+                camera, i = (int(k) for k in np.argwhere(~inside)[0])
+                u, v = self.sensor.to_pixels(x[camera, i], y[camera, i])
+                return (
+                    f"target point {i + 1} left {names[camera]} image (pixel ({u:.1f}, {v:.1f}) "
+                    f"outside {self.sensor.width} x {self.sensor.height})"
+                )
+            return None
+
         def status_of(self, p_CP) -> Status:
             """The image status of points at ``p_CoP_C`` (n x 3, float)."""
             if p_CP[:, 2].min() < self.min_depth:

@@ -261,6 +261,34 @@ def IbvsController_(T):
                 self._desired_cache = (key, J)
             return self._desired_cache[1]
 
+        def failure_reason(self, context) -> str | None:
+            """Why the law refuses the features at this context (float), or None. The extractor's
+            own failures (``feature_status``) are explained by the extractor."""
+            s = np.asarray(self._features.Eval(context), dtype=float)
+            s_desired = np.asarray(self._desired_features.Eval(context), dtype=float)
+            status = Status.from_code(self.evaluate_command(context)[6])
+            if status is Status.DIVERGED:
+                return (
+                    f"||s - s*|| = {np.linalg.norm(s - s_desired):.4g} m, above divergence_ratio "
+                    f"times the initial error ({self.parameters.max_error_norm:.4g} m)"
+                )
+            if status is Status.INVALID_DISPARITY:
+                disparities = geometry.disparities(s)
+                i = int(np.argmin(disparities))
+                return f"target point {i + 1}'s disparity Lx - Rx = {disparities[i]:.4g} m <= 0"
+            if status is Status.SINGULAR_JACOBIAN:
+                focal_length, baseline = self.calibration(context)
+                depths = None if self._point_depths is None else self._point_depths.Eval(context)
+                J = self.jacobian(s, s_desired, depths, focal_length, baseline)
+                if self.twist_selection is not None:
+                    J = J[:, list(self.twist_selection)]
+                return (
+                    f"the image Jacobian's sigma_min / sigma_max = "
+                    f"{geometry.singular_value_ratio(J):.3g} is below controller.rank_tolerance = "
+                    f"{self.rank_tolerance:g}"
+                )
+            return None
+
         def compute_twist(
             self, s, s_desired, feature_status, point_depths, gain, focal_length=None, baseline=None
         ):

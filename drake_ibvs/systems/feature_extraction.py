@@ -221,7 +221,8 @@ class FeatureExtractor(LeafSystem):
         self._measurement = self.DeclareCacheEntry(
             "measurement",
             ValueProducer(
-                allocate=AbstractValue.Make((None, None, None)).Clone, calc=self._calc_measurement
+                allocate=AbstractValue.Make((None, None, None, None)).Clone,
+                calc=self._calc_measurement,
             ),
             prerequisites_of_calc={
                 self.all_input_ports_ticket(),
@@ -238,33 +239,52 @@ class FeatureExtractor(LeafSystem):
         self.DeclareVectorOutputPort(
             "feature_status", 1, self._calc_status, prerequisites_of_calc=after
         )
-        self.last_reason = None
 
     def measure(self, images, tracked):
         """(pixels (cameras, n, 2), status, reason) from the images and the tracked positions."""
         p = self.parameters
         found = []
-        for image, expected in zip(images, tracked, strict=True):
+        names = ("left", "right") if self.stereo else ("the",)
+        for name, image, expected in zip(names, images, tracked, strict=True):
             positions, reason = match(
                 expected, detect_blobs(image, p.threshold, p.min_blob_area), p.search_radius
             )
             if positions is None:
-                return tracked, Status.FEATURE_LOST, reason
+                return tracked, Status.FEATURE_LOST, f"{name} image: {reason}"
             found.append(positions)
         pixels = np.array(found)
         if self.stereo:
-            if np.any(np.abs(pixels[0, :, 1] - pixels[1, :, 1]) > p.epipolar_tolerance):
-                return tracked, Status.FEATURE_LOST, "a stereo pair is off its epipolar line"
-            if np.any(pixels[0, :, 0] <= pixels[1, :, 0]):
-                return tracked, Status.FEATURE_LOST, "a stereo pair has no positive disparity"
+            off = np.abs(pixels[0, :, 1] - pixels[1, :, 1]) > p.epipolar_tolerance
+            if np.any(off):
+                i = int(np.argmax(off))
+                return (
+                    tracked,
+                    Status.FEATURE_LOST,
+                    (
+                        f"feature {i + 1}'s stereo pair is off its epipolar line "
+                        f"(|v_left - v_right| = {abs(pixels[0, i, 1] - pixels[1, i, 1]):.3g} px > "
+                        f"{p.epipolar_tolerance:g} px)"
+                    ),
+                )
+            flat = pixels[0, :, 0] <= pixels[1, :, 0]
+            if np.any(flat):
+                i = int(np.argmax(flat))
+                return (
+                    tracked,
+                    Status.FEATURE_LOST,
+                    (f"feature {i + 1}'s stereo pair has no positive disparity"),
+                )
         return pixels, Status.RUNNING, None
+
+    def failure_reason(self, context) -> str | None:
+        """Why the features at this context are lost (which feature, which image), or None."""
+        return self._measurement.Eval(context)[3]
 
     def _calc_measurement(self, context, value):
         images = [image_array(port.Eval(context)) for port in self.image_ports]
         tracked = context.get_discrete_state(0).CopyToVector().reshape(self.cameras, self.n, 2)
         pixels, status, reason = self.measure(images, tracked)
-        self.last_reason = reason
-        value.set_value((pixels, status, self.to_features(pixels)))
+        value.set_value((pixels, status, self.to_features(pixels), reason))
 
     def to_features(self, pixels) -> np.ndarray:
         """Metric features from pixel indices (``ImageSensor.features_of_pixels``)."""
@@ -277,6 +297,6 @@ class FeatureExtractor(LeafSystem):
         output.SetAtIndex(0, float(self._measurement.Eval(context)[1]))
 
     def _update(self, context, discrete_state):
-        pixels, status, _ = self._measurement.Eval(context)
+        pixels, status, _, _ = self._measurement.Eval(context)
         if status == Status.RUNNING:
             discrete_state.get_mutable_vector(0).SetFromVector(pixels.reshape(-1))

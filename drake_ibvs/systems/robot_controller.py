@@ -154,6 +154,17 @@ def RobotController_(T):
             discrete_state.get_mutable_vector(0).SetFromVector(command[:NUM_JOINTS])
             discrete_state.get_mutable_vector(1).SetFromVector(command[NUM_JOINTS:])
 
+        def failure_reason(self, context) -> str | None:
+            """Why the arm refuses the command at this context, or None."""
+            command = self.evaluate_command(context)
+            if Status.from_code(command[NUM_JOINTS + 2]) is Status.ARM_SINGULARITY:
+                q = np.asarray(self._q.Eval(context), dtype=float)
+                return (
+                    f"the arm's Jacobian lost rank at q = {np.array2string(q, precision=4)} "
+                    "(elbow stretched or folded)"
+                )
+            return None
+
         def head_jacobian(self, q):
             """The head's 6 x 4 Jacobian, rows ``[v; w]`` of C in C, columns qdot."""
             self._plant.SetPositions(self._plant_context, q)
