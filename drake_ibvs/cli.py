@@ -30,8 +30,23 @@ EXIT_INTERNAL_ERROR = 1
 EXIT_USAGE = 2
 
 
-class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """Defaults shown in --help, descriptions kept as written."""
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Descriptions kept as written; each option's default shown after its help, unless the
+    help already says it or there is none (None, False)."""
+
+    def _get_help_string(self, action):
+        help_text = action.help or ""
+        default = action.default
+        if (
+            "default" in help_text
+            or default is None
+            or default is False
+            or default is argparse.SUPPRESS
+        ):
+            return help_text
+        if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+            return f"{help_text} (default: %(default)s)"
+        return help_text
 
 
 class _Parser(argparse.ArgumentParser):
@@ -328,13 +343,21 @@ def make_parser():
     )
     _add_scenario_arguments(p, jacobian=False)
     p.add_argument(
-        "--slice", choices=["depth_roll", "lateral_tilt", "random"], default="depth_roll"
+        "--slice",
+        choices=["depth_roll", "lateral_tilt", "random"],
+        default="depth_roll",
+        help="the initial errors: a 2-D slice, or random samples of all six components",
     )
     p.add_argument("--grid", type=int, default=13, help="points per axis of a slice")
     p.add_argument("--samples", type=int, default=200, help="random samples")
     p.add_argument("--seed", type=int, default=0, help="seed of the random samples")
     p.add_argument(
-        "--jacobians", nargs="+", choices=kinds, default=["stereo", "mono_desired", "mono_mean"]
+        "--jacobians",
+        nargs="+",
+        choices=kinds,
+        default=["stereo", "mono_desired", "mono_mean"],
+        metavar="KIND",
+        help=f"the Jacobian choices to compare ({', '.join(kinds)})",
     )
     p.add_argument("--sensor", choices=["off", "on", "both"], default="both", help="finite sensor")
     p.add_argument("--focal-factor", type=float, default=1.0, help="assumed f / true f")

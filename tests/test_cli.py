@@ -216,3 +216,110 @@ def test_cli_analyse_writes_the_documented_keys(tmp_path):
         assert set(sweep["stereo_vs_mono_desired"]) == {"unbounded", "sensor"}
     assert (out / "report.md").read_text().count("| ") > 20
     assert len(data["claims"]) == 5
+
+
+def test_cli_version_module_entry_point_and_help_with_defaults():
+    version = subprocess.run(
+        [sys.executable, "-m", "drake_ibvs", "--version"], capture_output=True, text=True
+    )
+    from drake_ibvs import __version__
+
+    assert version.returncode == 0 and version.stdout.strip() == f"drake-ibvs {__version__}"
+    helped = subprocess.run(
+        [sys.executable, "-m", "drake_ibvs", "sweep", "--help"], capture_output=True, text=True
+    )
+    assert helped.returncode == 0
+    text = " ".join(helped.stdout.split())
+    assert "(default: 13)" in text and "(default: depth_roll)" in text
+    assert "(default: None)" not in text
+    top = subprocess.run(
+        [sys.executable, "-m", "drake_ibvs", "--help"], capture_output=True, text=True
+    )
+    assert "``" not in top.stdout and "linearize" in top.stdout
+
+
+def test_cli_set_overrides_values_and_names_a_bad_key(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["simulate", "paper-case1", "--set", "duration=0.5", "--set", "controller.gain=2.0"]
+    assert main([*argv, "--out", str(out), "-q"]) == 0
+    assert capsys.readouterr().out == ""  # --quiet
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] == 10
+    assert "gain: 2.0" in (out / "scenario.yaml").read_text()
+    assert main(["simulate", "paper-case1", "--set", "controller.gian=2", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip().startswith("drake-ibvs: error: controller.gian: ")
+    assert main(["simulate", "paper-case1", "--set", "nonsense", "--out", str(out)]) == 2
+    assert "--set" in capsys.readouterr().err
+
+
+def test_cli_rerun_of_a_run_folder_gives_the_same_numbers(tmp_path):
+    first, again = tmp_path / "first", tmp_path / "again"
+    assert main(["simulate", "paper-case2", "--set", "duration=2", "--out", str(first), "-q"]) == 0
+    assert main(["simulate", str(first / "scenario.yaml"), "--out", str(again), "-q"]) == 0
+    a, b = (json.loads((d / "summary.json").read_text()) for d in (first, again))
+    for key in (
+        "status",
+        "steps",
+        "initial_error_norm",
+        "final_error_norm",
+        "final_p_OC",
+        "final_rpy_OC",
+    ):
+        assert a[key] == b[key], key
+
+
+@pytest.mark.parametrize(
+    "name, method, radius",
+    [
+        ("paper-case2", "Linearize", 0.95),
+        ("paper-experiment", "step_map_simulated", None),  # the multi-rate dynamic SCARA
+    ],
+)
+def test_cli_linearize_writes_eigenvalues_and_method(tmp_path, capsys, name, method, radius):
+    out = tmp_path / "linear"
+    assert main(["linearize", name, "--out", str(out)]) == 0
+    data = json.loads((out / "linearization.json").read_text())
+    assert data["method"] == method and data["at"] == "goal"
+    eigenvalues = np.array(data["eigenvalues"])
+    assert eigenvalues.shape[1] == 2
+    assert data["spectral_radius"] == pytest.approx(np.abs(eigenvalues @ [1, 1j]).max())
+    if radius is not None:
+        assert data["spectral_radius"] == pytest.approx(radius, abs=1e-9)
+    else:
+        assert data["spectral_radius"] < 1.0
+    assert f"spectral radius {data['spectral_radius']:.6g}" in capsys.readouterr().out
+
+
+def test_cli_linearize_refuses_rendered_vision_in_one_line(tmp_path, capsys):
+    code = main(["linearize", "paper-experiment-rendered", "--out", str(tmp_path)])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "rendered" in err
+
+
+def test_cli_internal_error_is_one_line_and_exit_1(tmp_path, capsys, monkeypatch):
+    import drake_ibvs.simulation
+
+    def broken(scenario, loop=None):
+        raise RuntimeError("something deep\nfailed")
+
+    monkeypatch.setattr(drake_ibvs.simulation, "simulate", broken)
+    assert main(["simulate", "paper-case1", "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.splitlines() == [
+        "drake-ibvs: internal error: RuntimeError: something deep failed (--debug shows where)"
+    ]
+    with pytest.raises(RuntimeError):
+        main(["simulate", "paper-case1", "--out", str(tmp_path), "--debug"])
+
+
+def test_cli_progress_goes_to_stderr_only(tmp_path):
+    process = subprocess.run(
+        [sys.executable, "-m", "drake_ibvs", "sweep", "paper-case1", "--grid", "2", "--jacobians",
+         "stereo", "--sensor", "off", "--workers", "1", "--progress", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )  # fmt: skip
+    assert process.returncode == 0
+    assert "run/s" in process.stderr or "it/s" in process.stderr  # tqdm's bar
+    assert "converged" in process.stdout and "\r" not in process.stdout
