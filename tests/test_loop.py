@@ -1,6 +1,7 @@
 """System tests: whole closed-loop diagrams built from scenarios, simulated and linearised."""
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -260,3 +261,28 @@ def test_camera_reports_which_features_are_in_view(case1):
         Status.from_code(camera.GetOutputPort("image_status").Eval(context)[0])
         is Status.POINT_BEHIND_CAMERA
     )
+
+
+@pytest.mark.parametrize(
+    "name, overrides",
+    [
+        ("paper-case1", {}),
+        ("paper-case1", {"controller.jacobian": "mono_current"}),
+        ("paper-experiment", {"robot": "scara_kinematic"}),
+        ("paper-experiment", {}),
+        ("paper-experiment-rendered", {}),
+    ],
+)
+def test_the_readme_pictures_name_every_system_of_each_loop(name, overrides):
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    section = readme.split("\n## The loops\n", 1)[1].split("\n## ", 1)[0]
+    words = set(re.findall(r"[a-z_]+", section))
+    loop = build_loop(load_scenario(name).with_overrides(overrides), loggers=False)
+    names = {system.get_name() for system in loop.diagram.GetSystems()}
+    assert names - words == set()
+    # The chain camera -> feature extraction -> controller, in every loop.
+    extractor = loop.feature_extraction
+    assert extractor.get_name() == "feature_extraction"
+    assert loop.camera.get_name() in ("stereo_camera", "mono_camera")
