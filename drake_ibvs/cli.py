@@ -17,6 +17,7 @@ simulation that diverged ran: read summary.json's status), 1 for an internal err
 """
 
 import argparse
+import fcntl
 import json
 import sys
 from pathlib import Path
@@ -96,17 +97,53 @@ def _load(args):
     return scenario.with_overrides(overrides) if overrides else scenario
 
 
-def _output_folder(path) -> Path:
-    """The output folder, created and checked writable before any work."""
+# The most worker processes a command starts (a typo like --workers 1000 must not fork-bomb).
+MAX_WORKERS = 64
+LOCK_FILE = ".drake-ibvs.lock"
+
+
+def _output_folder(path, console=None) -> Path:
+    """The output folder, claimed for this command before any work: created, checked writable,
+    locked (a second command into it fails at once), and emptied of the previous run's files
+    (those its ``summary.json`` lists, the summary first: the folder never looks complete while a
+    new run writes into it)."""
     out = Path(path)
     try:
         out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".drake-ibvs-write-check"
-        probe.write_text("")
-        probe.unlink()
+        lock = open(out / LOCK_FILE, "w")  # noqa: SIM115 (held until the process ends)
     except OSError as e:
         raise ScenarioError("--out", f"cannot write to {out}: {e.strerror or e}") from None
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        lock.close()
+        raise ScenarioError(
+            "--out", f"{out} is in use by another drake-ibvs command (wait for it, or pick --out)"
+        ) from None
+    _HELD_LOCKS.append(lock)
+    _remove_previous_run(out)
     return out
+
+
+_HELD_LOCKS = []  # the lock files of this command's output folders, released when it ends
+
+
+def _release_output_folders() -> None:
+    while _HELD_LOCKS:
+        _HELD_LOCKS.pop().close()  # closing the file releases its flock
+
+
+def _remove_previous_run(out: Path) -> None:
+    summary = out / "summary.json"
+    try:
+        listed = json.loads(summary.read_text()).get("files", [])
+    except (OSError, ValueError, AttributeError):
+        return
+    summary.unlink(missing_ok=True)
+    for name in listed:
+        # Only plain file names inside the folder: a summary cannot make us delete elsewhere.
+        if isinstance(name, str) and name == Path(name).name and name not in ("", ".", ".."):
+            (out / name).unlink(missing_ok=True)
 
 
 def cmd_simulate(args, console):
@@ -208,16 +245,20 @@ def cmd_reproduce(args, console):
 
 
 def _check_counts(*named):
-    for name, value, low in named:
-        if value is not None and value < low:
-            raise ScenarioError(name, f"must be at least {low} (got {value})")
+    """Each (option, value, low, high): an integer in [low, high] (None: the default)."""
+    for name, value, low, high in named:
+        if value is not None and not low <= value <= high:
+            raise ScenarioError(name, f"must be an integer in [{low}, {high}] (got {value})")
 
 
 def cmd_sweep(args, console):
     from drake_ibvs.stability.basins import SweepSpec, plot_sweep, run_sweep, save_sweep
 
-    _check_counts(("--grid", args.grid, 2), ("--samples", args.samples, 1))
-    _check_counts(("--workers", args.workers, 1))
+    _check_counts(
+        ("--grid", args.grid, 2, 1000),
+        ("--samples", args.samples, 1, 10_000_000),
+        ("--workers", args.workers, 1, MAX_WORKERS),
+    )
     for name, value in (
         ("--focal-factor", args.focal_factor),
         ("--baseline-factor", args.baseline_factor),
@@ -253,8 +294,11 @@ def cmd_sweep(args, console):
 def cmd_analyse(args, console):
     from drake_ibvs.reporting.stability_report import analyse
 
-    _check_counts(("--grid", args.grid, 2), ("--samples", args.samples, 1))
-    _check_counts(("--workers", args.workers, 1))
+    _check_counts(
+        ("--grid", args.grid, 2, 1000),
+        ("--samples", args.samples, 1, 10_000_000),
+        ("--workers", args.workers, 1, MAX_WORKERS),
+    )
     out = _output_folder(args.out or "out/analysis")
     data = analyse(
         out,
@@ -387,13 +431,20 @@ def main(argv=None) -> int:
     args = make_parser().parse_args(argv)
     console = _Console(quiet=args.quiet, progress=args.progress)
     try:
+        return _run(args, console)
+    finally:
+        _release_output_folders()
+
+
+def _run(args, console) -> int:
+    try:
         args.func(args, console)
     except ScenarioError as e:
         print(f"drake-ibvs: error: {e}", file=sys.stderr)
         return EXIT_USAGE
-    except OSError as e:  # an unwritable --out, say
+    except OSError as e:  # a full disk, say: the folder itself was checked before the work
         print(f"drake-ibvs: error: {e.strerror or e}: {e.filename}", file=sys.stderr)
-        return EXIT_USAGE
+        return EXIT_INTERNAL_ERROR
     except Exception as e:  # noqa: BLE001 (one line, never a traceback by default)
         if args.debug:
             raise

@@ -145,6 +145,23 @@ def initial_pose_vector(scenario: Scenario, X_WO: RigidTransform) -> np.ndarray:
     return geometry.pose_vector(X_WO @ scenario.X_OC_initial)
 
 
+# An image error norm this small is round-off (m on the image plane; 1e-7 pixel at 10 um).
+ROUND_OFF_FLOOR = 1e-12
+# Rendered features sit within a tenth of a pixel of the pinhole projection (measured, pinned by
+# tests/systems/test_vision.py): the floor of their error, per image coordinate.
+RENDERED_FLOOR_PIXELS = 0.1
+
+
+def error_floor(scenario: Scenario) -> float:
+    """The image error norm (m) below which the loop cannot resolve the error: round-off for
+    geometric features, a tenth of a pixel per coordinate for rendered ones. Convergence and
+    divergence are judged against at least this (a start at the goal has a zero initial error)."""
+    if scenario.vision_kind is Vision.GEOMETRIC:
+        return ROUND_OFF_FLOOR
+    nf = (4 if scenario.jacobian_kind.is_stereo else 2) * len(scenario.p_OP)
+    return RENDERED_FLOOR_PIXELS * scenario.image_sensor.pixel_size * float(np.sqrt(nf))
+
+
 def initial_features(scenario: Scenario, camera, X_WO: RigidTransform) -> np.ndarray:
     """The features at the initial pose, as ``camera`` sees them."""
     p_WP = X_WO.multiply(scenario.p_OP.T).T
@@ -328,7 +345,8 @@ def _add_controller(builder, scenario: Scenario, camera, extractor, s_desired, X
         else scenario.X_CO_desired.multiply(scenario.p_OP.T).T[:, 2],
         latency_periods=ctl.latency_periods,
         rank_tolerance=ctl.rank_tolerance,
-        max_error_norm=scenario.divergence_ratio * float(np.linalg.norm(s_initial - s_desired)),
+        max_error_norm=scenario.divergence_ratio
+        * max(float(np.linalg.norm(s_initial - s_desired)), error_floor(scenario)),
         twist_selection=SCARA_TWIST_SELECTION if consistent_arm else None,
     )
     controller = builder.AddNamedSystem("ibvs_controller", IbvsController_[float](parameters))

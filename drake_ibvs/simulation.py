@@ -11,7 +11,13 @@ from pydrake.systems.analysis import Simulator
 
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
-from drake_ibvs.loop import LoopSystems, build_loop, scara_goal_reachable
+from drake_ibvs.loop import (
+    ROUND_OFF_FLOOR,
+    LoopSystems,
+    build_loop,
+    error_floor,
+    scara_goal_reachable,
+)
 from drake_ibvs.scenarios import Scenario, validate
 from drake_ibvs.version import __version__
 
@@ -148,8 +154,8 @@ class Result:
         return summary
 
 
-# An image error norm this small is round-off (m on the image plane; 1e-7 pixel at 10 um).
-CONVERGENCE_FLOOR = 1e-12
+# Kept for scripts that read it: the geometric loops' floor (``loop.error_floor``).
+CONVERGENCE_FLOOR = ROUND_OFF_FLOOR
 
 
 def classify(
@@ -158,13 +164,14 @@ def classify(
     tolerance: float,
     goal_reachable: bool = True,
     joint_limit_hits: int = 0,
+    floor: float = ROUND_OFF_FLOOR,
 ) -> Status:
     """The run's status: a failure the loop stopped on, else judged by the final error norm.
 
     ``unreachable`` when the robot cannot hold its head at the goal at all (the loop still ran: it
     ends at the best pose the arm can reach); ``converged`` when the final error is at most
-    ``tolerance`` times the initial one, or below ``CONVERGENCE_FLOOR`` (round-off: a start at the
-    goal); ``joint_limit`` when it did not converge and a joint was
+    ``tolerance`` times the initial one, or at most ``floor`` (``loop.error_floor``: round-off,
+    or a tenth of a pixel for rendered features; a start at the goal); ``joint_limit`` when it did not converge and a joint was
     stopped at a limit on the way; ``diverged`` when it ended above the initial error; ``max_time``
     otherwise (still on its way).
     """
@@ -173,11 +180,11 @@ def classify(
     if not goal_reachable:
         return Status.UNREACHABLE
     initial, final = error_norms[0], error_norms[-1]
-    if final <= max(tolerance * initial, CONVERGENCE_FLOOR):
+    if final <= max(tolerance * initial, floor):
         return Status.CONVERGED
     if joint_limit_hits:
         return Status.JOINT_LIMIT
-    if final > initial:
+    if final > max(initial, floor):
         return Status.DIVERGED
     return Status.MAX_TIME
 
@@ -246,7 +253,12 @@ def simulate(scenario: Scenario, loop: LoopSystems | None = None) -> Result:
         goal_reachable = scara_goal_reachable(scenario, loop.X_WO)
     joint_limit_hits = int(np.count_nonzero(joints["limit_flags"][:, 1])) if joints else 0
     status = classify(
-        failure, error_norms, scenario.convergence_tolerance, goal_reachable, joint_limit_hits
+        failure,
+        error_norms,
+        scenario.convergence_tolerance,
+        goal_reachable,
+        joint_limit_hits,
+        error_floor(scenario),
     )
     reason = _failure_reason(loop, root, status, error_norms, scenario, joint_limit_hits)
     return Result(

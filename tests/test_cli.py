@@ -323,3 +323,48 @@ def test_cli_progress_goes_to_stderr_only(tmp_path):
     assert process.returncode == 0
     assert "run/s" in process.stderr or "it/s" in process.stderr  # tqdm's bar
     assert "converged" in process.stdout and "\r" not in process.stdout
+
+
+def test_cli_refuses_an_output_folder_in_use(tmp_path, capsys):
+    import fcntl
+
+    from drake_ibvs.cli import LOCK_FILE
+
+    out = tmp_path / "busy"
+    out.mkdir()
+    with open(out / LOCK_FILE, "w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)  # another command holds it
+        assert main(["simulate", "paper-case1", "--set", "duration=0.1", "--out", str(out)]) == 2
+        assert "in use by another drake-ibvs command" in capsys.readouterr().err
+    assert not (out / "summary.json").exists()
+    assert main(["simulate", "paper-case1", "--set", "duration=0.1", "--out", str(out)]) == 0
+
+
+def test_cli_replaces_the_previous_run_in_a_folder(tmp_path):
+    out = tmp_path / "stale"
+    out.mkdir()
+    stale = {"files": ["old_figure.png", "trajectory.csv", "../outside.txt", "summary.json"]}
+    (out / "summary.json").write_text(json.dumps(stale))
+    (out / "old_figure.png").write_text("old")
+    (tmp_path / "outside.txt").write_text("not ours")
+    assert main(["simulate", "paper-case1", "--set", "duration=0.1", "--out", str(out), "-q"]) == 0
+    assert not (out / "old_figure.png").exists()
+    assert (tmp_path / "outside.txt").exists()  # a summary cannot make us delete outside --out
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] == 2 and sorted(summary["files"]) == sorted(
+        p.name for p in out.iterdir() if not p.name.startswith(".")
+    )
+
+
+def test_cli_refuses_bad_counts_before_any_work(tmp_path, capsys):
+    for argv in (
+        ["sweep", "paper-case1", "--workers", "0"],
+        ["sweep", "paper-case1", "--workers", "100000"],
+        ["sweep", "paper-case1", "--grid", "1"],
+        ["analyse", "--grid", "0"],
+        ["analyse", "--samples", "-1"],
+    ):
+        out = tmp_path / argv[0] / argv[-2].strip("-")
+        assert main([*argv, "--out", str(out)]) == 2, argv
+        assert argv[-2] in capsys.readouterr().err
+        assert not out.exists()  # refused before the folder was made

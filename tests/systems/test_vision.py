@@ -199,3 +199,17 @@ def test_save_frames_writes_pngs(tmp_path, rendered_experiment):
     result = simulate(dataclasses.replace(rendered_experiment, duration=0.5))
     paths = save_frames(result, tmp_path, count=2)
     assert len(paths) == 4 and all(p.stat().st_size > 5000 for p in paths)
+
+
+def test_a_rendered_start_at_the_goal_converges_to_its_pixel_floor(rendered_experiment):
+    """The rasterised features carry a sub-pixel offset from the geometric goal: judged against
+    the rendered floor (a tenth of a pixel per coordinate), a start at the goal is converged, not
+    diverged after 0 steps."""
+    from pydrake.common.schema import Transform
+
+    from drake_ibvs.loop import error_floor
+
+    scenario = dataclasses.replace(rendered_experiment, initial_error=Transform(), duration=0.5)
+    result = simulate(scenario)
+    assert result.steps == 10 and result.status is Status.CONVERGED
+    assert 0.0 < result.initial_error_norm <= error_floor(scenario)
