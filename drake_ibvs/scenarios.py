@@ -239,7 +239,7 @@ class Scenario:
 
 
 def builtin_scenarios() -> list[str]:
-    """The names of the scenarios shipped in ``models/scenarios``."""
+    """The names of the scenarios shipped in ``models/scenarios`` (``drake_ibvs/models`` installed)."""
     return sorted(
         p.name.removesuffix(".scenario.yaml") for p in SCENARIOS_DIR.glob("*.scenario.yaml")
     )
@@ -256,8 +256,9 @@ def load_scenario(name_or_path: str) -> Scenario:
     if not path.is_file() and not SCENARIOS_DIR.is_dir():
         raise ScenarioError(
             "scenario",
-            f"the built-in scenarios are not at {SCENARIOS_DIR}: install drake-ibvs from its "
-            "repository with `pip install -e .` (the models stay in the clone)",
+            f"the built-in scenarios are not at {SCENARIOS_DIR}: this drake-ibvs install lacks "
+            "its package data (drake_ibvs/models); reinstall it (`pip install drake-ibvs` or a "
+            "wheel, or `pip install -e .` in a clone)",
         )
     if not path.is_file():
         builtin = SCENARIOS_DIR / f"{name_or_path}.scenario.yaml"

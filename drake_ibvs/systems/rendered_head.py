@@ -28,13 +28,13 @@ from pydrake.geometry import (
     SceneGraph,
 )
 from pydrake.math import RigidTransform
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
 from drake_ibvs import geometry
 from drake_ibvs.geometry import ImageSensor
+from drake_ibvs.paths import make_parser
 from drake_ibvs.systems import targets
 
 RENDERER = "vtk"
@@ -102,7 +102,9 @@ def add_rendered_head(
     scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
     target = builder.AddNamedSystem("target_model", MultibodyPlant(0.0))
     target.RegisterAsSourceForSceneGraph(scene_graph)
-    Parser(target).AddModelsFromString(targets.target_sdf(p_OP, disc_radius, static=False), "sdf")
+    make_parser(target).AddModelsFromString(
+        targets.target_sdf(p_OP, disc_radius, static=False), "sdf"
+    )
     target.WeldFrames(target.world_frame(), target.GetFrameByName("target"), X_WO)
     target.Finalize()
     builder.Connect(

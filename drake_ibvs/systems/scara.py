@@ -12,12 +12,11 @@ import math
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from drake_ibvs.paths import MODELS_DIR
+from drake_ibvs.paths import MODELS_DIR, make_parser
 
 SCARA_URDF = MODELS_DIR / "scara.urdf"
 HEAD_FRAME = "stereo_head"
@@ -28,6 +27,7 @@ ELBOW_TO_QUILL = 0.225  # m
 HEAD_HEIGHT_AT_ZERO = 0.23  # z of C in the base frame at q3 = 0 (m)
 # Head orientation at zero wrist angle: x along the arm's x, z down.
 R_TOOL_HEAD = RotationMatrix.MakeXRotation(math.pi)
+CONTACT_APPROXIMATION = DiscreteContactApproximation.kLagged
 
 
 def make_scara_plant(time_step: float = 0.0, builder=None, before_finalize=None):
@@ -45,12 +45,10 @@ def make_scara_plant(time_step: float = 0.0, builder=None, before_finalize=None)
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step)
     else:
         plant = MultibodyPlant(time_step)
-    Parser(plant).AddModels(str(SCARA_URDF))
+    make_parser(plant).AddModels(str(SCARA_URDF))
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base"))
     if time_step > 0.0:
-        # No contact in this model: TAMSI steps it 4x faster than SAP here, and still keeps the
-        # joints in their ranges (as compliant limits: a stiff stop, not an exact constraint).
-        plant.set_discrete_contact_approximation(DiscreteContactApproximation.kTamsi)
+        plant.set_discrete_contact_approximation(CONTACT_APPROXIMATION)
         # Outputs from the current state: with sampled output ports (Drake's default) the state
         # output lags the state, and the 50 ms systems would see two states at one instant.
         plant.SetUseSampledOutputPorts(False)

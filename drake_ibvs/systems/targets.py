@@ -1,6 +1,7 @@
 """Target models: white discs on a dark board, as SDF, for the rendered cameras.
 
-The discs are flat, double-sided meshes (``models/meshes/disc.obj``, unit radius, in the x-y plane):
+The discs are flat, double-sided meshes (``models/meshes/disc.obj``, unit radius, in the x-y plane,
+``package://drake_ibvs/meshes/disc.obj`` to Drake's parsers: see ``drake_ibvs.paths``):
 no side walls, so their image is the image of a circle. The model frame is the target frame O
 (the discs' centres at ``p_OP``, z_O into the board); the board lies just behind the discs, so the
 camera, on the -z_O side, sees the discs' fronts against it. ``models/targets/*.sdf`` are the
@@ -12,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_ibvs.paths import MODELS_DIR
+from drake_ibvs.paths import MODELS_DIR, package_uri
 
 DISC_MESH = MODELS_DIR / "meshes" / "disc.obj"
+DISC_MESH_URI = package_uri("meshes/disc.obj")  # resolved by a parser from drake_ibvs.paths
 TARGETS_DIR = MODELS_DIR / "targets"
 BOARD_THICKNESS = 0.005  # m
 DISC_OFFSET = 0.0005  # m: the discs in front of the board, against z-fighting
@@ -43,6 +45,9 @@ def disc_mesh_obj(segments: int = 256) -> str:
 def target_sdf(points, disc_radius: float, name: str = "target", static: bool = True) -> str:
     """SDF of a target: one disc per point (p_OP, m), on a board behind them.
 
+    The discs' mesh is ``package://drake_ibvs/meshes/disc.obj``: parse the text with a parser from
+    ``drake_ibvs.paths.make_parser`` (or ``add_package``), which knows the package.
+
     ``static``: welded to the world at its model pose by the parser; otherwise the caller welds
     its frame (named ``name``) where the target is (``WeldFrames(world, frame, X_WO)``).
     """
@@ -65,7 +70,7 @@ def target_sdf(points, disc_radius: float, name: str = "target", static: bool = 
         visuals.append(
             f"""      <visual name="disc_{i}">
         <pose>{x:.6f} {y:.6f} {z:.6f} 0 0 0</pose>
-        <geometry><mesh><uri>file://{DISC_MESH}</uri><scale>{disc_radius} {disc_radius} 1</scale></mesh></geometry>
+        <geometry><mesh><uri>{DISC_MESH_URI}</uri><scale>{disc_radius} {disc_radius} 1</scale></mesh></geometry>
         <material><diffuse>{" ".join(map(str, DISC_COLOUR))}</diffuse></material>
       </visual>"""
         )
@@ -107,10 +112,8 @@ def write_builtin_targets(directory: Path = TARGETS_DIR) -> list:
     paths = []
     for name, (points, radius) in builtin_targets().items():
         path = directory / f"{name}.sdf"
-        # A relative URI: the file stays valid wherever the repository is cloned.
-        path.write_text(
-            target_sdf(points, radius, name).replace(f"file://{DISC_MESH}", "../meshes/disc.obj")
-        )
+        # A package:// URI: the file stays valid wherever the package is cloned or installed.
+        path.write_text(target_sdf(points, radius, name))
         paths.append(path)
     return paths
 
