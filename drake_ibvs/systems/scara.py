@@ -27,6 +27,15 @@ ELBOW_TO_QUILL = 0.225  # m
 HEAD_HEIGHT_AT_ZERO = 0.23  # z of C in the base frame at q3 = 0 (m)
 # Head orientation at zero wrist angle: x along the arm's x, z down.
 R_TOOL_HEAD = RotationMatrix.MakeXRotation(math.pi)
+# The discrete plant's solver. TAMSI (kTamsi) is gone from Drake 1.57: the SAP family (kLagged,
+# kSap, kSimilar) exists from 1.51 to the newest. This model has no contact, so the three pose the
+# same problem; measured (1 ms steps; plant alone away from the limits / the whole paper-experiment
+# loop, 20 s): 1.51.1: TAMSI 9.2 / 28.0 us per step, kLagged 15.6 / 31.0, kSap 17.8 / 31.5,
+# kSimilar 16.3 / 29.5; 1.58.0: kLagged 12.0 / 29.2, kSap 14.7 / 33.1, kSimilar 14.0 / 31.5 (with
+# a joint at its limit, 70-95 us for all three against 11 for TAMSI). kLagged: the fastest or tied,
+# and Drake's default (MultibodyPlantConfig). SAP treats joint damping implicitly, (M + dt D) v,
+# and the joint limits as constraints added only near a limit: the servo's poles at the goal are
+# 1 - Kv dt / (1 + dt lambda_i(M^-1 D)), not TAMSI's 1 - Kv dt (tests/stability).
 CONTACT_APPROXIMATION = DiscreteContactApproximation.kLagged
 
 

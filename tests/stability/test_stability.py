@@ -45,13 +45,40 @@ def test_dynamic_scara_step_map_off_the_goal_agrees_too(experiment):
     np.testing.assert_allclose(A_ad, A_fd, atol=1e-6)
 
 
-def test_servo_poles_are_one_minus_kv_dt(experiment):
+def test_servo_poles_are_those_of_sap_implicit_joint_damping(experiment):
+    """The dynamic SCARA's 1 ms step at the goal, between control samples, against a closed form.
+
+    The servo commands ``tau = ID(q, v, a)``, ``a = Kv (qdot_cmd - v)``: inverse dynamics with the
+    joint damping D v at the current v (``CalcForceElementsContribution``). Drake's SAP family
+    (kLagged, the SCARA's) steps ``(M + dt D)(v+ - v) = dt (tau - C v + g - D v)``: damping
+    implicit, the rest explicit (``CompliantContactManager::
+    CalcAccelerationsDueToNonConstraintForcesCache``); the joint limits are constraints only within
+    two steps' travel of a limit (``SapDriver::AddLimitConstraints``), none at the goal. So
+    ``v+ = (I - Kv dt (M + dt D)^-1 M) v`` (at rest, a = 0: no q-derivative of M(q) a), and
+    ``q+ = q + dt v+``: the velocity poles are ``1 - Kv dt / (1 + dt lambda_i)``, lambda_i the
+    eigenvalues of ``M^-1 D`` (TAMSI's explicit damping gave exactly ``1 - Kv dt``); positions and
+    the held command, 1. M from the plant at the goal, D from the URDF's text.
+    """
+    import xml.etree.ElementTree as ET
+
     from drake_ibvs.reporting.stability_report import servo_poles
+    from drake_ibvs.systems import scara
 
     poles = np.sort(np.abs(servo_poles(experiment)))
     kv, dt = experiment.scara.velocity_gain, experiment.scara.plant_time_step
-    np.testing.assert_allclose(poles[:4], 1.0 - kv * dt, atol=1e-6)  # the velocity loops
+    loop = build_loop(experiment, loggers=False)
+    plant_context = loop.plant.GetMyContextFromRoot(state_context(loop))
+    M = loop.plant.CalcMassMatrix(plant_context)
+    joints = ET.parse(scara.SCARA_URDF).getroot().findall("joint")
+    D = np.diag(
+        [float(j.find("dynamics").get("damping")) for j in joints if j.get("type") != "fixed"]
+    )
+    lam = np.linalg.eigvals(np.linalg.solve(M, D)).real
+    expected = np.sort(1.0 - kv * dt / (1.0 + dt * lam))
+    np.testing.assert_allclose(poles[:4], expected, rtol=0, atol=1e-9)  # the velocity loops
     np.testing.assert_allclose(poles[4:], 1.0, atol=1e-9)  # positions and held command
+    # The damping's share: the wrist's 0.02 N m s on about 3e-3 kg m^2 moves its pole most.
+    assert np.all(expected > 1.0 - kv * dt) and expected[-1] - (1.0 - kv * dt) > 5e-4
 
 
 @pytest.mark.parametrize("latency, closed_form", [(0, 2.0), (1, 1.0)])
