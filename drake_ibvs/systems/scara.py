@@ -12,12 +12,11 @@ import math
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from drake_ibvs.paths import MODELS_DIR
+from drake_ibvs.paths import MODELS_DIR, make_parser
 
 SCARA_URDF = MODELS_DIR / "scara.urdf"
 HEAD_FRAME = "stereo_head"
@@ -28,6 +27,16 @@ ELBOW_TO_QUILL = 0.225  # m
 HEAD_HEIGHT_AT_ZERO = 0.23  # z of C in the base frame at q3 = 0 (m)
 # Head orientation at zero wrist angle: x along the arm's x, z down.
 R_TOOL_HEAD = RotationMatrix.MakeXRotation(math.pi)
+# The discrete plant's solver. TAMSI (kTamsi) is gone from Drake 1.57: the SAP family (kLagged,
+# kSap, kSimilar) exists from 1.51 to the newest. This model has no contact, so the three pose the
+# same problem; measured (1 ms steps; plant alone away from the limits / the whole paper-experiment
+# loop, 20 s): 1.51.1: TAMSI 9.2 / 28.0 us per step, kLagged 15.6 / 31.0, kSap 17.8 / 31.5,
+# kSimilar 16.3 / 29.5; 1.58.0: kLagged 12.0 / 29.2, kSap 14.7 / 33.1, kSimilar 14.0 / 31.5 (with
+# a joint at its limit, 70-95 us for all three against 11 for TAMSI). kLagged: the fastest or tied,
+# and Drake's default (MultibodyPlantConfig). SAP treats joint damping implicitly, (M + dt D) v,
+# and the joint limits as constraints added only near a limit: the servo's poles at the goal are
+# 1 - Kv dt / (1 + dt lambda_i(M^-1 D)), not TAMSI's 1 - Kv dt (tests/stability).
+CONTACT_APPROXIMATION = DiscreteContactApproximation.kLagged
 
 
 def make_scara_plant(time_step: float = 0.0, builder=None, before_finalize=None):
@@ -45,12 +54,10 @@ def make_scara_plant(time_step: float = 0.0, builder=None, before_finalize=None)
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step)
     else:
         plant = MultibodyPlant(time_step)
-    Parser(plant).AddModels(str(SCARA_URDF))
+    make_parser(plant).AddModels(str(SCARA_URDF))
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base"))
     if time_step > 0.0:
-        # No contact in this model: TAMSI steps it 4x faster than SAP here, and still keeps the
-        # joints in their ranges (as compliant limits: a stiff stop, not an exact constraint).
-        plant.set_discrete_contact_approximation(DiscreteContactApproximation.kTamsi)
+        plant.set_discrete_contact_approximation(CONTACT_APPROXIMATION)
         # Outputs from the current state: with sampled output ports (Drake's default) the state
         # output lags the state, and the 50 ms systems would see two states at one instant.
         plant.SetUseSampledOutputPorts(False)
