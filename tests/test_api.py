@@ -50,6 +50,9 @@ def test_the_public_names_are_exported():
         assert hasattr(drake_ibvs, name), name
     assert drake_ibvs.linearize_at_goal is drake_ibvs.linearize
     assert re.fullmatch(r"\d+\.\d+\.\d+", drake_ibvs.__version__)
+    from drake_ibvs.paths import PACKAGE_XML
+
+    assert f"<version>{drake_ibvs.__version__}</version>" in PACKAGE_XML.read_text()
 
 
 def test_importing_the_package_and_its_plots_never_selects_a_backend():

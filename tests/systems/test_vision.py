@@ -4,13 +4,13 @@ import dataclasses
 
 import numpy as np
 import pytest
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import ImageSensor
+from drake_ibvs.paths import make_parser
 from drake_ibvs.reporting.frames import save_frames
 from drake_ibvs.scenarios import SensorConfig, load_scenario
 from drake_ibvs.simulation import simulate
@@ -47,12 +47,10 @@ def render(sensor: ImageSensor, p_OP, X_WC, baseline=D, radius=0.02):
 def test_builtin_target_files_are_what_the_generator_writes(tmp_path):
     for name, (points, radius) in targets.builtin_targets().items():
         committed = (targets.TARGETS_DIR / f"{name}.sdf").read_text()
-        expected = targets.target_sdf(points, radius, name).replace(
-            f"file://{targets.DISC_MESH}", "../meshes/disc.obj"
-        )
-        assert committed == expected
+        assert committed == targets.target_sdf(points, radius, name)
+        assert "package://drake_ibvs/meshes/disc.obj" in committed
         plant = MultibodyPlant(0.0)
-        Parser(plant).AddModels(str(targets.TARGETS_DIR / f"{name}.sdf"))
+        make_parser(plant).AddModels(str(targets.TARGETS_DIR / f"{name}.sdf"))
         plant.Finalize()
     assert targets.DISC_MESH.read_text() == targets.disc_mesh_obj()
 
