@@ -14,16 +14,39 @@ def stereo_project(p_CP, f, d):
     half_d = 0.5 * d
     out = []
     for X, Y, Z in p_CP.tolist():
-        f_inv_Z = f / Z
-        Ly = Y * f_inv_Z
-        out += ((X + half_d) * f_inv_Z, (X - half_d) * f_inv_Z, Ly, Ly)
+        out += _stereo_point_features(X, Y, Z, f, half_d)
     return np.array(out, dtype=p_CP.dtype)
 
 
+def stereo_project_batch(p_CP, f, d):
+    """``stereo_project`` of B point sets (B, n, 3) at once: (B, 4n). Float only."""
+    half_d = 0.5 * d
+    out = []
+    for X, Y, Z in np.ascontiguousarray(np.moveaxis(np.asarray(p_CP, dtype=float), 0, -1)):
+        out += _stereo_point_features(X, Y, Z, f, half_d)
+    return np.stack(out, axis=-1)
+
+
+def _stereo_point_features(X, Y, Z, f, half_d):
+    """One point's ``(Lx, Rx, Ly, Ry)`` (paper eq. 1): scalars, AutoDiffXd or arrays alike."""
+    f_inv_Z = f / Z
+    Ly = Y * f_inv_Z
+    return ((X + half_d) * f_inv_Z, (X - half_d) * f_inv_Z, Ly, Ly)
+
+
 def mono_project(p_CP, f):
-    """Monocular features (2n) of points ``p_CoP_C`` (n x 3), one camera at Co: ``(x1, y1, ...)``."""
-    Z = p_CP[:, 2]
-    return (f * p_CP[:, :2] / Z[:, None]).reshape(-1)
+    """Monocular features (2n) of points ``p_CoP_C`` (n x 3), one camera at Co: ``(x1, y1, ...)``.
+
+    Leading batch dimensions are kept: (B, n, 3) gives (B, 2n).
+    """
+    Z = p_CP[..., 2]
+    return (f * p_CP[..., :2] / Z[..., None]).reshape(*p_CP.shape[:-2], -1)
+
+
+# The monocular forms are numpy-vectorised already: their batch forms are the same functions.
+def mono_project_batch(p_CP, f):
+    """``mono_project`` of B point sets (B, n, 3) at once: (B, 2n)."""
+    return mono_project(np.asarray(p_CP), f)
 
 
 def stereo_triangulate(s, f, d):
@@ -62,9 +85,9 @@ def features_from_image_points(x, y, stereo: bool) -> np.ndarray:
 
 
 def disparities(s):
-    """Disparities ``Lx - Rx`` (n) of stereo features."""
-    s4 = s.reshape(-1, 4)
-    return s4[:, 0] - s4[:, 1]
+    """Disparities ``Lx - Rx`` (n) of stereo features; of a batch (B, 4n): (B, n)."""
+    s4 = s.reshape(*s.shape[:-1], -1, 4)
+    return s4[..., 0] - s4[..., 1]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -85,6 +108,20 @@ def stereo_image_jacobian(s, f, d):
     # Python scalars (tolist) then one array: for 4n x 6 this is about twice as fast as numpy's
     # column-wise small-array operations, and it works for AutoDiffXd scalars unchanged.
     values = s.tolist()
+    entries = _stereo_jacobian_entries(values, f, d)
+    return np.array(entries, dtype=s.dtype).reshape(len(values), 6)
+
+
+def stereo_image_jacobian_batch(s, f, d):
+    """``stereo_image_jacobian`` of B feature vectors (B, 4n) at once: (B, 4n, 6). Float only."""
+    s = np.asarray(s, dtype=float)
+    values = list(np.ascontiguousarray(s.T))
+    return np.stack(_stereo_jacobian_entries(values, f, d), axis=-1).reshape(*s.shape, 6)
+
+
+def _stereo_jacobian_entries(values, f, d):
+    """The entries of J_im, row by row, from the features' components (Python scalars, AutoDiffXd
+    or arrays of a batch alike)."""
     inv_f = 1.0 / f
     inv_fd = 1.0 / (f * d)
     entries = []
@@ -101,26 +138,32 @@ def stereo_image_jacobian(s, f, d):
             zero, a, Ly * inv_Z, f + Ly * Ly * inv_f, -Ly * m * inv_f, -m,
             zero, a, Ry * inv_Z, f + Ry * Ly * inv_f, -Ry * m * inv_f, -m,
         )  # fmt: skip
-    return np.array(entries, dtype=s.dtype).reshape(len(values), 6)
+    return entries
 
 
 def mono_interaction_matrix(s, Z, f):
     """The monocular interaction matrix (2n x 6) at features ``s`` (2n) and depths ``Z`` (n).
 
     Paper eqs. 13-15 as corrected in MODEL_NOTES; the depths are not measurable with one camera, so
-    the caller decides where they come from (desired, true, ...).
+    the caller decides where they come from (desired, true, ...). Leading batch dimensions are kept:
+    features (B, 2n) and depths (B, n) (or (n), shared) give (B, 2n, 6).
     """
-    x, y = s[0::2], s[1::2]
+    x, y = s[..., 0::2], s[..., 1::2]
     inv_Z = 1.0 / np.asarray(Z)
     dtype = object if object in (s.dtype, inv_Z.dtype) else float  # numpy dtypes compare to object
-    J = _zeros((len(s), 6), dtype)
-    J[0::2, 0] = J[1::2, 1] = -f * inv_Z
-    J[0::2, 2] = x * inv_Z
-    J[1::2, 2] = y * inv_Z
-    J[0::2, 3] = x * y / f
-    J[1::2, 3] = (f * f + y * y) / f
-    J[0::2, 4] = -(f * f + x * x) / f
-    J[1::2, 4] = -x * y / f
-    J[0::2, 5] = y
-    J[1::2, 5] = -x
+    J = _zeros((*np.broadcast_shapes(s.shape[:-1], inv_Z.shape[:-1]), s.shape[-1], 6), dtype)
+    J[..., 0::2, 0] = J[..., 1::2, 1] = -f * inv_Z
+    J[..., 0::2, 2] = x * inv_Z
+    J[..., 1::2, 2] = y * inv_Z
+    J[..., 0::2, 3] = x * y / f
+    J[..., 1::2, 3] = (f * f + y * y) / f
+    J[..., 0::2, 4] = -(f * f + x * x) / f
+    J[..., 1::2, 4] = -x * y / f
+    J[..., 0::2, 5] = y
+    J[..., 1::2, 5] = -x
     return J
+
+
+def mono_interaction_matrix_batch(s, Z, f):
+    """``mono_interaction_matrix`` of B feature vectors (B, 2n) and depths (B, n): (B, 2n, 6)."""
+    return mono_interaction_matrix(np.asarray(s), Z, f)

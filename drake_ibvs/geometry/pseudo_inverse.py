@@ -31,3 +31,22 @@ def pseudo_inverse_apply(J, e, rank_tolerance):
         return None
     JT = J.T
     return drake_math.inv(JT @ J) @ (JT @ e)
+
+
+def pseudo_inverse_apply_batch(J, e, rank_tolerance):
+    """``pseudo_inverse_apply`` of B problems at once: J (B, m, k), e (B, m). Float only.
+
+    Returns ``(E, ok)``: ``E`` (B, k) is ``J^+ e`` where ``ok`` (B, bool) and zero where J was
+    refused, by the same test as the single form (``sigma_min >= rank_tolerance * sigma_max`` and
+    ``sigma_max > 0``, from a batched SVD).
+    """
+    J = np.asarray(J, dtype=float)
+    e = np.asarray(e, dtype=float)
+    E = np.zeros(J.shape[:-2] + J.shape[-1:])
+    if J.shape[0] == 0:
+        return E, np.zeros(0, dtype=bool)
+    U, sigma, Vt = np.linalg.svd(J, full_matrices=False)
+    ok = (sigma[:, -1] >= rank_tolerance * sigma[:, 0]) & (sigma[:, 0] != 0.0)
+    U, sigma, Vt = U[ok], sigma[ok], Vt[ok]
+    E[ok] = np.einsum("bji,bj->bi", Vt, np.einsum("bji,bj->bi", U, e[ok]) / sigma)
+    return E, ok

@@ -69,29 +69,71 @@ def integrate_body_twist(x_WC, V_C, dt):
     ``X_WC(t + dt) = X_WC(t) exp(dt [V_C])``, with SE(3)'s closed-form exponential: the camera moves
     along a screw, as a camera given a constant velocity command does. Input and output are 7-vectors
     ``[q_WC; p_WC]``; the output quaternion is normalised (so the quaternion's norm is not a mode of
-    the loop).
+    the loop). ``integrate_body_twist_batch`` evaluates the same equations on a batch.
     """
     V = np.asarray(V_C).tolist()
+    x = np.asarray(x_WC).tolist()
+    return np.array(_integrate_components(x, V, dt, _screw_coefficients, sqrt))
+
+
+def integrate_body_twist_batch(x_WC, V_C, dt):
+    """``integrate_body_twist`` of B poses (B, 7) and twists (B, 6) at once: (B, 7). Float only.
+
+    The same equations (``_integrate_components``) on numpy arrays of the B samples; the small-angle
+    series is chosen per sample.
+    """
+    x = list(np.ascontiguousarray(np.asarray(x_WC, dtype=float).T))
+    V = list(np.ascontiguousarray(np.asarray(V_C, dtype=float).T))
+    return np.stack(_integrate_components(x, V, dt, _screw_coefficients_batch, np.sqrt), axis=-1)
+
+
+def _screw_coefficients(theta2):
+    """``(cos(theta/2), sin(theta/2)/theta, (1-cos theta)/theta^2, (theta-sin theta)/theta^3)``."""
+    if scalar_value(theta2) < _SMALL_ANGLE_SQUARED:
+        return _screw_series(theta2)
+    theta = sqrt(theta2)
+    return _screw_closed_form(theta2, theta, cos, sin)
+
+
+def _screw_coefficients_batch(theta2):
+    """``_screw_coefficients`` of an array of squared angles (the series where they are small)."""
+    small = theta2 < _SMALL_ANGLE_SQUARED
+    series = _screw_series(theta2)
+    if small.all():
+        return series
+    safe2 = np.where(small, 1.0, theta2)  # the closed forms divide by theta
+    closed = _screw_closed_form(safe2, np.sqrt(safe2), np.cos, np.sin)
+    return tuple(np.where(small, a, b) for a, b in zip(series, closed, strict=True))
+
+
+def _screw_series(theta2):
+    # Taylor series, exact to O(theta^6).
+    half_cos = 1.0 - theta2 / 8.0 + theta2 * theta2 / 384.0  # cos(theta/2)
+    half_sinc = 0.5 - theta2 / 48.0 + theta2 * theta2 / 3840.0  # sin(theta/2) / theta
+    a = 0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0  # (1 - cos theta) / theta^2
+    b = 1.0 / 6.0 - theta2 / 120.0 + theta2 * theta2 / 5040.0  # (theta - sin theta) / theta^3
+    return half_cos, half_sinc, a, b
+
+
+def _screw_closed_form(theta2, theta, cos, sin):
+    half_cos = cos(0.5 * theta)
+    half_sinc = sin(0.5 * theta) / theta
+    a = (1.0 - cos(theta)) / theta2
+    b = (theta - sin(theta)) / (theta2 * theta)
+    return half_cos, half_sinc, a, b
+
+
+def _integrate_components(x, V, dt, screw_coefficients, sqrt):
+    """The SE(3) exponential on the components of x (7) and V (6): Python scalars, AutoDiffXd or
+    arrays of a batch alike (arithmetic only). Returns the 7 components of the new pose."""
     vx, vy, vz = V[0] * dt, V[1] * dt, V[2] * dt
     px, py, pz = V[3] * dt, V[4] * dt, V[5] * dt  # phi = w dt
     theta2 = px * px + py * py + pz * pz
-    if scalar_value(theta2) < _SMALL_ANGLE_SQUARED:
-        # Taylor series, exact to O(theta^6).
-        half_cos = 1.0 - theta2 / 8.0 + theta2 * theta2 / 384.0  # cos(theta/2)
-        half_sinc = 0.5 - theta2 / 48.0 + theta2 * theta2 / 3840.0  # sin(theta/2) / theta
-        a = 0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0  # (1 - cos theta) / theta^2
-        b = 1.0 / 6.0 - theta2 / 120.0 + theta2 * theta2 / 5040.0  # (theta - sin theta) / theta^3
-    else:
-        theta = sqrt(theta2)
-        half_cos = cos(0.5 * theta)
-        half_sinc = sin(0.5 * theta) / theta
-        a = (1.0 - cos(theta)) / theta2
-        b = (theta - sin(theta)) / (theta2 * theta)
+    half_cos, half_sinc, a, b = screw_coefficients(theta2)
     # The screw's chord in the start frame: (I + a [phi]x + b [phi]x^2) v dt (SO(3)'s left Jacobian).
     cx, cy, cz = py * vz - pz * vy, pz * vx - px * vz, px * vy - py * vx  # phi x v dt
     ccx, ccy, ccz = py * cz - pz * cy, pz * cx - px * cz, px * cy - py * cx  # phi x (phi x v dt)
     dp = (vx + a * cx + b * ccx, vy + a * cy + b * ccy, vz + a * cz + b * ccz)
-    x = np.asarray(x_WC).tolist()
     R = _rotation_rows(x)
     q = quaternion_product(x, (half_cos, half_sinc * px, half_sinc * py, half_sinc * pz))
     inv_norm = 1.0 / sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
@@ -103,22 +145,35 @@ def integrate_body_twist(x_WC, V_C, dt):
     ]
     for i in range(3):
         out.append(x[4 + i] + R[i][0] * dp[0] + R[i][1] * dp[1] + R[i][2] * dp[2])
-    return np.array(out)
+    return out
 
 
 def points_in_camera(x_WC, p_WP):
     """Positions ``p_CoP_C`` (n x 3) of world points ``p_WP`` (n x 3) seen from the pose x_WC."""
     # p_CP = R_WC^T (p_WP - p_WC), in Python scalars (see rotation_from_quaternion).
     x_WC = np.asarray(x_WC)
-    x = x_WC.tolist()
+    out = _points_in_camera_components(x_WC.tolist(), p_WP)
+    return np.array(out, dtype=object if x_WC.dtype == object else float).reshape(-1, 3)
+
+
+def points_in_camera_batch(x_WC, p_WP):
+    """``points_in_camera`` from B poses (B, 7) at once: (B, n, 3). Float only."""
+    x = list(np.ascontiguousarray(np.asarray(x_WC, dtype=float).T))
+    out = _points_in_camera_components(x, p_WP)
+    return np.stack(out, axis=-1).reshape(len(x[0]), -1, 3)
+
+
+def _points_in_camera_components(x, p_WP):
+    """``R_WC^T (p_WP - p_WC)`` of every point, flat (X1, Y1, Z1, ...), from the pose's components
+    (Python scalars, AutoDiffXd or arrays of a batch)."""
     R = _rotation_rows(x)
     px, py, pz = x[4], x[5], x[6]
     out = []
-    for X, Y, Z in p_WP.tolist():
+    for X, Y, Z in np.asarray(p_WP).tolist():
         dx, dy, dz = X - px, Y - py, Z - pz
         out += (
             R[0][0] * dx + R[1][0] * dy + R[2][0] * dz,
             R[0][1] * dx + R[1][1] * dy + R[2][1] * dz,
             R[0][2] * dx + R[1][2] * dy + R[2][2] * dz,
         )
-    return np.array(out, dtype=object if x_WC.dtype == object else float).reshape(-1, 3)
+    return out

@@ -1,0 +1,304 @@
+"""B closed loops of one scenario at once: one Drake Diagram, one Simulator, per-sample outcomes.
+
+``simulate_batch(scenario, X_errs)`` runs the scenario from B initial errors (X_err in the goal
+camera frame, as ``Scenario.with_initial_error``) and gives each sample what ``simulate`` gives its
+single run: the status (``simulation.classify`` of the sample's initial and final error norms, or
+the failure it stopped on), the step at which it stopped, the error norms and the final pose;
+optionally the histories. The diagram is the single loop's chain with the batched systems of
+``systems.batch``::
+
+    desired_features ─────────────────────────────────────────────────┐
+                                                                       v
+    ┌──────────────┐ image_points ┌─────────────────────────┐ features ┌───────────────────────┐
+    │ batch_camera │─────────────>│ batch_feature_extraction│─────────>│ batch_ibvs_controller │
+    └──────────────┘ image_status └─────────────────────────┘ status   └───────────────────────┘
+           ^                                                     camera_twist, status │
+           │                     ┌───────────────────┐                                │
+           └────── X_WC ─────────│ batch_free_camera │<───────────────────────────────┤
+                                 └───────────────────┘        ┌──────────────────┐    │
+                                                              │ batch_supervisor │<───┘
+                                                              └──────────────────┘
+
+Drake's framework cost is paid once per control step for the whole batch. Supported: the free
+camera, geometric vision, both camera kinds, every Jacobian choice, the finite sensor, calibration
+errors (the law's f, d), latency 0 or 1. Not batched: the SCARA robots and rendered vision.
+"""
+
+import dataclasses
+import time
+from collections.abc import Sequence
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
+
+from drake_ibvs import geometry
+from drake_ibvs.conventions import Robot, Status, Vision
+from drake_ibvs.loop import desired_features
+from drake_ibvs.scenarios import Scenario
+from drake_ibvs.simulation import classify
+from drake_ibvs.systems.batch import (
+    BatchCamera,
+    BatchFeatureExtractor,
+    BatchFreeCamera,
+    BatchIbvsController,
+    BatchSupervisor,
+)
+from drake_ibvs.systems.camera import GeometricCamera_
+from drake_ibvs.systems.controller import DesiredFeatures_, IbvsParameters
+
+
+@dataclasses.dataclass
+class BatchLoopSystems:
+    """A built batch loop and handles to its parts."""
+
+    scenario: Scenario
+    diagram: Diagram
+    camera: BatchCamera
+    feature_extraction: BatchFeatureExtractor
+    controller: BatchIbvsController
+    plant: BatchFreeCamera
+    supervisor: BatchSupervisor
+    desired_features: np.ndarray  # (nf,)
+    x_WC_initial: np.ndarray  # (B, 7)
+    loggers: dict  # name -> VectorLogSink, empty without histories
+
+    @property
+    def batch_size(self) -> int:
+        return len(self.x_WC_initial)
+
+
+@dataclasses.dataclass
+class BatchResult:
+    """B simulated runs of one scenario; sample b is ``simulate(scenario.with_initial_error(X_b))``.
+
+    Histories (optional) have one row per control sample k = 0..K of the batch run (K: the last
+    step any sample ran); a sample that stopped at step k keeps its pose, features and a zero twist
+    after k (its single run's rows are 0..k).
+    """
+
+    scenario: Scenario
+    status_codes: np.ndarray  # (B,) int, Status codes
+    steps: np.ndarray  # (B,) int: the step at which each run stopped (N when it ran to the end)
+    initial_error_norms: np.ndarray  # (B,) m
+    final_error_norms: np.ndarray  # (B,) m
+    final_x_WC: np.ndarray  # (B, 7)
+    desired_features: np.ndarray  # (nf,)
+    wall_time: float  # s, simulation only
+    times: np.ndarray | None = None  # (K+1,)
+    x_WC: np.ndarray | None = None  # (K+1, B, 7)
+    twists: np.ndarray | None = None  # (K+1, B, 6)
+    features: np.ndarray | None = None  # (K+1, B, nf)
+
+    @property
+    def batch_size(self) -> int:
+        return len(self.status_codes)
+
+    @property
+    def statuses(self) -> list[Status]:
+        return [Status(int(code)) for code in self.status_codes]
+
+    @property
+    def trajectory_steps(self) -> int:
+        """Control steps simulated, all samples together."""
+        return int(self.steps.sum())
+
+
+def initial_pose_vectors(scenario: Scenario, X_errs, X_WO: RigidTransform | None = None):
+    """The camera's initial X_WC (B, 7) for each initial error (RigidTransforms, or (B, 4, 4)
+    homogeneous matrices), as ``loop.initial_pose_vector`` of ``scenario.with_initial_error``."""
+    X_WO = scenario.X_WO if X_WO is None else X_WO
+    X_WOd = X_WO @ scenario.X_CO_desired.inverse()  # X_WC at the goal
+    transforms = [X if isinstance(X, RigidTransform) else RigidTransform(X) for X in X_errs]
+    return np.array([geometry.pose_vector(X_WOd @ X) for X in transforms]).reshape(-1, 7)
+
+
+def build_batch_loop(
+    scenario: Scenario,
+    X_errs: Sequence,
+    *,
+    histories: bool = False,
+    X_WO: RigidTransform | None = None,
+) -> BatchLoopSystems:
+    """The batch loop of ``scenario`` from the initial errors ``X_errs`` (see the module's diagram).
+
+    Args:
+        scenario: a validated scenario (free camera, geometric vision).
+        X_errs: B initial errors (RigidTransforms or (B, 4, 4) homogeneous matrices), each
+            replacing the scenario's ``initial_error``.
+        histories: add ``VectorLogSink``s (X_WC, features, camera_twist) sampled every period.
+        X_WO: the object's pose in the world (default: the scenario's ``target.X_WO``).
+    """
+    if scenario.robot_kind is not Robot.FREE_CAMERA:
+        raise NotImplementedError(f"batch loops support the free camera only ({scenario.robot})")
+    if scenario.vision_kind is not Vision.GEOMETRIC:
+        raise NotImplementedError("batch loops support geometric vision only")
+    X_WO = scenario.X_WO if X_WO is None else X_WO
+    x_WC_initial = initial_pose_vectors(scenario, X_errs, X_WO)
+    B = len(x_WC_initial)
+    if B == 0:
+        raise ValueError("a batch needs at least one initial error")
+    kind = scenario.jacobian_kind
+    ctl = scenario.controller
+    cam = scenario.camera
+    p_WP = X_WO.multiply(scenario.p_OP.T).T
+    builder = DiagramBuilder()
+    camera = builder.AddNamedSystem(
+        "batch_camera",
+        BatchCamera(
+            p_WP,
+            cam.focal_length,
+            cam.baseline if kind.is_stereo else None,
+            scenario.image_sensor,
+            cam.min_depth,
+            B,
+        ),
+    )
+    # The goal's features exactly as the single loop teaches them (its camera's projection).
+    s_desired = desired_features(
+        scenario,
+        GeometricCamera_[float](p_WP, camera.focal_length, camera.baseline, None, cam.min_depth),
+    )
+    extractor = builder.AddNamedSystem(
+        "batch_feature_extraction", BatchFeatureExtractor(len(p_WP), kind.is_stereo, B)
+    )
+    s_initial = camera.project(geometry.points_in_camera_batch(x_WC_initial, p_WP))
+    # As loop._add_controller's parameters (the free camera: all six twist components).
+    parameters = IbvsParameters(
+        kind=kind,
+        num_points=len(p_WP),
+        period=ctl.period,
+        gain=ctl.gain,
+        focal_length=scenario.assumed_focal_length,
+        baseline=scenario.assumed_baseline if kind.is_stereo else None,
+        desired_depths=None
+        if kind.is_stereo
+        else scenario.X_CO_desired.multiply(scenario.p_OP.T).T[:, 2],
+        latency_periods=ctl.latency_periods,
+        rank_tolerance=ctl.rank_tolerance,
+    )
+    controller = builder.AddNamedSystem(
+        "batch_ibvs_controller",
+        BatchIbvsController(
+            parameters,
+            scenario.divergence_ratio * np.linalg.norm(s_initial - s_desired, axis=1),
+        ),
+    )
+    source = builder.AddNamedSystem("desired_features", DesiredFeatures_[float](s_desired))
+    plant = builder.AddNamedSystem("batch_free_camera", BatchFreeCamera(ctl.period, x_WC_initial))
+    supervisor = builder.AddNamedSystem("batch_supervisor", BatchSupervisor(ctl.period, B))
+    connections = [
+        (camera, "image_points", extractor, "image_points"),
+        (camera, "image_status", extractor, "image_status"),
+        (extractor, "features", controller, "features"),
+        (extractor, "feature_status", controller, "feature_status"),
+        (source, "desired_features", controller, "desired_features"),
+        (controller, "camera_twist", plant, "camera_twist"),
+        (controller, "status", plant, "status"),
+        (controller, "status", supervisor, "status"),
+        (plant, "X_WC", camera, "X_WC"),
+    ]
+    if kind.needs_depths:
+        connections.append((camera, "point_depths", controller, "point_depths"))
+    for source_system, output, sink_system, input_ in connections:
+        builder.Connect(source_system.GetOutputPort(output), sink_system.GetInputPort(input_))
+    exported = {
+        "X_WC": plant.GetOutputPort("X_WC"),
+        "features": extractor.GetOutputPort("features"),
+        "camera_twist": controller.GetOutputPort("camera_twist"),
+        "status": controller.GetOutputPort("status"),
+    }
+    for name, port in exported.items():
+        builder.ExportOutput(port, name)
+    sinks = {}
+    if histories:
+        for name in ("X_WC", "features", "camera_twist"):
+            sinks[name] = LogVectorOutput(exported[name], builder, publish_period=ctl.period)
+            sinks[name].set_name(f"{name}_logger")
+    diagram = builder.Build()
+    diagram.set_name(f"ibvs_batch_{kind.value}_{scenario.robot_kind.value}")
+    return BatchLoopSystems(
+        scenario=scenario,
+        diagram=diagram,
+        camera=camera,
+        feature_extraction=extractor,
+        controller=controller,
+        plant=plant,
+        supervisor=supervisor,
+        desired_features=s_desired,
+        x_WC_initial=x_WC_initial,
+        loggers=sinks,
+    )
+
+
+def simulate_batch(
+    scenario: Scenario,
+    X_errs: Sequence,
+    histories: bool = False,
+    loop: BatchLoopSystems | None = None,
+) -> BatchResult:
+    """Runs the scenario from every initial error at once, until every sample has stopped or the
+    scenario's duration is reached; each sample's outcome is its single ``simulate`` run's.
+
+    Args:
+        scenario: a validated scenario (free camera, geometric vision).
+        X_errs: B initial errors (see ``build_batch_loop``); ignored when ``loop`` is given.
+        histories: keep every sample's poses, twists and features at every step.
+        loop: a loop built by ``build_batch_loop`` (with ``histories`` if asked for).
+    """
+    loop = build_batch_loop(scenario, X_errs, histories=histories) if loop is None else loop
+    period = scenario.controller.period
+    num_steps = int(round(scenario.duration / period))
+    simulator = Simulator(loop.diagram)
+    root = simulator.get_mutable_context()
+    B, nf = loop.batch_size, loop.controller.num_features
+    features_port = loop.diagram.GetOutputPort("features")
+    status_port = loop.diagram.GetOutputPort("status")
+    start = time.perf_counter()
+    simulator.Initialize()
+    initial_error_norms = np.linalg.norm(
+        features_port.Eval(root).reshape(B, nf) - loop.desired_features, axis=1
+    )
+    # As simulate: Initialize does not stop, so the sample at t = 0 is checked here.
+    if np.any(status_port.Eval(root) == 0.0):
+        simulator.AdvanceTo(num_steps * period)
+    wall_time = time.perf_counter() - start
+
+    last_step = int(round(root.get_time() / period))
+    codes, steps = loop.supervisor.stops(loop.supervisor.GetMyContextFromRoot(root))
+    steps = np.where(steps < 0, last_step, steps)
+    final_error_norms = np.linalg.norm(
+        features_port.Eval(root).reshape(B, nf) - loop.desired_features, axis=1
+    )
+    status_codes = np.array(
+        [
+            int(
+                classify(
+                    Status.from_code(code),
+                    np.array([e0, e1]),
+                    scenario.convergence_tolerance,
+                )
+            )
+            for code, e0, e1 in zip(codes, initial_error_norms, final_error_norms, strict=True)
+        ],
+        dtype=int,
+    )
+    result = BatchResult(
+        scenario=scenario,
+        status_codes=status_codes,
+        steps=steps,
+        initial_error_norms=initial_error_norms,
+        final_error_norms=final_error_norms,
+        final_x_WC=loop.diagram.GetOutputPort("X_WC").Eval(root).reshape(B, 7),
+        desired_features=loop.desired_features,
+        wall_time=wall_time,
+    )
+    if histories:
+        logs = {name: sink.FindLog(root) for name, sink in loop.loggers.items()}
+        result.times = logs["X_WC"].sample_times()
+        result.x_WC = logs["X_WC"].data().T.reshape(-1, B, 7)
+        result.twists = logs["camera_twist"].data().T.reshape(-1, B, 6)
+        result.features = logs["features"].data().T.reshape(-1, B, nf)
+    return result

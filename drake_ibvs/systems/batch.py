@@ -1,0 +1,446 @@
+"""Batched systems: B closed loops of one scenario, differing in their initial pose, as one set of
+LeafSystems (float only).
+
+Each system is the batched twin of a single-run system (``camera``, ``feature_extraction``,
+``controller``, ``free_camera``, ``supervisor``), built on the same geometry functions in their
+batch forms (``geometry.*_batch``), which share their equations with the single forms. Ports carry
+the B samples' vectors one after the other (sample-major): ``X_WC`` is ``(x_WC of sample 0, x_WC of
+sample 1, ...)`` (7B), ``features`` 4nB or 2nB, ``camera_twist`` 6B, statuses B.
+
+A sample stops where its single run would: at the first control sample whose status is not
+``RUNNING``. Every status is a function of the pose only, so once the plant freezes a sample (it
+stops moving, keeps its pose) its status stays, the law's twist for it is zero from then on, and
+the ``BatchSupervisor`` records the status and the step at which it stopped.
+"""
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
+
+from drake_ibvs import geometry
+from drake_ibvs.conventions import JacobianKind, Status
+from drake_ibvs.systems.camera import image_point_order
+from drake_ibvs.systems.controller import IbvsParameters
+
+
+class BatchCamera(LeafSystem):
+    """``GeometricCamera`` for B poses at once.
+
+    .. pydrake_system::
+
+        name: BatchCamera
+        input_ports:
+        - X_WC
+        output_ports:
+        - image_points
+        - image_status
+        - point_depths
+
+    - ``X_WC``: B poses ``[qw, qx, qy, qz, px, py, pz]`` (7B).
+    - ``image_points``: each sample's image points, in ``GeometricCamera``'s layout (B x 4n or 2n).
+    - ``image_status``: each sample's ``Status`` code (B): ``POINT_BEHIND_CAMERA``,
+      ``FEATURE_OUT_OF_VIEW`` (with a sensor) or ``RUNNING``, by ``GeometricCamera.status_of``'s
+      rule.
+    - ``point_depths``: each sample's point depths Z in C (B x n).
+
+    Args:
+        p_WP: target points in W, n x 3 (m).
+        focal_length: f (m).
+        baseline: d (m) for a stereo head; None for one camera centred at C.
+        sensor: an ``ImageSensor``, or None for an unbounded image plane.
+        min_depth: see ``GeometricCamera``.
+        batch_size: B.
+    """
+
+    def __init__(self, p_WP, focal_length, baseline, sensor, min_depth, batch_size):
+        super().__init__()
+        self.p_WP = np.array(p_WP, dtype=float).reshape(-1, 3)
+        self.focal_length = float(focal_length)
+        self.baseline = None if baseline is None else float(baseline)
+        self.sensor = sensor
+        self.min_depth = float(min_depth)
+        self.batch_size = B = int(batch_size)
+        n = self.num_points = self.p_WP.shape[0]
+        self.is_stereo = self.baseline is not None
+        self.num_features = (4 if self.is_stereo else 2) * n
+        self._image_order = image_point_order(n, self.is_stereo)
+        self._X_WC = self.DeclareVectorInputPort("X_WC", 7 * B)
+        # Points, features and statuses of every sample, computed once per pose.
+        self._view = self.DeclareCacheEntry(
+            "view",
+            ValueProducer(allocate=AbstractValue.Make(()).Clone, calc=self._calc_view),
+            prerequisites_of_calc={self.input_port_ticket(self._X_WC.get_index())},
+        )
+        after_view = {self._view.ticket()}
+        self.DeclareVectorOutputPort(
+            "image_points",
+            self.num_features * B,
+            lambda context, out: out.SetFromVector(self.view(context)[1].reshape(-1)),
+            prerequisites_of_calc=after_view,
+        )
+        self.DeclareVectorOutputPort(
+            "image_status",
+            B,
+            lambda context, out: out.SetFromVector(self.view(context)[2]),
+            prerequisites_of_calc=after_view,
+        )
+        self.DeclareVectorOutputPort(
+            "point_depths",
+            n * B,
+            lambda context, out: out.SetFromVector(self.view(context)[0][:, :, 2].reshape(-1)),
+            prerequisites_of_calc=after_view,
+        )
+
+    def view(self, context):
+        """``(p_CP (B, n, 3), image points (B, nf), status codes (B))`` at the input poses."""
+        return self._view.Eval(context)
+
+    def _calc_view(self, context, value):
+        x_WC = self._X_WC.Eval(context).reshape(-1, 7)
+        p_CP = geometry.points_in_camera_batch(x_WC, self.p_WP)
+        value.set_value((p_CP, self.project(p_CP)[:, self._image_order], self.status_of(p_CP)))
+
+    def project(self, p_CP):
+        """The features (B, nf) of points ``p_CoP_C`` (B, n, 3)."""
+        if self.is_stereo:
+            return geometry.stereo_project_batch(p_CP, self.focal_length, self.baseline)
+        return geometry.mono_project_batch(p_CP, self.focal_length)
+
+    def status_of(self, p_CP) -> np.ndarray:
+        """Status codes (B, float) of points at ``p_CoP_C`` (B, n, 3): ``GeometricCamera``'s rule."""
+        status = np.zeros(len(p_CP))
+        behind = p_CP[:, :, 2].min(axis=1) < self.min_depth
+        status[behind] = float(Status.POINT_BEHIND_CAMERA)
+        if self.sensor is not None:
+            # As GeometricCamera.in_view: every point of every image on the sensor.
+            in_front = ~behind
+            s = self.project(p_CP[in_front])
+            x, y = geometry.image_points(s, self.is_stereo)
+            in_view = np.all(self.sensor.contains(x, y), axis=(-2, -1))
+            status[np.flatnonzero(in_front)[~in_view]] = float(Status.FEATURE_OUT_OF_VIEW)
+        return status
+
+
+class BatchFeatureExtractor(LeafSystem):
+    """``GeometricFeatureExtractor`` for B samples: each sample's image points reordered into its
+    features (paper eq. 2 order).
+
+    .. pydrake_system::
+
+        name: BatchFeatureExtractor
+        input_ports:
+        - image_points
+        - image_status
+        output_ports:
+        - features
+        - feature_status
+
+    Args:
+        num_points: n.
+        stereo: two images or one.
+        batch_size: B.
+    """
+
+    def __init__(self, num_points, stereo, batch_size):
+        super().__init__()
+        self.num_points = int(num_points)
+        self.stereo = bool(stereo)
+        self.batch_size = B = int(batch_size)
+        size = (4 if self.stereo else 2) * self.num_points
+        self._from_image_points = np.argsort(image_point_order(self.num_points, self.stereo))
+        self._image_points = self.DeclareVectorInputPort("image_points", size * B)
+        self._image_status = self.DeclareVectorInputPort("image_status", B)
+        self.DeclareVectorOutputPort(
+            "features",
+            size * B,
+            lambda context, out: out.SetFromVector(
+                self._image_points.Eval(context)
+                .reshape(B, size)[:, self._from_image_points]
+                .ravel()
+            ),
+            prerequisites_of_calc={self.input_port_ticket(self._image_points.get_index())},
+        )
+        self.DeclareVectorOutputPort(
+            "feature_status",
+            B,
+            lambda context, out: out.SetFromVector(self._image_status.Eval(context)),
+            prerequisites_of_calc={self.input_port_ticket(self._image_status.get_index())},
+        )
+
+
+class BatchIbvsController(LeafSystem):
+    """``IbvsController`` for B samples: ``V = -lambda J^+ (s - s_d)`` for each.
+
+    .. pydrake_system::
+
+        name: BatchIbvsController
+        input_ports:
+        - features
+        - desired_features
+        - feature_status
+        - point_depths (mono_current and mono_mean only)
+        output_ports:
+        - camera_twist
+        - status
+
+    The same law, checks and order as ``IbvsController.compute_twist`` (feature status, divergence,
+    disparity, rank), per sample; the desired features (nf) are shared. ``camera_twist`` (6B) and
+    ``status`` (B) as the single controller's, with ``latency_periods`` 0 (direct feedthrough) or 1
+    (a held discrete state). Numeric parameters ``gain`` (index 0) and ``calibration`` (index 1,
+    ``[f, d]``), shared by the samples.
+
+    Args:
+        parameters: an ``IbvsParameters`` (its ``max_error_norm`` is unused: see below).
+        max_error_norms: each sample's divergence threshold on ``||s - s_d||`` (B, m).
+    """
+
+    def __init__(self, parameters: IbvsParameters, max_error_norms):
+        super().__init__()
+        self.parameters = parameters
+        self.kind = parameters.kind
+        self.num_points = parameters.num_points
+        self.num_features = nf = parameters.num_features
+        self.twist_selection = (
+            None if parameters.twist_selection is None else list(parameters.twist_selection)
+        )
+        self.rank_tolerance = parameters.rank_tolerance
+        self._max_error_norm_squared = np.asarray(max_error_norms, dtype=float) ** 2
+        self.batch_size = B = len(self._max_error_norm_squared)
+        self._desired_depths = (
+            None
+            if parameters.desired_depths is None
+            else np.array(parameters.desired_depths, dtype=float)
+        )
+        self._desired_cache = None
+        self._features = self.DeclareVectorInputPort("features", nf * B)
+        self._desired_features = self.DeclareVectorInputPort("desired_features", nf)
+        self._feature_status = self.DeclareVectorInputPort("feature_status", B)
+        self._point_depths = (
+            self.DeclareVectorInputPort("point_depths", self.num_points * B)
+            if self.kind.needs_depths
+            else None
+        )
+        self._gain_index = self.DeclareNumericParameter(BasicVector([parameters.gain]))
+        baseline = 0.0 if parameters.baseline is None else parameters.baseline
+        self._calibration_index = self.DeclareNumericParameter(
+            BasicVector([parameters.focal_length, baseline])
+        )
+        self._command = self.DeclareCacheEntry(
+            "command",
+            ValueProducer(allocate=AbstractValue.Make(()).Clone, calc=self._calc_command),
+            prerequisites_of_calc={self.all_input_ports_ticket(), self.all_parameters_ticket()},
+        )
+        after_command = {self._command.ticket()}
+        self.DeclareVectorOutputPort(
+            "status",
+            B,
+            lambda context, out: out.SetFromVector(self.evaluate_command(context)[1]),
+            prerequisites_of_calc=after_command,
+        )
+        if parameters.latency_periods == 0:
+            self.DeclareVectorOutputPort(
+                "camera_twist",
+                6 * B,
+                lambda context, out: out.SetFromVector(
+                    self.evaluate_command(context)[0].reshape(-1)
+                ),
+                prerequisites_of_calc=after_command,
+            )
+        else:
+            held = self.DeclareDiscreteState(6 * B)
+            self.DeclarePeriodicDiscreteUpdateEvent(
+                period_sec=parameters.period, offset_sec=0.0, update=self._hold_command
+            )
+            self.DeclareStateOutputPort("camera_twist", held)
+
+    def set_gain(self, context, gain: float) -> None:
+        context.get_mutable_numeric_parameter(self._gain_index).SetAtIndex(0, gain)
+
+    def set_calibration(self, context, focal_length: float, baseline: float | None = None):
+        calibration = context.get_mutable_numeric_parameter(self._calibration_index)
+        calibration.SetAtIndex(0, focal_length)
+        if baseline is not None:
+            calibration.SetAtIndex(1, baseline)
+
+    def evaluate_command(self, context):
+        """``(V (B, 6), status codes (B))`` at the current inputs (cached)."""
+        return self._command.Eval(context)
+
+    def _hold_command(self, context, discrete_state):
+        discrete_state.get_mutable_vector(0).SetFromVector(
+            self.evaluate_command(context)[0].reshape(-1)
+        )
+
+    def _calc_command(self, context, value):
+        calibration = context.get_numeric_parameter(self._calibration_index)
+        B, nf = self.batch_size, self.num_features
+        value.set_value(
+            self.compute_twist(
+                self._features.Eval(context).reshape(B, nf),
+                self._desired_features.Eval(context),
+                self._feature_status.Eval(context),
+                None
+                if self._point_depths is None
+                else self._point_depths.Eval(context).reshape(B, self.num_points),
+                context.get_numeric_parameter(self._gain_index).GetAtIndex(0),
+                calibration.GetAtIndex(0),
+                calibration.GetAtIndex(1),
+            )
+        )
+
+    def jacobian(self, s, s_desired, point_depths, focal_length, baseline) -> np.ndarray:
+        """The image Jacobians (B, nf, 6) at features s (B, nf): ``IbvsController.jacobian``."""
+        f = focal_length
+        if self.kind is JacobianKind.STEREO:
+            return geometry.stereo_image_jacobian_batch(s, f, baseline)
+        J_desired = self._desired_interaction_matrix(s_desired, f)
+        if self.kind is JacobianKind.MONO_DESIRED:
+            return np.broadcast_to(J_desired, (len(s), *J_desired.shape))
+        J_current = geometry.mono_interaction_matrix_batch(s, point_depths, f)
+        if self.kind is JacobianKind.MONO_CURRENT:
+            return J_current
+        return 0.5 * (J_current + J_desired)
+
+    def _desired_interaction_matrix(self, s_desired, f):
+        key = (s_desired.tobytes(), f)
+        if self._desired_cache is None or self._desired_cache[0] != key:
+            J = geometry.mono_interaction_matrix(s_desired, self._desired_depths, f)
+            self._desired_cache = (key, J)
+        return self._desired_cache[1]
+
+    def compute_twist(self, s, s_desired, feature_status, point_depths, gain, f, d):
+        """``(V (B, 6), status codes (B))``: ``IbvsController.compute_twist`` of each sample."""
+        status = np.array(feature_status, dtype=float)
+        V = np.zeros((len(s), 6))
+        e = s - s_desired
+        pending = status == 0.0
+        diverged = pending & (np.einsum("bi,bi->b", e, e) > self._max_error_norm_squared)
+        status[diverged] = float(Status.DIVERGED)
+        pending &= ~diverged
+        if self.kind.is_stereo:
+            invalid = pending & (geometry.disparities(s).min(axis=-1) <= 0.0)
+            status[invalid] = float(Status.INVALID_DISPARITY)
+            pending &= ~invalid
+        index = np.flatnonzero(pending)
+        if len(index) < len(s):
+            s, e = s[index], e[index]
+            point_depths = None if point_depths is None else point_depths[index]
+        J = self.jacobian(s, s_desired, point_depths, f, d)
+        if self.twist_selection is not None:
+            J = J[:, :, self.twist_selection]
+        E, ok = geometry.pseudo_inverse_apply_batch(J, e, self.rank_tolerance)
+        status[index[~ok]] = float(Status.SINGULAR_JACOBIAN)
+        if self.twist_selection is None:
+            V[index[ok]] = -gain * E[ok]
+        else:
+            V[np.ix_(index[ok], self.twist_selection)] = -gain * E[ok]
+        return V, status
+
+
+class BatchFreeCamera(LeafSystem):
+    """``FreeCamera`` for B samples; a sample whose status is not ``RUNNING`` does not move.
+
+    .. pydrake_system::
+
+        name: BatchFreeCamera
+        input_ports:
+        - camera_twist
+        - status
+        output_ports:
+        - X_WC
+
+    Discrete state: the B poses (7B), updated every ``period`` by ``X_WC <- X_WC exp(T [V])``
+    (``geometry.integrate_body_twist_batch``) for the samples whose ``status`` is 0; the others keep
+    their pose (where a single run stops).
+
+    Args:
+        period: T (s).
+        x_WC_initial: the initial poses, (B, 7).
+    """
+
+    def __init__(self, period, x_WC_initial):
+        super().__init__()
+        self.period = float(period)
+        self.x_WC_initial = np.array(x_WC_initial, dtype=float).reshape(-1, 7)
+        self.batch_size = B = len(self.x_WC_initial)
+        self._camera_twist = self.DeclareVectorInputPort("camera_twist", 6 * B)
+        self._status = self.DeclareVectorInputPort("status", B)
+        state = self.DeclareDiscreteState(self.x_WC_initial.reshape(-1))
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period_sec=self.period, offset_sec=0.0, update=self._update
+        )
+        self.DeclareStateOutputPort("X_WC", state)
+
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state_vector().CopyToVector().reshape(-1, 7)
+        moving = np.flatnonzero(self._status.Eval(context) == 0.0)
+        if len(moving) == len(x):
+            x = geometry.integrate_body_twist_batch(
+                x, self._camera_twist.Eval(context).reshape(-1, 6), self.period
+            )
+        elif len(moving):
+            V = self._camera_twist.Eval(context).reshape(-1, 6)[moving]
+            x[moving] = geometry.integrate_body_twist_batch(x[moving], V, self.period)
+        discrete_state.get_mutable_vector(0).SetFromVector(x.reshape(-1))
+
+
+class BatchSupervisor(LeafSystem):
+    """Records where each sample stops, and ends the simulation when every sample has stopped.
+
+    .. pydrake_system::
+
+        name: BatchSupervisor
+        input_ports:
+        - status
+
+    Discrete state ``[codes (B), steps (B)]``: at each control sample t_k = k T (a periodic update)
+    a sample whose ``status`` turns non-zero for the first time gets that code and k (steps -1 while
+    it runs). A periodic publish at the same samples returns ``ReachedTermination`` when every
+    status is non-zero, so ``AdvanceTo`` stops there, as ``LoopSupervisor`` stops a single run.
+    The update at the last sample of a run does not happen (a run ends before it): read the result
+    with ``stops``, which includes the current sample.
+
+    Args:
+        period: the control period T (s).
+        batch_size: B.
+    """
+
+    def __init__(self, period, batch_size):
+        super().__init__()
+        self.period = float(period)
+        self.batch_size = B = int(batch_size)
+        self._status = self.DeclareVectorInputPort("status", B)
+        self.DeclareDiscreteState(np.concatenate([np.zeros(B), -np.ones(B)]))
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period_sec=self.period, offset_sec=0.0, update=self._update
+        )
+        self.DeclarePeriodicPublishEvent(
+            period_sec=self.period, offset_sec=0.0, publish=self._check
+        )
+
+    def _step(self, context) -> int:
+        return int(round(context.get_time() / self.period))
+
+    def _record(self, codes, steps, status, k):
+        first = (codes == 0.0) & (status != 0.0)
+        codes[first] = status[first]
+        steps[first] = k
+
+    def _update(self, context, discrete_state):
+        state = context.get_discrete_state_vector().CopyToVector()
+        codes, steps = state[: self.batch_size], state[self.batch_size :]
+        self._record(codes, steps, self._status.Eval(context), self._step(context))
+        discrete_state.get_mutable_vector(0).SetFromVector(state)
+
+    def _check(self, context):
+        if np.all(self._status.Eval(context) != 0.0):
+            return EventStatus.ReachedTermination(self, "every sample stopped")
+        return EventStatus.Succeeded()
+
+    def stops(self, context):
+        """``(codes (B), steps (B))`` up to and including the current sample: each sample's first
+        non-zero status and the step it appeared at (0 and -1 for a sample still running)."""
+        state = context.get_discrete_state_vector().CopyToVector()
+        codes, steps = state[: self.batch_size], state[self.batch_size :]
+        self._record(codes, steps, self._status.Eval(context), self._step(context))
+        return codes, steps.astype(int)

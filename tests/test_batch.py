@@ -1,0 +1,250 @@
+"""The batch loop against its oracle: every sample equals its own single ``simulate`` run.
+
+Each configuration runs one batch of initial errors (seeded random ones and starts chosen to fail:
+a point behind the camera, a rank refusal, a feature leaving a finite sensor, divergence with a
+large gain, a rotation about the optical axis that drives a point behind a monocular camera) and
+compares every sample with ``simulate(scenario.with_initial_error(X_err))``: poses, twists and
+features at every step to 1e-9, the status, the step at which it stopped; after that step the
+sample stays where it stopped with a zero twist.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from drake_ibvs import geometry
+from drake_ibvs.batch import build_batch_loop, simulate_batch
+from drake_ibvs.conventions import JacobianKind, Status
+from drake_ibvs.scenarios import CalibrationConfig, SensorConfig, load_scenario
+from drake_ibvs.simulation import simulate
+
+TOLERANCE = 1e-9
+KINDS = list(JacobianKind)
+
+
+def random_errors(seed, count, translation=0.15, rotation_deg=25.0):
+    rng = np.random.default_rng(seed)
+    return [
+        RigidTransform(
+            RollPitchYaw(np.radians(rng.normal(0.0, rotation_deg, 3))),
+            rng.normal(0.0, translation, 3),
+        )
+        for _ in range(count)
+    ]
+
+
+def error(translation, rpy_deg=(0.0, 0.0, 0.0)):
+    return RigidTransform(RollPitchYaw(np.radians(rpy_deg)), translation)
+
+
+# Starts chosen to fail in the paper's case 2 (X_err in the goal camera frame, target 0.5 m ahead).
+PAPER_ERROR = error([-0.15, -0.15, -0.45], [20, 20, 20])
+BEHIND_AT_START = error([0.0, 0.0, 0.6])  # the camera moved past the target
+SPIN = error([0.0, 0.0, -0.2], [0, 0, 160])  # mono_desired drives a point behind the camera
+AT_GOAL = RigidTransform()
+
+
+def scenario_variant(
+    kind, *, latency=0, sensor=None, calibration=None, gain=None, rank_tolerance=None, duration=8.0
+):
+    scenario = load_scenario("paper-case2").with_jacobian(kind)
+    controller = dataclasses.replace(scenario.controller, latency_periods=latency)
+    if gain is not None:
+        controller.gain = gain
+    if rank_tolerance is not None:
+        controller.rank_tolerance = rank_tolerance
+    scenario = dataclasses.replace(scenario, controller=controller, duration=duration)
+    if sensor is not None:
+        scenario.camera = dataclasses.replace(scenario.camera, sensor=sensor)
+    if calibration is not None:
+        scenario.calibration = calibration
+    return scenario
+
+
+# A 24 mm x 20 mm sensor: the goal image spans 0..6.4 mm in x and y, so it is in view; wide
+# random starts leave it (at the start or on the way).
+SENSOR = SensorConfig(width=2400, height=2000, pixel_size=1e-5)
+CALIBRATION = CalibrationConfig(focal_length=0.016 * 1.1, baseline=0.130 * 0.9)
+
+# Worst differences seen, per configuration (printed with -s; the report quotes them).
+WORST = {}
+
+
+def assert_batch_equals_single(scenario, X_errs, label):
+    batch = simulate_batch(scenario, X_errs, histories=True)
+    worst = 0.0
+    for b, X_err in enumerate(X_errs):
+        single = simulate(scenario.with_initial_error(X_err))
+        k = single.steps
+        assert batch.statuses[b] is single.status, (label, b)
+        assert batch.steps[b] == k, (label, b)
+        for name, batched, expected in (
+            ("x_WC", batch.x_WC[: k + 1, b], single.x_WC),
+            ("twists", batch.twists[: k + 1, b], single.twists),
+            ("features", batch.features[: k + 1, b], single.features),
+        ):
+            difference = float(np.max(np.abs(batched - expected)))
+            assert difference <= TOLERANCE, (label, b, name, difference)
+            worst = max(worst, difference)
+        # Stopped samples stay where they stopped, with a zero twist.
+        np.testing.assert_array_equal(
+            batch.x_WC[k + 1 :, b], np.broadcast_to(batch.x_WC[k, b], batch.x_WC[k + 1 :, b].shape)
+        )
+        np.testing.assert_array_equal(batch.twists[k + 1 :, b], 0.0)
+        np.testing.assert_allclose(batch.final_x_WC[b], single.x_WC[-1], rtol=0, atol=TOLERANCE)
+        np.testing.assert_allclose(
+            [batch.initial_error_norms[b], batch.final_error_norms[b]],
+            [single.initial_error_norm, single.final_error_norm],
+            rtol=1e-9,
+            atol=1e-15,
+        )
+    WORST[label] = worst
+    print(f"{label}: worst difference {worst:.2e}, statuses {sorted(set(batch.statuses))}")
+    return batch
+
+
+@pytest.mark.parametrize("latency", [0, 1])
+@pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
+def test_batch_equals_single_runs(kind, latency):
+    X_errs = [PAPER_ERROR, BEHIND_AT_START, SPIN, AT_GOAL, *random_errors(1, 6)]
+    batch = assert_batch_equals_single(
+        scenario_variant(kind, latency=latency), X_errs, f"{kind.value}-latency{latency}"
+    )
+    assert batch.statuses[1] is Status.POINT_BEHIND_CAMERA and batch.steps[1] == 0
+    assert batch.statuses[3] is Status.CONVERGED
+
+
+@pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
+def test_batch_equals_single_runs_with_a_finite_sensor(kind):
+    X_errs = [PAPER_ERROR, BEHIND_AT_START, *random_errors(2, 8, translation=0.2, rotation_deg=30)]
+    batch = assert_batch_equals_single(
+        scenario_variant(kind, sensor=SENSOR), X_errs, f"{kind.value}-sensor"
+    )
+    assert Status.FEATURE_OUT_OF_VIEW in batch.statuses
+
+
+@pytest.mark.parametrize("latency", [0, 1])
+@pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
+def test_batch_equals_single_runs_with_calibration_errors(kind, latency):
+    X_errs = [PAPER_ERROR, SPIN, *random_errors(3, 5)]
+    assert_batch_equals_single(
+        scenario_variant(kind, latency=latency, calibration=CALIBRATION),
+        X_errs,
+        f"{kind.value}-calibration-latency{latency}",
+    )
+
+
+@pytest.mark.parametrize("kind", [JacobianKind.STEREO, JacobianKind.MONO_DESIRED], ids=str)
+def test_batch_equals_single_runs_diverging_with_a_large_gain(kind):
+    # lambda T = 2.25: the linearised loop's eigenvalue 1 - lambda T = -1.25 is outside the unit
+    # circle. Small initial errors keep the divergence near the linear regime, where round-off
+    # grows as the error does (at most divergence_ratio = 100 before the loop stops). Large
+    # excursions at this gain are chaotic (twists of 1e3 rad/s and more): there, 1e-16 apart
+    # grows to 1e-6 within 30 steps, whatever the implementation, so they are not compared.
+    X_errs = [PAPER_ERROR, *random_errors(4, 6, translation=0.002, rotation_deg=0.2)]
+    batch = assert_batch_equals_single(
+        scenario_variant(kind, gain=45.0), X_errs, f"{kind.value}-gain45"
+    )
+    assert all(status is not Status.CONVERGED for status in batch.statuses)
+    assert Status.DIVERGED in batch.statuses
+
+
+@pytest.mark.parametrize("kind", [JacobianKind.STEREO, JacobianKind.MONO_CURRENT], ids=str)
+def test_batch_equals_single_runs_with_rank_refusals(kind):
+    # sigma_min / sigma_max is about 8e-4 for a 2 m retreat and 3e-3 for 1 m: 1e-3 refuses some.
+    X_errs = [error([0.0, 0.0, -z]) for z in (1.0, 1.5, 2.0, 3.0)] + random_errors(5, 3)
+    batch = assert_batch_equals_single(
+        scenario_variant(kind, rank_tolerance=1e-3), X_errs, f"{kind.value}-rank"
+    )
+    assert Status.SINGULAR_JACOBIAN in batch.statuses
+
+
+def test_batch_of_mono_camera_with_calibration_and_latency_and_sensor():
+    X_errs = [PAPER_ERROR, *random_errors(6, 6, translation=0.2, rotation_deg=30)]
+    assert_batch_equals_single(
+        scenario_variant(JacobianKind.MONO_MEAN, latency=1, sensor=SENSOR, calibration=CALIBRATION),
+        X_errs,
+        "mono_mean-everything",
+    )
+
+
+def test_batch_stops_when_every_sample_has_stopped():
+    scenario = scenario_variant(JacobianKind.STEREO, sensor=SENSOR, duration=20.0)
+    X_errs = [BEHIND_AT_START, error([0.6, 0.0, 0.0])]  # behind; out of view at the start
+    result = simulate_batch(scenario, X_errs, histories=True)
+    assert result.statuses == [Status.POINT_BEHIND_CAMERA, Status.FEATURE_OUT_OF_VIEW]
+    assert result.steps.tolist() == [0, 0]
+    assert len(result.times) == 1
+    # One sample stops at the start, one diverges later: the run ends where the last one stops.
+    diverging = scenario_variant(JacobianKind.STEREO, gain=45.0, duration=20.0)
+    result = simulate_batch(diverging, [BEHIND_AT_START, error([0.001, 0.0, 0.0])], histories=True)
+    assert result.statuses == [Status.POINT_BEHIND_CAMERA, Status.DIVERGED]
+    assert 0 < result.steps[1] < 400
+    assert len(result.times) == result.steps[1] + 1
+
+
+def test_batch_result_without_histories_matches_with():
+    scenario = scenario_variant(JacobianKind.STEREO)
+    X_errs = random_errors(7, 4)
+    with_histories = simulate_batch(scenario, X_errs, histories=True)
+    without = simulate_batch(scenario, X_errs)
+    assert without.x_WC is None
+    np.testing.assert_array_equal(without.final_x_WC, with_histories.final_x_WC)
+    np.testing.assert_array_equal(without.status_codes, with_histories.status_codes)
+    assert without.trajectory_steps == with_histories.steps.sum()
+
+
+def test_batch_loop_refuses_the_scara():
+    scenario = dataclasses.replace(load_scenario("paper-case2"), robot="scara_kinematic")
+    with pytest.raises(NotImplementedError):
+        build_batch_loop(scenario, [RigidTransform()])
+
+
+# ---- the geometry's batch forms against the single forms ----------------------------------------
+
+
+def test_geometry_batch_forms_equal_the_single_forms():
+    rng = np.random.default_rng(8)
+    B, n, f, d = 40, 5, 0.016, 0.13
+    x = rng.normal(size=(B, 7))
+    x[:, :4] /= np.linalg.norm(x[:, :4], axis=1, keepdims=True)
+    V = rng.normal(size=(B, 6))
+    V[: B // 2, 3:] *= 1e-5  # the small-angle series for half the samples
+    p_WP = rng.normal(size=(n, 3))
+
+    def check(batched, singles):
+        np.testing.assert_allclose(batched, np.array(singles), rtol=1e-14, atol=1e-15)
+
+    check(
+        geometry.integrate_body_twist_batch(x, V, 0.05),
+        [geometry.integrate_body_twist(a, b, 0.05) for a, b in zip(x, V, strict=True)],
+    )
+    p_CP = geometry.points_in_camera_batch(x, p_WP)
+    check(p_CP, [geometry.points_in_camera(a, p_WP) for a in x])
+    p_CP[:, :, 2] += 5.0  # in front
+    s = geometry.stereo_project_batch(p_CP, f, d)
+    check(s, [geometry.stereo_project(p, f, d) for p in p_CP])
+    check(
+        geometry.stereo_image_jacobian_batch(s, f, d),
+        [geometry.stereo_image_jacobian(si, f, d) for si in s],
+    )
+    m = geometry.mono_project_batch(p_CP, f)
+    check(m, [geometry.mono_project(p, f) for p in p_CP])
+    Z = p_CP[:, :, 2]
+    check(
+        geometry.mono_interaction_matrix_batch(m, Z, f),
+        [geometry.mono_interaction_matrix(mi, zi, f) for mi, zi in zip(m, Z, strict=True)],
+    )
+    J = geometry.stereo_image_jacobian_batch(s, f, d)
+    J[0, :, 2] = 0.0  # rank deficient: refused
+    e = rng.normal(size=(B, 4 * n)) * 1e-3
+    E, ok = geometry.pseudo_inverse_apply_batch(J, e, 1e-6)
+    assert not ok[0] and ok[1:].all()
+    np.testing.assert_array_equal(E[0], 0.0)
+    assert geometry.pseudo_inverse_apply(J[0], e[0], 1e-6) is None
+    singles = [
+        geometry.pseudo_inverse_apply(Ji, ei, 1e-6) for Ji, ei in zip(J[1:], e[1:], strict=True)
+    ]
+    np.testing.assert_allclose(E[1:], np.array(singles), rtol=1e-10, atol=1e-14)
