@@ -45,6 +45,7 @@ from drake_ibvs.systems.batch import (
     BatchFreeCamera,
     BatchIbvsController,
     BatchSupervisor,
+    to_batch,
 )
 from drake_ibvs.systems.camera import GeometricCamera_
 from drake_ibvs.systems.controller import DesiredFeatures_, IbvsParameters
@@ -259,7 +260,7 @@ def simulate_batch(
     start = time.perf_counter()
     simulator.Initialize()
     initial_error_norms = np.linalg.norm(
-        features_port.Eval(root).reshape(B, nf) - loop.desired_features, axis=1
+        to_batch(features_port.Eval(root), nf) - loop.desired_features, axis=1
     )
     # As simulate: Initialize does not stop, so the sample at t = 0 is checked here.
     if np.any(status_port.Eval(root) == 0.0):
@@ -270,7 +271,7 @@ def simulate_batch(
     codes, steps = loop.supervisor.stops(loop.supervisor.GetMyContextFromRoot(root))
     steps = np.where(steps < 0, last_step, steps)
     final_error_norms = np.linalg.norm(
-        features_port.Eval(root).reshape(B, nf) - loop.desired_features, axis=1
+        to_batch(features_port.Eval(root), nf) - loop.desired_features, axis=1
     )
     status_codes = np.array(
         [
@@ -291,14 +292,19 @@ def simulate_batch(
         steps=steps,
         initial_error_norms=initial_error_norms,
         final_error_norms=final_error_norms,
-        final_x_WC=loop.diagram.GetOutputPort("X_WC").Eval(root).reshape(B, 7),
+        final_x_WC=np.array(to_batch(loop.diagram.GetOutputPort("X_WC").Eval(root), 7)),
         desired_features=loop.desired_features,
         wall_time=wall_time,
     )
     if histories:
         logs = {name: sink.FindLog(root) for name, sink in loop.loggers.items()}
         result.times = logs["X_WC"].sample_times()
-        result.x_WC = logs["X_WC"].data().T.reshape(-1, B, 7)
-        result.twists = logs["camera_twist"].data().T.reshape(-1, B, 6)
-        result.features = logs["features"].data().T.reshape(-1, B, nf)
+        # Logged columns are component-major port vectors: (width, B, K+1) -> (K+1, B, width).
+        for name, field, width in (
+            ("X_WC", "x_WC", 7),
+            ("camera_twist", "twists", 6),
+            ("features", "features", nf),
+        ):
+            data = logs[name].data().reshape(width, B, -1).transpose(2, 1, 0)
+            setattr(result, field, np.ascontiguousarray(data))
     return result

@@ -8,6 +8,8 @@ Jacobian columns: ``V = (vx, vy, vz, wx, wy, wz)``. Works on floats and ``AutoDi
 
 import numpy as np
 
+from drake_ibvs.geometry.scalars import batch_rows
+
 
 def stereo_project(p_CP, f, d):
     """Stereo features (4n) of points ``p_CoP_C`` (n x 3): paper eq. 1-2, order Lx, Rx, Ly, Ry."""
@@ -19,12 +21,13 @@ def stereo_project(p_CP, f, d):
 
 
 def stereo_project_batch(p_CP, f, d):
-    """``stereo_project`` of B point sets (B, n, 3) at once: (B, 4n). Float only."""
+    """``stereo_project`` of B point sets (B, n, 3) at once: (B, 4n), the transpose of a contiguous
+    (4n, B) array. Float only."""
     half_d = 0.5 * d
     out = []
-    for X, Y, Z in np.ascontiguousarray(np.moveaxis(np.asarray(p_CP, dtype=float), 0, -1)):
+    for X, Y, Z in batch_rows(p_CP):
         out += _stereo_point_features(X, Y, Z, f, half_d)
-    return np.stack(out, axis=-1)
+    return np.stack(out).T
 
 
 def _stereo_point_features(X, Y, Z, f, half_d):
@@ -113,10 +116,11 @@ def stereo_image_jacobian(s, f, d):
 
 
 def stereo_image_jacobian_batch(s, f, d):
-    """``stereo_image_jacobian`` of B feature vectors (B, 4n) at once: (B, 4n, 6). Float only."""
-    s = np.asarray(s, dtype=float)
-    values = list(np.ascontiguousarray(s.T))
-    return np.stack(_stereo_jacobian_entries(values, f, d), axis=-1).reshape(*s.shape, 6)
+    """``stereo_image_jacobian`` of B feature vectors (B, 4n) at once: (B, 4n, 6), a view of a
+    contiguous (4n, 6, B) array. Float only."""
+    values = batch_rows(s)
+    entries = _stereo_jacobian_entries(values, f, d)
+    return np.stack(entries).reshape(len(values), 6, -1).transpose(2, 0, 1)
 
 
 def _stereo_jacobian_entries(values, f, d):

@@ -4,7 +4,7 @@ import numpy as np
 import pydrake.math as drake_math
 from scipy.linalg import lapack
 
-from drake_ibvs.geometry.scalars import is_float_array, values
+from drake_ibvs.geometry.scalars import batch_rows, is_float_array, values
 
 
 def singular_value_ratio(J):
@@ -33,20 +33,90 @@ def pseudo_inverse_apply(J, e, rank_tolerance):
     return drake_math.inv(JT @ J) @ (JT @ e)
 
 
+# The batch form's fast path: samples whose certified condition bound c >= cond(J)^2 (below) is at
+# most this solve by the normal equations with one refinement step (relative error about
+# c * eps before the refinement, cond(J) * eps after it: 1e-12 for the loop's cond(J) of 1e2-1e3).
+_NORMAL_EQUATIONS_MAX_BOUND = 1e8
+
+
 def pseudo_inverse_apply_batch(J, e, rank_tolerance):
     """``pseudo_inverse_apply`` of B problems at once: J (B, m, k), e (B, m). Float only.
 
-    Returns ``(E, ok)``: ``E`` (B, k) is ``J^+ e`` where ``ok`` (B, bool) and zero where J was
-    refused, by the same test as the single form (``sigma_min >= rank_tolerance * sigma_max`` and
-    ``sigma_max > 0``, from a batched SVD).
+    Returns ``(E, ok)``: ``E`` (B, k; the transpose of a contiguous (k, B) array) is ``J^+ e`` where ``ok`` (B, bool) and zero where J was
+    refused, by the same test as the single form: ``sigma_min >= rank_tolerance * sigma_max`` and
+    ``sigma_max > 0``.
+
+    A batched SVD costs about 10 us per 16 x 6 problem, the whole budget of a batched loop step,
+    so most samples take a certified shortcut: with G = J^T J (Cholesky, vectorised over the
+    batch), ``c = trace(G) trace(G^-1)`` bounds ``sigma_max^2 / sigma_min^2`` from above (within a
+    factor k of it). A sample with ``c <= 0.5 / rank_tolerance^2`` certainly passes the rank test;
+    if also ``c <= 1e8`` it is solved by the normal equations with one step of iterative
+    refinement. Every other sample (ill-conditioned, rank-deficient, or near the tolerance) goes
+    through a batched SVD (``np.linalg.svd``), which decides the test exactly as the single form.
     """
     J = np.asarray(J, dtype=float)
-    e = np.asarray(e, dtype=float)
-    E = np.zeros(J.shape[:-2] + J.shape[-1:])
-    if J.shape[0] == 0:
-        return E, np.zeros(0, dtype=bool)
-    U, sigma, Vt = np.linalg.svd(J, full_matrices=False)
-    ok = (sigma[:, -1] >= rank_tolerance * sigma[:, 0]) & (sigma[:, 0] != 0.0)
-    U, sigma, Vt = U[ok], sigma[ok], Vt[ok]
-    E[ok] = np.einsum("bji,bj->bi", Vt, np.einsum("bji,bj->bi", U, e[ok]) / sigma)
-    return E, ok
+    B, k = J.shape[0], J.shape[-1]
+    E = np.zeros((k, B))
+    ok = np.zeros(B, dtype=bool)
+    if B == 0:
+        return E.T, ok
+    # Component-major (m, k, B) and (m, B): every formula below is vectorised over the last axis.
+    J_rows, e_rows = batch_rows(J), batch_rows(e)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        G = _gram(J_rows)
+        L_inv = _cholesky_inverse(G)  # NaN where G is not positive definite
+        bound = np.einsum("iib->b", G) * np.einsum("ijb,ijb->b", L_inv, L_inv)
+        fast = bound <= min(_NORMAL_EQUATIONS_MAX_BOUND, 0.5 / rank_tolerance**2)
+    index = np.flatnonzero(fast)
+    if len(index):
+        if len(index) < B:
+            J_rows, e_rows, L_inv = J_rows[..., index], e_rows[..., index], L_inv[..., index]
+        x = _gram_solve(L_inv, np.einsum("ikb,ib->kb", J_rows, e_rows))
+        residual = e_rows - np.einsum("ikb,kb->ib", J_rows, x)
+        x += _gram_solve(L_inv, np.einsum("ikb,ib->kb", J_rows, residual))
+        E[:, index] = x
+        ok[index] = True
+    rest = np.flatnonzero(~fast)
+    if len(rest):
+        U, sigma, Vt = np.linalg.svd(J[rest], full_matrices=False)
+        passed = (sigma[:, -1] >= rank_tolerance * sigma[:, 0]) & (sigma[:, 0] != 0.0)
+        U, sigma, Vt = U[passed], sigma[passed], Vt[passed]
+        e_passed = np.asarray(e, dtype=float)[rest[passed]]
+        E[:, rest[passed]] = np.einsum(
+            "bji,bj->ib", Vt, np.einsum("bji,bj->bi", U, e_passed) / sigma
+        )
+        ok[rest[passed]] = True
+    return E.T, ok
+
+
+def _gram(J):
+    """``J^T J`` (k, k, B) of J (m, k, B)."""
+    k = J.shape[1]
+    G = np.empty((k, k, J.shape[2]))
+    for i in range(k):
+        for j in range(i + 1):
+            G[i, j] = np.einsum("mb,mb->b", J[:, i], J[:, j])
+            G[j, i] = G[i, j]
+    return G
+
+
+def _cholesky_inverse(G):
+    """``L^-1`` (k, k, B) of the Cholesky factors ``G = L L^T`` of G (k, k, B), vectorised over
+    the last axis (NaN where a G is not positive definite)."""
+    k = G.shape[0]
+    L = np.zeros_like(G)
+    for j in range(k):
+        d = np.sqrt(G[j, j] - np.einsum("pb,pb->b", L[j, :j], L[j, :j]))
+        L[j, j] = d
+        L[j + 1 :, j] = (G[j + 1 :, j] - np.einsum("ipb,pb->ib", L[j + 1 :, :j], L[j, :j])) / d
+    # Forward substitution for the columns of L^-1: row j from rows 0..j-1.
+    L_inv = np.zeros_like(G)
+    identity = np.eye(k)[:, :, None]
+    for j in range(k):
+        L_inv[j] = (identity[j] - np.einsum("pb,pib->ib", L[j, :j], L_inv[:j])) / L[j, j]
+    return L_inv
+
+
+def _gram_solve(L_inv, g):
+    """``G^-1 g = L^-T L^-1 g`` for g (k, B)."""
+    return np.einsum("jib,jb->ib", L_inv, np.einsum("ijb,jb->ib", L_inv, g))

@@ -34,3 +34,11 @@ def values(a) -> np.ndarray:
     """The float values of a float array or of an object array of AutoDiffXd."""
     a = np.asarray(a)
     return a if a.dtype != object else np.vectorize(scalar_value, otypes=[float])(a)
+
+
+def batch_rows(a) -> np.ndarray:
+    """The components of a batch ``a`` (B, ...) as a contiguous (..., B) array, whose rows are the
+    batch forms' per-component arrays: a view, without a copy, when ``a`` is the transpose of
+    such an array (as the batch forms return), else a copy."""
+    a = np.asarray(a, dtype=float)
+    return np.ascontiguousarray(np.moveaxis(a, 0, -1))

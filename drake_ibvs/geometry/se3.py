@@ -10,7 +10,7 @@ import numpy as np
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform
 
-from drake_ibvs.geometry.scalars import cos, scalar_value, sin, sqrt
+from drake_ibvs.geometry.scalars import batch_rows, cos, scalar_value, sin, sqrt
 
 # Below this squared rotation angle, the SE(3) exponential uses its Taylor series: the closed forms
 # divide by the angle, and AutoDiffXd's sqrt has NaN derivatives at 0.
@@ -80,11 +80,13 @@ def integrate_body_twist_batch(x_WC, V_C, dt):
     """``integrate_body_twist`` of B poses (B, 7) and twists (B, 6) at once: (B, 7). Float only.
 
     The same equations (``_integrate_components``) on numpy arrays of the B samples; the small-angle
-    series is chosen per sample.
+    series is chosen per sample. The result is the transpose of a contiguous (7, B) array, and
+    inputs laid out that way are read without a copy (see ``batch_rows``).
     """
-    x = list(np.ascontiguousarray(np.asarray(x_WC, dtype=float).T))
-    V = list(np.ascontiguousarray(np.asarray(V_C, dtype=float).T))
-    return np.stack(_integrate_components(x, V, dt, _screw_coefficients_batch, np.sqrt), axis=-1)
+    out = _integrate_components(
+        batch_rows(x_WC), batch_rows(V_C), dt, _screw_coefficients_batch, np.sqrt
+    )
+    return np.stack(out).T
 
 
 def _screw_coefficients(theta2):
@@ -157,10 +159,11 @@ def points_in_camera(x_WC, p_WP):
 
 
 def points_in_camera_batch(x_WC, p_WP):
-    """``points_in_camera`` from B poses (B, 7) at once: (B, n, 3). Float only."""
-    x = list(np.ascontiguousarray(np.asarray(x_WC, dtype=float).T))
+    """``points_in_camera`` from B poses (B, 7) at once: (B, n, 3), a view of a contiguous (n, 3, B)
+    array (see ``batch_rows``). Float only."""
+    x = batch_rows(x_WC)
     out = _points_in_camera_components(x, p_WP)
-    return np.stack(out, axis=-1).reshape(len(x[0]), -1, 3)
+    return np.stack(out).reshape(-1, 3, len(x[0])).transpose(2, 0, 1)
 
 
 def _points_in_camera_components(x, p_WP):

@@ -4,8 +4,11 @@ LeafSystems (float only).
 Each system is the batched twin of a single-run system (``camera``, ``feature_extraction``,
 ``controller``, ``free_camera``, ``supervisor``), built on the same geometry functions in their
 batch forms (``geometry.*_batch``), which share their equations with the single forms. Ports carry
-the B samples' vectors one after the other (sample-major): ``X_WC`` is ``(x_WC of sample 0, x_WC of
-sample 1, ...)`` (7B), ``features`` 4nB or 2nB, ``camera_twist`` 6B, statuses B.
+the B samples' vectors component by component (component-major, the layout the batch forms compute
+in, so nothing is transposed between systems): ``X_WC`` is ``(qw of every sample, qx of every
+sample, ..., pz of every sample)`` (7B), a (7, B) array read row by row; likewise ``features``
+(nf, B), ``camera_twist`` (6, B), ``point_depths`` (n, B); statuses are B codes. ``to_batch``
+and ``from_batch`` convert to and from the (B, width) view.
 
 A sample stops where its single run would: at the first control sample whose status is not
 ``RUNNING``. Every status is a function of the pose only, so once the plant freezes a sample (it
@@ -19,8 +22,19 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, Valu
 
 from drake_ibvs import geometry
 from drake_ibvs.conventions import JacobianKind, Status
+from drake_ibvs.geometry.scalars import batch_rows
 from drake_ibvs.systems.camera import image_point_order
 from drake_ibvs.systems.controller import IbvsParameters
+
+
+def to_batch(vector, width: int) -> np.ndarray:
+    """The (B, width) view of a component-major port vector (width x B values)."""
+    return np.asarray(vector).reshape(width, -1).T
+
+
+def from_batch(a) -> np.ndarray:
+    """The component-major port vector of a batch (B, ...) (a view when ``a`` is laid out so)."""
+    return batch_rows(a).reshape(-1)
 
 
 class BatchCamera(LeafSystem):
@@ -36,12 +50,12 @@ class BatchCamera(LeafSystem):
         - image_status
         - point_depths
 
-    - ``X_WC``: B poses ``[qw, qx, qy, qz, px, py, pz]`` (7B).
-    - ``image_points``: each sample's image points, in ``GeometricCamera``'s layout (B x 4n or 2n).
+    - ``X_WC``: B poses ``[qw, qx, qy, qz, px, py, pz]`` (7 x B).
+    - ``image_points``: each sample's image points, in ``GeometricCamera``'s layout (4n or 2n x B).
     - ``image_status``: each sample's ``Status`` code (B): ``POINT_BEHIND_CAMERA``,
       ``FEATURE_OUT_OF_VIEW`` (with a sensor) or ``RUNNING``, by ``GeometricCamera.status_of``'s
       rule.
-    - ``point_depths``: each sample's point depths Z in C (B x n).
+    - ``point_depths``: each sample's point depths Z in C (n x B).
 
     Args:
         p_WP: target points in W, n x 3 (m).
@@ -87,18 +101,18 @@ class BatchCamera(LeafSystem):
         self.DeclareVectorOutputPort(
             "point_depths",
             n * B,
-            lambda context, out: out.SetFromVector(self.view(context)[0][:, :, 2].reshape(-1)),
+            lambda context, out: out.SetFromVector(from_batch(self.view(context)[0][:, :, 2])),
             prerequisites_of_calc=after_view,
         )
 
     def view(self, context):
-        """``(p_CP (B, n, 3), image points (B, nf), status codes (B))`` at the input poses."""
+        """``(p_CP (B, n, 3), image points (nf, B), status codes (B))`` at the input poses."""
         return self._view.Eval(context)
 
     def _calc_view(self, context, value):
-        x_WC = self._X_WC.Eval(context).reshape(-1, 7)
-        p_CP = geometry.points_in_camera_batch(x_WC, self.p_WP)
-        value.set_value((p_CP, self.project(p_CP)[:, self._image_order], self.status_of(p_CP)))
+        p_CP = geometry.points_in_camera_batch(to_batch(self._X_WC.Eval(context), 7), self.p_WP)
+        image_points = batch_rows(self.project(p_CP))[self._image_order]
+        value.set_value((p_CP, image_points, self.status_of(p_CP)))
 
     def project(self, p_CP):
         """The features (B, nf) of points ``p_CoP_C`` (B, n, 3)."""
@@ -154,9 +168,7 @@ class BatchFeatureExtractor(LeafSystem):
             "features",
             size * B,
             lambda context, out: out.SetFromVector(
-                self._image_points.Eval(context)
-                .reshape(B, size)[:, self._from_image_points]
-                .ravel()
+                self._image_points.Eval(context).reshape(size, B)[self._from_image_points].ravel()
             ),
             prerequisites_of_calc={self.input_port_ticket(self._image_points.get_index())},
         )
@@ -242,7 +254,7 @@ class BatchIbvsController(LeafSystem):
                 "camera_twist",
                 6 * B,
                 lambda context, out: out.SetFromVector(
-                    self.evaluate_command(context)[0].reshape(-1)
+                    from_batch(self.evaluate_command(context)[0])
                 ),
                 prerequisites_of_calc=after_command,
             )
@@ -268,20 +280,19 @@ class BatchIbvsController(LeafSystem):
 
     def _hold_command(self, context, discrete_state):
         discrete_state.get_mutable_vector(0).SetFromVector(
-            self.evaluate_command(context)[0].reshape(-1)
+            from_batch(self.evaluate_command(context)[0])
         )
 
     def _calc_command(self, context, value):
         calibration = context.get_numeric_parameter(self._calibration_index)
-        B, nf = self.batch_size, self.num_features
         value.set_value(
             self.compute_twist(
-                self._features.Eval(context).reshape(B, nf),
+                to_batch(self._features.Eval(context), self.num_features),
                 self._desired_features.Eval(context),
                 self._feature_status.Eval(context),
                 None
                 if self._point_depths is None
-                else self._point_depths.Eval(context).reshape(B, self.num_points),
+                else to_batch(self._point_depths.Eval(context), self.num_points),
                 context.get_numeric_parameter(self._gain_index).GetAtIndex(0),
                 calibration.GetAtIndex(0),
                 calibration.GetAtIndex(1),
@@ -311,7 +322,7 @@ class BatchIbvsController(LeafSystem):
     def compute_twist(self, s, s_desired, feature_status, point_depths, gain, f, d):
         """``(V (B, 6), status codes (B))``: ``IbvsController.compute_twist`` of each sample."""
         status = np.array(feature_status, dtype=float)
-        V = np.zeros((len(s), 6))
+        V = np.zeros((6, len(s))).T  # component-major, as the ports
         e = s - s_desired
         pending = status == 0.0
         diverged = pending & (np.einsum("bi,bi->b", e, e) > self._max_error_norm_squared)
@@ -349,7 +360,7 @@ class BatchFreeCamera(LeafSystem):
         output_ports:
         - X_WC
 
-    Discrete state: the B poses (7B), updated every ``period`` by ``X_WC <- X_WC exp(T [V])``
+    Discrete state: the B poses (7 x B), updated every ``period`` by ``X_WC <- X_WC exp(T [V])``
     (``geometry.integrate_body_twist_batch``) for the samples whose ``status`` is 0; the others keep
     their pose (where a single run stops).
 
@@ -365,23 +376,21 @@ class BatchFreeCamera(LeafSystem):
         self.batch_size = B = len(self.x_WC_initial)
         self._camera_twist = self.DeclareVectorInputPort("camera_twist", 6 * B)
         self._status = self.DeclareVectorInputPort("status", B)
-        state = self.DeclareDiscreteState(self.x_WC_initial.reshape(-1))
+        state = self.DeclareDiscreteState(from_batch(self.x_WC_initial))
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self.period, offset_sec=0.0, update=self._update
         )
         self.DeclareStateOutputPort("X_WC", state)
 
     def _update(self, context, discrete_state):
-        x = context.get_discrete_state_vector().CopyToVector().reshape(-1, 7)
+        x = to_batch(context.get_discrete_state_vector().CopyToVector(), 7)
+        V = to_batch(self._camera_twist.Eval(context), 6)
         moving = np.flatnonzero(self._status.Eval(context) == 0.0)
         if len(moving) == len(x):
-            x = geometry.integrate_body_twist_batch(
-                x, self._camera_twist.Eval(context).reshape(-1, 6), self.period
-            )
+            x = geometry.integrate_body_twist_batch(x, V, self.period)
         elif len(moving):
-            V = self._camera_twist.Eval(context).reshape(-1, 6)[moving]
-            x[moving] = geometry.integrate_body_twist_batch(x[moving], V, self.period)
-        discrete_state.get_mutable_vector(0).SetFromVector(x.reshape(-1))
+            x[moving] = geometry.integrate_body_twist_batch(x[moving], V[moving], self.period)
+        discrete_state.get_mutable_vector(0).SetFromVector(from_batch(x))
 
 
 class BatchSupervisor(LeafSystem):
