@@ -24,7 +24,9 @@ camera, geometric vision, both camera kinds, every Jacobian choice, the finite s
 errors (the law's f, d), latency 0 or 1. Not batched: the SCARA robots and rendered vision.
 """
 
+import ctypes
 import dataclasses
+import sys
 import time
 from collections.abc import Sequence
 
@@ -105,6 +107,29 @@ class BatchResult:
     def trajectory_steps(self) -> int:
         """Control steps simulated, all samples together."""
         return int(self.steps.sum())
+
+
+def tune_allocator() -> bool:
+    """Keeps freed memory in the process (glibc only; process-wide; optional): returns whether it
+    could.
+
+    A batch step allocates and frees temporaries of megabytes; glibc's default returns such blocks
+    to the system and page-faults them in again at the next step, which was about half the cost
+    of a step at B = 5000 here. Raising its mmap and trim thresholds (``mallopt``) keeps them. The
+    benchmark and sweep workers may call it; ``simulate_batch`` does not (it is the caller's
+    process).
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None)
+        m_trim_threshold, m_mmap_threshold = -1, -3
+        # 32 MiB: glibc's largest mmap threshold on 64-bit systems.
+        return bool(libc.mallopt(m_mmap_threshold, 32 << 20)) and bool(
+            libc.mallopt(m_trim_threshold, 1 << 30)
+        )
+    except (OSError, AttributeError):
+        return False
 
 
 def initial_pose_vectors(scenario: Scenario, X_errs, X_WO: RigidTransform | None = None):

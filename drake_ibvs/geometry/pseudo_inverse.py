@@ -74,8 +74,11 @@ def pseudo_inverse_apply_batch(J, e, rank_tolerance):
         x = _gram_solve(L_inv, np.einsum("ikb,ib->kb", J_rows, e_rows))
         residual = e_rows - np.einsum("ikb,kb->ib", J_rows, x)
         x += _gram_solve(L_inv, np.einsum("ikb,ib->kb", J_rows, residual))
-        E[:, index] = x
-        ok[index] = True
+        if len(index) == B:
+            E, ok = x, fast
+        else:
+            E[:, index] = x
+            ok[index] = True
     rest = np.flatnonzero(~fast)
     if len(rest):
         U, sigma, Vt = np.linalg.svd(J[rest], full_matrices=False)

@@ -1,0 +1,150 @@
+"""Benchmark of the batch loop: microseconds per trajectory-step against the batch size.
+
+One trajectory-step is one control step of one sample. The stereo loop with 4 points (the paper's
+case 2, 400 steps) is run from B random initial errors around the paper's (B = 1, 10, 100, 1000,
+10^4) as one ``simulate_batch``, in this process, beside the single-run loop (``simulate`` of the
+same scenario, its microseconds per step); then a 10^4 batch is split over a 2-process
+``ProcessPoolExecutor`` (spawn; the scenario travels as YAML text, the initial errors as arrays)
+and timed from submission to the last result, with the workers already started. The figures are
+wall-clock simulation times (``simulate_batch``'s ``wall_time``: Initialize and AdvanceTo; not the
+diagram's construction, reported apart). Not a test: nothing is asserted.
+
+    python3 analysis/benchmark_batch.py [--quick] [--no-allocator-tuning]
+"""
+
+import argparse
+import concurrent.futures
+import multiprocessing
+import os
+import time
+
+import numpy as np
+from pydrake.common.yaml import yaml_dump_typed
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from drake_ibvs.batch import simulate_batch, tune_allocator
+from drake_ibvs.scenarios import Scenario, load_scenario, parse_scenario
+from drake_ibvs.simulation import simulate
+
+SCENARIO = "paper-case2"
+
+
+def initial_errors(scenario: Scenario, count: int, seed: int = 0) -> np.ndarray:
+    """(count, 4, 4) initial errors: the scenario's, perturbed by 5 cm and 5 deg (1 sigma)."""
+    rng = np.random.default_rng(seed)
+    X = scenario.initial_error.GetDeterministicValue()
+    rpy = RollPitchYaw(X.rotation()).vector()
+    return np.array(
+        [
+            RigidTransform(
+                RollPitchYaw(rpy + np.radians(rng.normal(0.0, 5.0, 3))),
+                X.translation() + rng.normal(0.0, 0.05, 3),
+            ).GetAsMatrix4()
+            for _ in range(count)
+        ]
+    )
+
+
+def time_single(scenario: Scenario, repeats: int) -> float:
+    """Best microseconds per step of the single-run loop (``simulate``)."""
+    figures = []
+    for _ in range(repeats):
+        result = simulate(scenario)
+        figures.append(result.wall_time / result.steps)
+    return 1e6 * min(figures)
+
+
+def run_chunk(scenario_yaml: str, X_errs: np.ndarray) -> tuple:
+    """One batch: ``(simulation wall time, trajectory_steps, build time, CPU time)`` (s; the CPU
+    time of this process for the whole call, build included: beside the wall time it shows how
+    much of a core the process had)."""
+    scenario = parse_scenario(scenario_yaml)
+    start, cpu_start = time.perf_counter(), time.process_time()
+    result = simulate_batch(scenario, X_errs)
+    total, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+    return result.wall_time, result.trajectory_steps, total - result.wall_time, cpu
+
+
+def _initialize_worker(allocator_tuning: bool) -> None:
+    if allocator_tuning:
+        tune_allocator()
+
+
+def time_two_processes(scenario: Scenario, X_errs: np.ndarray, allocator_tuning: bool) -> dict:
+    """The batch split over 2 spawned processes, timed from submission to the last result."""
+    text = yaml_dump_typed(scenario)
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(
+        2, mp_context=context, initializer=_initialize_worker, initargs=(allocator_tuning,)
+    ) as pool:
+        # Warm the workers (imports, Drake) before timing.
+        list(pool.map(run_chunk, [text] * 2, [X_errs[:2]] * 2))
+        start = time.perf_counter()
+        results = list(pool.map(run_chunk, [text] * 2, np.array_split(X_errs, 2)))
+        elapsed = time.perf_counter() - start
+    steps = sum(r[1] for r in results)
+    return {
+        "elapsed_s": elapsed,
+        "trajectory_steps": steps,
+        "us_per_trajectory_step": 1e6 * elapsed / steps,
+        "worker_simulation_s": [r[0] for r in results],
+        "worker_build_s": [r[2] for r in results],
+        "worker_cpu_s": [r[3] for r in results],
+    }
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--quick", action="store_true", help="batches up to 1000, 2000 on 2 cores")
+    parser.add_argument(
+        "--no-allocator-tuning",
+        action="store_true",
+        help="leave glibc's allocator at its defaults (see drake_ibvs.batch.tune_allocator)",
+    )
+    args = parser.parse_args(argv)
+    tuning = not args.no_allocator_tuning
+    if tuning:
+        tune_allocator()
+    scenario = load_scenario(SCENARIO)
+    sizes = [1, 10, 100, 1000] if args.quick else [1, 10, 100, 1000, 10_000]
+    two_process_size = 2000 if args.quick else 10_000
+    steps = int(round(scenario.duration / scenario.controller.period))
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"{SCENARIO}: stereo, 4 points, {steps} steps; allocator tuning {'on' if tuning else 'off'}"
+    )
+    print(f"load average at start: {load:.1f} on {os.cpu_count()} cores")
+    single = time_single(scenario, 1 if args.quick else 3)
+    print(f"single-run loop (simulate): {single:8.1f} us/step")
+    print()
+    print(
+        "| batch B | simulation s | build s | us per trajectory-step | CPU us per"
+        " trajectory-step (build included) | trajectory-steps |"
+    )
+    print("|---:|---:|---:|---:|---:|---:|")
+    all_errors = initial_errors(scenario, max(max(sizes), two_process_size))
+    for size in sizes:
+        wall_time, trajectory_steps, build, cpu = run_chunk(
+            yaml_dump_typed(scenario), all_errors[:size]
+        )
+        print(
+            f"| {size} | {wall_time:.3f} | {build:.3f} | {1e6 * wall_time / trajectory_steps:.2f}"
+            f" | {1e6 * cpu / trajectory_steps:.2f} | {trajectory_steps} |"
+        )
+    two = time_two_processes(scenario, all_errors[:two_process_size], tuning)
+    print()
+    print(
+        f"2 processes, B = {two_process_size}: {two['elapsed_s']:.2f} s for"
+        f" {two['trajectory_steps']} trajectory-steps ="
+        f" {two['us_per_trajectory_step']:.2f} us per trajectory-step"
+        f" (workers: simulation {', '.join(f'{t:.2f}' for t in two['worker_simulation_s'])} s,"
+        f" build {', '.join(f'{t:.2f}' for t in two['worker_build_s'])} s,"
+        f" CPU {', '.join(f'{t:.2f}' for t in two['worker_cpu_s'])} s)"
+    )
+    print(f"load average at the end: {os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main()
