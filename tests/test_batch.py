@@ -196,10 +196,20 @@ def test_batch_result_without_histories_matches_with():
     assert without.trajectory_steps == with_histories.steps.sum()
 
 
-def test_batch_loop_refuses_the_scara():
+def test_batch_loop_refuses_the_scara_and_rendered_vision():
     scenario = dataclasses.replace(load_scenario("paper-case2"), robot="scara_kinematic")
     with pytest.raises(NotImplementedError):
         build_batch_loop(scenario, [RigidTransform()])
+    with pytest.raises(NotImplementedError):
+        build_batch_loop(load_scenario("paper-experiment-rendered"), [RigidTransform()])
+
+
+def test_initial_errors_as_homogeneous_matrices():
+    scenario = scenario_variant(JacobianKind.MONO_CURRENT, duration=1.0)
+    X_errs = [PAPER_ERROR, *random_errors(9, 3)]
+    from_transforms = simulate_batch(scenario, X_errs)
+    from_matrices = simulate_batch(scenario, np.array([X.GetAsMatrix4() for X in X_errs]))
+    np.testing.assert_array_equal(from_matrices.final_x_WC, from_transforms.final_x_WC)
 
 
 # ---- the geometry's batch forms against the single forms ----------------------------------------
@@ -237,8 +247,9 @@ def test_geometry_batch_forms_equal_the_single_forms():
         geometry.mono_interaction_matrix_batch(m, Z, f),
         [geometry.mono_interaction_matrix(mi, zi, f) for mi, zi in zip(m, Z, strict=True)],
     )
-    J = geometry.stereo_image_jacobian_batch(s, f, d)
+    J = np.array(geometry.stereo_image_jacobian_batch(s, f, d))
     J[0, :, 2] = 0.0  # rank deficient: refused
+    J[1, :, 0] *= 1e-3  # ill-conditioned (cond > 1e4): solved by the SVD, not the normal equations
     e = rng.normal(size=(B, 4 * n)) * 1e-3
     E, ok = geometry.pseudo_inverse_apply_batch(J, e, 1e-6)
     assert not ok[0] and ok[1:].all()

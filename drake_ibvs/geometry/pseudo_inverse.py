@@ -105,18 +105,30 @@ def _gram(J):
 
 def _cholesky_inverse(G):
     """``L^-1`` (k, k, B) of the Cholesky factors ``G = L L^T`` of G (k, k, B), vectorised over
-    the last axis (NaN where a G is not positive definite)."""
+    the last axis (NaN where a G is not positive definite). Entry by entry on (B,) arrays: for
+    k = 6 that is fewer and cheaper numpy calls than row-wise contractions."""
     k = G.shape[0]
-    L = np.zeros_like(G)
+    L = [[None] * k for _ in range(k)]
+    inv_diagonal = [None] * k
     for j in range(k):
-        d = np.sqrt(G[j, j] - np.einsum("pb,pb->b", L[j, :j], L[j, :j]))
-        L[j, j] = d
-        L[j + 1 :, j] = (G[j + 1 :, j] - np.einsum("ipb,pb->ib", L[j + 1 :, :j], L[j, :j])) / d
-    # Forward substitution for the columns of L^-1: row j from rows 0..j-1.
+        pivot = G[j, j]
+        for p in range(j):
+            pivot = pivot - L[j][p] * L[j][p]
+        inv_diagonal[j] = 1.0 / np.sqrt(pivot)
+        for i in range(j + 1, k):
+            t = G[i, j]
+            for p in range(j):
+                t = t - L[i][p] * L[j][p]
+            L[i][j] = t * inv_diagonal[j]
+    # Forward substitution for the columns of L^-1 (lower triangular, diagonal 1 / L_jj).
     L_inv = np.zeros_like(G)
-    identity = np.eye(k)[:, :, None]
     for j in range(k):
-        L_inv[j] = (identity[j] - np.einsum("pb,pib->ib", L[j, :j], L_inv[:j])) / L[j, j]
+        L_inv[j, j] = inv_diagonal[j]
+        for i in range(j + 1, k):
+            t = L[i][j] * L_inv[j, j]
+            for p in range(j + 1, i):
+                t = t + L[i][p] * L_inv[p, j]
+            L_inv[i, j] = -t * inv_diagonal[i]
     return L_inv
 
 
