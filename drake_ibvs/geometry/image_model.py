@@ -89,7 +89,7 @@ def features_from_image_points(x, y, stereo: bool) -> np.ndarray:
 
 def disparities(s):
     """Disparities ``Lx - Rx`` (n) of stereo features; of a batch (B, 4n): (B, n)."""
-    s4 = s.reshape(*s.shape[:-1], -1, 4)
+    s4 = s.reshape(-1, 4) if s.ndim == 1 else s.reshape(*s.shape[:-1], -1, 4)
     return s4[..., 0] - s4[..., 1]
 
 
@@ -155,7 +155,9 @@ def mono_interaction_matrix(s, Z, f):
     x, y = s[..., 0::2], s[..., 1::2]
     inv_Z = 1.0 / np.asarray(Z)
     dtype = object if object in (s.dtype, inv_Z.dtype) else float  # numpy dtypes compare to object
-    J = _zeros((*np.broadcast_shapes(s.shape[:-1], inv_Z.shape[:-1]), s.shape[-1], 6), dtype)
+    # Leading (batch) dimensions: the features', or theirs and the depths' together.
+    lead = s.shape[:-1] if inv_Z.ndim <= 1 else np.broadcast_shapes(s.shape[:-1], inv_Z.shape[:-1])
+    J = _zeros((*lead, s.shape[-1], 6), dtype)
     J[..., 0::2, 0] = J[..., 1::2, 1] = -f * inv_Z
     J[..., 0::2, 2] = x * inv_Z
     J[..., 1::2, 2] = y * inv_Z

@@ -41,4 +41,5 @@ def batch_rows(a) -> np.ndarray:
     batch forms' per-component arrays: a view, without a copy, when ``a`` is the transpose of
     such an array (as the batch forms return), else a copy."""
     a = np.asarray(a, dtype=float)
-    return np.ascontiguousarray(np.moveaxis(a, 0, -1))
+    # transpose, not moveaxis: the same view at a fraction of the call's cost (small batches).
+    return np.ascontiguousarray(a.transpose((*range(1, a.ndim), 0)))
