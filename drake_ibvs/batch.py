@@ -37,20 +37,25 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from drake_ibvs import geometry
-from drake_ibvs.conventions import Robot, Status, Vision
-from drake_ibvs.loop import desired_features
+from drake_ibvs.conventions import ArmLaw, Robot, Status, Vision
+from drake_ibvs.loop import desired_features, scara_goal_reachable
 from drake_ibvs.scenarios import Scenario
 from drake_ibvs.simulation import classify
+from drake_ibvs.systems import scara
 from drake_ibvs.systems.batch import (
     BatchCamera,
     BatchFeatureExtractor,
     BatchFreeCamera,
+    BatchHeadKinematics,
     BatchIbvsController,
+    BatchJointIntegrator,
+    BatchRobotController,
     BatchSupervisor,
     to_batch,
 )
 from drake_ibvs.systems.camera import GeometricCamera_
 from drake_ibvs.systems.controller import DesiredFeatures_, IbvsParameters
+from drake_ibvs.systems.robot_controller import SCARA_TWIST_SELECTION
 
 
 @dataclasses.dataclass
@@ -62,11 +67,13 @@ class BatchLoopSystems:
     camera: BatchCamera
     feature_extraction: BatchFeatureExtractor
     controller: BatchIbvsController
-    plant: BatchFreeCamera
+    plant: object  # BatchFreeCamera, or the SCARA's BatchJointIntegrator
     supervisor: BatchSupervisor
     desired_features: np.ndarray  # (nf,)
-    x_WC_initial: np.ndarray  # (B, 7)
+    x_WC_initial: np.ndarray  # (B, 7): the ideal initial camera poses (X_WO X_OC_initial)
     loggers: dict  # name -> VectorLogSink, empty without histories
+    X_WO: RigidTransform = dataclasses.field(default_factory=RigidTransform)
+    robot_controller: object = None  # the SCARA's BatchRobotController
 
     @property
     def batch_size(self) -> int:
@@ -94,6 +101,10 @@ class BatchResult:
     x_WC: np.ndarray | None = None  # (K+1, B, 7)
     twists: np.ndarray | None = None  # (K+1, B, 6)
     features: np.ndarray | None = None  # (K+1, B, nf)
+    # SCARA only: each sample's joint-limit hits (as Result.joint_limit_hits) and, with
+    # histories, its joint positions (K+1, B, 4).
+    joint_limit_hits: np.ndarray | None = None
+    joint_positions: np.ndarray | None = None
 
     @property
     def batch_size(self) -> int:
@@ -157,8 +168,8 @@ def build_batch_loop(
         histories: add ``VectorLogSink``s (X_WC, features, camera_twist) sampled every period.
         X_WO: the object's pose in the world (default: the scenario's ``target.X_WO``).
     """
-    if scenario.robot_kind is not Robot.FREE_CAMERA:
-        raise NotImplementedError(f"batch loops support the free camera only ({scenario.robot})")
+    if scenario.robot_kind is Robot.SCARA_DYNAMIC:
+        raise NotImplementedError("batch loops support the free camera and the kinematic SCARA")
     if scenario.vision_kind is not Vision.GEOMETRIC:
         raise NotImplementedError("batch loops support geometric vision only")
     X_WO = scenario.X_WO if X_WO is None else X_WO
@@ -191,7 +202,8 @@ def build_batch_loop(
         "batch_feature_extraction", BatchFeatureExtractor(len(p_WP), kind.is_stereo, B)
     )
     s_initial = camera.project(geometry.points_in_camera_batch(x_WC_initial, p_WP))
-    # As loop._add_controller's parameters (the free camera: all six twist components).
+    # As loop._add_controller's parameters.
+    consistent_arm = scenario.is_scara and scenario.arm_law is ArmLaw.CONSISTENT
     parameters = IbvsParameters(
         kind=kind,
         num_points=len(p_WP),
@@ -204,6 +216,7 @@ def build_batch_loop(
         else scenario.X_CO_desired.multiply(scenario.p_OP.T).T[:, 2],
         latency_periods=ctl.latency_periods,
         rank_tolerance=ctl.rank_tolerance,
+        twist_selection=SCARA_TWIST_SELECTION if consistent_arm else None,
     )
     controller = builder.AddNamedSystem(
         "batch_ibvs_controller",
@@ -213,34 +226,34 @@ def build_batch_loop(
         ),
     )
     source = builder.AddNamedSystem("desired_features", DesiredFeatures_[float](s_desired))
-    plant = builder.AddNamedSystem("batch_free_camera", BatchFreeCamera(ctl.period, x_WC_initial))
-    supervisor = builder.AddNamedSystem("batch_supervisor", BatchSupervisor(ctl.period, B))
     connections = [
         (camera, "image_points", extractor, "image_points"),
         (camera, "image_status", extractor, "image_status"),
         (extractor, "features", controller, "features"),
         (extractor, "feature_status", controller, "feature_status"),
         (source, "desired_features", controller, "desired_features"),
-        (controller, "camera_twist", plant, "camera_twist"),
-        (controller, "status", plant, "status"),
-        (controller, "status", supervisor, "status"),
-        (plant, "X_WC", camera, "X_WC"),
     ]
     if kind.needs_depths:
         connections.append((camera, "point_depths", controller, "point_depths"))
+    if scenario.is_scara:
+        robot = _add_batch_scara(builder, scenario, X_errs, X_WO, controller, B)
+    else:
+        robot = _add_batch_free_camera(builder, scenario, x_WC_initial, controller, B)
+    connections.append((robot.X_WC[0], robot.X_WC[1], camera, "X_WC"))
     for source_system, output, sink_system, input_ in connections:
         builder.Connect(source_system.GetOutputPort(output), sink_system.GetInputPort(input_))
     exported = {
-        "X_WC": plant.GetOutputPort("X_WC"),
+        **robot.exported,
+        "X_WC": robot.X_WC[0].GetOutputPort(robot.X_WC[1]),
         "features": extractor.GetOutputPort("features"),
         "camera_twist": controller.GetOutputPort("camera_twist"),
-        "status": controller.GetOutputPort("status"),
+        "status": robot.supervisor.GetOutputPort("status"),
     }
     for name, port in exported.items():
         builder.ExportOutput(port, name)
     sinks = {}
     if histories:
-        for name in ("X_WC", "features", "camera_twist"):
+        for name in ("X_WC", "features", "camera_twist", *robot.exported):
             sinks[name] = LogVectorOutput(exported[name], builder, publish_period=ctl.period)
             sinks[name].set_name(f"{name}_logger")
     diagram = builder.Build()
@@ -251,12 +264,89 @@ def build_batch_loop(
         camera=camera,
         feature_extraction=extractor,
         controller=controller,
-        plant=plant,
-        supervisor=supervisor,
+        plant=robot.plant,
+        supervisor=robot.supervisor,
         desired_features=s_desired,
         x_WC_initial=x_WC_initial,
         loggers=sinks,
+        X_WO=X_WO,
+        robot_controller=robot.robot_controller,
     )
+
+
+@dataclasses.dataclass
+class _BatchRobot:
+    plant: object
+    supervisor: BatchSupervisor
+    X_WC: tuple  # (system, output port name) of the camera poses
+    robot_controller: object = None
+    exported: dict = dataclasses.field(default_factory=dict)
+
+
+def _add_batch_free_camera(builder, scenario: Scenario, x_WC_initial, controller, B):
+    """The free cameras and the supervisor (one status: the IBVS law's)."""
+    period = scenario.controller.period
+    plant = builder.AddNamedSystem("batch_free_camera", BatchFreeCamera(period, x_WC_initial))
+    supervisor = builder.AddNamedSystem("batch_supervisor", BatchSupervisor(period, B))
+    builder.Connect(controller.GetOutputPort("camera_twist"), plant.GetInputPort("camera_twist"))
+    builder.Connect(controller.GetOutputPort("status"), supervisor.GetInputPort("status_0"))
+    builder.Connect(supervisor.GetOutputPort("status"), plant.GetInputPort("status"))
+    return _BatchRobot(plant, supervisor, (plant, "X_WC"))
+
+
+def _add_batch_scara(builder, scenario: Scenario, X_errs, X_WO, controller, B):
+    """The kinematic SCARA (robot controller, ideal servo, head kinematics) and the supervisor
+    (the IBVS law's and the arm's statuses, the joint-limit hits)."""
+    period = scenario.controller.period
+    robot_controller = builder.AddNamedSystem(
+        "batch_robot_controller", BatchRobotController(scenario.arm_law, period, B)
+    )
+    integrator = builder.AddNamedSystem(
+        "batch_joint_integrator",
+        BatchJointIntegrator(period, initial_joint_positions(scenario, X_errs, X_WO)),
+    )
+    head = builder.AddNamedSystem(
+        "batch_head_kinematics", BatchHeadKinematics(B, scenario.head_mounting_error)
+    )
+    supervisor = builder.AddNamedSystem(
+        "batch_supervisor", BatchSupervisor(period, B, num_inputs=2, count_limit_hits=True)
+    )
+    q = integrator.GetOutputPort("joint_positions")
+    for source, output, sink, input_ in (
+        (controller, "camera_twist", robot_controller, "camera_twist"),
+        (integrator, "joint_positions", robot_controller, "joint_positions"),
+        (integrator, "joint_positions", head, "joint_positions"),
+        (robot_controller, "joint_velocity_command", integrator, "joint_velocity_command"),
+        (controller, "status", supervisor, "status_0"),
+        (robot_controller, "status", supervisor, "status_1"),
+        (robot_controller, "limit_flags", supervisor, "limit_flags"),
+        (supervisor, "status", integrator, "status"),
+    ):
+        builder.Connect(source.GetOutputPort(output), sink.GetInputPort(input_))
+    return _BatchRobot(
+        integrator, supervisor, (head, "X_WC"), robot_controller, {"joint_positions": q}
+    )
+
+
+def initial_joint_positions(scenario: Scenario, X_errs, X_WO: RigidTransform) -> np.ndarray:
+    """The SCARA's joints (B, 4) at each initial head pose, as ``loop.scara_initial_joints``.
+
+    Raises:
+        ValueError: the arm cannot reach some sample's initial head pose.
+    """
+    X_CO_inverse = scenario.X_CO_desired.inverse()
+    mounting_inverse = scenario.head_mounting_error.inverse()
+    q = []
+    for b, X in enumerate(X_errs):
+        X = X if isinstance(X, RigidTransform) else RigidTransform(X)
+        X_WHn = X_WO @ (X_CO_inverse @ X) @ mounting_inverse
+        q_b = scara.inverse_kinematics(
+            X_WHn, scenario.scara.elbow, scara.joint_limits(), scara.TILT_TOLERANCE
+        )
+        if q_b is None:
+            raise ValueError(f"the SCARA cannot reach the initial head pose of sample {b}")
+        q.append(q_b)
+    return np.array(q)
 
 
 def simulate_batch(
@@ -293,8 +383,9 @@ def simulate_batch(
     wall_time = time.perf_counter() - start
 
     last_step = int(round(root.get_time() / period))
-    codes, steps = loop.supervisor.stops(loop.supervisor.GetMyContextFromRoot(root))
+    codes, steps, limit_hits = loop.supervisor.stops(loop.supervisor.GetMyContextFromRoot(root))
     steps = np.where(steps < 0, last_step, steps)
+    goal_reachable = scara_goal_reachable(scenario, loop.X_WO) if scenario.is_scara else True
     final_error_norms = np.linalg.norm(
         to_batch(features_port.Eval(root), nf) - loop.desired_features, axis=1
     )
@@ -305,9 +396,13 @@ def simulate_batch(
                     Status.from_code(code),
                     np.array([e0, e1]),
                     scenario.convergence_tolerance,
+                    goal_reachable,
+                    int(hits),
                 )
             )
-            for code, e0, e1 in zip(codes, initial_error_norms, final_error_norms, strict=True)
+            for code, e0, e1, hits in zip(
+                codes, initial_error_norms, final_error_norms, limit_hits, strict=True
+            )
         ],
         dtype=int,
     )
@@ -320,6 +415,7 @@ def simulate_batch(
         final_x_WC=np.array(to_batch(loop.diagram.GetOutputPort("X_WC").Eval(root), 7)),
         desired_features=loop.desired_features,
         wall_time=wall_time,
+        joint_limit_hits=limit_hits if scenario.is_scara else None,
     )
     if histories:
         logs = {name: sink.FindLog(root) for name, sink in loop.loggers.items()}
@@ -329,7 +425,13 @@ def simulate_batch(
             ("X_WC", "x_WC", 7),
             ("camera_twist", "twists", 6),
             ("features", "features", nf),
+            *([("joint_positions", "joint_positions", 4)] if scenario.is_scara else []),
         ):
             data = logs[name].data().reshape(width, B, -1).transpose(2, 1, 0)
             setattr(result, field, np.ascontiguousarray(data))
+        # A stopped sample's rows after its stop are not part of its run: its pose (and joints)
+        # stay, and its twist is zero there (the IBVS law may still command one when the arm
+        # stopped it).
+        after_stop = np.arange(len(result.times))[:, None] > steps[None, :]
+        result.twists[after_stop] = 0.0
     return result

@@ -12,7 +12,8 @@ import dataclasses
 
 import numpy as np
 import pytest
-from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.common.schema import Rotation, Transform
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from drake_ibvs import geometry
 from drake_ibvs.batch import build_batch_loop, simulate_batch
@@ -88,6 +89,13 @@ def assert_batch_equals_single(scenario, X_errs, label):
             difference = float(np.max(np.abs(batched - expected)))
             assert difference <= TOLERANCE, (label, b, name, difference)
             worst = max(worst, difference)
+        if single.joint_positions is not None:
+            difference = float(
+                np.max(np.abs(batch.joint_positions[: k + 1, b] - single.joint_positions))
+            )
+            assert difference <= TOLERANCE, (label, b, "joint_positions", difference)
+            worst = max(worst, difference)
+            assert batch.joint_limit_hits[b] == single.joint_limit_hits, (label, b)
         # Stopped samples stay where they stopped, with a zero twist.
         np.testing.assert_array_equal(
             batch.x_WC[k + 1 :, b], np.broadcast_to(batch.x_WC[k, b], batch.x_WC[k + 1 :, b].shape)
@@ -196,10 +204,9 @@ def test_batch_result_without_histories_matches_with():
     assert without.trajectory_steps == with_histories.steps.sum()
 
 
-def test_batch_loop_refuses_the_scara_and_rendered_vision():
-    scenario = dataclasses.replace(load_scenario("paper-case2"), robot="scara_kinematic")
+def test_batch_loop_refuses_the_dynamic_scara_and_rendered_vision():
     with pytest.raises(NotImplementedError):
-        build_batch_loop(scenario, [RigidTransform()])
+        build_batch_loop(load_scenario("paper-experiment"), [RigidTransform()])
     with pytest.raises(NotImplementedError):
         build_batch_loop(load_scenario("paper-experiment-rendered"), [RigidTransform()])
 
@@ -210,6 +217,104 @@ def test_initial_errors_as_homogeneous_matrices():
     from_transforms = simulate_batch(scenario, X_errs)
     from_matrices = simulate_batch(scenario, np.array([X.GetAsMatrix4() for X in X_errs]))
     np.testing.assert_array_equal(from_matrices.final_x_WC, from_transforms.final_x_WC)
+
+
+# ---- the kinematic SCARA ----------------------------------------------------------------------------
+
+
+def scara_variant(kind, *, law="consistent", latency=0, gain=3.0, calibration=None):
+    base = load_scenario("paper-experiment").with_jacobian(kind)
+    scenario = dataclasses.replace(
+        base,
+        robot="scara_kinematic",
+        duration=5.0,
+        scara=dataclasses.replace(base.scara, law=law),
+        controller=dataclasses.replace(base.controller, gain=gain, latency_periods=latency),
+    )
+    if calibration is not None:
+        scenario.calibration = calibration
+    return scenario
+
+
+def scara_errors(seed, count):
+    """Reachable starts of the paper's experiment: x, y, z within 5 cm, yaw within 30 deg."""
+    rng = np.random.default_rng(seed)
+    return [
+        RigidTransform(RollPitchYaw(0.0, 0.0, rng.uniform(-0.5, 0.5)), rng.uniform(-0.05, 0.05, 3))
+        for _ in range(count)
+    ]
+
+
+# Starts of the experiment (X_err in the goal camera frame; the quill's range is 0..0.33 m, 0.18 m
+# at the scenario's start): a stretched arm, and large rotations about the optical axis that drive
+# the quill into its upper limit on the way (stereo and mono_desired retreat and come back).
+SCARA_STARTS = [
+    error([0.15, 0.0, 0.0]),  # the arm stretched: its Jacobian is singular at the start
+    error([0.0, 0.0, -0.12], [0, 0, 160]),
+    error([0.0, 0.0, -0.12], [0, 0, 172]),
+    error([0.0, 0.0, 0.14]),
+]
+SCARA_CALIBRATION = CalibrationConfig(
+    focal_length=0.016 * 1.15,
+    baseline=0.130 * 0.85,
+    head_mounting_error=Transform(
+        translation=[0.004, -0.003, 0.002], rotation=Rotation(RollPitchYaw(0, 0, 0.05))
+    ),
+)
+
+
+@pytest.mark.parametrize("latency", [0, 1])
+@pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
+def test_kinematic_scara_batch_equals_single_runs(kind, latency):
+    batch = assert_batch_equals_single(
+        scara_variant(kind, latency=latency),
+        [*SCARA_STARTS, *scara_errors(10, 4)],
+        f"scara-{kind.value}-latency{latency}",
+    )
+    assert batch.statuses[0] is Status.ARM_SINGULARITY and batch.steps[0] == 0
+
+
+def test_kinematic_scara_batch_hits_joint_limits_as_single_runs_do():
+    batch = assert_batch_equals_single(
+        scara_variant(JacobianKind.MONO_DESIRED), SCARA_STARTS, "scara-mono_desired-limits"
+    )
+    assert Status.JOINT_LIMIT in batch.statuses
+    assert batch.joint_limit_hits.max() > 0
+
+
+@pytest.mark.parametrize("kind", [JacobianKind.STEREO, JacobianKind.MONO_CURRENT], ids=str)
+def test_kinematic_scara_batch_with_calibration_and_mounting_errors(kind):
+    assert_batch_equals_single(
+        scara_variant(kind, calibration=SCARA_CALIBRATION),
+        [*SCARA_STARTS[1:], *scara_errors(11, 4)],
+        f"scara-{kind.value}-calibration",
+    )
+
+
+def test_kinematic_scara_batch_with_the_naive_law():
+    # The naive law's large rotations (with its velocity scaling and joint stops) amplify
+    # round-off about 1e5-fold within 40 steps (two SVD implementations end 2e-7 apart), so its
+    # starts here are the moderate ones.
+    assert_batch_equals_single(
+        scara_variant(JacobianKind.STEREO, law="naive"),
+        [SCARA_STARTS[0], SCARA_STARTS[3], *scara_errors(12, 5)],
+        "scara-naive",
+    )
+
+
+def test_kinematic_scara_batch_with_an_unreachable_goal():
+    tilt = RotationMatrix.MakeXRotation(np.radians(8.0))
+    scenario = dataclasses.replace(
+        scara_variant(JacobianKind.STEREO),
+        desired=Transform(translation=[0.0, 0.0, 0.5], rotation=Rotation(RollPitchYaw(tilt))),
+    )
+    # Starts untilted (reachable): each error undoes the goal's tilt.
+    X_errs = [
+        RigidTransform(tilt @ RotationMatrix.MakeZRotation(yaw), translation)
+        for yaw, translation in [(0.0, [0.02, 0.02, 0.03]), (0.3, [-0.03, 0.01, 0.0])]
+    ]
+    batch = assert_batch_equals_single(scenario, X_errs, "scara-unreachable")
+    assert batch.statuses == [Status.UNREACHABLE, Status.UNREACHABLE]
 
 
 # ---- the geometry's batch forms against the single forms ----------------------------------------

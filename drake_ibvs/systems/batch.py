@@ -18,13 +18,16 @@ the ``BatchSupervisor`` records the status and the step at which it stopped.
 
 import numpy as np
 from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
 from drake_ibvs import geometry
-from drake_ibvs.conventions import JacobianKind, Status
+from drake_ibvs.conventions import ArmLaw, JacobianKind, Status
 from drake_ibvs.geometry.scalars import batch_rows
+from drake_ibvs.systems import scara
 from drake_ibvs.systems.camera import image_point_order
 from drake_ibvs.systems.controller import IbvsParameters
+from drake_ibvs.systems.robot_controller import SCARA_TWIST_SELECTION, RobotController_
 
 
 def to_batch(vector, width: int) -> np.ndarray:
@@ -394,32 +397,55 @@ class BatchFreeCamera(LeafSystem):
 
 
 class BatchSupervisor(LeafSystem):
-    """Records where each sample stops, and ends the simulation when every sample has stopped.
+    """Combines the statuses, records where each sample stops (and, for a SCARA, its joint-limit
+    hits), and ends the simulation when every sample has stopped.
 
     .. pydrake_system::
 
         name: BatchSupervisor
         input_ports:
+        - status_0
+        - ...
+        - status_(n-1)
+        - limit_flags (optional)
+        output_ports:
         - status
 
-    Discrete state ``[codes (B), steps (B)]``: at each control sample t_k = k T (a periodic update)
-    a sample whose ``status`` turns non-zero for the first time gets that code and k (steps -1 while
-    it runs). A periodic publish at the same samples returns ``ReachedTermination`` when every
-    status is non-zero, so ``AdvanceTo`` stops there, as ``LoopSupervisor`` stops a single run.
-    The update at the last sample of a run does not happen (a run ends before it): read the result
-    with ``stops``, which includes the current sample.
+    - ``status``: each sample's first non-zero code among the inputs, or 0 (``LoopSupervisor``'s
+      rule): what the plant freezes a sample on.
+    - ``limit_flags``: the ``BatchRobotController``'s (2 x B); its second row (joints stopped at a
+      position limit) counts as a joint-limit hit at every sample up to and including the one at
+      which the sample stops, as ``simulate`` counts them.
+
+    Discrete state ``[codes, steps, limit hits]`` (B each): at each control sample t_k = k T (a
+    periodic update) a sample whose status turns non-zero for the first time gets that code and k
+    (steps -1 while it runs). A periodic publish at the same samples returns ``ReachedTermination``
+    when every status is non-zero, so ``AdvanceTo`` stops there, as ``LoopSupervisor`` stops a
+    single run. The update at the last sample of a run does not happen (a run ends before it):
+    read the result with ``stops``, which includes the current sample.
 
     Args:
         period: the control period T (s).
         batch_size: B.
+        num_inputs: how many status inputs.
+        count_limit_hits: add the ``limit_flags`` input.
     """
 
-    def __init__(self, period, batch_size):
+    def __init__(self, period, batch_size, num_inputs=1, count_limit_hits=False):
         super().__init__()
         self.period = float(period)
         self.batch_size = B = int(batch_size)
-        self._status = self.DeclareVectorInputPort("status", B)
-        self.DeclareDiscreteState(np.concatenate([np.zeros(B), -np.ones(B)]))
+        self._inputs = [self.DeclareVectorInputPort(f"status_{i}", B) for i in range(num_inputs)]
+        self._limit_flags = (
+            self.DeclareVectorInputPort("limit_flags", 2 * B) if count_limit_hits else None
+        )
+        self._status = self.DeclareVectorOutputPort(
+            "status",
+            B,
+            lambda context, out: out.SetFromVector(self.status(context)),
+            prerequisites_of_calc={self.all_input_ports_ticket()},
+        )
+        self.DeclareDiscreteState(np.concatenate([np.zeros(B), -np.ones(B), np.zeros(B)]))
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self.period, offset_sec=0.0, update=self._update
         )
@@ -427,18 +453,28 @@ class BatchSupervisor(LeafSystem):
             period_sec=self.period, offset_sec=0.0, publish=self._check
         )
 
-    def _step(self, context) -> int:
-        return int(round(context.get_time() / self.period))
+    def status(self, context) -> np.ndarray:
+        """Each sample's first non-zero status code among the inputs, or 0 (B)."""
+        status = np.array(self._inputs[0].Eval(context))
+        for port in self._inputs[1:]:
+            status = np.where(status != 0.0, status, port.Eval(context))
+        return status
 
-    def _record(self, codes, steps, status, k):
-        first = (codes == 0.0) & (status != 0.0)
+    def _record(self, context, state):
+        B = self.batch_size
+        codes, steps, hits = state[:B], state[B : 2 * B], state[2 * B :]
+        running = codes == 0.0
+        if self._limit_flags is not None:
+            hits += running & (self._limit_flags.Eval(context)[B:] != 0.0)
+        status = self._status.Eval(context)
+        first = running & (status != 0.0)
         codes[first] = status[first]
-        steps[first] = k
+        steps[first] = int(round(context.get_time() / self.period))
+        return codes, steps, hits
 
     def _update(self, context, discrete_state):
         state = context.get_discrete_state_vector().CopyToVector()
-        codes, steps = state[: self.batch_size], state[self.batch_size :]
-        self._record(codes, steps, self._status.Eval(context), self._step(context))
+        self._record(context, state)
         discrete_state.get_mutable_vector(0).SetFromVector(state)
 
     def _check(self, context):
@@ -447,9 +483,191 @@ class BatchSupervisor(LeafSystem):
         return EventStatus.Succeeded()
 
     def stops(self, context):
-        """``(codes (B), steps (B))`` up to and including the current sample: each sample's first
-        non-zero status and the step it appeared at (0 and -1 for a sample still running)."""
-        state = context.get_discrete_state_vector().CopyToVector()
-        codes, steps = state[: self.batch_size], state[self.batch_size :]
-        self._record(codes, steps, self._status.Eval(context), self._step(context))
-        return codes, steps.astype(int)
+        """``(codes, steps, limit hits)`` (B each) up to and including the current sample: each
+        sample's first non-zero status and the step it appeared at (0 and -1 for a sample still
+        running), and its joint-limit hits."""
+        codes, steps, hits = self._record(
+            context, context.get_discrete_state_vector().CopyToVector()
+        )
+        return codes, steps.astype(int), hits.astype(int)
+
+
+# ---- the kinematic SCARA ---------------------------------------------------------------------------
+
+
+class BatchHeadKinematics(LeafSystem):
+    """``HeadKinematics`` for B samples: the plant's own forward kinematics, sample by sample.
+
+    .. pydrake_system::
+
+        name: BatchHeadKinematics
+        input_ports:
+        - joint_positions
+        output_ports:
+        - X_WC
+
+    ``joint_positions`` (4 x B) to the true head frames ``X_WC`` (7 x B). Not vectorised: each
+    sample is one call of the MultibodyPlant's kinematics (the same calls as the single system).
+
+    Args:
+        batch_size: B.
+        mounting_error: see ``HeadKinematics``.
+    """
+
+    def __init__(self, batch_size, mounting_error=None):
+        super().__init__()
+        self.batch_size = B = int(batch_size)
+        self.mounting_error = RigidTransform() if mounting_error is None else mounting_error
+        self._mount = None if self.mounting_error.IsExactlyIdentity() else self.mounting_error
+        self._plant = scara.plant_of_scalar(float)
+        self._plant_context = self._plant.CreateDefaultContext()
+        self._head = self._plant.GetFrameByName(scara.HEAD_FRAME)
+        self._world = self._plant.world_frame()
+        self._q = self.DeclareVectorInputPort("joint_positions", scara.NUM_JOINTS * B)
+        self.DeclareVectorOutputPort(
+            "X_WC",
+            7 * B,
+            lambda context, out: out.SetFromVector(
+                from_batch(self.head_poses(to_batch(self._q.Eval(context), scara.NUM_JOINTS)))
+            ),
+            prerequisites_of_calc={self.input_port_ticket(self._q.get_index())},
+        )
+
+    def head_poses(self, q) -> np.ndarray:
+        """X_WC (B, 7) at joint positions q (B, 4)."""
+        out = np.empty((len(q), 7))
+        for b, q_b in enumerate(q):
+            self._plant.SetPositions(self._plant_context, q_b)
+            X = self._plant.CalcRelativeTransform(self._plant_context, self._world, self._head)
+            if self._mount is not None:
+                X = X @ self._mount
+            out[b, :4] = X.rotation().ToQuaternion().wxyz()
+            out[b, 4:] = X.translation()
+        return out
+
+
+class BatchRobotController(LeafSystem):
+    """``RobotController`` (direct feedthrough) for B samples.
+
+    .. pydrake_system::
+
+        name: BatchRobotController
+        input_ports:
+        - camera_twist
+        - joint_positions
+        output_ports:
+        - joint_velocity_command
+        - limit_flags
+        - status
+
+    The head Jacobian of each sample from a single ``RobotController``'s ``head_jacobian`` (the
+    plant's, sample by sample), the law's solve by ``geometry.pseudo_inverse_apply_batch`` (the
+    same rank test), then ``RobotController.apply_limits``'s rules vectorised: ``camera_twist``
+    (6 x B), ``joint_positions`` (4 x B) to ``joint_velocity_command`` (4 x B), ``limit_flags``
+    (2 x B: ``[velocity_scaled, joints_stopped]``) and ``status`` (B: ``ARM_SINGULARITY`` or 0).
+
+    Args:
+        law: an ``ArmLaw``.
+        period: the control period T (s).
+        batch_size: B.
+    """
+
+    def __init__(self, law, period, batch_size):
+        super().__init__()
+        self.single = RobotController_[float](law, period)
+        self.law = self.single.law
+        self.period = self.single.period
+        self.limits = self.single.limits
+        self.batch_size = B = int(batch_size)
+        n = scara.NUM_JOINTS
+        self._twist = self.DeclareVectorInputPort("camera_twist", 6 * B)
+        self._q = self.DeclareVectorInputPort("joint_positions", n * B)
+        self._command = self.DeclareCacheEntry(
+            "command",
+            ValueProducer(allocate=AbstractValue.Make(()).Clone, calc=self._calc_command),
+            prerequisites_of_calc={self.all_input_ports_ticket()},
+        )
+        after = {self._command.ticket()}
+        for name, index in (("joint_velocity_command", 0), ("limit_flags", 1), ("status", 2)):
+            self.DeclareVectorOutputPort(
+                name,
+                (n, 2, 1)[index] * B,
+                lambda context, out, i=index: out.SetFromVector(
+                    np.ravel(self._command.Eval(context)[i])
+                ),
+                prerequisites_of_calc=after,
+            )
+
+    def _calc_command(self, context, value):
+        qdot, flags, status = self.joint_velocities(
+            to_batch(self._twist.Eval(context), 6),
+            to_batch(self._q.Eval(context), scara.NUM_JOINTS),
+        )
+        value.set_value((batch_rows(qdot), batch_rows(flags), status))
+
+    def joint_velocities(self, V, q):
+        """``(qdot (B, 4), flags (B, 2), status codes (B))``: ``RobotController.joint_velocities``
+        of each sample."""
+        J = np.array([self.single.head_jacobian(q_b) for q_b in q])
+        if self.law is ArmLaw.CONSISTENT:
+            rows = list(SCARA_TWIST_SELECTION)
+            J, V = J[:, rows], V[:, rows]
+        qdot, ok = geometry.pseudo_inverse_apply_batch(J, V, self.single.rank_tolerance)
+        qdot = np.array(qdot)
+        flags = np.zeros((len(q), 2))
+        status = np.where(ok, 0.0, float(Status.ARM_SINGULARITY))
+        if np.any(ok):
+            qdot[ok], flags[ok] = self.apply_limits(qdot[ok], q[ok])
+        return qdot, flags, status
+
+    def apply_limits(self, qdot, q):
+        """``(qdot, flags)``: ``RobotController.apply_limits`` of each sample (B, 4)."""
+        ratio = np.max(np.abs(qdot) / self.limits.velocity, axis=1)
+        scaled = ratio > 1.0
+        qdot = np.divide(qdot, ratio[:, None], out=np.array(qdot), where=scaled[:, None])
+        q_next = q + self.period * qdot
+        above = q_next > self.limits.upper
+        below = q_next < self.limits.lower
+        stopped = np.count_nonzero(above | below, axis=1)
+        qdot = np.where(above, (self.limits.upper - q) / self.period, qdot)
+        qdot = np.where(below, (self.limits.lower - q) / self.period, qdot)
+        return qdot, np.column_stack([scaled.astype(float), stopped.astype(float)])
+
+
+class BatchJointIntegrator(LeafSystem):
+    """The ideal velocity servo for B samples, ``q[k+1] = q[k] + T qdot_cmd[k]``
+    (``DiscreteTimeIntegrator``'s update); a sample whose ``status`` is not 0 does not move.
+
+    .. pydrake_system::
+
+        name: BatchJointIntegrator
+        input_ports:
+        - joint_velocity_command
+        - status
+        output_ports:
+        - joint_positions
+
+    Args:
+        period: T (s).
+        q_initial: (B, 4).
+    """
+
+    def __init__(self, period, q_initial):
+        super().__init__()
+        self.period = float(period)
+        self.q_initial = np.array(q_initial, dtype=float).reshape(-1, scara.NUM_JOINTS)
+        B = len(self.q_initial)
+        self._command = self.DeclareVectorInputPort("joint_velocity_command", scara.NUM_JOINTS * B)
+        self._status = self.DeclareVectorInputPort("status", B)
+        state = self.DeclareDiscreteState(from_batch(self.q_initial))
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period_sec=self.period, offset_sec=0.0, update=self._update
+        )
+        self.DeclareStateOutputPort("joint_positions", state)
+
+    def _update(self, context, discrete_state):
+        q = to_batch(context.get_discrete_state_vector().CopyToVector(), scara.NUM_JOINTS)
+        qdot = to_batch(self._command.Eval(context), scara.NUM_JOINTS)
+        moving = self._status.Eval(context) == 0.0
+        q[moving] = q[moving] + self.period * qdot[moving]
+        discrete_state.get_mutable_vector(0).SetFromVector(from_batch(q))
