@@ -5,17 +5,21 @@ case 2, 400 steps) is run from B random initial errors around the paper's (B = 1
 10^4) as one ``simulate_batch``, in this process, beside the single-run loop (``simulate`` of the
 same scenario, its microseconds per step); then a 10^4 batch is split over a 2-process
 ``ProcessPoolExecutor`` (spawn; the scenario travels as YAML text, the initial errors as arrays)
-and timed from submission to the last result, with the workers already started. The figures are
+and timed from submission to the last result, with the workers already started; last, the
+kinematic SCARA (the paper's experiment, 3 points) batched beside its single run. The figures are
 wall-clock simulation times (``simulate_batch``'s ``wall_time``: Initialize and AdvanceTo; not the
-diagram's construction, reported apart). Not a test: nothing is asserted.
+diagram's construction, reported apart), with the process's CPU time beside them (on a shared
+machine the wall time also counts what other processes took). Not a test: nothing is asserted.
 
     python3 analysis/benchmark_batch.py [--quick] [--no-allocator-tuning]
 """
 
 import argparse
 import concurrent.futures
+import dataclasses
 import multiprocessing
 import os
+import resource
 import time
 
 import numpy as np
@@ -45,6 +49,24 @@ def initial_errors(scenario: Scenario, count: int, seed: int = 0) -> np.ndarray:
     )
 
 
+def scara_errors(count: int, seed: int = 0) -> np.ndarray:
+    """(count, 4, 4) reachable starts of the experiment: x, y, z within 5 cm, yaw within 30 deg."""
+    rng = np.random.default_rng(seed)
+    return np.array(
+        [
+            RigidTransform(
+                RollPitchYaw(0.0, 0.0, rng.uniform(-0.5, 0.5)), rng.uniform(-0.05, 0.05, 3)
+            ).GetAsMatrix4()
+            for _ in range(count)
+        ]
+    )
+
+
+def peak_memory_mb() -> float:
+    """This process's peak resident memory (MB; Linux reports kilobytes)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def time_single(scenario: Scenario, repeats: int) -> float:
     """Best microseconds per step of the single-run loop (``simulate``)."""
     figures = []
@@ -62,7 +84,13 @@ def run_chunk(scenario_yaml: str, X_errs: np.ndarray) -> tuple:
     start, cpu_start = time.perf_counter(), time.process_time()
     result = simulate_batch(scenario, X_errs)
     total, cpu = time.perf_counter() - start, time.process_time() - cpu_start
-    return result.wall_time, result.trajectory_steps, total - result.wall_time, cpu
+    return (
+        result.wall_time,
+        result.trajectory_steps,
+        total - result.wall_time,
+        cpu,
+        peak_memory_mb(),
+    )
 
 
 def _initialize_worker(allocator_tuning: bool) -> None:
@@ -90,6 +118,7 @@ def time_two_processes(scenario: Scenario, X_errs: np.ndarray, allocator_tuning:
         "worker_simulation_s": [r[0] for r in results],
         "worker_build_s": [r[2] for r in results],
         "worker_cpu_s": [r[3] for r in results],
+        "worker_peak_mb": [r[4] for r in results],
     }
 
 
@@ -126,7 +155,7 @@ def main(argv=None):
     print("|---:|---:|---:|---:|---:|---:|")
     all_errors = initial_errors(scenario, max(max(sizes), two_process_size))
     for size in sizes:
-        wall_time, trajectory_steps, build, cpu = run_chunk(
+        wall_time, trajectory_steps, build, cpu, _ = run_chunk(
             yaml_dump_typed(scenario), all_errors[:size]
         )
         print(
@@ -141,8 +170,23 @@ def main(argv=None):
         f" {two['us_per_trajectory_step']:.2f} us per trajectory-step"
         f" (workers: simulation {', '.join(f'{t:.2f}' for t in two['worker_simulation_s'])} s,"
         f" build {', '.join(f'{t:.2f}' for t in two['worker_build_s'])} s,"
-        f" CPU {', '.join(f'{t:.2f}' for t in two['worker_cpu_s'])} s)"
+        f" CPU {', '.join(f'{t:.2f}' for t in two['worker_cpu_s'])} s,"
+        f" peak memory {', '.join(f'{m:.0f}' for m in two['worker_peak_mb'])} MB)"
     )
+    print(f"peak memory of this process: {peak_memory_mb():.0f} MB")
+    scara = dataclasses.replace(load_scenario("paper-experiment"), robot="scara_kinematic")
+    print()
+    print(
+        f"kinematic SCARA (paper-experiment, 3 points): single run {time_single(scara, 1):.1f} us/step"
+    )
+    for size in [10, 100] if args.quick else [10, 100, 1000]:
+        wall_time, trajectory_steps, build, cpu, _ = run_chunk(
+            yaml_dump_typed(scara), scara_errors(size)
+        )
+        print(
+            f"  batch {size}: {1e6 * wall_time / trajectory_steps:.2f} us per trajectory-step"
+            f" (CPU {1e6 * cpu / trajectory_steps:.2f}, build {build:.2f} s)"
+        )
     print(f"load average at the end: {os.getloadavg()[0]:.1f}")
 
 

@@ -7,21 +7,32 @@ the failure it stopped on), the step at which it stopped, the error norms and th
 optionally the histories. The diagram is the single loop's chain with the batched systems of
 ``systems.batch``::
 
-    desired_features ─────────────────────────────────────────────────┐
-                                                                       v
-    ┌──────────────┐ image_points ┌─────────────────────────┐ features ┌───────────────────────┐
-    │ batch_camera │─────────────>│ batch_feature_extraction│─────────>│ batch_ibvs_controller │
-    └──────────────┘ image_status └─────────────────────────┘ status   └───────────────────────┘
-           ^                                                     camera_twist, status │
-           │                     ┌───────────────────┐                                │
-           └────── X_WC ─────────│ batch_free_camera │<───────────────────────────────┤
-                                 └───────────────────┘        ┌──────────────────┐    │
-                                                              │ batch_supervisor │<───┘
-                                                              └──────────────────┘
+    desired_features ──────────────────────────────────────────────────┐
+                                                                        v
+    ┌──────────────┐ image_points ┌──────────────────────────┐ features ┌───────────────────────┐
+    │ batch_camera │─────────────>│ batch_feature_extraction │─────────>│ batch_ibvs_controller │
+    └──────────────┘ image_status └──────────────────────────┘ status   └───────────────────────┘
+           ^                                                                  │ camera_twist
+           │          ┌────────────────────────────────────┐ <────────────────┘ status
+           └── X_WC ──│ robot: batch_free_camera, or the   │     ┌──────────────────┐
+                      │ SCARA's robot controller, joint    │<────│ batch_supervisor │
+                      │ integrator and head kinematics     │     └──────────────────┘
+                      └────────────────────────────────────┘ status (combined)
 
-Drake's framework cost is paid once per control step for the whole batch. Supported: the free
-camera, geometric vision, both camera kinds, every Jacobian choice, the finite sensor, calibration
-errors (the law's f, d), latency 0 or 1. Not batched: the SCARA robots and rendered vision.
+The supervisor combines the statuses (the IBVS law's; for a SCARA also the arm's) into the one the
+robot freezes samples on, records where each sample stopped (and a SCARA's joint-limit hits), and
+ends the run when every sample has stopped. Drake's framework cost is paid once per control step
+for the whole batch.
+
+Supported: the free camera and the kinematic SCARA (both arm laws; its plant's kinematics and
+Jacobian are evaluated sample by sample, the rest is vectorised), geometric vision, both camera
+kinds, every Jacobian choice, the finite sensor, calibration errors (the law's f, d; the head's
+mounting), latency 0 or 1. Not batched: the dynamic SCARA (a 1 ms MultibodyPlant per sample) and
+rendered vision.
+
+Trajectories equal the single runs' to round-off (tests/test_batch.py), except where the loop
+itself amplifies round-off: a divergence far into the nonlinear regime, or the naive arm law's
+saturated large rotations, where any two implementations (two SVD libraries) drift apart.
 """
 
 import ctypes
@@ -162,7 +173,7 @@ def build_batch_loop(
     """The batch loop of ``scenario`` from the initial errors ``X_errs`` (see the module's diagram).
 
     Args:
-        scenario: a validated scenario (free camera, geometric vision).
+        scenario: a validated scenario (free camera or kinematic SCARA, geometric vision).
         X_errs: B initial errors (RigidTransforms or (B, 4, 4) homogeneous matrices), each
             replacing the scenario's ``initial_error``.
         histories: add ``VectorLogSink``s (X_WC, features, camera_twist) sampled every period.
@@ -359,7 +370,7 @@ def simulate_batch(
     scenario's duration is reached; each sample's outcome is its single ``simulate`` run's.
 
     Args:
-        scenario: a validated scenario (free camera, geometric vision).
+        scenario: a validated scenario (free camera or kinematic SCARA, geometric vision).
         X_errs: B initial errors (see ``build_batch_loop``); ignored when ``loop`` is given.
         histories: keep every sample's poses, twists and features at every step.
         loop: a loop built by ``build_batch_loop`` (with ``histories`` if asked for).
