@@ -2,8 +2,10 @@
 LeafSystems (float only).
 
 Each system is the batched twin of a single-run system (``camera``, ``feature_extraction``,
-``controller``, ``free_camera``, ``supervisor``), built on the same geometry functions in their
-batch forms (``geometry.*_batch``), which share their equations with the single forms. Ports carry
+``controller``, ``free_camera``, ``supervisor``; for the kinematic SCARA ``robot_controller``,
+the ideal servo and ``scara.HeadKinematics``), built on the same geometry functions in their
+batch forms (``geometry.*_batch``), which share their equations with the single forms, and, for
+the SCARA, on the same plant calls, sample by sample. Ports carry
 the B samples' vectors component by component (component-major, the layout the batch forms compute
 in, so nothing is transposed between systems): ``X_WC`` is ``(qw of every sample, qx of every
 sample, ..., pz of every sample)`` (7B), a (7, B) array read row by row; likewise ``features``
@@ -11,9 +13,9 @@ sample, ..., pz of every sample)`` (7B), a (7, B) array read row by row; likewis
 and ``from_batch`` convert to and from the (B, width) view.
 
 A sample stops where its single run would: at the first control sample whose status is not
-``RUNNING``. Every status is a function of the pose only, so once the plant freezes a sample (it
-stops moving, keeps its pose) its status stays, the law's twist for it is zero from then on, and
-the ``BatchSupervisor`` records the status and the step at which it stopped.
+``RUNNING``. Every status is a function of the sample's state (its pose, or the SCARA's joints),
+so once the plant freezes a sample (it stops moving, keeps its state) its status stays; the
+``BatchSupervisor`` records the status and the step at which it stopped.
 """
 
 import numpy as np
