@@ -1,5 +1,12 @@
 """``drake-ibvs analyse``: the stability analysis report, its figures and ``analysis.json``.
 
+Compute, then write: ``run_analysis(out_dir, ...)`` runs the linearisations, the eq. 18 maps, the
+runs along case 2 and the basin sweeps, draws the figures and returns an ``AnalysisFindings``
+(plain numbers and statuses); its ``claims()`` are the paper's claims with verdicts computed from
+those numbers; ``render_markdown(findings)`` writes ``report.md`` from the findings alone, and
+``findings.to_dict()`` is ``analysis.json``. ``analyse(out_dir, ...)`` (``drake-ibvs analyse``,
+``analysis/stability_analysis.py``) does both.
+
 ``analysis.json`` keys:
 
 - ``loops``: per loop (``free_camera/stereo``, ``free_camera/mono_desired``,
@@ -7,20 +14,25 @@
   ``step_map_simulated``), ``eigenvalues_at_goal`` (complex, as [re, im] pairs),
   ``spectral_radius_at_goal``, ``max_stable_gain_T`` (the largest stable lambda T, keys ``"0"``
   and ``"1"`` for ``latency_periods``; the dynamic SCARA has ``"0"`` only), ``linearization_s``
-  (wall time of one linearisation); the dynamic loop also ``servo_poles_1ms``.
+  (wall time of one linearisation), ``gain_T`` (the loop's own lambda T), ``robot``; the dynamic
+  loop also ``servo_poles_1ms``, ``servo_velocity_gain`` (Kv, 1/s) and ``servo_time_step`` (s).
 - ``closed_forms``: ``max_stable_gain_T`` of an exact Jacobian, ``{"0": 2.0, "1": 1.0}``.
 - ``gain_sweep``: ``gains_T`` and, per loop and latency, ``spectral_radius``.
 - ``condition``: per slice and Jacobian, ``min_eigenvalue`` statistics over the grid
-  (``fraction_positive``, ``minimum``), and at the paper's case 2 start, ``case2_initial``.
+  (``fraction_positive``, ``minimum``, ``maximum``, ``max_deviation_from_1``: max |eig - 1|,
+  ``grid``), and at the paper's case 2 start, ``case2_initial``.
 - ``calibration``: per (focal factor, baseline factor), the stereo condition's
   ``fraction_positive`` and ``minimum`` over the depth-roll slice and the basin's
   ``fraction_converged``.
 - ``sweeps``: per sweep name, ``fraction_converged`` ({jacobian: {unbounded, sensor}}),
   ``counts``, ``runs_per_second``, ``num_runs``, ``stereo_vs_mono_desired`` (per image setting,
-  how many runs converge with one and not the other, with example initial errors).
+  how many runs converge with one and not the other, with example initial errors), ``failures``
+  (per Jacobian, unbounded image: how many runs did not converge, their statuses and the range of
+  each coordinate over them).
 - ``trajectory_spectral_radius``: per Jacobian, the largest and final spectral radius of the
-  Taylor approximation along the case 2 run.
-- ``claims``: the paper's claims with ``verdict`` and ``evidence``.
+  Taylor approximation along the case 2 run, and the run's ``status``.
+- ``claims``: the paper's claims with ``verdict`` and ``evidence`` (and the numbers behind them).
+- ``grid``, ``samples``, ``quick``, ``elapsed_s``, ``stage_s`` (wall time of each stage).
 """
 
 import dataclasses
@@ -34,18 +46,263 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from drake_ibvs.conventions import Robot, Status  # noqa: E402
 from drake_ibvs.loop import build_loop  # noqa: E402
 from drake_ibvs.scenarios import load_scenario  # noqa: E402
 from drake_ibvs.simulation import simulate  # noqa: E402
 from drake_ibvs.stability import condition, linearization  # noqa: E402
-from drake_ibvs.stability.basins import SLICES, SweepSpec, plot_sweep, run_sweep, save_sweep  # noqa: E402
+from drake_ibvs.stability.basins import (  # noqa: E402
+    RANDOM_BOX,
+    SLICES,
+    SweepSpec,
+    plot_sweep,
+    run_sweep,
+    save_sweep,
+)
 
 CONDITION_KINDS = ("stereo", "mono_desired", "mono_mean")
 CALIBRATION_FACTORS = ((0.7, 1.0), (1.3, 1.0), (1.0, 0.7), (1.0, 1.3), (0.7, 1.3), (1.3, 0.7))
+CONVERGED = Status.CONVERGED.label
+
+# The "exact Jacobian" check compares the controller's stereo Jacobian with J_true, the central
+# differences of the camera's projection (stability.condition, step FD_STEP = 1e-6): an exact
+# Jacobian gives eigenvalues 1 up to the differences' truncation error, which grows as
+# (FD_STEP / depth)^2 and is amplified by J's conditioning. Measured with grid 13 (27 x 27 poses)
+# on both slices of paper-case1, paper-case2 and paper-experiment: max |eig - 1| = 4.7e-9 on
+# depth_roll and 1.3e-6 on lateral_tilt (at a pose with two points 2.4 mm in front of the camera,
+# cond(J) = 7e4; it drops 100x per 10x smaller step, so it is the differences', not the
+# Jacobian's). 1e-5 leaves a margin of about 8; a Jacobian with f or d wrong by 1 % is off by 1e-2.
+EXACT_JACOBIAN_TOLERANCE = 1e-5
+# Two linearisations at the goal behave alike when their sorted eigenvalues agree to this (both
+# come from the same method on the same state: anything above round-off is a real difference).
+EIGENVALUE_TOLERANCE = 1e-9
+# A servo pole "is" 1 - Kv h (or 1) when within this (the step map is exact, by AutoDiffXd).
+POLE_TOLERANCE = 1e-6
+# The calibration claim holds when no basin shrinks by more than this fraction of the slice.
+BASIN_SHRINK_TOLERANCE = 0.05
 
 
 def _pairs(values):
     return [[float(np.real(z)), float(np.imag(z))] for z in np.sort_complex(np.asarray(values))]
+
+
+def _gain_T(scenario) -> float:
+    return scenario.controller.gain * scenario.controller.period
+
+
+# ---- findings ---------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class AnalysisFindings:
+    """Everything ``report.md`` and ``analysis.json`` say, as numbers and statuses.
+
+    The fields are the sections of ``analysis.json`` (see the module docstring), as plain dicts
+    and lists; ``claims()`` derives the verdicts from them.
+    """
+
+    grid: int
+    samples: int
+    quick: bool
+    loops: dict
+    closed_forms: dict
+    gain_sweep: dict
+    condition: dict
+    trajectory_spectral_radius: dict
+    sweeps: dict
+    calibration: dict
+    figures: list = dataclasses.field(default_factory=list)  # file names
+    elapsed_s: float = 0.0
+    stage_s: dict = dataclasses.field(default_factory=dict)
+
+    def claims(self) -> list:
+        """The paper's claims, each with a verdict and evidence computed from the numbers."""
+        return [
+            _exact_jacobian_claim(self),
+            _alike_at_goal_claim(self),
+            _case2_claim(self),
+            _large_errors_claim(self),
+            _calibration_claim(self),
+        ]
+
+    def to_dict(self) -> dict:
+        data = dataclasses.asdict(self)
+        data["claims"] = self.claims()
+        return data
+
+
+def _exact_jacobian_claim(f: AnalysisFindings) -> dict:
+    stereo = {name: f.condition[name]["stereo"] for name in SLICES if name in f.condition}
+    deviation = max(v["max_deviation_from_1"] for v in stereo.values())
+    all_positive = all(v["fraction_positive"] == 1.0 for v in stereo.values())
+    exact = all_positive and deviation <= EXACT_JACOBIAN_TOLERANCE
+    slices = " and ".join(stereo)
+    evidence = (
+        f"with exact calibration, every eigenvalue of sym(J_used+ J_true) over the {slices} "
+        f"slices is within {deviation:.2g} of 1 (1 means exact; J_true by central differences "
+        f"of the projection, whose error allows {EXACT_JACOBIAN_TOLERANCE:g})"
+    )
+    if not exact:
+        evidence += (
+            ": beyond that allowance"
+            if all_positive
+            else "; the condition even fails at some poses (fraction positive "
+            + ", ".join(f"{k} {v['fraction_positive']:.3f}" for k, v in stereo.items())
+            + ")"
+        )
+    return {
+        "claim": "Stereo vision gives an exact image Jacobian at any location, not only near the goal.",
+        "verdict": "confirmed" if exact else "refuted",
+        "evidence": evidence,
+        "max_deviation_from_1": deviation,
+        "tolerance": EXACT_JACOBIAN_TOLERANCE,
+    }
+
+
+def _alike_at_goal_claim(f: AnalysisFindings) -> dict:
+    stereo = f.loops["free_camera/stereo"]
+    mono = f.loops["free_camera/mono_desired"]
+    a, b = np.array(stereo["eigenvalues_at_goal"]), np.array(mono["eigenvalues_at_goal"])
+    difference = float(np.max(np.abs(a - b))) if a.shape == b.shape else float("inf")
+    alike = difference < EIGENVALUE_TOLERANCE
+    return {
+        "claim": "At the goal, the monocular (fixed Jacobian) and stereo loops behave alike.",
+        "verdict": "confirmed" if alike else "refuted",
+        "evidence": (
+            f"spectral radius at the goal {stereo['spectral_radius_at_goal']:.6f} (stereo) and "
+            f"{mono['spectral_radius_at_goal']:.6f} (mono_desired); the sorted eigenvalues "
+            + (f"agree to {difference:.1e}" if np.isfinite(difference) else "differ in number")
+            + ("" if alike else f", more than {EIGENVALUE_TOLERANCE:g}")
+        ),
+        "max_eigenvalue_difference": difference,
+    }
+
+
+def _case2_claim(f: AnalysisFindings) -> dict:
+    runs = f.trajectory_spectral_radius
+    stereo, mono = runs["stereo"]["status"], runs["mono_desired"]["status"]
+    reproduced = stereo == CONVERGED and mono != CONVERGED
+    start = f.condition["case2_initial"]["mono_desired"][0]
+    holds = start > 0
+    evidence = (
+        f"in simulation stereo ends `{stereo}` and mono_desired `{mono}`; at case 2's start the "
+        f"eq. 18 condition {'holds' if holds else 'fails'} for mono_desired (smallest eigenvalue "
+        f"{start:.3f})"
+    )
+    if not holds and mono == CONVERGED:
+        evidence += " yet the loop converges: the condition is sufficient for a local decrease, not necessary"
+    elif holds and mono != CONVERGED:
+        evidence += " yet the loop fails: a condition at the start does not decide the whole run"
+    elif not holds:
+        evidence += ", consistent with its failure"
+    return {
+        "claim": "In case 2 the monocular loop diverges and the stereo loop converges (Fig. 5).",
+        "verdict": "reproduced" if reproduced else "not reproduced",
+        "evidence": evidence,
+        "stereo_status": stereo,
+        "mono_desired_status": mono,
+        "mono_desired_condition_at_start": start,
+    }
+
+
+def _failure_text(failures: dict) -> str:
+    if not failures["count"]:
+        return "never fails"
+    statuses = ", ".join(f"`{s}` {n}" for s, n in failures["statuses"].items())
+    ranges = ", ".join(
+        f"{axis} {lo:g} to {hi:g}" if lo != hi else f"{axis} {lo:g}"
+        for axis, (lo, hi) in failures["ranges"].items()
+    )
+    runs = "run" if failures["count"] == 1 else "runs"
+    return f"fails in {failures['count']} {runs} ({statuses}) at {ranges}"
+
+
+def _large_errors_claim(f: AnalysisFindings) -> dict:
+    name = "depth_roll" if "depth_roll" in f.sweeps else next(iter(f.sweeps))
+    sweep = f.sweeps[name]
+    fractions = sweep["fraction_converged"]
+    stereo = fractions["stereo"]["unbounded"]
+    others = {k: v["unbounded"] for k, v in fractions.items() if k != "stereo"}
+    all_stereo = {n: s["fraction_converged"]["stereo"]["unbounded"] for n, s in f.sweeps.items()}
+    if all(v == 1.0 for v in all_stereo.values()):
+        verdict = "confirmed"
+    elif stereo >= max(others.values(), default=0.0):
+        verdict = "partly confirmed"
+    else:
+        verdict = "refuted"
+    comparison = ", ".join(f"{k} {v:.0%}" for k, v in others.items())
+    evidence = (
+        f"{name} basin: stereo converges in {stereo:.0%} of the slice ({comparison}); stereo "
+        f"{_failure_text(sweep['failures']['stereo'])}"
+    )
+    if "sensor" in fractions["stereo"]:
+        failed = {
+            s: n for s, n in sweep["counts"].get("stereo/sensor", {}).items() if s != CONVERGED
+        }
+        evidence += f"; with a finite sensor {fractions['stereo']['sensor']:.0%} converge"
+        if failed:
+            status, count = max(failed.items(), key=lambda kv: kv[1])
+            evidence += f" (most failures `{status}`: {count} runs)"
+    evidence += "; over every sweep stereo converges in " + ", ".join(
+        f"{n} {v:.0%}" for n, v in all_stereo.items()
+    )
+    return {
+        "claim": "With stereo, stability is assured even when the initial errors are very large.",
+        "verdict": verdict,
+        "evidence": evidence,
+        "stereo_fraction_converged": all_stereo,
+    }
+
+
+def _calibration_claim(f: AnalysisFindings) -> dict:
+    entries = list(f.calibration.values())
+    exact = next(v for v in entries if v["focal_factor"] == 1.0 and v["baseline_factor"] == 1.0)
+    wrong = [v for v in entries if v is not exact]
+    worst = min(wrong, key=lambda v: v["condition_minimum"])
+    smallest = min(wrong, key=lambda v: v["fraction_converged"])
+    spread = max(max(abs(v["focal_factor"] - 1.0), abs(v["baseline_factor"] - 1.0)) for v in wrong)
+    positive = worst["condition_minimum"] > 0
+    basin_kept = (
+        smallest["fraction_converged"] >= exact["fraction_converged"] - BASIN_SHRINK_TOLERANCE
+    )
+    if positive and basin_kept:
+        verdict = f"confirmed within +-{spread:.0%}"
+    elif positive or basin_kept:
+        verdict = "partly confirmed"
+    else:
+        verdict = "refuted"
+    if positive:
+        condition_text = (
+            f"eq. 18 stays positive on the whole depth-roll slice for every f, d error tried (up to "
+            f"+-{spread:.0%}; worst f x {worst['focal_factor']:g}, d x {worst['baseline_factor']:g}: "
+            f"minimum {worst['condition_minimum']:.3f})"
+        )
+    else:
+        condition_text = (
+            f"eq. 18 fails for f x {worst['focal_factor']:g}, d x {worst['baseline_factor']:g} "
+            f"(minimum {worst['condition_minimum']:.3f})"
+        )
+    basin_text = (
+        f"the basin shrinks most for f x {smallest['focal_factor']:g}, d x "
+        f"{smallest['baseline_factor']:g}: {smallest['fraction_converged']:.0%} converge against "
+        f"{exact['fraction_converged']:.0%} exactly calibrated"
+        + (
+            ""
+            if basin_kept
+            else f" (more than the {BASIN_SHRINK_TOLERANCE:.0%} of the slice allowed)"
+        )
+    )
+    return {
+        "claim": "The loop converges even though the stereo head is not precisely calibrated.",
+        "verdict": verdict,
+        "evidence": f"{condition_text}; {basin_text}",
+        "worst_condition_minimum": worst["condition_minimum"],
+        "smallest_fraction_converged": smallest["fraction_converged"],
+        "exact_fraction_converged": exact["fraction_converged"],
+    }
+
+
+# ---- running ----------------------------------------------------------------------------------
 
 
 def loop_scenarios():
@@ -61,7 +318,7 @@ def loop_scenarios():
 
 
 def servo_poles(scenario) -> np.ndarray:
-    """Eigenvalues of the dynamic SCARA's 1 ms step at the goal, between control samples (the
+    """Eigenvalues of the dynamic SCARA's plant step at the goal, between control samples (the
     servo and plant alone, the held command constant)."""
     loop = build_loop(scenario, loggers=False)
     context = linearization.state_context(loop)
@@ -70,60 +327,274 @@ def servo_poles(scenario) -> np.ndarray:
     return np.linalg.eigvals(A)
 
 
-def analyse_loops(data, progress, quick):
+def analyse_loops(quick: bool, progress) -> tuple:
+    """(loops, gain_sweep, closed_forms) of ``AnalysisFindings``."""
     gains_T = np.linspace(0.05, 4.0, 12 if quick else 48)
-    data["gain_sweep"] = {"gains_T": gains_T.tolist()}
-    data["loops"] = {}
+    gain_sweep = {"gains_T": gains_T.tolist()}
+    loops = {}
     for key, scenario in loop_scenarios():
         progress(f"linearisation and gain limits: {key}")
+        dynamic = scenario.robot_kind is Robot.SCARA_DYNAMIC
         start = time.perf_counter()
         linear = linearization.linearize(scenario)
         elapsed = time.perf_counter() - start
         entry = {
+            "robot": scenario.robot,
+            "gain_T": _gain_T(scenario),
             "method": linear.method,
             "eigenvalues_at_goal": _pairs(linear.eigenvalues),
             "spectral_radius_at_goal": linear.spectral_radius,
             "linearization_s": elapsed,
             "max_stable_gain_T": {},
         }
-        latencies = (0,) if scenario.robot == "scara_dynamic" else (0, 1)
         sweep = {}
-        for latency in latencies:
-            # The servo's lag lets the dynamic loop take more gain than 2: scan further.
-            upper = 6.0 if scenario.robot == "scara_dynamic" else 3.0
-            coarse = np.linspace(
-                0.05, upper, 12 if quick or scenario.robot == "scara_dynamic" else 30
-            )
+        # The dynamic loop: one latency (the servo's own lag); it takes more gain than 2: scan
+        # further.
+        for latency in (0,) if dynamic else (0, 1):
+            upper = 6.0 if dynamic else 3.0
+            coarse = np.linspace(0.05, upper, 12 if quick or dynamic else 30)
             entry["max_stable_gain_T"][str(latency)] = linearization.max_stable_gain(
                 scenario, latency, coarse=coarse, tolerance=1e-3 if quick else 1e-4
             )
             sweep[str(latency)] = linearization.gain_sweep(scenario, gains_T, latency).tolist()
-        if scenario.robot == "scara_dynamic":
+        if dynamic:
             entry["servo_poles_1ms"] = _pairs(servo_poles(scenario))
-        data["loops"][key] = entry
-        data["gain_sweep"][key] = sweep
-    data["closed_forms"] = {"max_stable_gain_T": {"0": 2.0, "1": 1.0}}
+            entry["servo_velocity_gain"] = scenario.scara.velocity_gain
+            entry["servo_time_step"] = scenario.scara.plant_time_step
+        loops[key] = entry
+        gain_sweep[key] = sweep
+    return loops, gain_sweep, {"max_stable_gain_T": {"0": 2.0, "1": 1.0}}
 
 
-def plot_poles_and_gains(data, out_dir) -> list:
+def _slice_values(slice_name: str, grid: int):
+    (_, _, lo0, hi0), (_, _, lo1, hi1) = SLICES[slice_name].axes
+    return np.linspace(lo0, hi0, 2 * grid + 1), np.linspace(lo1, hi1, 2 * grid + 1)
+
+
+def condition_extremes(scenario, axis_values, make_error) -> tuple:
+    """(smallest, largest) eq. 18 eigenvalue over a 2-D grid of initial errors (NaN: a point
+    behind), as ``condition.condition_map`` but keeping both ends of the spectrum."""
+    model = condition.ConditionModel(scenario)
+    X_OC_goal = scenario.X_CO_desired.inverse()
+    values_0, values_1 = axis_values
+    low = np.full((len(values_1), len(values_0)), np.nan)
+    high = low.copy()
+    for j, v1 in enumerate(values_1):
+        for i, v0 in enumerate(values_0):
+            eig = model.eigenvalues((X_OC_goal @ make_error(v0, v1)).inverse())
+            if eig is not None:
+                low[j, i], high[j, i] = eig[0], eig[-1]
+    return low, high
+
+
+def _condition_stats(low, high, values) -> dict:
+    finite = np.isfinite(low)
+    if not finite.any():
+        return {
+            "fraction_positive": None,
+            "minimum": None,
+            "maximum": None,
+            "max_deviation_from_1": None,
+            "grid": [len(values[0]), len(values[1])],
+        }
+    lo, hi = low[finite], high[finite]
+    return {
+        "fraction_positive": float(np.mean(lo > 0)),
+        "minimum": float(lo.min()),
+        "maximum": float(hi.max()),
+        "max_deviation_from_1": float(max(abs(lo.min() - 1.0), abs(hi.max() - 1.0))),
+        "grid": [len(values[0]), len(values[1])],
+    }
+
+
+def analyse_condition(out_dir, grid, progress) -> tuple:
+    """(condition, figure paths): the eq. 18 maps over the slices and at case 2's start."""
+    case2 = load_scenario("paper-case2")
+    data, files = {}, []
+    for slice_name, spec in SLICES.items():
+        progress(f"eq. 18 condition maps: {slice_name}")
+        (n0, u0, lo0, hi0), (n1, u1, lo1, hi1) = spec.axes
+        values = _slice_values(slice_name, grid)
+        fig, axes = plt.subplots(
+            1,
+            len(CONDITION_KINDS),
+            figsize=(5.0 * len(CONDITION_KINDS), 4.2),
+            constrained_layout=True,
+        )
+        data[slice_name] = {}
+        for ax, kind in zip(axes, CONDITION_KINDS, strict=True):
+            low, high = condition_extremes(case2.with_jacobian(kind), values, spec.error)
+            data[slice_name][kind] = _condition_stats(low, high, values)
+            image = ax.imshow(
+                low,
+                origin="lower",
+                extent=[lo0, hi0, lo1, hi1],
+                aspect="auto",
+                cmap="RdBu",
+                vmin=-1,
+                vmax=1,
+            )
+            ax.contour(values[0], values[1], low, levels=[0.0], colors="k", linewidths=1.2)
+            ax.set_title(f"{kind}: min eig sym(J_used+ J_true)", fontsize=9)
+            ax.set_xlabel(f"{n0} ({u0})")
+            ax.set_ylabel(f"{n1} ({u1})")
+        fig.colorbar(image, ax=axes, shrink=0.8)
+        fig.suptitle(
+            f"{case2.name}, eq. 18 condition over {spec.description} (black: 0)", fontsize=10
+        )
+        path = Path(out_dir) / f"condition_{slice_name}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        files.append(path)
+    start = (case2.X_CO_desired.inverse() @ case2.initial_error.GetDeterministicValue()).inverse()
+    data["case2_initial"] = {
+        kind: condition.condition_eigenvalues(case2.with_jacobian(kind), start).tolist()
+        for kind in CONDITION_KINDS
+    }
+    return data, files
+
+
+def analyse_trajectory(out_dir, progress) -> tuple:
+    """(trajectory_spectral_radius, figure paths): the case 2 runs and their local contraction."""
+    progress("spectral radius along the case 2 trajectories")
+    case2 = load_scenario("paper-case2")
+    fig, ax = plt.subplots(figsize=(7, 4))
+    data = {}
+    for kind in CONDITION_KINDS:
+        scenario = case2.with_jacobian(kind)
+        loop = build_loop(scenario)
+        result = simulate(scenario, loop)
+        times, radii = linearization.spectral_radius_along(loop, result, stride=4)
+        ax.plot(times, radii, label=kind)
+        data[kind] = {
+            "max": float(radii.max()),
+            "final": float(radii[-1]),
+            "status": result.status.label,
+            "steps": result.steps,
+            "final_error_norm": result.final_error_norm,
+        }
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("spectral radius of the Taylor approximation")
+    ax.set_title(f"{case2.name}: local contraction along the run")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path = Path(out_dir) / "spectral_radius_along_case2.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return data, [path]
+
+
+def sweep_failures(result) -> dict:
+    """Per Jacobian, over the unbounded-image runs that did not converge: how many, their
+    statuses, and the range of each coordinate of the initial error."""
+    spec = result.spec
+    axes = list(RANDOM_BOX) if spec.slice == "random" else [a[0] for a in SLICES[spec.slice].axes]
+    out = {}
+    for kind in spec.jacobians:
+        rows = [
+            r
+            for r in result.rows
+            if r["jacobian"] == kind and not r["sensor"] and r["status"] != CONVERGED
+        ]
+        points = np.array([r["point"] for r in rows]).reshape(len(rows), len(axes))
+        statuses = {}
+        for r in rows:
+            statuses[r["status"]] = statuses.get(r["status"], 0) + 1
+        out[kind] = {
+            "count": len(rows),
+            "statuses": dict(sorted(statuses.items(), key=lambda kv: -kv[1])),
+            "ranges": {
+                a: [float(points[:, i].min()), float(points[:, i].max())]
+                for i, a in enumerate(axes)
+            }
+            if rows
+            else {},
+        }
+    return out
+
+
+def analyse_sweeps(out_dir, grid, samples, workers, progress) -> tuple:
+    """(sweeps, figure paths): the basins over the slices and random samples."""
+    case2 = load_scenario("paper-case2")
+    data, files = {}, []
+    specs = {name: SweepSpec(slice=name, grid=grid) for name in SLICES}
+    specs["random"] = SweepSpec(slice="random", samples=samples)
+    keys = ("fraction_converged", "counts", "runs_per_second", "num_runs", "stereo_vs_mono_desired")
+    for name, spec in specs.items():
+        progress(f"basin sweep: {name}")
+        result = run_sweep(case2, spec, workers=workers)
+        save_sweep(result, out_dir, f"sweep_{name}")
+        if spec.slice != "random":
+            files.append(plot_sweep(result, Path(out_dir) / f"sweep_{name}.png"))
+        meta = result.metadata()
+        data[name] = {k: meta[k] for k in keys}
+        data[name]["failures"] = sweep_failures(result)
+    return data, files
+
+
+def analyse_calibration(grid, workers, progress) -> dict:
+    """The stereo condition and basin on the depth-roll slice with the assumed f and d wrong."""
+    case2 = load_scenario("paper-case2")
+    spec_slice = SLICES["depth_roll"]
+    values = _slice_values("depth_roll", grid)
+    data = {}
+    for focal, baseline in ((1.0, 1.0), *CALIBRATION_FACTORS):
+        progress(f"calibration: f x {focal}, d x {baseline}")
+        calibration = dataclasses.replace(
+            case2.calibration,
+            focal_length=case2.assumed_focal_length * focal,
+            baseline=case2.assumed_baseline * baseline,
+        )
+        scenario = dataclasses.replace(case2, calibration=calibration)
+        m = condition.condition_map(scenario, values, spec_slice.error)
+        finite = m[np.isfinite(m)]
+        spec = SweepSpec(
+            slice="depth_roll",
+            grid=grid,
+            jacobians=("stereo",),
+            sensors=(False,),
+            focal_factor=focal,
+            baseline_factor=baseline,
+        )
+        sweep = run_sweep(case2, spec, workers=workers, progress=False)
+        data[f"f{focal:g}_d{baseline:g}"] = {
+            "focal_factor": focal,
+            "baseline_factor": baseline,
+            "condition_fraction_positive": float(np.mean(finite > 0)),
+            "condition_minimum": float(finite.min()),
+            "fraction_converged": sweep.fraction_converged()["stereo"]["unbounded"],
+        }
+    return data
+
+
+def plot_poles_and_gains(findings: AnalysisFindings, out_dir) -> list:
     fig, axes = plt.subplots(1, 2, figsize=(12, 5))
     ax = axes[0]
     theta = np.linspace(0, 2 * np.pi, 400)
     ax.plot(np.cos(theta), np.sin(theta), "k-", lw=0.8)
     markers = ["o", "s", "^", "x"]
-    for (key, entry), marker in zip(data["loops"].items(), markers, strict=False):
+    for (key, entry), marker in zip(findings.loops.items(), markers, strict=False):
         eig = np.array(entry["eigenvalues_at_goal"])
-        ax.plot(eig[:, 0], eig[:, 1], marker, ms=8, mfc="none", label=key)
+        ax.plot(
+            eig[:, 0],
+            eig[:, 1],
+            marker,
+            ms=8,
+            mfc="none",
+            label=f"{key} (lambda T = {entry['gain_T']:g})",
+        )
     ax.set_aspect("equal")
     ax.set_xlim(-1.1, 1.1)
     ax.set_ylim(-1.1, 1.1)
     ax.grid(alpha=0.3)
-    ax.set_title("closed-loop poles at the goal (lambda T = 0.05)")
+    ax.set_title(f"closed-loop poles at the goal ({_gain_T_text(findings)})")
     ax.legend(fontsize=8)
     ax = axes[1]
-    gains_T = data["gain_sweep"]["gains_T"]
-    for key in data["loops"]:
-        for latency, radii in data["gain_sweep"][key].items():
+    gains_T = findings.gain_sweep["gains_T"]
+    for key in findings.loops:
+        for latency, radii in findings.gain_sweep[key].items():
             ax.plot(
                 gains_T, radii, "-" if latency == "0" else "--", label=f"{key}, latency {latency}"
             )
@@ -141,305 +612,235 @@ def plot_poles_and_gains(data, out_dir) -> list:
     return [path]
 
 
-def analyse_condition(data, out_dir, grid, progress) -> list:
-    case2 = load_scenario("paper-case2")
-    data["condition"] = {}
-    files = []
-    for slice_name, spec in SLICES.items():
-        progress(f"eq. 18 condition maps: {slice_name}")
-        (n0, u0, lo0, hi0), (n1, u1, lo1, hi1) = spec.axes
-        values = (np.linspace(lo0, hi0, 2 * grid + 1), np.linspace(lo1, hi1, 2 * grid + 1))
-        fig, axes = plt.subplots(
-            1,
-            len(CONDITION_KINDS),
-            figsize=(5.0 * len(CONDITION_KINDS), 4.2),
-            constrained_layout=True,
-        )
-        data["condition"][slice_name] = {}
-        for ax, kind in zip(axes, CONDITION_KINDS, strict=True):
-            m = condition.condition_map(case2.with_jacobian(kind), values, spec.error)
-            finite = m[np.isfinite(m)]
-            data["condition"][slice_name][kind] = {
-                "fraction_positive": float(np.mean(finite > 0)) if finite.size else None,
-                "minimum": float(finite.min()) if finite.size else None,
-                "grid": [len(values[0]), len(values[1])],
-            }
-            image = ax.imshow(
-                m,
-                origin="lower",
-                extent=[lo0, hi0, lo1, hi1],
-                aspect="auto",
-                cmap="RdBu",
-                vmin=-1,
-                vmax=1,
-            )
-            ax.contour(values[0], values[1], m, levels=[0.0], colors="k", linewidths=1.2)
-            ax.set_title(f"{kind}: min eig sym(J_used+ J_true)", fontsize=9)
-            ax.set_xlabel(f"{n0} ({u0})")
-            ax.set_ylabel(f"{n1} ({u1})")
-        fig.colorbar(image, ax=axes, shrink=0.8)
-        fig.suptitle(
-            f"paper-case2, eq. 18 condition over {spec.description} (black: 0)", fontsize=10
-        )
-        path = Path(out_dir) / f"condition_{slice_name}.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        files.append(path)
-    start = (case2.X_CO_desired.inverse() @ case2.initial_error.GetDeterministicValue()).inverse()
-    data["condition"]["case2_initial"] = {
-        kind: condition.condition_eigenvalues(case2.with_jacobian(kind), start).tolist()
-        for kind in CONDITION_KINDS
-    }
-    return files
+def run_analysis(
+    out_dir: Path, grid: int = 13, samples: int = 200, workers=None, quick=False, progress=print
+) -> AnalysisFindings:
+    """Runs the whole analysis and draws its figures in ``out_dir``; returns the findings."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    stage_s = {}
 
+    def timed(name, function, *args):
+        t = time.perf_counter()
+        value = function(*args)
+        stage_s[name] = time.perf_counter() - t
+        return value
 
-def analyse_trajectory(data, out_dir, progress) -> list:
-    progress("spectral radius along the case 2 trajectories")
-    case2 = load_scenario("paper-case2")
-    fig, ax = plt.subplots(figsize=(7, 4))
-    data["trajectory_spectral_radius"] = {}
-    for kind in CONDITION_KINDS:
-        scenario = case2.with_jacobian(kind)
-        loop = build_loop(scenario)
-        result = simulate(scenario, loop)
-        times, radii = linearization.spectral_radius_along(loop, result, stride=4)
-        ax.plot(times, radii, label=kind)
-        data["trajectory_spectral_radius"][kind] = {
-            "max": float(radii.max()),
-            "final": float(radii[-1]),
-            "status": result.status.label,
-        }
-    ax.axhline(1.0, color="k", lw=0.8)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("spectral radius of the Taylor approximation")
-    ax.set_title("paper-case2: local contraction along the run")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    path = Path(out_dir) / "spectral_radius_along_case2.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return [path]
-
-
-def analyse_sweeps(data, out_dir, grid, samples, workers, progress) -> list:
-    case2 = load_scenario("paper-case2")
-    data["sweeps"] = {}
-    files = []
-    specs = {name: SweepSpec(slice=name, grid=grid) for name in SLICES}
-    specs["random"] = SweepSpec(slice="random", samples=samples)
-    for name, spec in specs.items():
-        progress(f"basin sweep: {name}")
-        result = run_sweep(case2, spec, workers=workers)
-        save_sweep(result, out_dir, f"sweep_{name}")
-        if spec.slice != "random":
-            files.append(plot_sweep(result, Path(out_dir) / f"sweep_{name}.png"))
-        meta = result.metadata()
-        keys = (
-            "fraction_converged",
-            "counts",
-            "runs_per_second",
-            "num_runs",
-            "stereo_vs_mono_desired",
-        )
-        data["sweeps"][name] = {k: meta[k] for k in keys}
-    return files
-
-
-def analyse_calibration(data, grid, workers, progress):
-    case2 = load_scenario("paper-case2")
-    spec_slice = SLICES["depth_roll"]
-    (_, _, lo0, hi0), (_, _, lo1, hi1) = spec_slice.axes
-    values = (np.linspace(lo0, hi0, 2 * grid + 1), np.linspace(lo1, hi1, 2 * grid + 1))
-    data["calibration"] = {}
-    for focal, baseline in ((1.0, 1.0), *CALIBRATION_FACTORS):
-        progress(f"calibration: f x {focal}, d x {baseline}")
-        calibration = dataclasses.replace(
-            case2.calibration, focal_length=0.016 * focal, baseline=0.130 * baseline
-        )
-        scenario = dataclasses.replace(case2, calibration=calibration)
-        m = condition.condition_map(scenario, values, spec_slice.error)
-        finite = m[np.isfinite(m)]
-        spec = SweepSpec(
-            slice="depth_roll",
-            grid=grid,
-            jacobians=("stereo",),
-            sensors=(False,),
-            focal_factor=focal,
-            baseline_factor=baseline,
-        )
-        sweep = run_sweep(case2, spec, workers=workers, progress=False)
-        data["calibration"][f"f{focal:g}_d{baseline:g}"] = {
-            "focal_factor": focal,
-            "baseline_factor": baseline,
-            "condition_fraction_positive": float(np.mean(finite > 0)),
-            "condition_minimum": float(finite.min()),
-            "fraction_converged": sweep.fraction_converged()["stereo"]["unbounded"],
-        }
-
-
-def _claims(data) -> list:
-    case2_start = data["condition"]["case2_initial"]
-    sweeps = data["sweeps"]
-    depth_roll = sweeps["depth_roll"]["fraction_converged"]
-    exact = data["condition"]["depth_roll"]["stereo"]
-    worst_cal = min(data["calibration"].values(), key=lambda v: v["condition_minimum"])
-    smallest_basin = min(data["calibration"].values(), key=lambda v: v["fraction_converged"])
-    exact_basin = data["calibration"]["f1_d1"]["fraction_converged"]
-    free = data["loops"]["free_camera/stereo"]
-    mono = data["loops"]["free_camera/mono_desired"]
-    return [
-        {
-            "claim": "Stereo vision gives an exact image Jacobian at any location, not only near the goal.",
-            "verdict": "confirmed"
-            if exact["fraction_positive"] == 1.0 and abs(exact["minimum"] - 1.0) < 1e-9
-            else "refuted",
-            "evidence": f"with exact calibration, sym(J_used+ J_true) has all eigenvalues {exact['minimum']:.12f} over the depth-roll slice (1 means exact)",
-        },
-        {
-            "claim": "At the goal, the monocular (fixed Jacobian) and stereo loops behave alike.",
-            "verdict": "confirmed"
-            if abs(free["spectral_radius_at_goal"] - mono["spectral_radius_at_goal"]) < 1e-9
-            else "refuted",
-            "evidence": f"spectral radius at the goal {free['spectral_radius_at_goal']:.6f} (stereo) and {mono['spectral_radius_at_goal']:.6f} (mono_desired)",
-        },
-        {
-            "claim": "In case 2 the monocular loop diverges and the stereo loop converges (Fig. 5).",
-            "verdict": "not reproduced",
-            "evidence": (
-                "both converge in simulation (drake-ibvs reproduce); at case 2's start the eq. 18 "
-                f"condition fails for mono_desired (smallest eigenvalue {case2_start['mono_desired'][0]:.3f}) yet "
-                "the loop converges: the condition is sufficient for a local decrease, not necessary"
-            ),
-        },
-        {
-            "claim": "With stereo, stability is assured even when the initial errors are very large.",
-            "verdict": "partly confirmed",
-            "evidence": (
-                f"depth-roll basin: stereo converges in {depth_roll['stereo']['unbounded']:.0%} of the slice "
-                f"(mono_desired {depth_roll['mono_desired']['unbounded']:.0%}, mono_mean {depth_roll['mono_mean']['unbounded']:.0%}); "
-                "stereo fails near 180 deg about the optical axis (the camera retreats until the Jacobian "
-                f"is singular), and with a finite sensor features leave the image ({depth_roll['stereo']['sensor']:.0%} converge)"
-            ),
-        },
-        {
-            "claim": "The loop converges even though the stereo head is not precisely calibrated.",
-            "verdict": (
-                "confirmed within +-30 %"
-                if worst_cal["condition_minimum"] > 0
-                and smallest_basin["fraction_converged"] >= exact_basin - 0.05
-                else "partly confirmed"
-            ),
-            "evidence": (
-                f"eq. 18 stays positive on the whole depth-roll slice for every f, d error tried (worst "
-                f"f x {worst_cal['focal_factor']:g}, d x {worst_cal['baseline_factor']:g}: minimum "
-                f"{worst_cal['condition_minimum']:.3f}); the basin shrinks most for f x "
-                f"{smallest_basin['focal_factor']:g}, d x {smallest_basin['baseline_factor']:g}: "
-                f"{smallest_basin['fraction_converged']:.0%} converge against {exact_basin:.0%} exactly calibrated"
-                if worst_cal["condition_minimum"] > 0
-                else f"eq. 18 fails for f x {worst_cal['focal_factor']:g}, d x {worst_cal['baseline_factor']:g} "
-                f"(minimum {worst_cal['condition_minimum']:.3f})"
-            ),
-        },
-    ]
+    loops, gain_sweep, closed_forms = timed("loops", analyse_loops, quick, progress)
+    condition_data, condition_files = timed("condition", analyse_condition, out_dir, grid, progress)
+    trajectory, trajectory_files = timed("trajectory", analyse_trajectory, out_dir, progress)
+    sweeps, sweep_files = timed("sweeps", analyse_sweeps, out_dir, grid, samples, workers, progress)
+    calibration = timed("calibration", analyse_calibration, grid, workers, progress)
+    findings = AnalysisFindings(
+        grid=grid,
+        samples=samples,
+        quick=quick,
+        loops=loops,
+        closed_forms=closed_forms,
+        gain_sweep=gain_sweep,
+        condition=condition_data,
+        trajectory_spectral_radius=trajectory,
+        sweeps=sweeps,
+        calibration=calibration,
+        stage_s=stage_s,
+    )
+    files = plot_poles_and_gains(findings, out_dir)
+    files += condition_files + trajectory_files + sweep_files
+    findings.figures = [Path(f).name for f in files]
+    findings.elapsed_s = time.perf_counter() - start
+    return findings
 
 
 def analyse(
     out_dir: Path, grid: int = 13, samples: int = 200, workers=None, quick=False, progress=print
 ) -> dict:
-    """Runs the whole analysis; writes figures, ``report.md`` and ``analysis.json``."""
+    """Runs the whole analysis; writes figures, ``report.md`` and ``analysis.json``; returns
+    ``analysis.json``'s content."""
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    data = {"grid": grid, "samples": samples}
-    start = time.perf_counter()
-    analyse_loops(data, progress, quick)
-    files = plot_poles_and_gains(data, out_dir)
-    files += analyse_condition(data, out_dir, grid, progress)
-    files += analyse_trajectory(data, out_dir, progress)
-    files += analyse_sweeps(data, out_dir, grid, samples, workers, progress)
-    analyse_calibration(data, grid, workers, progress)
-    data["claims"] = _claims(data)
-    data["elapsed_s"] = time.perf_counter() - start
+    findings = run_analysis(out_dir, grid, samples, workers, quick, progress)
+    data = findings.to_dict()
     (out_dir / "analysis.json").write_text(json.dumps(data, indent=2) + "\n")
-    (out_dir / "report.md").write_text(_report(data, files))
+    (out_dir / "report.md").write_text(render_markdown(findings))
     return data
 
 
-def _report(data, files) -> str:
+# ---- writing ----------------------------------------------------------------------------------
+
+
+def _gain_T_text(findings: AnalysisFindings) -> str:
+    values = sorted({round(e["gain_T"], 12) for e in findings.loops.values()})
+    if len(values) == 1:
+        return f"lambda T = {values[0]:g}"
+    return "lambda T = " + ", ".join(f"{v:g}" for v in values) + " (per loop)"
+
+
+def _closed_form_text(findings: AnalysisFindings) -> str:
+    closed = findings.closed_forms["max_stable_gain_T"]
+    exact_loops = {
+        k: e for k, e in findings.loops.items() if e["robot"] != Robot.SCARA_DYNAMIC.value
+    }
+    deviations = [
+        abs(e["max_stable_gain_T"][lat] - closed[lat])
+        for e in exact_loops.values()
+        for lat in e["max_stable_gain_T"]
+    ]
+    text = (
+        f"Closed forms for an exact Jacobian: lambda T < {closed['0']:g} without latency, "
+        f"lambda T < {closed['1']:g} with one sample of latency (roots of z^2 - z + lambda T)."
+    )
+    if deviations:
+        worst = max(deviations)
+        names = ", ".join(f"`{k}`" for k in exact_loops)
+        # The bisection stops within its tolerance (1e-4, or 1e-3 with --quick) of the limit.
+        tolerance = 1e-3 if findings.quick else 1e-4
+        text += f" The single-rate loops ({names}) " + (
+            f"match them to {worst:.1g} (the bisection's tolerance)."
+            if worst <= tolerance
+            else f"differ from them by up to {worst:.3g}."
+        )
+    for key, e in findings.loops.items():
+        if key not in exact_loops:
+            limit = e["max_stable_gain_T"]["0"]
+            side = "above" if limit > closed["0"] else "below"
+            text += (
+                f" The dynamic SCARA (`{key}`) is stable up to lambda T = {limit:.4g}, {side} "
+                f"the kinematic closed form {closed['0']:g}."
+            )
+    return text
+
+
+def _servo_text(entry: dict) -> str:
+    kv, h = entry["servo_velocity_gain"], entry["servo_time_step"]
+    poles = [complex(re, im) for re, im in entry["servo_poles_1ms"]]
+    expected = 1.0 - kv * h
+    at_servo = sum(abs(z - expected) < POLE_TOLERANCE for z in poles)
+    at_one = sum(abs(z - 1.0) < POLE_TOLERANCE for z in poles)
+    others = [
+        z for z in poles if abs(z - expected) >= POLE_TOLERANCE and abs(z - 1.0) >= POLE_TOLERANCE
+    ]
+    listed = ", ".join(
+        f"{z.real:.4f}" + (f"{z.imag:+.4f}j" if abs(z.imag) > 1e-9 else "") for z in poles
+    )
+    text = (
+        f"Dynamic SCARA servo poles (one {h * 1e3:g} ms plant step between control samples, "
+        f"Kv = {kv:g} 1/s): {listed}. {at_servo} of the {len(poles)} are at 1 - Kv h = "
+        f"{expected:.4g} (the velocity servo, one explicit step), {at_one} at 1 (held states and "
+        "the joint positions)"
+    )
+    if others:
+        text += "; the others (" + ", ".join(f"{z:.4g}" for z in others) + ") are neither"
+    return text + "."
+
+
+def _trajectory_text(trajectory: dict) -> str:
+    listed = ", ".join(f"`{k}` {v['max']:.4f} ({v['status']})" for k, v in trajectory.items())
+    below = [k for k, v in trajectory.items() if v["max"] < 1.0]
+    above = [k for k, v in trajectory.items() if v["max"] >= 1.0]
+    text = f"Largest spectral radius of the Taylor approximation along the case 2 run: {listed}."
+    if below:
+        text += (
+            " It stays below 1 all along for "
+            + ", ".join(f"`{k}`" for k in below)
+            + " (locally contracting at every sample)"
+        )
+    if above:
+        text += (
+            ("; it" if below else " It")
+            + " reaches 1 or more for "
+            + ", ".join(f"`{k}`" for k in above)
+            + " (locally expanding somewhere on the way"
+        )
+        converged = [k for k in above if trajectory[k]["status"] == CONVERGED]
+        text += (
+            ", yet " + ", ".join(f"`{k}`" for k in converged) + " converges)" if converged else ")"
+        )
+    return text + "."
+
+
+def render_markdown(findings: AnalysisFindings) -> str:
+    """``report.md``: computed from the findings alone (no run, no file)."""
+    f = findings
     lines = ["# Stability analysis of the IBVS loops", ""]
     lines += [
-        "All figures come from the same Drake Diagrams that simulate (`drake_ibvs.diagrams.build_loop`):",
-        "`Linearize` where Drake can, the exact (AutoDiffXd) Jacobian of the 50 ms step map through the",
-        "simulator for the multi-rate dynamic SCARA. Base cases: `paper-case2` (free camera) and",
-        "`paper-experiment` (SCARA). Machine-readable figures: `analysis.json` (keys in",
-        "`drake_ibvs/analysis_report.py`).",
+        "All figures come from the same Drake Diagrams that simulate (`drake_ibvs.loop.build_loop`):",
+        "`Linearize` where Drake can, the exact (AutoDiffXd) Jacobian of the control period's step",
+        "map through the simulator for the multi-rate dynamic SCARA. Base cases: `paper-case2` (free",
+        "camera) and `paper-experiment` (SCARA). Machine-readable figures: `analysis.json` (keys in",
+        "`drake_ibvs/reporting/stability_report.py`).",
         "",
         "## The paper's claims",
         "",
         "| claim | verdict | evidence |",
         "|---|---|---|",
     ]
-    lines += [f"| {c['claim']} | **{c['verdict']}** | {c['evidence']} |" for c in data["claims"]]
+    lines += [f"| {c['claim']} | **{c['verdict']}** | {c['evidence']} |" for c in f.claims()]
     lines += [
         "",
-        "## Linearisation at the goal (lambda T = 0.05)",
+        f"## Linearisation at the goal ({_gain_T_text(f)})",
         "",
-        "| loop | method | spectral radius | eigenvalues | max stable lambda T, latency 0 | latency 1 | time (s) |",
-        "|---|---|---|---|---|---|---|",
+        "| loop | lambda T | method | spectral radius | eigenvalues | max stable lambda T, latency 0 | latency 1 | time (s) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for key, e in data["loops"].items():
+    for key, e in f.loops.items():
         eig = ", ".join(
             f"{re:.4f}" + (f"{im:+.4f}j" if abs(im) > 1e-9 else "")
             for re, im in e["eigenvalues_at_goal"]
         )
         g = e["max_stable_gain_T"]
+        latency_1 = f"{g['1']:.4f}" if "1" in g else "n/a"
         lines.append(
-            f"| `{key}` | {e['method']} | {e['spectral_radius_at_goal']:.6f} | {eig} | {g['0']:.4f} | {g.get('1', float('nan')):.4f} | {e['linearization_s']:.3f} |"
+            f"| `{key}` | {e['gain_T']:g} | {e['method']} | {e['spectral_radius_at_goal']:.6f} | "
+            f"{eig} | {g['0']:.4f} | {latency_1} | {e['linearization_s']:.3f} |"
         )
-    lines += [
-        "",
-        "Closed forms for an exact Jacobian: lambda T < 2 without latency, lambda T < 1 with one",
-        "sample of latency (roots of z^2 - z + lambda T).",
-        "",
-    ]
-    dyn = data["loops"]["scara_dynamic/stereo"]
-    servo = ", ".join(f"{re:.4f}" for re, _ in dyn["servo_poles_1ms"])
-    lines += [
-        f"Dynamic SCARA servo poles (one 1 ms step between samples, Kv = 100 1/s): {servo}.",
-        "",
-    ]
+    lines += ["", _closed_form_text(f), ""]
+    for e in f.loops.values():
+        if "servo_poles_1ms" in e:
+            lines += [_servo_text(e), ""]
     lines += [
         "## The paper's stability condition (eq. 18)",
         "",
-        "Smallest eigenvalue of the symmetric part of `J_used^+ J_true` (positive: the image error decreases locally):",
+        "Eigenvalues of the symmetric part of `J_used^+ J_true` (smallest positive: the image error",
+        "decreases locally; all 1: an exact Jacobian), J_true by central differences of the camera's",
+        "projection:",
         "",
-        "| slice | Jacobian | fraction positive | minimum |",
-        "|---|---|---|---|",
+        "| slice | Jacobian | fraction positive | minimum | maximum | max abs(eig - 1) |",
+        "|---|---|---|---|---|---|",
     ]
     for slice_name in SLICES:
-        for kind, v in data["condition"][slice_name].items():
+        for kind, v in f.condition.get(slice_name, {}).items():
+            if v["minimum"] is None:
+                lines.append(f"| {slice_name} | `{kind}` | n/a | n/a | n/a | n/a |")
+                continue
             lines.append(
-                f"| {slice_name} | `{kind}` | {v['fraction_positive']:.3f} | {v['minimum']:.4f} |"
+                f"| {slice_name} | `{kind}` | {v['fraction_positive']:.3f} | {v['minimum']:.4f} | "
+                f"{v['maximum']:.4f} | {v['max_deviation_from_1']:.2g} |"
             )
-    start = data["condition"]["case2_initial"]
+    start = f.condition["case2_initial"]
     lines += [
         "",
         "At paper-case2's initial pose: "
-        + "; ".join(f"`{k}` min {v[0]:.4f}" for k, v in start.items())
+        + "; ".join(
+            f"`{k}` min {v[0]:.4f} ({'holds' if v[0] > 0 else 'fails'})" for k, v in start.items()
+        )
         + ".",
         "",
-    ]
-    lines += [
         "## Basins of attraction (fraction of runs converged)",
         "",
         "| sweep | Jacobian | unbounded image | finite sensor | runs/s |",
         "|---|---|---|---|---|",
     ]
-    for name, sweep in data["sweeps"].items():
+    for name, sweep in f.sweeps.items():
         for kind, fr in sweep["fraction_converged"].items():
+            sensor = f"{fr['sensor']:.3f}" if "sensor" in fr else "n/a"
+            unbounded = f"{fr['unbounded']:.3f}" if "unbounded" in fr else "n/a"
             lines.append(
-                f"| {name} | `{kind}` | {fr['unbounded']:.3f} | {fr['sensor']:.3f} | {sweep['runs_per_second']:.1f} |"
+                f"| {name} | `{kind}` | {unbounded} | {sensor} | {sweep['runs_per_second']:.1f} |"
             )
+    lines += ["", "Where each method fails (unbounded image):", ""]
+    for name, sweep in f.sweeps.items():
+        for kind, failures in sweep["failures"].items():
+            lines.append(f"- {name}, `{kind}`: {_failure_text(failures)}.")
     lines += [
         "",
         "Where one method converges and the other does not (runs of each sweep):",
@@ -447,7 +848,7 @@ def _report(data, files) -> str:
         "| sweep | image | stereo converges, mono_desired does not | mono_desired converges, stereo does not |",
         "|---|---|---|---|",
     ]
-    for name, sweep in data["sweeps"].items():
+    for name, sweep in f.sweeps.items():
         for image, d in sweep["stereo_vs_mono_desired"].items():
             lines.append(f"| {name} | {image} | {d['stereo_only']} | {d['mono_desired_only']} |")
     lines += [
@@ -457,22 +858,14 @@ def _report(data, files) -> str:
         "| f factor | d factor | eq. 18 fraction positive | eq. 18 minimum | fraction converged |",
         "|---|---|---|---|---|",
     ]
-    for v in data["calibration"].values():
+    for v in f.calibration.values():
         lines.append(
-            f"| {v['focal_factor']:g} | {v['baseline_factor']:g} | {v['condition_fraction_positive']:.3f} | {v['condition_minimum']:.4f} | {v['fraction_converged']:.3f} |"
+            f"| {v['focal_factor']:g} | {v['baseline_factor']:g} | "
+            f"{v['condition_fraction_positive']:.3f} | {v['condition_minimum']:.4f} | "
+            f"{v['fraction_converged']:.3f} |"
         )
-    lines += [
-        "",
-        "## Along a trajectory",
-        "",
-        "Largest spectral radius of the Taylor approximation along the case 2 run: "
-        + ", ".join(
-            f"`{k}` {v['max']:.4f} ({v['status']})"
-            for k, v in data["trajectory_spectral_radius"].items()
-        )
-        + ".",
-        "",
-    ]
-    lines += ["## Figures", ""] + [f"![{f.stem}]({f.name})" for f in files]
-    lines += ["", f"Total time: {data['elapsed_s']:.1f} s.", ""]
+    lines += ["", "## Along a trajectory", "", _trajectory_text(f.trajectory_spectral_radius), ""]
+    lines += ["## Figures", ""] + [f"![{Path(name).stem}]({name})" for name in f.figures]
+    stages = ", ".join(f"{k} {v:.1f} s" for k, v in f.stage_s.items())
+    lines += ["", f"Total time: {f.elapsed_s:.1f} s ({stages}).", ""]
     return "\n".join(lines)
