@@ -2,20 +2,27 @@
 
 Runs each variant (stereo and the monocular Jacobians, on a built-in scenario) for a fixed number of
 control steps, several times, and prints the median and the best figure per variant in one table,
-with the cost of the controller update alone beside it. Not a test: nothing is asserted.
+with the cost of the controller update alone beside it; with ``--out DIR`` also writes the table
+as ``DIR/benchmark.json``. Not a test: nothing is asserted.
 
     python3 analysis/benchmark.py [--scenario paper-case1] [--steps 400] [--repeats 5]
+                                  [--calls 20000] [--vision] [--out DIR] [--quick]
+
+``--quick`` is a smoke run: 20 steps, one repeat, 200 controller calls.
 """
 
 import argparse
 import dataclasses
+import json
 import statistics
 import time
+from pathlib import Path
 
-from drake_ibvs.conventions import Status
-from drake_ibvs.loop import build_loop, simulate
+from drake_ibvs.conventions import JacobianKind, Status
+from drake_ibvs.loop import build_loop
 from drake_ibvs.scenarios import load_scenario
-from drake_ibvs.systems.controller import JacobianKind
+from drake_ibvs.simulation import simulate
+from drake_ibvs.systems.feature_extraction import image_array
 
 
 def time_loop(scenario, steps, repeats):
@@ -32,12 +39,14 @@ def time_loop(scenario, steps, repeats):
 
 
 def time_controller_update(scenario, repeats, calls=20000):
-    """Seconds per controller update alone (``compute_twist`` at the initial features)."""
+    """Seconds per controller update alone (``compute_twist`` at the initial features, as the
+    feature extraction hands them to the controller)."""
     loop = build_loop(scenario, loggers=False)
     context = loop.diagram.CreateDefaultContext()
     loop.initialize(context)
+    extraction_context = loop.feature_extraction.GetMyContextFromRoot(context)
+    features = loop.feature_extraction.GetOutputPort("features").Eval(extraction_context)
     camera_context = loop.camera.GetMyContextFromRoot(context)
-    features = loop.camera.GetOutputPort("features").Eval(camera_context)
     depths = loop.camera.GetOutputPort("point_depths").Eval(camera_context)
     if not scenario.jacobian_kind.needs_depths:
         depths = None
@@ -88,13 +97,11 @@ def rendered_variants():
 
 def time_render_and_extraction(scenario, repeats=20):
     """(seconds per stereo render, seconds per extraction of the pair) at the start pose."""
-    from drake_ibvs.systems.rendered_head import image_array
-
     loop = build_loop(scenario, loggers=False)
     context = loop.diagram.CreateDefaultContext()
     loop.initialize(context)
     sensors = [loop.diagram.GetSubsystemByName(n) for n in ("left_camera", "right_camera")]
-    extractor = loop.diagram.GetSubsystemByName("feature_extractor")
+    extractor = loop.feature_extraction
     head = loop.diagram.GetSubsystemByName("head_pose_source")
     head_context = head.GetMyContextFromRoot(context)
     x = head.GetInputPort("X_WC").Eval(head_context).copy()
@@ -120,19 +127,25 @@ def time_render_and_extraction(scenario, repeats=20):
     return statistics.median(render_times), statistics.median(extract_times), setup
 
 
-def main():
+def main(argv=None):
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--scenario", default="paper-case1", help="free-camera scenario")
     parser.add_argument("--steps", type=int, default=400, help="control steps per run (20 s)")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--calls", type=int, default=20000, help="controller calls per repeat")
     parser.add_argument("--vision", action="store_true", help="also the rendered loops")
     parser.add_argument(
         "--vision-steps", type=int, default=200, help="control steps per rendered run"
     )
-    args = parser.parse_args()
+    parser.add_argument("--out", help="folder for benchmark.json (default: print only)")
+    parser.add_argument("--quick", action="store_true", help="smoke run (see above)")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.steps, args.repeats, args.calls, args.vision_steps = 20, 1, 200, 10
 
+    table = {"steps": args.steps, "repeats": args.repeats, "loops": {}, "rendered": {}}
     print(
         f"free camera: {args.scenario}; SCARA: paper-experiment (3 points); T = 50 ms; "
         f"{args.steps} control steps x {args.repeats} runs per variant (median and best)"
@@ -146,8 +159,14 @@ def main():
     for label, scenario in variants(args):
         period = scenario.controller.period
         loop_figures = time_loop(scenario, args.steps, args.repeats)
-        ctrl_figures = time_controller_update(scenario, args.repeats)
+        ctrl_figures = time_controller_update(scenario, args.repeats, args.calls)
         med = statistics.median(loop_figures)
+        table["loops"][label] = {
+            "seconds_per_step_median": med,
+            "seconds_per_step_best": min(loop_figures),
+            "real_time_factor": period / med,
+            "controller_update_s": statistics.median(ctrl_figures),
+        }
         print(
             f"{label:<22}{med * 1e6:>12.1f}{min(loop_figures) * 1e6:>13.1f}"
             f"{1.0 / med:>10.0f}{period / med:>12.1f}{statistics.median(ctrl_figures) * 1e6:>9.1f}"
@@ -166,8 +185,17 @@ def main():
         print("-" * len(header))
         for label, scenario in rendered_variants():
             figures = time_loop(scenario, args.vision_steps, max(1, args.repeats // 2))
-            render, extract, setup = time_render_and_extraction(scenario)
+            render, extract, setup = time_render_and_extraction(
+                scenario, repeats=3 if args.quick else 20
+            )
             med = statistics.median(figures)
+            table["rendered"][label] = {
+                "seconds_per_step_median": med,
+                "real_time_factor": scenario.controller.period / med,
+                "render_s": render,
+                "extract_s": extract,
+                "setup_s": setup,
+            }
             print(
                 f"{label:<32}{med * 1e3:>12.1f}{scenario.controller.period / med:>12.2f}"
                 f"{render * 1e3:>11.1f}{extract * 1e3:>11.2f}{setup:>9.2f}"
@@ -177,6 +205,12 @@ def main():
             " render ms: one stereo pair (two RgbdSensor colour images); extract ms: blobs,"
             " centroids and matching for the pair."
         )
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "benchmark.json").write_text(json.dumps(table, indent=2) + "\n")
+        print(f"wrote {out / 'benchmark.json'}")
+    return table
 
 
 if __name__ == "__main__":

@@ -24,14 +24,15 @@ from pydrake.visualization import AddFrameTriadIllustration
 from drake_ibvs.simulation import Result
 from drake_ibvs.systems import scara
 
-DISC_RADIUS = 0.020  # the experiment's discs (m); drawn for any target
 BOARD_MARGIN = 0.06  # m around the target's points
 
 
 def _add_target(plant, result: Result):
-    """The board and one white disc per target point, welded to the world (visual only)."""
+    """The board and one white disc per target point (of the scenario's ``target.disc_radius``),
+    welded to the world (visual only)."""
     X_WO = result.X_WO
     p_OP = result.scenario.p_OP
+    disc_radius = result.scenario.target.disc_radius
     world = plant.world_body()
     half = np.ptp(p_OP[:, :2], axis=0) / 2 + BOARD_MARGIN
     centre = p_OP.mean(axis=0)
@@ -43,7 +44,7 @@ def _add_target(plant, result: Result):
     for i, p in enumerate(p_OP):
         X_OD = RigidTransform(p + [0.0, 0.0, 0.0005])
         plant.RegisterVisualGeometry(
-            world, X_WO @ X_OD, Cylinder(DISC_RADIUS, 0.001), f"disc_{i}", [0.95, 0.95, 0.95, 1.0]
+            world, X_WO @ X_OD, Cylinder(disc_radius, 0.001), f"disc_{i}", [0.95, 0.95, 0.95, 1.0]
         )
 
 

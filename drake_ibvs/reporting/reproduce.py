@@ -343,8 +343,13 @@ def _model(scenario: Scenario) -> dict:
     }
 
 
-def _run_case(name: str, out_dir: Path, progress) -> CaseFindings:
+def _load(name: str, duration: float | None) -> Scenario:
     scenario = load_scenario(name)
+    return scenario if duration is None else dataclasses.replace(scenario, duration=duration)
+
+
+def _run_case(name: str, out_dir: Path, progress, duration=None) -> CaseFindings:
+    scenario = _load(name, duration)
     progress(f"{name}: running {len(JacobianKind)} Jacobian choices")
     results = run_all_jacobians(scenario)
     figures = plot_comparison(results, out_dir, name)
@@ -406,11 +411,11 @@ def _miscalibrated(scenario: Scenario) -> Scenario:
     return dataclasses.replace(scenario, calibration=calibration)
 
 
-def _run_experiment(out_dir: Path, progress) -> ExperimentFindings:
+def _run_experiment(out_dir: Path, progress, duration=None) -> ExperimentFindings:
     """The paper's experiment (Fig. 6): the SCARA, on geometric features and on rendered images,
     exactly calibrated and not."""
-    experiment = load_scenario("paper-experiment")
-    rendered_scenario = load_scenario("paper-experiment-rendered")
+    experiment = _load("paper-experiment", duration)
+    rendered_scenario = _load("paper-experiment-rendered", duration)
     progress("paper-experiment: every Jacobian choice on the SCARA")
     results = run_all_jacobians(experiment)
     progress("paper-experiment: on rendered images (stereo)")
@@ -426,7 +431,7 @@ def _run_experiment(out_dir: Path, progress) -> ExperimentFindings:
     rendered_label = "rendered images, `stereo`"
     miscalibrated_label = (
         f"geometric, `stereo`, f x {m['focal_factor']:g}, d x {m['baseline_factor']:g}, "
-        f"head {mounting_mm:.2g} mm / {mounting_deg:.2g} deg off"
+        f"head {mounting_mm:.0f} mm / {mounting_deg:.2g} deg off"
     )
     runs = [RunFindings.of(r, f"geometric, `{r.jacobian}`") for r in results]
     runs += [RunFindings.of(rendered, rendered_label)]
@@ -459,28 +464,35 @@ def _run_experiment(out_dir: Path, progress) -> ExperimentFindings:
     )
 
 
-def run_reproduction(out_dir: Path, progress=print) -> ReproductionFindings:
+def run_reproduction(
+    out_dir: Path, progress=print, duration: float | None = None
+) -> ReproductionFindings:
     """Runs everything the reproduction reports; writes each run's files and the figures into
-    ``out_dir``; returns the findings (no Markdown)."""
+    ``out_dir``; returns the findings (no Markdown).
+
+    Args:
+        duration: every run's length (s) instead of its scenario's (a smoke run: the outcomes are
+            then not the paper's).
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    cases = [_run_case(name, out_dir, progress) for name in PAPER_CASES]
-    case2 = load_scenario("paper-case2")
+    cases = [_run_case(name, out_dir, progress, duration) for name in PAPER_CASES]
+    case2 = _load("paper-case2", duration)
     return ReproductionFindings(
-        model=_model(case2),
+        model={**_model(case2), "duration_override": duration},
         cases=cases,
         error_sweeps=_run_error_sweeps(case2, progress),
         sign_flipped=_run_sign_flipped(case2, progress),
         linearization=_linearize_at_goal(case2),
-        experiment=_run_experiment(out_dir, progress),
+        experiment=_run_experiment(out_dir, progress, duration),
     )
 
 
-def reproduce(out_dir: Path, progress=print) -> dict:
+def reproduce(out_dir: Path, progress=print, duration: float | None = None) -> dict:
     """Runs the paper's simulation cases and writes figures, ``report.md`` and ``reproduce.json``;
-    returns ``reproduce.json``'s content."""
+    returns ``reproduce.json``'s content (``duration``: see ``run_reproduction``)."""
     out_dir = Path(out_dir)
-    findings = run_reproduction(out_dir, progress)
+    findings = run_reproduction(out_dir, progress, duration)
     data = findings.to_dict()
     (out_dir / "report.md").write_text(render_markdown(findings))
     (out_dir / "reproduce.json").write_text(json.dumps(data, indent=2) + "\n")
@@ -543,6 +555,15 @@ def _model_text(model: dict) -> str:
         f"f = {model['focal_length'] * 1e3:g} mm, d = {model['baseline'] * 1e3:g} mm, "
         f"T = {model['period'] * 1e3:g} ms, lambda = {model['gain']:g} 1/s{latency}, desired object "
         f"position {_mm(model['desired_translation'])} in the head frame, {rotation}, {image}."
+    )
+
+
+def _override_text(model: dict) -> str:
+    if model.get("duration_override") is None:
+        return ""
+    return (
+        f" **Smoke run:** every run lasts {model['duration_override']:g} s instead of its "
+        "scenario's duration, so the outcomes below are not the paper's."
     )
 
 
@@ -703,7 +724,7 @@ def _experiment_text(e: ExperimentFindings) -> str:
     claim_text = (
         f"{head} With f x {e.miscalibration['focal_factor']:g}, d x "
         f"{e.miscalibration['baseline_factor']:g} and the head mounted "
-        f"{e.miscalibration['mounting_mm']:.2g} mm / {e.miscalibration['mounting_deg']:.2g} deg "
+        f"{e.miscalibration['mounting_mm']:.0f} mm / {e.miscalibration['mounting_deg']:.2g} deg "
         f"off, the stereo loop ends `{mis.status}`, its camera "
         f"{verdict['final_position_error'] * 1e3:.3g} mm from the taught goal position "
         f"(at most {GOAL_POSITION_TOLERANCE * 1e3:g} mm counts as reaching it)."
@@ -742,7 +763,7 @@ def render_markdown(findings: ReproductionFindings) -> str:
     flipped_rows = "\n".join(_run_row(r) for r in findings.sign_flipped.runs)
     return f"""# Reproduction of the paper's simulation (section 3)
 
-{_model_text(model)}
+{_model_text(model)}{_override_text(model)}
 The initial pose follows the project convention `X_OC_initial = X_OC_desired * X_err`
 (the camera moved by the error, in the desired camera frame; rotation as RollPitchYaw, degrees).
 Error norms are ||s - s*|| on the metric image plane (4n features for stereo, 2n for monocular).
