@@ -31,9 +31,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     out = Path(args.out)
     data = reproduce(out, duration=QUICK_DURATION if args.quick else None)
-    for key in ("verdict", "experiment_verdict"):
-        verdict = data[key]
-        print(f"[{'reproduced' if verdict['reproduced'] else 'not reproduced'}] {verdict['claim']}")
+    verdict, experiment = data["verdict"], data["experiment_verdict"]
+    print(f"[{'reproduced' if verdict['reproduced'] else 'not reproduced'}] {verdict['claim']}")
+    print(f"[{'confirmed' if experiment['confirmed'] else 'not confirmed'}] {experiment['claim']}")
     print(f"wrote {out}/report.md, {out}/reproduce.json and the figures")
     return data
 

@@ -266,14 +266,14 @@ class ExperimentFindings:
     def verdict(self) -> dict:
         run = self.run(self.miscalibrated_label)
         error = run.metrics["final_position_error"]
-        reproduced = run.converged and error <= GOAL_POSITION_TOLERANCE
+        confirmed = run.converged and error <= GOAL_POSITION_TOLERANCE
         return {
             "claim": "paper-experiment: the arm converges although the stereo head is not "
             "precisely calibrated",
             "miscalibrated_status": run.status,
             "final_position_error": error,
             "goal_position_tolerance": GOAL_POSITION_TOLERANCE,
-            "reproduced": reproduced,
+            "confirmed": confirmed,
         }
 
 
@@ -720,7 +720,8 @@ def _experiment_text(e: ExperimentFindings) -> str:
         "of the initial error (rasterised discs leave a floor)."
     )
     mis = e.run(e.miscalibrated_label)
-    head = "**Reproduced.**" if verdict["reproduced"] else "**Not reproduced.**"
+    # "Confirmed", not "Reproduced": the report's "Reproduced" is case 2's verdict alone.
+    head = "**Confirmed.**" if verdict["confirmed"] else "**Not confirmed.**"
     claim_text = (
         f"{head} With f x {e.miscalibration['focal_factor']:g}, d x "
         f"{e.miscalibration['baseline_factor']:g} and the head mounted "

@@ -132,7 +132,7 @@ def test_reproduce_case2_verdict_follows_the_statuses():
         "mono_desired_diverges": True,
         "stereo_converges": True,
     }
-    assert "**Reproduced.**" in text.split("## The experiment")[0]
+    assert "**Reproduced.**" in text
     assert "ends `diverged` after 37 steps" in text
 
     stereo_fails = reproduction_findings({"mono_desired": "diverged", "stereo": "max_time"})
@@ -148,6 +148,7 @@ def test_reproduce_sentences_follow_sweeps_reading_linearisation_and_experiment(
     assert "not a feasible start" in text
     assert "linearisations coincide" in text and "0.95 (6 of them)" in text
     assert "All 4 Jacobian choices converge" in text
+    assert "**Confirmed.** With f x 1.15" in text and "**Reproduced.**" not in text
 
     changed = copy.deepcopy(findings)
     changed.error_sweeps[0].statuses["mono_desired"]["3"] = "max_time"
@@ -160,8 +161,8 @@ def test_reproduce_sentences_follow_sweeps_reading_linearisation_and_experiment(
     assert "so the reading is feasible" in text and "not a feasible start" not in text
     assert "linearisations differ" in text
     assert "3 of 4 Jacobian choices converge" in text and "`mono_desired` `joint_limit`" in text
-    assert "**Not reproduced.** With f x 1.15" in text
-    assert changed.experiment.verdict()["reproduced"] is False
+    assert "**Not confirmed.** With f x 1.15" in text
+    assert changed.experiment.verdict()["confirmed"] is False
 
     # The pose eigenvalue is 1 - lambda T of the findings, not a constant.
     text = reproduce.render_markdown(reproduction_findings(gain_T=0.1))
