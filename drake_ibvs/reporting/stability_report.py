@@ -63,6 +63,7 @@ from drake_ibvs.stability.basins import (  # noqa: E402
 CONDITION_KINDS = ("stereo", "mono_desired", "mono_mean")
 CALIBRATION_FACTORS = ((0.7, 1.0), (1.3, 1.0), (1.0, 0.7), (1.0, 1.3), (0.7, 1.3), (1.3, 0.7))
 CONVERGED = Status.CONVERGED.label
+MONO_DESIRED = "mono_desired"
 
 # The "exact Jacobian" check compares the controller's stereo Jacobian with J_true, the central
 # differences of the camera's projection (stability.condition, step FD_STEP = 1e-6): an exact
@@ -129,6 +130,17 @@ class AnalysisFindings:
         data = dataclasses.asdict(self)
         data["claims"] = self.claims()
         return data
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "AnalysisFindings":
+        """The findings of an ``analysis.json`` (its claims are recomputed, not read)."""
+        return cls(
+            **{
+                field.name: data[field.name]
+                for field in dataclasses.fields(cls)
+                if field.name in data
+            }
+        )
 
 
 def _exact_jacobian_claim(f: AnalysisFindings) -> dict:
@@ -210,7 +222,7 @@ def _failure_text(failures: dict) -> str:
         return "never fails"
     statuses = ", ".join(f"`{s}` {n}" for s, n in failures["statuses"].items())
     ranges = ", ".join(
-        f"{axis} {lo:g} to {hi:g}" if lo != hi else f"{axis} {lo:g}"
+        f"{axis} {lo:.3g} to {hi:.3g}" if lo != hi else f"{axis} {lo:.3g}"
         for axis, (lo, hi) in failures["ranges"].items()
     )
     runs = "run" if failures["count"] == 1 else "runs"
@@ -224,9 +236,17 @@ def _large_errors_claim(f: AnalysisFindings) -> dict:
     stereo = fractions["stereo"]["unbounded"]
     others = {k: v["unbounded"] for k, v in fractions.items() if k != "stereo"}
     all_stereo = {n: s["fraction_converged"]["stereo"]["unbounded"] for n, s in f.sweeps.items()}
+    # "Assured" is absolute: confirmed only if stereo never fails. Where it fails somewhere, the
+    # claim still partly holds if stereo keeps at least the basin of the paper's monocular method
+    # (the Jacobian fixed at the goal) on every sweep; mono_mean reads the true depths, an oracle
+    # the paper does not compare with.
+    mono = {
+        n: s["fraction_converged"].get(MONO_DESIRED, {}).get("unbounded")
+        for n, s in f.sweeps.items()
+    }
     if all(v == 1.0 for v in all_stereo.values()):
         verdict = "confirmed"
-    elif stereo >= max(others.values(), default=0.0):
+    elif all(m is None or all_stereo[n] >= m for n, m in mono.items()):
         verdict = "partly confirmed"
     else:
         verdict = "refuted"

@@ -320,6 +320,10 @@ def test_analysis_claims_follow_the_numbers():
     assert case2["verdict"] == "reproduced" and "mono_desired `diverged`" in case2["evidence"]
     large = _claim(changed, "very large")
     assert large["verdict"] == "confirmed" and "stereo never fails" in large["evidence"]
+    worse = copy.deepcopy(base)
+    worse.sweeps["random"]["fraction_converged"]["stereo"]["unbounded"] = 0.6
+    large = _claim(worse, "very large")
+    assert large["verdict"] == "refuted" and "random 60%" in large["evidence"]
     calibration = _claim(changed, "not precisely calibrated")
     assert (
         calibration["verdict"] == "refuted"
@@ -369,6 +373,11 @@ def test_analysis_findings_are_json_with_the_documented_keys():
     ):
         assert key in data
     assert all({"claim", "verdict", "evidence"} <= set(c) for c in data["claims"])
+    again = AnalysisFindings.from_dict(data)
+    assert again.to_dict() == data
+    assert stability_report.render_markdown(again) == stability_report.render_markdown(
+        analysis_findings()
+    )
 
 
 def test_exact_jacobian_tolerance_sits_between_the_differences_error_and_a_wrong_jacobian(case2):
