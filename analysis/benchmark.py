@@ -145,9 +145,12 @@ def main(argv=None):
     if args.quick:
         args.steps, args.repeats, args.calls, args.vision_steps = 20, 1, 200, 10
 
+    experiment = load_scenario("paper-experiment")
+    plant_steps = round(experiment.controller.period / experiment.scara.plant_time_step)
     table = {"steps": args.steps, "repeats": args.repeats, "loops": {}, "rendered": {}}
     print(
-        f"free camera: {args.scenario}; SCARA: paper-experiment (3 points); T = 50 ms; "
+        f"free camera: {args.scenario}; SCARA: paper-experiment "
+        f"({len(experiment.p_OP)} points); T = {experiment.controller.period * 1e3:g} ms; "
         f"{args.steps} control steps x {args.repeats} runs per variant (median and best)"
     )
     header = (
@@ -172,8 +175,9 @@ def main(argv=None):
             f"{1.0 / med:>10.0f}{period / med:>12.1f}{statistics.median(ctrl_figures) * 1e6:>9.1f}"
         )
     print(
-        "us/step: wall time per 50 ms control step of the whole closed loop (for scara_dynamic,"
-        " 50 plant steps of 1 ms each); ctrl us: the IBVS law's compute_twist alone."
+        "us/step: wall time per control step of the whole closed loop (for scara_dynamic,"
+        f" {plant_steps} plant steps of {experiment.scara.plant_time_step * 1e3:g} ms each);"
+        " ctrl us: the IBVS law's compute_twist alone."
     )
     if args.vision:
         print()
