@@ -13,12 +13,13 @@ Compute, then write:
 
 ``reproduce.json`` keys: ``model`` (the free camera's parameters), ``cases`` (per case, per
 Jacobian: the run's ``summary.json`` and ``run_metrics``), ``error_sweeps`` (per sweep, per
-Jacobian, per value: the status), ``sign_flipped_reading`` (per Jacobian, as ``cases``, plus
-``reading``: the start of each reading), ``linearization_at_goal`` (per Jacobian:
-``eigenvalues`` as [re, im] pairs, ``spectral_radius``, ``method``),
-``experiment`` (per run label, as ``cases``, plus ``final_position_error``), ``verdict`` (the case
-2 claim: ``claim``, ``stereo_converges``, ``mono_desired_diverges``, ``reproduced``) and
-``experiment_verdict``.
+Jacobian, per value: the status), ``sign_flipped_reading`` (per Jacobian, as ``cases``),
+``sign_flipped_start`` (each reading's initial distance from the target's plane and nearest point
+depth, ``feasible``), ``linearization_at_goal`` (per Jacobian: ``eigenvalues`` as [re, im] pairs,
+``spectral_radius``, ``method``), ``experiment`` (per run label, as ``cases``), ``verdict`` (the
+case 2 claim: ``claim``, ``stereo_converges``, ``mono_desired_diverges``, ``reproduced``) and
+``experiment_verdict`` (``claim``, ``miscalibrated_status``, ``final_position_error``,
+``goal_position_tolerance``, ``confirmed``).
 """
 
 import dataclasses
@@ -305,16 +306,14 @@ class ReproductionFindings:
         }
 
     def to_dict(self) -> dict:
-        flipped = {r.jacobian: r.to_dict() for r in self.sign_flipped.runs}
-        flipped["reading"] = {
-            k: v for k, v in dataclasses.asdict(self.sign_flipped).items() if k != "runs"
-        }
+        start = {k: v for k, v in dataclasses.asdict(self.sign_flipped).items() if k != "runs"}
         experiment = {r.label: r.to_dict() for r in self.experiment.runs}
         return {
             "model": self.model,
             "cases": {c.name: {r.jacobian: r.to_dict() for r in c.runs} for c in self.cases},
             "error_sweeps": {s.key: s.statuses for s in self.error_sweeps},
-            "sign_flipped_reading": flipped,
+            "sign_flipped_reading": {r.jacobian: r.to_dict() for r in self.sign_flipped.runs},
+            "sign_flipped_start": {**start, "feasible": self.sign_flipped.feasible},
             "linearization_at_goal": self.linearization.by_jacobian,
             "experiment": experiment,
             "verdict": self.verdict(),

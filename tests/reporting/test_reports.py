@@ -181,6 +181,9 @@ def test_reproduction_findings_are_json():
     }
     assert data["cases"]["paper-case2"]["mono_desired"]["status"] == "converged"
     assert data["error_sweeps"]["retreat_m"]["stereo"] == {"1": "converged", "3": "converged"}
+    assert set(data["sign_flipped_reading"]) == set(KINDS)
+    assert data["sign_flipped_start"]["feasible"] is False
+    assert data["experiment_verdict"]["confirmed"] is True
 
 
 def _loop(robot, eigenvalues, gain_T=0.05, limits=None):
