@@ -40,18 +40,15 @@ import json
 import time
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure  # figures without pyplot: no backend is selected
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from drake_ibvs.conventions import Robot, Status  # noqa: E402
-from drake_ibvs.loop import build_loop  # noqa: E402
-from drake_ibvs.scenarios import load_scenario  # noqa: E402
-from drake_ibvs.simulation import simulate  # noqa: E402
-from drake_ibvs.stability import condition, linearization  # noqa: E402
-from drake_ibvs.stability.basins import (  # noqa: E402
+from drake_ibvs.conventions import Robot, Status
+from drake_ibvs.loop import build_loop
+from drake_ibvs.scenarios import load_scenario
+from drake_ibvs.simulation import simulate
+from drake_ibvs.stability import condition, linearization
+from drake_ibvs.stability.basins import (
     RANDOM_BOX,
     SLICES,
     SweepSpec,
@@ -77,7 +74,7 @@ EXACT_JACOBIAN_TOLERANCE = 1e-5
 # Two linearisations at the goal behave alike when their sorted eigenvalues agree to this (both
 # come from the same method on the same state: anything above round-off is a real difference).
 EIGENVALUE_TOLERANCE = 1e-9
-# A servo pole "is" 1 - Kv h (or 1) when within this (the step map is exact, by AutoDiffXd).
+# A servo pole "is" its prediction (or 1) when within this (the step map is exact, by AutoDiffXd).
 POLE_TOLERANCE = 1e-6
 # The calibration claim holds when no basin shrinks by more than this fraction of the slice.
 BASIN_SHRINK_TOLERANCE = 0.05
@@ -347,6 +344,24 @@ def servo_poles(scenario) -> np.ndarray:
     return np.linalg.eigvals(A)
 
 
+def predicted_servo_poles(scenario) -> np.ndarray:
+    """The velocity servo's poles over one plant step at the goal, in closed form for Drake's SAP
+    step (kLagged): ``1 - Kv h / (1 + h lambda_i)``, lambda_i the eigenvalues of ``M^-1 D`` (the
+    joint damping D is implicit in the step, the computed-torque servo cancels it explicitly;
+    M at the goal). TAMSI's explicit damping gave exactly ``1 - Kv h``."""
+    loop = build_loop(scenario, loggers=False)
+    plant = loop.plant
+    M = plant.CalcMassMatrix(plant.GetMyContextFromRoot(linearization.state_context(loop)))
+    damping = [
+        plant.get_joint(index).default_damping()
+        for index in plant.GetJointIndices()
+        if plant.get_joint(index).num_velocities() == 1
+    ]
+    lam = np.linalg.eigvals(np.linalg.solve(M, np.diag(damping))).real
+    kv, h = scenario.scara.velocity_gain, scenario.scara.plant_time_step
+    return np.sort(1.0 - kv * h / (1.0 + h * lam))
+
+
 def analyse_loops(quick: bool, progress) -> tuple:
     """(loops, gain_sweep, closed_forms) of ``AnalysisFindings``."""
     gains_T = np.linspace(0.05, 4.0, 12 if quick else 48)
@@ -379,6 +394,7 @@ def analyse_loops(quick: bool, progress) -> tuple:
             sweep[str(latency)] = linearization.gain_sweep(scenario, gains_T, latency).tolist()
         if dynamic:
             entry["servo_poles_1ms"] = _pairs(servo_poles(scenario))
+            entry["servo_poles_predicted"] = predicted_servo_poles(scenario).tolist()
             entry["servo_velocity_gain"] = scenario.scara.velocity_gain
             entry["servo_time_step"] = scenario.scara.plant_time_step
         loops[key] = entry
@@ -435,12 +451,8 @@ def analyse_condition(out_dir, grid, progress) -> tuple:
         progress(f"eq. 18 condition maps: {slice_name}")
         (n0, u0, lo0, hi0), (n1, u1, lo1, hi1) = spec.axes
         values = _slice_values(slice_name, grid)
-        fig, axes = plt.subplots(
-            1,
-            len(CONDITION_KINDS),
-            figsize=(5.0 * len(CONDITION_KINDS), 4.2),
-            constrained_layout=True,
-        )
+        fig = Figure(figsize=(5.0 * len(CONDITION_KINDS), 4.2), layout="constrained")
+        axes = fig.subplots(1, len(CONDITION_KINDS))
         data[slice_name] = {}
         for ax, kind in zip(axes, CONDITION_KINDS, strict=True):
             low, high = condition_extremes(case2.with_jacobian(kind), values, spec.error)
@@ -464,7 +476,6 @@ def analyse_condition(out_dir, grid, progress) -> tuple:
         )
         path = Path(out_dir) / f"condition_{slice_name}.png"
         fig.savefig(path, dpi=100)
-        plt.close(fig)
         files.append(path)
     start = (case2.X_CO_desired.inverse() @ case2.initial_error.GetDeterministicValue()).inverse()
     data["case2_initial"] = {
@@ -478,7 +489,8 @@ def analyse_trajectory(out_dir, progress) -> tuple:
     """(trajectory_spectral_radius, figure paths): the case 2 runs and their local contraction."""
     progress("spectral radius along the case 2 trajectories")
     case2 = load_scenario("paper-case2")
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
     data = {}
     for kind in CONDITION_KINDS:
         scenario = case2.with_jacobian(kind)
@@ -502,7 +514,6 @@ def analyse_trajectory(out_dir, progress) -> tuple:
     fig.tight_layout()
     path = Path(out_dir) / "spectral_radius_along_case2.png"
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return data, [path]
 
 
@@ -590,7 +601,8 @@ def analyse_calibration(grid, workers, progress) -> dict:
 
 
 def plot_poles_and_gains(findings: AnalysisFindings, out_dir) -> list:
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
+    fig = Figure(figsize=(12, 5))
+    axes = fig.subplots(1, 2)
     ax = axes[0]
     theta = np.linspace(0, 2 * np.pi, 400)
     ax.plot(np.cos(theta), np.sin(theta), "k-", lw=0.8)
@@ -628,7 +640,6 @@ def plot_poles_and_gains(findings: AnalysisFindings, out_dir) -> list:
     fig.tight_layout()
     path = Path(out_dir) / "poles_and_gains.png"
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return [path]
 
 
@@ -733,20 +744,26 @@ def _closed_form_text(findings: AnalysisFindings) -> str:
 def _servo_text(entry: dict) -> str:
     kv, h = entry["servo_velocity_gain"], entry["servo_time_step"]
     poles = [complex(re, im) for re, im in entry["servo_poles_1ms"]]
-    expected = 1.0 - kv * h
-    at_servo = sum(abs(z - expected) < POLE_TOLERANCE for z in poles)
+    predicted = entry.get("servo_poles_predicted", [1.0 - kv * h])
+    at_servo = sum(any(abs(z - p) < POLE_TOLERANCE for p in predicted) for z in poles)
     at_one = sum(abs(z - 1.0) < POLE_TOLERANCE for z in poles)
     others = [
-        z for z in poles if abs(z - expected) >= POLE_TOLERANCE and abs(z - 1.0) >= POLE_TOLERANCE
+        z
+        for z in poles
+        if all(abs(z - p) >= POLE_TOLERANCE for p in predicted) and abs(z - 1.0) >= POLE_TOLERANCE
     ]
     listed = ", ".join(
-        f"{z.real:.4f}" + (f"{z.imag:+.4f}j" if abs(z.imag) > 1e-9 else "") for z in poles
+        f"{z.real:.5f}" + (f"{z.imag:+.5f}j" if abs(z.imag) > 1e-9 else "")
+        for z in sorted(poles, key=lambda z: (z.real, z.imag))
+        if abs(z - 1.0) >= POLE_TOLERANCE
     )
     text = (
         f"Dynamic SCARA servo poles (one {h * 1e3:g} ms plant step between control samples, "
-        f"Kv = {kv:g} 1/s): {listed}. {at_servo} of the {len(poles)} are at 1 - Kv h = "
-        f"{expected:.4g} (the velocity servo, one explicit step), {at_one} at 1 (held states and "
-        "the joint positions)"
+        f"Kv = {kv:g} 1/s): {listed} and {at_one} at 1 (held states and the joint positions). "
+        f"{at_servo} of them match 1 - Kv h / (1 + h lambda_i) = "
+        + ", ".join(f"{p:.5f}" for p in predicted)
+        + " (lambda_i the eigenvalues of M^-1 D: SAP's step makes the joint damping implicit; "
+        f"an explicit step would give 1 - Kv h = {1.0 - kv * h:.4g})"
     )
     if others:
         text += "; the others (" + ", ".join(f"{z:.4g}" for z in others) + ") are neither"

@@ -342,7 +342,8 @@ def test_analysis_sentences_follow_the_numbers():
     base = analysis_findings()
     text = stability_report.render_markdown(base)
     assert "## Linearisation at the goal (lambda T = 0.05)" in text
-    assert "4 of the 15 are at 1 - Kv h = 0.9" in text and "Kv = 100 1/s" in text
+    assert "0.90000, 0.90000, 0.90000, 0.90000 and 11 at 1" in text and "Kv = 100 1/s" in text
+    assert "4 of them match 1 - Kv h / (1 + h lambda_i) = 0.90000" in text
     assert "match them to" in text
     assert "It stays below 1 all along for `stereo`, `mono_desired`" in text
 
@@ -356,7 +357,7 @@ def test_analysis_sentences_follow_the_numbers():
     changed.trajectory_spectral_radius["mono_desired"]["max"] = 1.2
     text = stability_report.render_markdown(changed)
     assert "## Linearisation at the goal (lambda T = 0.1)" in text
-    assert "0 of the 15 are at 1 - Kv h = 0.95" in text and "Kv = 50 1/s" in text
+    assert "0 of them match 1 - Kv h / (1 + h lambda_i) = 0.95000" in text and "Kv = 50 1/s" in text
     assert "differ from them by up to 0.5" in text
     assert "reaches 1 or more for `mono_desired`" in text and "yet `mono_desired` converges" in text
 
