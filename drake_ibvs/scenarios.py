@@ -17,13 +17,16 @@ Drake's RollPitchYaw (extrinsic x-y-z).
 """
 
 import dataclasses
+import math
+import re
 import types
 import typing
 from pathlib import Path
 
 import numpy as np
+import yaml
 from pydrake.common.schema import Rotation, Transform
-from pydrake.common.yaml import yaml_load, yaml_load_typed
+from pydrake.common.yaml import yaml_load_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_ibvs.conventions import ArmLaw, JacobianKind, Robot, Vision
@@ -237,7 +240,7 @@ class Scenario:
         copy.controller = dataclasses.replace(self.controller, jacobian=JacobianKind(kind).value)
         return copy
 
-    def with_overrides(self, overrides: dict) -> "Scenario":
+    def with_overrides(self, overrides: dict, *, max_steps: int | None = None) -> "Scenario":
         """A validated copy with some values changed, by dotted field name.
 
         ``scenario.with_overrides({"controller.gain": 2.0, "camera.baseline": 0.1})``. A value may
@@ -249,13 +252,19 @@ class Scenario:
 
         Raises:
             ScenarioError: an unknown key, a value of the wrong type, or a value the validation
-                refuses; the message starts with the dotted field.
+                refuses; the message starts with the dotted field. ``max_steps`` as in
+                ``validate``.
         """
         scenario = self
+        _require(isinstance(overrides, dict), "overrides", "must be a dict of dotted keys")
         for path, value in overrides.items():
-            _require(isinstance(path, str) and path != "", "overrides", f"bad key {path!r}")
+            _require(
+                isinstance(path, str) and path != "" and len(path) <= 200,
+                "overrides",
+                f"bad key {_short(path)}",
+            )
             scenario = _override(scenario, path.split("."), value, path, "")
-        validate(scenario)
+        validate(scenario, max_steps=max_steps)
         return scenario
 
 
@@ -269,7 +278,9 @@ def _override(obj, keys, value, path, prefix):
         translation, rotation = obj.translation, obj.rotation
         if key == "translation":
             translation = _decoded(value, list[float], field)
-            _require(len(translation) == 3, field, f"must be [x, y, z] in metres (got {value!r})")
+            _require(
+                len(translation) == 3, field, f"must be [x, y, z] in metres (got {_short(value)})"
+            )
         else:
             rotation = _decoded(value, Rotation, field)
         return Transform(translation=translation, rotation=rotation)
@@ -294,20 +305,36 @@ def _decoded(value, schema, field):
     if isinstance(value, str) and schema is not str:
         if structured or (len(inner) == 1 and dataclasses.is_dataclass(inner[0])):
             target = schema if structured else inner[0]
+            raw = _load_raw(value, field)
+            if target is Rotation:
+                _check_shape({"rotation": raw}, Transform, field.rpartition(".")[0] or field)
+            else:
+                _check_shape({} if raw is None else raw, target, field)
             try:
                 return yaml_load_typed(schema=target, data=value)
-            except Exception as e:  # Drake's loader names no field
-                raise ScenarioError(field, " ".join(str(e).split())) from None
-        try:
-            value = yaml_load(data=f"value: {value}")["value"]
-        except Exception as e:
-            raise ScenarioError(field, "not valid YAML: " + " ".join(str(e).split())) from None
+            except Exception as e:  # the pre-check should have named the field already
+                raise ScenarioError(field, _short(" ".join(str(e).split()), 200)) from None
+        raw = _load_raw(f"value: {value}", field)
+        _require(isinstance(raw, dict) and "value" in raw, field, "not a YAML value")
+        value = raw["value"]
     if structured:
         _require(isinstance(value, schema), field, f"must be YAML text or a {schema.__name__}")
         return value
     _check_shape(value, schema, field)
-    if schema is float and value is not None:
-        return float(value)
+    return _as_floats(value, schema, field)
+
+
+def _as_floats(value, schema, field):
+    """A checked raw value with its float leaves read as Drake's loader reads them."""
+    if typing.get_origin(schema) in (typing.Union, types.UnionType):
+        if value is None:
+            return None
+        (schema,) = [a for a in typing.get_args(schema) if a is not type(None)]
+    if schema is float:
+        return _yaml_number(value, field)
+    if typing.get_origin(schema) is list:
+        (item,) = typing.get_args(schema)
+        return [_as_floats(x, item, f"{field}[{i}]") for i, x in enumerate(value)]
     return value
 
 
@@ -318,8 +345,11 @@ def builtin_scenarios() -> list[str]:
     )
 
 
-def load_scenario(name_or_path: str) -> Scenario:
+def load_scenario(name_or_path: str, *, max_steps: int | None = None) -> Scenario:
     """A validated scenario from a built-in name (``paper-case1``) or a YAML file path.
+
+    The file is read as bytes and decoded as strict UTF-8; ``max_steps`` lifts the step caps
+    (see ``Limits``).
 
     Raises:
         ScenarioError: unknown name, unreadable file, a key the schema does not know, a value of the
@@ -337,15 +367,147 @@ def load_scenario(name_or_path: str) -> Scenario:
         if not builtin.is_file():
             raise ScenarioError(
                 "scenario",
-                f"no file or built-in scenario named {name_or_path!r} "
+                f"no file or built-in scenario named {_short(name_or_path)} "
                 f"(built-in: {', '.join(builtin_scenarios())})",
             )
         path = builtin
-    return parse_scenario(path.read_text(), default_name=path.name.removesuffix(".scenario.yaml"))
+    size = path.stat().st_size
+    _require(
+        size <= LIMITS.max_bytes,
+        "scenario",
+        f"the file is {size} bytes, above the cap of {LIMITS.max_bytes} bytes "
+        "(drake_ibvs.scenarios.LIMITS.max_bytes)",
+    )
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise ScenarioError("scenario", f"cannot read {path}: {e.strerror or e}") from None
+    default_name = path.name.removesuffix(".scenario.yaml").removesuffix(".yaml")
+    return parse_scenario(data, default_name=default_name, max_steps=max_steps)
+
+
+# ---- the pre-check: the YAML as Drake's loader reads it, checked before the typed load ----------
+
+# A number as YAML 1.2 (core schema) writes it. PyYAML (YAML 1.1), under Drake's ``yaml_load_typed``
+# too, reads some of them (``16e-3``, ``1e3``) as strings; Drake then converts a string to a float
+# with Python's ``float``, so the pre-check accepts exactly these strings and reads them the same way.
+_YAML12_NUMBER = re.compile(r"[-+]?(\.[0-9]+|[0-9]+(\.[0-9]*)?)([eE][-+]?[0-9]+)?")
+_ROTATION_TAGS = {"!Rpy": ("deg",), "!AngleAxis": ("angle_deg", "axis"), "!Identity": ()}
+_MAX_DEPTH = 16  # the nesting of a scenario is at most 5 (desired.rotation.deg[0])
+
+
+class _PrecheckLoader(yaml.SafeLoader):
+    """Drake's loader (PyYAML's SafeLoader, tags kept as ``_tag``) that refuses aliases and deep
+    nesting while composing, before anything is expanded."""
+
+    def __init__(self, stream):
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            mark = self.peek_event().start_mark
+            raise ScenarioError(
+                "scenario",
+                f"line {mark.line + 1}: YAML aliases (*name) are not supported; write the values out",
+            )
+        self._depth += 1
+        try:
+            _require(
+                self._depth <= _MAX_DEPTH,
+                "scenario",
+                f"nested more than {_MAX_DEPTH} levels deep",
+            )
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+def _tagged_mapping(loader, tag, node):
+    """As Drake's loader: a tagged mapping is a dict with its tag under ``_tag``."""
+    result = loader.construct_mapping(node)
+    result.update({"_tag": tag})
+    return result
+
+
+_PrecheckLoader.add_multi_constructor("", _tagged_mapping)
+
+
+def _check_keys(node, path):
+    """Refuses duplicate keys and merge keys (``<<``) anywhere, naming the dotted path."""
+    if isinstance(node, yaml.MappingNode):
+        seen = set()
+        for key_node, value_node in node.value:
+            key = key_node.value if isinstance(key_node, yaml.ScalarNode) else "?"
+            child = f"{path}.{key}" if path else str(key)
+            _require(
+                key_node.tag != "tag:yaml.org,2002:merge",
+                child,
+                "merge keys (<<) are not supported; write the values out",
+            )
+            identity = (key_node.tag, key) if isinstance(key_node, yaml.ScalarNode) else None
+            _require(
+                identity is None or identity not in seen,
+                _short_field(child),
+                f"duplicate key (line {key_node.start_mark.line + 1}; a key may appear once)",
+            )
+            seen.add(identity)
+            _check_keys(value_node, child)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _check_keys(item, f"{path}[{i}]")
+
+
+def _load_raw(text, field="scenario"):
+    """The untyped YAML data of ``text``, as Drake's loader reads it; None for an empty document."""
+    size = len(text.encode("utf-8", errors="surrogatepass"))
+    _require(
+        size <= LIMITS.max_bytes,
+        field,
+        f"the document is {size} bytes, above the cap of {LIMITS.max_bytes} bytes "
+        "(drake_ibvs.scenarios.LIMITS.max_bytes)",
+    )
+    loader = _PrecheckLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_keys(node, "" if field == "scenario" else field)
+        return loader.construct_document(node)
+    except ScenarioError:
+        raise
+    except Exception as e:  # the YAML parser's own errors, whatever their class
+        message = _short(" ".join(str(e).split()), 200)
+        raise ScenarioError(field, "not valid YAML: " + message) from None
+    finally:
+        loader.dispose()
+
+
+def _short(value, limit=80):
+    """``repr(value)`` (or a str as is), at most ``limit`` characters."""
+    text = value if isinstance(value, str) and limit > 80 else repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _short_field(field):
+    return field if len(field) <= 100 else field[:97] + "..."
 
 
 def _is_number(value):
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_)
+    )
+
+
+def _yaml_number(value, field):
+    """Checks a raw YAML value for a float field; returns it as Drake's loader reads it."""
+    if isinstance(value, str) and _YAML12_NUMBER.fullmatch(value):
+        return float(value)  # as Drake's loader: float(str)
+    _require(_is_number(value), field, f"must be a number (got {_short(value)})")
+    try:
+        return float(value)
+    except OverflowError:
+        raise ScenarioError(field, f"must be a finite number (got {_short(value)})") from None
 
 
 def _check_shape(value, schema, field):
@@ -356,71 +518,127 @@ def _check_shape(value, schema, field):
             return
         (schema,) = [a for a in typing.get_args(schema) if a is not type(None)]
         origin = typing.get_origin(schema)
+    name = field or "scenario"
     if dataclasses.is_dataclass(schema):
-        _require(isinstance(value, dict), field, f"must be a mapping (got {value!r})")
+        if field == "":
+            _require(isinstance(value, dict), "scenario", "must be a mapping of sections")
+        _require(isinstance(value, dict), field, f"must be a mapping (got {_short(value)})")
+        _require("_tag" not in value, name, f"unexpected tag {_short(value.get('_tag'))}")
         known = {f.name: f.type for f in dataclasses.fields(schema)}
         for key, item in value.items():
-            child = f"{field}.{key}" if field else str(key)
+            child = _short_field(f"{field}.{key}" if field else str(key))
+            _require(
+                isinstance(key, str), child, f"keys must be strings (known: {', '.join(known)})"
+            )
             _require(key in known, child, f"unknown key (known: {', '.join(known)})")
             _check_shape(item, known[key], child)
     elif schema is Transform:
-        _require(isinstance(value, dict), field, "must be a mapping with translation and rotation")
+        _require(
+            isinstance(value, dict) and "_tag" not in value,
+            field,
+            "must be a mapping with translation and rotation",
+        )
+        for key in value:
+            _require(
+                key in ("translation", "rotation"),
+                _short_field(f"{field}.{key}"),
+                "unknown key (known: translation, rotation)",
+            )
         translation = value.get("translation", [0.0, 0.0, 0.0])
         _require(
-            isinstance(translation, list)
-            and len(translation) == 3
-            and all(map(_is_number, translation)),
+            isinstance(translation, list) and len(translation) == 3,
             f"{field}.translation",
-            f"must be [x, y, z] in metres (got {translation!r})",
+            f"must be [x, y, z] in metres (got {_short(translation)})",
         )
+        for i, x in enumerate(translation):
+            _yaml_number(x, f"{field}.translation[{i}]")
         rotation = value.get("rotation", {})
         _require(
             isinstance(rotation, dict),
             f"{field}.rotation",
-            "must be !Rpy {deg: [r, p, y]} or similar",
+            "must be !Rpy {deg: [r, p, y]} or !AngleAxis {angle_deg: a, axis: [x, y, z]}",
         )
-        for key in ("deg", "rad", "axis"):
+        tag = rotation.get("_tag", "!Identity")
+        _require(
+            tag in _ROTATION_TAGS,
+            f"{field}.rotation",
+            f"unknown tag {_short(tag)} (known: !Rpy, !AngleAxis; a random rotation is refused)",
+        )
+        known = _ROTATION_TAGS[tag]
+        for key in rotation:
+            if key != "_tag":
+                _require(
+                    key in known,
+                    _short_field(f"{field}.rotation.{key}"),
+                    f"unknown key in {tag} (known: {', '.join(known) or 'none'})",
+                )
+        for key in ("deg", "axis"):
             if key in rotation:
                 angles = rotation[key]
                 _require(
-                    isinstance(angles, list) and len(angles) == 3 and all(map(_is_number, angles)),
+                    isinstance(angles, list) and len(angles) == 3,
                     f"{field}.rotation.{key}",
-                    f"must be three numbers (got {angles!r})",
+                    f"must be three numbers (got {_short(angles)})",
                 )
+                for i, x in enumerate(angles):
+                    _yaml_number(x, f"{field}.rotation.{key}[{i}]")
+        if "angle_deg" in rotation:
+            _yaml_number(rotation["angle_deg"], f"{field}.rotation.angle_deg")
     elif origin is list:
-        _require(isinstance(value, list), field, f"must be a list (got {value!r})")
+        _require(isinstance(value, list), field, f"must be a list (got {_short(value)})")
         (item_schema,) = typing.get_args(schema)
         for i, item in enumerate(value):
             _check_shape(item, item_schema, f"{field}[{i}]")
     elif schema is float:
-        _require(_is_number(value), field, f"must be a number (got {value!r})")
+        _yaml_number(value, field)
     elif schema is int:
         _require(
             isinstance(value, int) and not isinstance(value, bool),
             field,
-            f"must be an integer (got {value!r})",
+            f"must be an integer (got {_short(value)})",
         )
     elif schema is str:
-        _require(isinstance(value, str), field, f"must be a string (got {value!r})")
+        _require(isinstance(value, str), field, f"must be a string (got {_short(value)})")
 
 
-def parse_scenario(text: str, default_name: str = "custom") -> Scenario:
-    """A validated scenario from YAML text (see ``load_scenario``)."""
-    try:
-        raw = yaml_load(data=text)
-    except Exception as e:  # the YAML parser's own errors, whatever their class
-        raise ScenarioError("scenario", "not valid YAML: " + " ".join(str(e).split())) from None
-    if raw is None:
-        raw = {}
+def _decode_text(data) -> str:
+    if isinstance(data, (bytes, bytearray, memoryview)):
+        try:
+            return bytes(data).decode("utf-8", errors="strict")
+        except UnicodeDecodeError:
+            raise ScenarioError("scenario", "not UTF-8 text") from None
+    _require(isinstance(data, str), "scenario", f"must be text (got {type(data).__name__})")
+    return data
+
+
+def parse_scenario(
+    text: str | bytes, default_name: str = "custom", *, max_steps: int | None = None
+) -> Scenario:
+    """A validated scenario from YAML text, or bytes in UTF-8 (see ``load_scenario``).
+
+    The text is checked before Drake's loader reads it: at most ``LIMITS.max_bytes``, no YAML
+    aliases, no duplicate keys, every key known and every value of its field's type; then the
+    scenario is validated (``validate``). ``default_name`` (made safe) names a scenario that has
+    no ``name``.
+    """
+    text = _decode_text(text)
+    raw = _load_raw(text)
+    _require(raw is not None, "scenario", "the file is empty")
     _check_shape(raw, Scenario, "")
     try:
         scenario = yaml_load_typed(schema=Scenario, data=text)
-    except Exception as e:  # e.g. a malformed !Rpy: Drake's loader names no field
-        raise ScenarioError("scenario", " ".join(str(e).split())) from None
-    if scenario.name == "custom":
-        scenario.name = default_name
-    validate(scenario)
+    except Exception as e:  # the pre-check should have named the field already
+        raise ScenarioError("scenario", _short(" ".join(str(e).split()), 200)) from None
+    if "name" not in raw:
+        scenario.name = _safe_name(default_name)
+    validate(scenario, max_steps=max_steps)
     return scenario
+
+
+def _safe_name(name):
+    """``name`` reduced to the characters a ``name`` may have (for a default from a file name)."""
+    safe = re.sub(r"[^A-Za-z0-9._-]", "_", str(name)).lstrip(".")[:100]
+    return safe or "custom"
 
 
 def _require(condition, field, message):
@@ -428,46 +646,243 @@ def _require(condition, field, message):
         raise ScenarioError(field, message)
 
 
-def _positive(value, field, unit):
+# ---- validation ------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Limits:
+    """Caps on the work one scenario may ask for (``LIMITS``, module-wide).
+
+    ``max_steps`` caps the control steps (``duration / controller.period``) and, times
+    ``plant_steps_per_step``, the ``scara_dynamic`` plant's steps (``duration /
+    scara.plant_time_step``); the keyword ``max_steps=`` of ``validate``, ``parse_scenario``,
+    ``load_scenario`` and ``with_overrides`` (the CLI's ``--max-steps``) lifts both for one call.
+    """
+
+    max_steps: int = 1_000_000
+    plant_steps_per_step: int = 10  # 10^7 plant steps by default
+    max_pixels: int = 50_000_000  # width * height of the sensor
+    max_bytes: int = 1 << 20  # the scenario document (1 MiB)
+
+
+LIMITS = Limits()
+
+# The physical range of each number, (low, high, unit), both ends included; ``validate`` refuses a
+# number outside it, or not finite, naming the field and stating the range.
+RANGES = {
+    "camera.focal_length": (1e-4, 1.0, "m"),
+    "camera.baseline": (1e-3, 10.0, "m"),
+    "camera.min_depth": (1e-6, 10.0, "m"),
+    "camera.sensor.width": (1, 20000, "px"),
+    "camera.sensor.height": (1, 20000, "px"),
+    "camera.sensor.pixel_size": (1e-7, 1e-3, "m"),
+    "target.points": (0.0, 100.0, "m"),  # |p_OP|
+    "target.disc_radius": (1e-4, 1.0, "m"),
+    "translation": (0.0, 100.0, "m"),  # |p| of every pose
+    "rotation.deg": (-720.0, 720.0, "deg"),
+    "rotation.angle_deg": (-720.0, 720.0, "deg"),
+    "rotation.axis": (1e-6, 1e6, ""),  # |axis|
+    "calibration.focal_length": (1e-4, 1.0, "m"),
+    "calibration.baseline": (1e-3, 10.0, "m"),
+    "controller.period": (1e-5, 10.0, "s"),
+    "controller.gain": (1e-9, 1e9, "1/s"),  # and gain * period in (0, 10]
+    "controller.rank_tolerance": (0.0, 1.0, ""),  # [0, 1)
+    "scara.plant_time_step": (1e-6, 10.0, "s"),  # and at most controller.period
+    "scara.velocity_gain": (1e-9, 1e9, "1/s"),  # and times plant_time_step < 1
+    "extraction.threshold": (0.0, 1.0, ""),  # (0, 1)
+    "extraction.min_blob_area": (1, 10**8, "px"),
+    "extraction.search_radius": (1e-6, 1e5, "px"),
+    "extraction.epipolar_tolerance": (1e-6, 1e5, "px"),
+    "duration": (1e-5, 1e9, "s"),  # and a whole number of periods, within the step cap
+    "convergence_tolerance": (0.0, 1.0, ""),  # (0, 1)
+    "divergence_ratio": (1.0, 1e6, ""),  # (1, 1e6]
+}
+MAX_GAIN_TIMES_PERIOD = 10.0  # the loop is unstable above 2; a user may want to see it diverge
+MAX_POINTS = 1000
+_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,99}")
+
+
+def _range_text(key, open_low=False, open_high=False):
+    low, high, unit = RANGES[key]
+    text = f"{'(' if open_low else '['}{low:g}, {high:g}{')' if open_high else ']'}"
+    return f"{text} {unit}".rstrip()
+
+
+def _number(value, field, key=None, open_low=False, open_high=False):
+    """``value`` as a float, finite and within ``RANGES[key or field]``."""
+    key = key or field
+    low, high, _ = RANGES[key]
+    try:
+        x = float(value)
+    except (OverflowError, TypeError, ValueError):
+        x = math.nan
+    inside = math.isfinite(x) and (low < x if open_low else low <= x)
+    inside = inside and (x < high if open_high else x <= high)
     _require(
-        np.isfinite(value) and value > 0.0,
+        inside,
         field,
-        f"must be a finite number > 0 {unit} (got {value})",
+        f"must be a finite number in {_range_text(key, open_low, open_high)} (got {_short(value)})",
+    )
+    return x
+
+
+def _check_object(value, schema, field):
+    """Checks a Python value against the schema's types (for a hand-built ``Scenario``)."""
+    name = field or "scenario"
+    origin = typing.get_origin(schema)
+    if origin in (typing.Union, types.UnionType):  # X | None
+        if value is None:
+            return
+        (schema,) = [a for a in typing.get_args(schema) if a is not type(None)]
+        origin = typing.get_origin(schema)
+    if dataclasses.is_dataclass(schema):
+        _require(isinstance(value, schema), name, f"must be a {schema.__name__}")
+        for f in dataclasses.fields(schema):
+            _check_object(getattr(value, f.name), f.type, f"{field}.{f.name}" if field else f.name)
+    elif schema is Transform:
+        _require(isinstance(value, Transform), name, "must be a pydrake.common.schema.Transform")
+    elif origin is list:
+        _require(isinstance(value, (list, tuple)), name, f"must be a list (got {_short(value)})")
+        (item_schema,) = typing.get_args(schema)
+        for i, item in enumerate(value):
+            _check_object(item, item_schema, f"{field}[{i}]")
+    elif schema is float:
+        _require(_is_number(value), name, f"must be a number (got {_short(value)})")
+    elif schema is int:
+        _require(
+            isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)),
+            name,
+            f"must be an integer (got {_short(value)})",
+        )
+    elif schema is str:
+        _require(isinstance(value, str), name, f"must be a string (got {_short(value)})")
+
+
+def _vector(value, field, size):
+    """A fixed-size vector of finite numbers (a schema's numpy array or a list)."""
+    try:
+        v = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError, OverflowError):
+        v = np.full(size + 1, np.nan)
+    _require(
+        v.shape == (size,) and np.all(np.isfinite(v)),
+        field,
+        f"must be {size} finite numbers (got {_short(np.asarray(value).tolist())})",
+    )
+    return v
+
+
+def _check_transform(transform, field):
+    """A fixed transform whose numbers are finite and in range (before Drake builds it)."""
+    _require(
+        transform.base_frame is None,
+        f"{field}.base_frame",
+        "must be empty (the frames are fixed)",
+    )
+    _require(transform.IsDeterministic(), field, "must be a fixed transform, not a random one")
+    p = _vector(transform.translation, f"{field}.translation", 3)
+    low, high, _ = RANGES["translation"]
+    _require(
+        np.linalg.norm(p) <= high,
+        f"{field}.translation",
+        f"must be at most {high:g} m from the origin (got {_short(p.tolist())})",
+    )
+    rotation = transform.rotation.value
+    if isinstance(rotation, Rotation.Rpy):
+        deg = _vector(rotation.deg, f"{field}.rotation.deg", 3)
+        for x in deg:
+            _number(x, f"{field}.rotation.deg", "rotation.deg")
+    elif isinstance(rotation, Rotation.AngleAxis):
+        _number(rotation.angle_deg, f"{field}.rotation.angle_deg", "rotation.angle_deg")
+        axis = _vector(rotation.axis, f"{field}.rotation.axis", 3)
+        norm = float(np.linalg.norm(axis))
+        low, high, _ = RANGES["rotation.axis"]
+        _require(
+            low <= norm <= high,
+            f"{field}.rotation.axis",
+            f"must have a length in [{low:g}, {high:g}] (a zero axis is no rotation; got "
+            f"{_short(axis.tolist())})",
+        )
+    else:
+        _require(
+            isinstance(rotation, Rotation.Identity),
+            f"{field}.rotation",
+            "must be !Rpy or !AngleAxis (a fixed rotation)",
+        )
+
+
+def _enum(value, allowed, field):
+    _require(
+        isinstance(value, str) and value in allowed,
+        field,
+        f"must be one of {', '.join(allowed)} (got {_short(value)})",
     )
 
 
-def validate(scenario: Scenario) -> None:
-    """Checks every value; raises ``ScenarioError`` naming the first offending field."""
+def validate(scenario: Scenario, *, max_steps: int | None = None) -> None:
+    """Checks every value; raises ``ScenarioError`` naming the first offending field.
+
+    Types first (a hand-built ``Scenario`` may hold anything), then every number finite and in
+    its range (``RANGES``), the enumerations, the geometry at the goal, and the work asked for
+    (``Limits``; ``max_steps`` overrides ``LIMITS.max_steps``). Nothing is built before.
+    """
+    _require(isinstance(scenario, Scenario), "scenario", "must be a Scenario")
+    _check_object(scenario, Scenario, "")
+    _require(
+        _NAME.fullmatch(scenario.name) is not None,
+        "name",
+        "must be 1 to 100 characters from A-Z a-z 0-9 . _ - not starting with a dot "
+        f"(it names the output folder; got {_short(scenario.name)})",
+    )
+    _require(
+        len(scenario.description) <= 10000 and "\x00" not in scenario.description,
+        "description",
+        "must be at most 10000 characters, with no NUL",
+    )
     cam = scenario.camera
-    _positive(cam.focal_length, "camera.focal_length", "m")
-    _positive(cam.baseline, "camera.baseline", "m")
-    _positive(cam.min_depth, "camera.min_depth", "m")
+    _number(cam.focal_length, "camera.focal_length")
+    _number(cam.baseline, "camera.baseline")
+    _number(cam.min_depth, "camera.min_depth")
     if cam.sensor is not None:
+        s = cam.sensor
+        _number(s.width, "camera.sensor.width")
+        _number(s.height, "camera.sensor.height")
         _require(
-            cam.sensor.width >= 1,
-            "camera.sensor.width",
-            f"must be >= 1 pixel (got {cam.sensor.width})",
+            s.width * s.height <= LIMITS.max_pixels,
+            "camera.sensor",
+            f"width * height = {s.width * s.height} pixels, above the cap of "
+            f"{LIMITS.max_pixels} (drake_ibvs.scenarios.LIMITS.max_pixels)",
         )
-        _require(
-            cam.sensor.height >= 1,
-            "camera.sensor.height",
-            f"must be >= 1 pixel (got {cam.sensor.height})",
-        )
-        _positive(cam.sensor.pixel_size, "camera.sensor.pixel_size", "m")
-        pp = cam.sensor.principal_point
-        _require(
-            pp is None or (len(pp) == 2 and all(np.isfinite(pp))),
-            "camera.sensor.principal_point",
-            f"must be [cx, cy] in pixels (got {pp})",
-        )
+        _number(s.pixel_size, "camera.sensor.pixel_size")
+        pp = s.principal_point
+        if pp is not None:
+            _require(
+                len(pp) == 2
+                and all(math.isfinite(c) for c in pp)
+                and -s.width <= pp[0] <= 2 * s.width
+                and -s.height <= pp[1] <= 2 * s.height,
+                "camera.sensor.principal_point",
+                "must be [cx, cy] in pixels, within one image size of the image "
+                f"(got {_short(list(pp))})",
+            )
 
     points = scenario.target.points
     _require(len(points) >= 3, "target.points", f"need at least 3 points (got {len(points)})")
+    _require(
+        len(points) <= MAX_POINTS,
+        "target.points",
+        f"at most {MAX_POINTS} points (got {len(points)})",
+    )
     for i, p in enumerate(points):
         _require(
-            len(p) == 3 and all(np.isfinite(p)),
+            len(p) == 3 and all(math.isfinite(float(x)) for x in p),
             f"target.points[{i}]",
-            f"must be [x, y, z] in metres (got {p})",
+            f"must be [x, y, z] in metres (got {_short(list(p))})",
+        )
+        _require(
+            math.hypot(*map(float, p)) <= RANGES["target.points"][1],
+            f"target.points[{i}]",
+            f"must be at most {RANGES['target.points'][1]:g} m from O (got {_short(list(p))})",
         )
     p_OP = scenario.p_OP
     _require(
@@ -475,6 +890,7 @@ def validate(scenario: Scenario) -> None:
         "target.points",
         "the points must not all lie on one line",
     )
+    _number(scenario.target.disc_radius, "target.disc_radius")
 
     for field, transform in (
         ("desired", scenario.desired),
@@ -482,12 +898,7 @@ def validate(scenario: Scenario) -> None:
         ("target.X_WO", scenario.target.X_WO),
         ("calibration.head_mounting_error", scenario.calibration.head_mounting_error),
     ):
-        _require(
-            transform.base_frame is None,
-            f"{field}.base_frame",
-            "must be empty (the frames are fixed)",
-        )
-        _require(transform.IsDeterministic(), field, "must be a fixed transform, not a random one")
+        _check_transform(transform, field)
     p_CP = scenario.X_CO_desired.multiply(p_OP.T).T
     for i, Z in enumerate(p_CP[:, 2]):
         _require(
@@ -505,33 +916,26 @@ def validate(scenario: Scenario) -> None:
         _require(inside, "camera.sensor", "the target at the goal does not fit in the image")
 
     ctl = scenario.controller
-    kinds = [k.value for k in JacobianKind]
+    _enum(ctl.jacobian, [k.value for k in JacobianKind], "controller.jacobian")
+    period = _number(ctl.period, "controller.period")
+    gain = _number(ctl.gain, "controller.gain")
     _require(
-        ctl.jacobian in kinds,
-        "controller.jacobian",
-        f"must be one of {', '.join(kinds)} (got {ctl.jacobian!r})",
+        gain * period <= MAX_GAIN_TIMES_PERIOD,
+        "controller.gain",
+        f"times controller.period must be in (0, {MAX_GAIN_TIMES_PERIOD:g}] (got "
+        f"{gain * period:g}; the discrete loop is unstable above 2)",
     )
-    _positive(ctl.gain, "controller.gain", "1/s")
-    _positive(ctl.period, "controller.period", "s")
     _require(
         ctl.latency_periods in (0, 1),
         "controller.latency_periods",
-        f"must be 0 or 1 (got {ctl.latency_periods})",
+        f"must be 0 or 1 (got {_short(ctl.latency_periods)})",
     )
-    _require(
-        0.0 <= ctl.rank_tolerance < 1.0,
-        "controller.rank_tolerance",
-        f"must be in [0, 1) (got {ctl.rank_tolerance})",
-    )
-    _require(
-        scenario.robot in ROBOTS,
-        "robot",
-        f"must be one of {', '.join(ROBOTS)} (got {scenario.robot!r})",
-    )
+    _number(ctl.rank_tolerance, "controller.rank_tolerance", open_high=True)
+    _enum(scenario.robot, ROBOTS, "robot")
     for field in ("focal_length", "baseline"):
         value = getattr(scenario.calibration, field)
         if value is not None:
-            _positive(value, f"calibration.{field}", "m")
+            _number(value, f"calibration.{field}")
     if scenario.is_scara:
         _validate_scara(scenario)
     else:
@@ -540,72 +944,79 @@ def validate(scenario: Scenario) -> None:
             "calibration.head_mounting_error",
             "applies to SCARA robots only",
         )
-    _require(
-        scenario.vision in VISIONS,
-        "vision",
-        f"must be one of {', '.join(VISIONS)} (got {scenario.vision!r})",
-    )
-    _positive(scenario.target.disc_radius, "target.disc_radius", "m")
+    _enum(scenario.vision, VISIONS, "vision")
     if scenario.vision_kind is Vision.RENDERED:
         _require(cam.sensor is not None, "camera.sensor", "is required with vision: rendered")
         ext = scenario.extraction
-        _require(
-            0.0 < ext.threshold < 1.0,
-            "extraction.threshold",
-            f"must be in (0, 1) (got {ext.threshold})",
-        )
-        _require(
-            ext.min_blob_area >= 1,
-            "extraction.min_blob_area",
-            f"must be >= 1 px (got {ext.min_blob_area})",
-        )
-        _positive(ext.search_radius, "extraction.search_radius", "px")
-        _positive(ext.epipolar_tolerance, "extraction.epipolar_tolerance", "px")
-    _positive(scenario.duration, "duration", "s")
+        _number(ext.threshold, "extraction.threshold", open_low=True, open_high=True)
+        _number(ext.min_blob_area, "extraction.min_blob_area")
+        _number(ext.search_radius, "extraction.search_radius")
+        _number(ext.epipolar_tolerance, "extraction.epipolar_tolerance")
+    _validate_duration(scenario, max_steps)
+    _number(scenario.convergence_tolerance, "convergence_tolerance", open_low=True, open_high=True)
+    _number(scenario.divergence_ratio, "divergence_ratio", open_low=True)
+
+
+def _validate_duration(scenario: Scenario, max_steps: int | None) -> None:
+    duration = _number(scenario.duration, "duration")
+    period = float(scenario.controller.period)
     _require(
-        scenario.duration >= ctl.period,
+        duration >= period * (1 - 1e-9),
         "duration",
-        f"must be at least one controller.period ({ctl.period} s; got {scenario.duration})",
+        f"must be at least one controller.period ({period:g} s; got {duration:g})",
     )
+    steps = round(duration / period)
     _require(
-        0.0 < scenario.convergence_tolerance < 1.0,
-        "convergence_tolerance",
-        f"must be in (0, 1) (got {scenario.convergence_tolerance})",
+        abs(duration - steps * period) <= 1e-9 * duration,
+        "duration",
+        f"must be a whole number of controller.period = {period:g} s (got {duration:g} s, "
+        f"{duration / period:.6g} periods; {steps * period:g} s is {steps})",
     )
+    cap = LIMITS.max_steps if max_steps is None else max_steps
     _require(
-        scenario.divergence_ratio > 1.0,
-        "divergence_ratio",
-        f"must be > 1 (got {scenario.divergence_ratio})",
+        steps <= cap,
+        "duration",
+        f"asks for {steps} control steps (duration / controller.period), above the cap of {cap}; "
+        "lift it with --max-steps (or max_steps= in Python) if you mean it",
     )
+    if scenario.robot == Robot.SCARA_DYNAMIC.value:
+        plant_steps = round(duration / float(scenario.scara.plant_time_step))
+        plant_cap = cap * LIMITS.plant_steps_per_step
+        _require(
+            plant_steps <= plant_cap,
+            "duration",
+            f"asks for {plant_steps} plant steps (duration / scara.plant_time_step), above the "
+            f"cap of {plant_cap} ({LIMITS.plant_steps_per_step} x the step cap); lift it with "
+            "--max-steps (or max_steps= in Python) if you mean it",
+        )
 
 
 def _validate_scara(scenario: Scenario) -> None:
     from drake_ibvs.systems import scara  # the robot's model, loaded only for SCARA scenarios
 
     config = scenario.scara
+    _enum(config.law, ARM_LAWS, "scara.law")
     _require(
-        config.law in ARM_LAWS,
-        "scara.law",
-        f"must be one of {', '.join(ARM_LAWS)} (got {config.law!r})",
+        config.elbow in (-1, 1), "scara.elbow", f"must be +1 or -1 (got {_short(config.elbow)})"
     )
-    _require(config.elbow in (-1, 1), "scara.elbow", f"must be +1 or -1 (got {config.elbow})")
-    _positive(config.plant_time_step, "scara.plant_time_step", "s")
+    dt = _number(config.plant_time_step, "scara.plant_time_step")
+    period = float(scenario.controller.period)
     _require(
-        config.plant_time_step <= scenario.controller.period,
+        dt <= period,
         "scara.plant_time_step",
-        f"must be at most controller.period ({scenario.controller.period} s)",
+        f"must be at most controller.period ({period} s)",
     )
-    steps = scenario.controller.period / config.plant_time_step
+    steps = period / dt
     _require(
         abs(steps - round(steps)) < 1e-9,
         "scara.plant_time_step",
-        f"must divide controller.period ({scenario.controller.period} s) into whole steps",
+        f"must divide controller.period ({period} s) into whole steps",
     )
-    _positive(config.velocity_gain, "scara.velocity_gain", "1/s")
+    kv = _number(config.velocity_gain, "scara.velocity_gain")
     _require(
-        config.velocity_gain * config.plant_time_step < 1.0,
+        kv * dt < 1.0,
         "scara.velocity_gain",
-        f"times scara.plant_time_step must be < 1 for a stable discrete servo (got {config.velocity_gain * config.plant_time_step:g})",
+        f"times scara.plant_time_step must be < 1 for a stable discrete servo (got {kv * dt:g})",
     )
     X_WHn = scenario.X_WO @ scenario.X_OC_initial @ scenario.head_mounting_error.inverse()
     q0 = scara.inverse_kinematics(X_WHn, config.elbow, scara.joint_limits(), scara.TILT_TOLERANCE)
