@@ -400,22 +400,23 @@ class _PrecheckLoader(yaml.SafeLoader):
     """Drake's loader (PyYAML's SafeLoader, tags kept as ``_tag``) that refuses aliases and deep
     nesting while composing, before anything is expanded."""
 
-    def __init__(self, stream):
+    def __init__(self, stream, field="scenario"):
         super().__init__(stream)
         self._depth = 0
+        self._field = field
 
     def compose_node(self, parent, index):
         if self.check_event(yaml.AliasEvent):
             mark = self.peek_event().start_mark
             raise ScenarioError(
-                "scenario",
+                self._field,
                 f"line {mark.line + 1}: YAML aliases (*name) are not supported; write the values out",
             )
         self._depth += 1
         try:
             _require(
                 self._depth <= _MAX_DEPTH,
-                "scenario",
+                self._field,
                 f"nested more than {_MAX_DEPTH} levels deep",
             )
             return super().compose_node(parent, index)
@@ -467,7 +468,7 @@ def _load_raw(text, field="scenario"):
         f"the document is {size} bytes, above the cap of {LIMITS.max_bytes} bytes "
         "(drake_ibvs.scenarios.LIMITS.max_bytes)",
     )
-    loader = _PrecheckLoader(text)
+    loader = _PrecheckLoader(text, field)
     try:
         node = loader.get_single_node()
         if node is None:

@@ -34,3 +34,15 @@ def experiment():
 @pytest.fixture
 def valid_yaml():
     return VALID_SCENARIO_YAML
+
+
+# ---- hypothesis profiles: HYPOTHESIS_PROFILE=ci (default) or thorough ----------------------------
+# max_examples is per test (hypothesis's default 100 in ci); the scenario fuzz test runs
+# FUZZ_FACTOR times as many (tests/test_scenario_fuzz.py): 2000 in ci, 20000 with thorough.
+import os  # noqa: E402
+
+from hypothesis import settings  # noqa: E402
+
+settings.register_profile("ci", max_examples=100, deadline=None)
+settings.register_profile("thorough", max_examples=1000, deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
