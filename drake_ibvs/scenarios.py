@@ -440,7 +440,7 @@ def _check_keys(node, path):
         seen = set()
         for key_node, value_node in node.value:
             key = key_node.value if isinstance(key_node, yaml.ScalarNode) else "?"
-            child = f"{path}.{key}" if path else str(key)
+            child = _child(path, key)
             _require(
                 key_node.tag != "tag:yaml.org,2002:merge",
                 child,
@@ -449,7 +449,7 @@ def _check_keys(node, path):
             identity = (key_node.tag, key) if isinstance(key_node, yaml.ScalarNode) else None
             _require(
                 identity is None or identity not in seen,
-                _short_field(child),
+                child,
                 f"duplicate key (line {key_node.start_mark.line + 1}; a key may appear once)",
             )
             seen.add(identity)
@@ -468,8 +468,9 @@ def _load_raw(text, field="scenario"):
         f"the document is {size} bytes, above the cap of {LIMITS.max_bytes} bytes "
         "(drake_ibvs.scenarios.LIMITS.max_bytes)",
     )
-    loader = _PrecheckLoader(text, field)
+    loader = None
     try:
+        loader = _PrecheckLoader(text, field)  # refuses non-printable characters
         node = loader.get_single_node()
         if node is None:
             return None
@@ -481,7 +482,8 @@ def _load_raw(text, field="scenario"):
         message = _short(" ".join(str(e).split()), 200)
         raise ScenarioError(field, "not valid YAML: " + message) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def _short(value, limit=80):
@@ -492,6 +494,15 @@ def _short(value, limit=80):
 
 def _short_field(field):
     return field if len(field) <= 100 else field[:97] + "..."
+
+
+_PLAIN_KEY = re.compile(r"[A-Za-z0-9_<>+-][A-Za-z0-9_<>+-]{0,59}")
+
+
+def _child(field, key):
+    """The dotted path of ``key`` in ``field``; a key that is not plain text is quoted."""
+    text = key if isinstance(key, str) and _PLAIN_KEY.fullmatch(key) else _short(key, 40)
+    return _short_field(f"{field}.{text}" if field else text)
 
 
 def _is_number(value):
@@ -527,7 +538,7 @@ def _check_shape(value, schema, field):
         _require("_tag" not in value, name, f"unexpected tag {_short(value.get('_tag'))}")
         known = {f.name: f.type for f in dataclasses.fields(schema)}
         for key, item in value.items():
-            child = _short_field(f"{field}.{key}" if field else str(key))
+            child = _child(field, key if isinstance(key, str) else str(key))
             _require(
                 isinstance(key, str), child, f"keys must be strings (known: {', '.join(known)})"
             )
@@ -542,7 +553,7 @@ def _check_shape(value, schema, field):
         for key in value:
             _require(
                 key in ("translation", "rotation"),
-                _short_field(f"{field}.{key}"),
+                _child(field, key),
                 "unknown key (known: translation, rotation)",
             )
         translation = value.get("translation", [0.0, 0.0, 0.0])
@@ -570,7 +581,7 @@ def _check_shape(value, schema, field):
             if key != "_tag":
                 _require(
                     key in known,
-                    _short_field(f"{field}.rotation.{key}"),
+                    _child(f"{field}.rotation", key),
                     f"unknown key in {tag} (known: {', '.join(known) or 'none'})",
                 )
         for key in ("deg", "axis"):
@@ -784,7 +795,7 @@ def _check_transform(transform, field):
     p = _vector(transform.translation, f"{field}.translation", 3)
     low, high, _ = RANGES["translation"]
     _require(
-        np.linalg.norm(p) <= high,
+        math.hypot(*p) <= high,  # no overflow warning, unlike np.linalg.norm
         f"{field}.translation",
         f"must be at most {high:g} m from the origin (got {_short(p.tolist())})",
     )
@@ -796,7 +807,7 @@ def _check_transform(transform, field):
     elif isinstance(rotation, Rotation.AngleAxis):
         _number(rotation.angle_deg, f"{field}.rotation.angle_deg", "rotation.angle_deg")
         axis = _vector(rotation.axis, f"{field}.rotation.axis", 3)
-        norm = float(np.linalg.norm(axis))
+        norm = math.hypot(*axis)
         low, high, _ = RANGES["rotation.axis"]
         _require(
             low <= norm <= high,

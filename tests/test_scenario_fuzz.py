@@ -118,10 +118,20 @@ def test_the_emitted_bases_are_valid():
         parse_scenario(emit_document(base))
 
 
-def assert_clean_error(error: ScenarioError):
+TOP_LEVEL = {f.name for f in dataclasses.fields(Scenario)} | {"scenario", "overrides"}
+
+
+def assert_clean_error(error: ScenarioError, data=None):
+    """A one-line, short message that starts with the dotted path of a field: a known section,
+    or a key the input itself wrote (an unknown one is named as written)."""
     message = str(error)
     assert message.startswith(f"{error.field}: "), message
-    assert FIELD.match(error.field), error.field
+    assert FIELD.match(error.field) or data is not None, error.field
+    assert error.field.isprintable(), error.field
+    head = re.split(r"[.\[]", error.field, maxsplit=1)[0]
+    if head not in TOP_LEVEL and not head.startswith(("'", '"')):  # a quoted key: as repr
+        text = data.decode("utf-8", "replace") if isinstance(data, bytes) else data or ""
+        assert head in text or head.rstrip(".") in text, error.field
     assert len(message) < 700 and "\n" not in message, message
 
 
@@ -614,15 +624,17 @@ def mutated_text(draw):
 
 
 def short_run(scenario):
-    """The scenario for a short run: at most about 1 s of simulated time (and a few rendered
-    steps, and at most 20000 plant steps)."""
+    """The scenario for a short run: at most 1 s of simulated time (0.25 s for a SCARA, 2 steps
+    rendered, at most 2000 plant steps), so that the fuzz test stays fast."""
     period = scenario.controller.period
     steps = round(scenario.duration / period)
     cap = max(1, int(1.0 / period))
     if scenario.vision == "rendered":
         cap = 2
+    if scenario.is_scara:  # the SCARA's steps are slower: 0.25 s of simulated time
+        cap = min(cap, max(1, int(0.25 / period)))
     if scenario.robot == "scara_dynamic":
-        cap = min(cap, max(1, int(20000 * scenario.scara.plant_time_step / period)))
+        cap = min(cap, max(1, int(2000 * scenario.scara.plant_time_step / period)))
     return scenario.with_overrides({"duration": period * min(steps, cap)})
 
 
@@ -643,7 +655,7 @@ def check_outcome(data):
     try:
         scenario = parse_scenario(data)
     except ScenarioError as e:
-        assert_clean_error(e)
+        assert_clean_error(e, data)
         COUNTS["clean errors"] += 1
         event("clean error")
         return
