@@ -754,7 +754,11 @@ def _check_object(value, schema, field):
     elif schema is Transform:
         _require(isinstance(value, Transform), name, "must be a pydrake.common.schema.Transform")
     elif origin is list:
-        _require(isinstance(value, (list, tuple)), name, f"must be a list (got {_short(value)})")
+        _require(
+            isinstance(value, (list, tuple, np.ndarray)),
+            name,
+            f"must be a list (got {_short(value)})",
+        )
         (item_schema,) = typing.get_args(schema)
         for i, item in enumerate(value):
             _check_object(item, item_schema, f"{field}[{i}]")
@@ -768,6 +772,13 @@ def _check_object(value, schema, field):
         )
     elif schema is str:
         _require(isinstance(value, str), name, f"must be a string (got {_short(value)})")
+
+
+def _finite(x):
+    try:
+        return math.isfinite(float(x))
+    except (OverflowError, TypeError, ValueError):
+        return False
 
 
 def _vector(value, field, size):
@@ -870,7 +881,7 @@ def validate(scenario: Scenario, *, max_steps: int | None = None) -> None:
         if pp is not None:
             _require(
                 len(pp) == 2
-                and all(math.isfinite(c) for c in pp)
+                and all(map(_finite, pp))
                 and -s.width <= pp[0] <= 2 * s.width
                 and -s.height <= pp[1] <= 2 * s.height,
                 "camera.sensor.principal_point",
@@ -887,7 +898,7 @@ def validate(scenario: Scenario, *, max_steps: int | None = None) -> None:
     )
     for i, p in enumerate(points):
         _require(
-            len(p) == 3 and all(math.isfinite(float(x)) for x in p),
+            len(p) == 3 and all(map(_finite, p)),
             f"target.points[{i}]",
             f"must be [x, y, z] in metres (got {_short(list(p))})",
         )

@@ -72,6 +72,20 @@ def test_initial_pose_convention(valid_yaml):
         (("baseline: 0.130}", "baseline: 0.130, sensor: [640, 480]}"), "camera.sensor"),
         (("baseline: 0.130}", "baseline: 0.130, sensor: {width: 6.5}}"), "camera.sensor.width"),
         (("latency_periods: 0", "latency_periods: 3"), "controller.latency_periods"),
+        # issue 11: non-finite and absurd numbers, the loader's own readings, duplicates, names
+        (("focal_length: 0.016", "focal_length: 16e-3"), None),  # YAML 1.2: 0.016, as Drake
+        (("focal_length: 0.016", "focal_length: .nan"), "camera.focal_length"),
+        (("focal_length: 0.016", "focal_length: 1.0e+300"), "camera.focal_length"),
+        (("[0.1, 0.1, 0.5]", "[.inf, 0.1, 0.5]"), "desired.translation"),
+        (("deg: [20, 20, 20]", "deg: [20, .nan, 20]"), "initial_error.rotation.deg"),
+        (("gain: 1.0", "gain: 1.0e+160"), "controller.gain"),
+        (("duration: 2.0", "duration: 2.01"), "duration"),  # not a whole number of periods
+        (("duration: 2.0", "duration: 1.0e+9"), "duration"),  # above the step cap
+        (("duration: 2.0", "duration: 2.0\nduration: 3.0"), "duration"),  # a duplicate key
+        (("!Rpy { deg: [0, 0, 0] }", "!Rpy { rad: [0, 0, 0] }"), "desired.rotation.rad"),
+        (("duration: 2.0", "duration: 2.0\nname: ../../x"), "name"),
+        (("duration: 2.0", "duration: 2.0\n1: 2"), "1"),  # an integer key
+        (("duration: 2.0", "duration: 2.0\nx: &a [1]\ny: *a"), "scenario"),  # an alias
     ],
 )
 def test_validation_names_the_field(change, field, valid_yaml):
@@ -103,3 +117,22 @@ def test_the_readme_scenario_example_is_valid():
     scenario = parse_scenario(example)
     assert scenario.name == "my-case" and scenario.calibration.focal_length == 0.0184
     assert scenario.camera.sensor.width == 1920 and scenario.vision == "geometric"
+
+
+def test_empty_and_list_documents_name_the_scenario():
+    for text, message in [
+        ("", "scenario: the file is empty"),
+        ("- 1\n", "scenario: must be a mapping of sections"),
+    ]:
+        with pytest.raises(ScenarioError) as info:
+            parse_scenario(text)
+        assert str(info.value) == message
+
+
+def test_load_scenario_reads_utf8_bytes_strictly(tmp_path, valid_yaml):
+    path = tmp_path / "latin.yaml"
+    path.write_bytes(valid_yaml.encode() + "description: caf\xe9\n".encode("latin-1"))
+    with pytest.raises(ScenarioError, match=r"^scenario: not UTF-8 text$"):
+        load_scenario(str(path))
+    path.write_bytes(valid_yaml.encode() + "description: café\n".encode())
+    assert load_scenario(str(path)).description == "café"
