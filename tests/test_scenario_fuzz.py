@@ -10,6 +10,7 @@ events (``--hypothesis-show-statistics``). ``HYPOTHESIS_PROFILE=thorough`` runs 
 import collections
 import copy
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -694,3 +695,60 @@ FUZZ_FACTOR = 20  # the fuzz test's examples per profile's max_examples (2000 in
 @given(mutated_text())
 def test_fuzz_mutated_scenarios_end_in_a_clean_run_or_a_clean_error(data):
     check_outcome(data)
+
+
+def _leaf_paths(schema, prefix=""):
+    for f in dataclasses.fields(schema):
+        inner = [a for a in getattr(f.type, "__args__", ()) if a is not type(None)]
+        sub = f.type if dataclasses.is_dataclass(f.type) else (inner[0] if inner else None)
+        yield prefix + f.name
+        if dataclasses.is_dataclass(sub):
+            yield from _leaf_paths(sub, prefix + f.name + ".")
+
+
+@functools.cache
+def _builtin(name):
+    return load_scenario(name)
+
+
+PYTHON_VALUES = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-(10**400), 10**400),
+    st.text(max_size=8),
+    st.none(),
+    st.booleans(),
+    st.lists(st.floats(allow_nan=True, allow_infinity=True) | st.integers(), max_size=4),
+    st.builds(np.float64, st.floats(allow_nan=True, allow_infinity=True)),
+)
+
+
+@settings(max_examples=settings().max_examples * 3, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.sampled_from(["paper-case2", "paper-experiment"]),
+    st.sampled_from(sorted(_leaf_paths(Scenario))),
+    PYTHON_VALUES,
+)
+def test_fuzz_validate_alone_refuses_a_bad_hand_built_scenario(name, path, value):
+    """A hand-built ``Scenario`` with any Python value in any field: validate passes (and then
+    simulate runs with finite output) or raises a clean ``ScenarioError``; nothing else."""
+    from drake_ibvs.simulation import simulate
+
+    scenario = copy.deepcopy(_builtin(name))
+    *parents, key = path.split(".")
+    node = scenario
+    for parent in parents:
+        if getattr(node, parent) is None:
+            break
+        node = getattr(node, parent)
+    else:
+        setattr(node, key, value)
+    try:
+        validate(scenario)
+    except ScenarioError as e:
+        assert_clean_error(e)
+        event("clean error")
+        return
+    event("valid")
+    summary = simulate(short_run(scenario)).summary()
+    assert all_finite(summary)
+    json.dumps(summary, allow_nan=False)
