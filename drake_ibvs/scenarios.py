@@ -501,7 +501,12 @@ _PLAIN_KEY = re.compile(r"[A-Za-z0-9_<>+-][A-Za-z0-9_<>+-]{0,59}")
 
 def _child(field, key):
     """The dotted path of ``key`` in ``field``; a key that is not plain text is quoted."""
-    text = key if isinstance(key, str) and _PLAIN_KEY.fullmatch(key) else _short(key, 40)
+    if key is None:
+        text = "null"
+    elif isinstance(key, (int, float)) and not isinstance(key, bool):
+        text = str(key)
+    else:
+        text = key if isinstance(key, str) and _PLAIN_KEY.fullmatch(key) else _short(key, 40)
     return _short_field(f"{field}.{text}" if field else text)
 
 
@@ -538,7 +543,7 @@ def _check_shape(value, schema, field):
         _require("_tag" not in value, name, f"unexpected tag {_short(value.get('_tag'))}")
         known = {f.name: f.type for f in dataclasses.fields(schema)}
         for key, item in value.items():
-            child = _child(field, key if isinstance(key, str) else str(key))
+            child = _child(field, key)
             _require(
                 isinstance(key, str), child, f"keys must be strings (known: {', '.join(known)})"
             )

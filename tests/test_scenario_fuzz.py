@@ -130,7 +130,10 @@ def assert_clean_error(error: ScenarioError, data=None):
     assert FIELD.match(error.field) or data is not None, error.field
     assert error.field.isprintable(), error.field
     head = re.split(r"[.\[]", error.field, maxsplit=1)[0]
-    if head not in TOP_LEVEL and not head.startswith(("'", '"')):  # a quoted key: as repr
+    # a key that is not plain text is named by its repr (quoted, null, a number)
+    shown = head.startswith(("'", '"')) or head in ("null", "True", "False")
+    shown = shown or re.fullmatch(r"[-+]?[\d.eE+-]+|[-+]?\.?(inf|nan)", head) is not None
+    if head not in TOP_LEVEL and not shown:
         text = data.decode("utf-8", "replace") if isinstance(data, bytes) else data or ""
         assert head in text or head.rstrip(".") in text, error.field
     assert len(message) < 700 and "\n" not in message, message
