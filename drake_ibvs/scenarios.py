@@ -14,6 +14,14 @@ degrees only inside ``!Rpy { deg: [...] }``)::
 ``initial_error`` is ``X_err`` in ``X_OC_initial = X_OC_desired * X_err``: the camera's initial pose
 is the desired one moved by the error, expressed in the desired camera frame; the rotation is
 Drake's RollPitchYaw (extrinsic x-y-z).
+
+Loading refuses, with a ``ScenarioError`` whose message starts with the dotted field (or
+``scenario`` for the document), before anything is built: a file that is not UTF-8 or is over
+1 MiB, YAML aliases and merge keys, duplicate keys, nesting over 16 levels, unknown keys and tags,
+values of the wrong type, and (``validate``) any number that is not finite or is outside its
+documented range (``RANGES``, in each field's comment), a ``duration`` that is not a whole number
+of periods, and more work than ``LIMITS`` allows (``max_steps=`` lifts the step caps). Numbers are
+read as Drake's loader reads them (``16e-3`` is 0.016).
 """
 
 import dataclasses
@@ -50,6 +58,8 @@ class ScenarioError(ValueError):
 class SensorConfig:
     """A finite image sensor (both cameras of a stereo head have one each)."""
 
+    # Ranges (``RANGES``, ``LIMITS``): width and height 1..20000 px, width * height at most
+    # 5e7 px; pixel_size 1e-7..1e-3 m; the principal point within one image size of the image.
     width: int = 640  # pixels
     height: int = 480  # pixels
     pixel_size: float = 10e-6  # m (square pixels)
@@ -62,9 +72,9 @@ class SensorConfig:
 class CameraConfig:
     """The (true) stereo head."""
 
-    focal_length: float = 0.016  # f, m
-    baseline: float = 0.130  # d, m
-    # A point nearer than this along the optical axis is "behind the camera" (m).
+    focal_length: float = 0.016  # f, m: 1e-4..1
+    baseline: float = 0.130  # d, m: 1e-3..10
+    # A point nearer than this along the optical axis is "behind the camera" (m): 1e-6..10.
     min_depth: float = 1e-3
     # None: an unbounded image plane, as in the paper's simulation.
     sensor: SensorConfig | None = None
@@ -77,12 +87,20 @@ def _square(side):
 
 @dataclasses.dataclass
 class TargetConfig:
-    """The target's feature points ``p_OP`` in the object frame O (m), at least 3."""
+    """The target's feature points ``p_OP`` in the object frame O (m), 3 to 1000, each at most
+    100 m from O, not all on one line.
+
+    Every pose (``X_WO`` here, ``desired``, ``initial_error``, ``head_mounting_error``): a
+    translation at most 100 m long; ``!Rpy {deg: [...]}`` angles in -720..720 deg;
+    ``!AngleAxis {angle_deg, axis}``: the angle in -720..720 deg, the axis 1e-6..1e6 long (not
+    zero); no random distribution, no ``base_frame``.
+    """
 
     points: list[list[float]] = dataclasses.field(default_factory=lambda: _square(0.2))
     # X_WO: the target's pose in the world (for a SCARA, the robot's base frame). Default W = O.
     X_WO: Transform = dataclasses.field(default_factory=Transform)
-    # The radius of the white discs centred on the points (m): what the rendered cameras see.
+    # The radius of the white discs centred on the points (m, 1e-4..1): what the rendered cameras
+    # see.
     disc_radius: float = 0.02
 
 
@@ -90,10 +108,10 @@ class TargetConfig:
 class ExtractionConfig:
     """Feature extraction from rendered images (``vision: rendered``)."""
 
-    threshold: float = 0.5  # binary threshold, fraction of full scale
-    min_blob_area: int = 20  # px: smaller blobs are noise
-    search_radius: float = 40.0  # px: the largest motion of a blob between two samples
-    epipolar_tolerance: float = 2.0  # px: |v_left - v_right| allowed for a stereo pair
+    threshold: float = 0.5  # binary threshold, fraction of full scale, in (0, 1)
+    min_blob_area: int = 20  # px (1..1e8): smaller blobs are noise
+    search_radius: float = 40.0  # px (1e-6..1e5): the largest motion of a blob between samples
+    epipolar_tolerance: float = 2.0  # px (1e-6..1e5): |v_left - v_right| for a stereo pair
 
 
 @dataclasses.dataclass
@@ -105,8 +123,8 @@ class CalibrationConfig:
     ``head_mounting_error`` from it.
     """
 
-    focal_length: float | None = None  # the f the IBVS law assumes (m)
-    baseline: float | None = None  # the d it assumes (m)
+    focal_length: float | None = None  # the f the IBVS law assumes (m, 1e-4..1)
+    baseline: float | None = None  # the d it assumes (m, 1e-3..10)
     # X_HnHt: the true head frame in the nominal (URDF) one. SCARA robots only.
     head_mounting_error: Transform = dataclasses.field(default_factory=Transform)
 
@@ -121,7 +139,8 @@ class ScaraConfig:
     elbow: int = 1  # +1 or -1: the sign of the elbow angle at the start (inverse kinematics)
     # scara_dynamic only: the MultibodyPlant's time step (s) and the joint velocity servo's gain
     # (1/s): inverse dynamics with the acceleration Kv (qdot_cmd - qdot), torques saturated at the
-    # URDF's effort limits.
+    # URDF's effort limits. plant_time_step 1e-6 s..controller.period, dividing it into whole
+    # steps; velocity_gain > 0 with velocity_gain * plant_time_step < 1.
     plant_time_step: float = 0.001
     velocity_gain: float = 100.0
 
@@ -131,10 +150,12 @@ class ControllerConfig:
     """The IBVS law ``V = -gain J^+ (s - s_d)``."""
 
     jacobian: str = "stereo"  # stereo | mono_desired | mono_current | mono_mean
-    gain: float = 1.0  # lambda, 1/s
-    period: float = 0.05  # T, s
+    # lambda, 1/s: 1e-9..1e9 and gain * period in (0, 10] (the loop is unstable above 2; a user
+    # may want to see it diverge).
+    gain: float = 1.0
+    period: float = 0.05  # T, s: 1e-5..10
     latency_periods: int = 0  # 0 or 1 sample of delay between image and command
-    # The smallest sigma_min / sigma_max of the Jacobian before the loop stops as singular.
+    # The smallest sigma_min / sigma_max of the Jacobian before the loop stops as singular, [0, 1).
     rank_tolerance: float = 1e-6
 
 
@@ -142,8 +163,10 @@ class ControllerConfig:
 class Scenario:
     """One closed-loop run."""
 
+    # Names the output folder (out/NAME-JACOBIAN): 1..100 of A-Z a-z 0-9 . _ -, not starting
+    # with a dot.
     name: str = "custom"
-    description: str = ""
+    description: str = ""  # at most 10000 characters, no NUL
     camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)
     target: TargetConfig = dataclasses.field(default_factory=TargetConfig)
     # X_CO at the goal: the object frame in the head frame.
@@ -159,10 +182,12 @@ class Scenario:
     # geometric: features projected from the pose; rendered: Drake's cameras and the extractor.
     vision: str = "geometric"
     extraction: ExtractionConfig = dataclasses.field(default_factory=ExtractionConfig)
-    duration: float = 20.0  # s
-    # Converged: final ||s - s_d|| at most this fraction of the initial one.
+    # s: a whole number of controller.period (within 1e-9 relative), at most LIMITS.max_steps
+    # (10^6) periods and, for scara_dynamic, 10^7 plant steps (``max_steps=`` lifts both).
+    duration: float = 20.0
+    # Converged: final ||s - s_d|| at most this fraction of the initial one, in (0, 1).
     convergence_tolerance: float = 1e-6
-    # Diverged (and stopped): ||s - s_d|| above this multiple of the initial one.
+    # Diverged (and stopped): ||s - s_d|| above this multiple of the initial one, in (1, 1e6].
     divergence_ratio: float = 100.0
 
     # ---- derived quantities -------------------------------------------------------------------
