@@ -512,9 +512,27 @@ def _load_raw(text, field="scenario"):
 
 
 def _short(value, limit=80):
-    """``repr(value)`` (or a str as is), at most ``limit`` characters."""
-    text = value if isinstance(value, str) and limit > 80 else repr(value)
+    """``repr(value)`` (or a str as is), at most ``limit`` characters, built from at most a few
+    items of a collection (never the repr of a whole large value)."""
+    text = value[: limit + 1] if isinstance(value, str) and limit > 80 else _brief(value, limit)
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _brief(value, limit, depth=0):
+    if isinstance(value, np.ndarray):
+        value = value.reshape(-1)[:9].tolist() if value.size > 8 else value.tolist()
+    if isinstance(value, (list, tuple)):
+        if depth > 2:
+            return "[...]"
+        items = [_brief(v, limit, depth + 1) for v in value[:8]]
+        return "[" + ", ".join(items + (["..."] if len(value) > 8 else [])) + "]"
+    if isinstance(value, dict):
+        return "{...}" if value else "{}"
+    if isinstance(value, str):
+        return repr(value[: limit + 1])
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**30:
+        return f"{str(value)[:limit]}..."
+    return repr(value)
 
 
 def _short_field(field):
@@ -820,7 +838,7 @@ def _vector(value, field, size):
     _require(
         v.shape == (size,) and np.all(np.isfinite(v)),
         field,
-        f"must be {size} finite numbers (got {_short(np.asarray(value).tolist())})",
+        f"must be {size} finite numbers (got {_short(value)})",
     )
     return v
 
