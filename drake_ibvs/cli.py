@@ -90,11 +90,12 @@ def _overrides(settings) -> dict:
 
 
 def _load(args):
-    scenario = load_scenario(args.scenario)
+    max_steps = getattr(args, "max_steps", None)
+    scenario = load_scenario(args.scenario, max_steps=max_steps)
     overrides = _overrides(getattr(args, "set", None))
     if getattr(args, "jacobian", None):
         overrides["controller.jacobian"] = args.jacobian
-    return scenario.with_overrides(overrides) if overrides else scenario
+    return scenario.with_overrides(overrides, max_steps=max_steps) if overrides else scenario
 
 
 # The most worker processes a command starts (a typo like --workers 1000 must not fork-bomb).
@@ -160,7 +161,7 @@ def cmd_simulate(args, console):
             "--meshcat-html shows SCARA runs only (robot: scara_kinematic or scara_dynamic)",
         )
     out = _output_folder(args.out or f"out/{scenario.name}-{scenario.controller.jacobian}")
-    result = simulate(scenario)
+    result = simulate(scenario, max_steps=args.max_steps)
     plot_run(result, out / "run.png")
     write_run(result, out, extra_files=["run.png"])
     reason = f" ({result.failure_reason})" if result.failure_reason else ""
@@ -188,7 +189,7 @@ def cmd_compare(args, console):
 
     scenario = _load(args)
     out = _output_folder(args.out or f"out/compare-{scenario.name}")
-    results = run_all_jacobians(scenario)
+    results = run_all_jacobians(scenario, max_steps=args.max_steps)
     for result in results:
         write_run(result, out / result.jacobian)
         console.result(
@@ -333,6 +334,12 @@ def _add_scenario_arguments(p, jacobian=True):
         action="append",
         metavar="KEY=VALUE",
         help="change one scenario value (dotted key, YAML value); repeatable",
+    )
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        metavar="N",
+        help="lift the cap on control steps (duration / period; default 10^6, plant steps 10 N)",
     )
 
 

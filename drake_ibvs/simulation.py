@@ -205,7 +205,9 @@ def _distribution_version(name: str) -> str | None:
         return None
 
 
-def simulate(scenario: Scenario, loop: LoopSystems | None = None) -> Result:
+def simulate(
+    scenario: Scenario, loop: LoopSystems | None = None, *, max_steps: int | None = None
+) -> Result:
     """Runs the scenario's closed loop for its duration, or until a failure status stops it.
 
     Args:
@@ -213,8 +215,10 @@ def simulate(scenario: Scenario, loop: LoopSystems | None = None) -> Result:
             bad value raises ``ScenarioError`` naming the field).
         loop: the scenario's loop built by ``build_loop`` (with loggers), to reuse its systems;
             default: built here.
+        max_steps: lifts the cap on control steps (``scenarios.LIMITS.max_steps``), as
+            ``validate``'s keyword does.
     """
-    validate(scenario)
+    validate(scenario, max_steps=max_steps)
     loop = build_loop(scenario) if loop is None else loop
     period = scenario.controller.period
     num_steps = int(round(scenario.duration / period))

@@ -300,7 +300,7 @@ def test_cli_linearize_refuses_rendered_vision_in_one_line(tmp_path, capsys):
 def test_cli_internal_error_is_one_line_and_exit_1(tmp_path, capsys, monkeypatch):
     import drake_ibvs.simulation
 
-    def broken(scenario, loop=None):
+    def broken(scenario, loop=None, max_steps=None):
         raise RuntimeError("something deep\nfailed")
 
     monkeypatch.setattr(drake_ibvs.simulation, "simulate", broken)
@@ -368,3 +368,14 @@ def test_cli_refuses_bad_counts_before_any_work(tmp_path, capsys):
         assert main([*argv, "--out", str(out)]) == 2, argv
         assert argv[-2] in capsys.readouterr().err
         assert not out.exists()  # refused before the folder was made
+
+
+def test_cli_caps_the_steps_and_max_steps_moves_the_cap(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["simulate", "paper-case1", "--set", "duration=1.0e+9", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("drake-ibvs: error: duration: ") and "--max-steps" in err
+    # The same plumbing lowers it: the 400 steps of paper-case1 are over a cap of 10.
+    assert main(["simulate", "paper-case1", "--max-steps", "10", "--out", str(out)]) == 2
+    assert "duration" in capsys.readouterr().err
+    assert main(["simulate", "paper-case1", "--max-steps", "400", "--out", str(out), "-q"]) == 0

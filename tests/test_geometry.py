@@ -183,3 +183,24 @@ def test_image_points_split_the_feature_order_and_invert(stereo):
     np.testing.assert_array_equal(geometry.features_from_image_points(x, y, stereo), s)
     rows = np.vstack([s, 2 * s])  # leading dimensions are kept
     np.testing.assert_array_equal(geometry.image_points(rows, stereo)[1][1], 2 * y)
+
+
+@pytest.mark.parametrize("rank_tolerance", [0.0, 1e-6])
+def test_an_exactly_singular_jacobian_is_refused_even_with_a_zero_tolerance(rank_tolerance):
+    """sigma_min >= 0 * sigma_max holds for a singular J: the refusal also needs sigma_min > 0,
+    else J^+ e would divide by a zero singular value (inf, NaN)."""
+    rng = np.random.default_rng(4)
+    J = rng.normal(size=(8, 6))
+    J[:, 5] = J[:, 0]  # rank 5, exactly
+    e = rng.normal(size=8)
+    assert geometry.pseudo_inverse_apply(J, e, rank_tolerance) is None
+    from pydrake.autodiffutils import AutoDiffXd
+
+    J_ad = np.array([[AutoDiffXd(v) for v in row] for row in J])
+    assert geometry.pseudo_inverse_apply(J_ad, e.astype(object), rank_tolerance) is None
+    from drake_ibvs.geometry.pseudo_inverse import pseudo_inverse_apply_batch
+
+    E, ok = pseudo_inverse_apply_batch(
+        np.stack([J, rng.normal(size=(8, 6))]), np.stack([e, e]), rank_tolerance
+    )
+    assert ok.tolist() == [False, True] and np.all(np.isfinite(E)) and np.all(E[0] == 0.0)

@@ -7,6 +7,13 @@ from scipy.linalg import lapack
 from drake_ibvs.geometry.scalars import batch_rows, is_float_array, values
 
 
+def numerical_rank_floor(J) -> float:
+    """The smallest ``sigma_min / sigma_max`` that round-off can tell from zero for a matrix of
+    J's shape: ``max(m, n) eps`` (numpy's ``matrix_rank`` tolerance). Below it J is rank-deficient
+    whatever ``rank_tolerance`` says (even 0)."""
+    return max(np.shape(J)[-2:]) * np.finfo(float).eps
+
+
 def singular_value_ratio(J):
     """``sigma_min / sigma_max`` of J's values (0 for a zero matrix). Float result."""
     values_J = values(J)
@@ -24,10 +31,16 @@ def pseudo_inverse_apply(J, e, rank_tolerance):
     if is_float_array(J) and is_float_array(e):
         # LAPACK's divide-and-conquer SVD called directly: numpy's wrapper costs as much again.
         U, sigma, Vt, info = lapack.dgesdd(J, compute_uv=1, full_matrices=0)
-        if info != 0 or not sigma[-1] >= rank_tolerance * sigma[0] or sigma[0] == 0.0:
+        # Above the numerical-rank floor too: with rank_tolerance 0 a singular J is still refused.
+        if (
+            info != 0
+            or not sigma[-1] >= rank_tolerance * sigma[0]
+            or not sigma[-1] > numerical_rank_floor(J) * sigma[0]
+        ):
             return None
         return Vt.T @ ((U.T @ e) / sigma)
-    if singular_value_ratio(J) < rank_tolerance:
+    ratio = singular_value_ratio(J)
+    if not ratio > numerical_rank_floor(J) or ratio < rank_tolerance:
         return None
     JT = J.T
     return drake_math.inv(JT @ J) @ (JT @ e)
@@ -44,7 +57,7 @@ def pseudo_inverse_apply_batch(J, e, rank_tolerance):
 
     Returns ``(E, ok)``: ``E`` (B, k; the transpose of a contiguous (k, B) array) is ``J^+ e`` where ``ok`` (B, bool) and zero where J was
     refused, by the same test as the single form: ``sigma_min >= rank_tolerance * sigma_max`` and
-    ``sigma_max > 0``.
+    ``sigma_min`` above the numerical-rank floor.
 
     A batched SVD costs about 10 us per 16 x 6 problem, the whole budget of a batched loop step,
     so most samples take a certified shortcut: with G = J^T J (Cholesky, vectorised over the
@@ -66,7 +79,8 @@ def pseudo_inverse_apply_batch(J, e, rank_tolerance):
         G = _gram(J_rows)
         L_inv = _cholesky_inverse(G)  # NaN where G is not positive definite
         bound = np.einsum("iib->b", G) * np.einsum("ijb,ijb->b", L_inv, L_inv)
-        fast = bound <= min(_NORMAL_EQUATIONS_MAX_BOUND, 0.5 / rank_tolerance**2)
+        rank_bound = 0.5 / rank_tolerance**2 if rank_tolerance > 0.0 else np.inf
+        fast = bound <= min(_NORMAL_EQUATIONS_MAX_BOUND, rank_bound)
     index = np.flatnonzero(fast)
     if len(index):
         if len(index) < B:
@@ -82,7 +96,10 @@ def pseudo_inverse_apply_batch(J, e, rank_tolerance):
     rest = np.flatnonzero(~fast)
     if len(rest):
         U, sigma, Vt = np.linalg.svd(J[rest], full_matrices=False)
-        passed = (sigma[:, -1] >= rank_tolerance * sigma[:, 0]) & (sigma[:, 0] != 0.0)
+        floor = numerical_rank_floor(J)
+        passed = (sigma[:, -1] >= rank_tolerance * sigma[:, 0]) & (
+            sigma[:, -1] > floor * sigma[:, 0]
+        )
         U, sigma, Vt = U[passed], sigma[passed], Vt[passed]
         e_passed = np.asarray(e, dtype=float)[rest[passed]]
         E[:, rest[passed]] = np.einsum(

@@ -105,9 +105,9 @@ SWEEPS = (
 )
 
 
-def run_all_jacobians(scenario: Scenario) -> list:
-    """One run per Jacobian choice, in ``JacobianKind`` order."""
-    return [simulate(scenario.with_jacobian(kind)) for kind in JacobianKind]
+def run_all_jacobians(scenario: Scenario, max_steps: int | None = None) -> list:
+    """One run per Jacobian choice, in ``JacobianKind`` order (``max_steps`` as in simulate)."""
+    return [simulate(scenario.with_jacobian(kind), max_steps=max_steps) for kind in JacobianKind]
 
 
 def _point_depths(result: Result, k: int) -> np.ndarray:
