@@ -242,6 +242,13 @@ def cmd_reproduce(args, console):
         f"reproduced: {verdict['reproduced']} (stereo converges: {verdict['stereo_converges']}, "
         f"mono_desired diverges: {verdict['mono_desired_diverges']})"
     )
+    experiment = data["experiment_verdict"]
+    console.result(f"claim: {experiment['claim']}")
+    console.result(
+        f"confirmed: {experiment['confirmed']} (miscalibrated stereo run "
+        f"{experiment['miscalibrated_status']}, final position error "
+        f"{experiment['final_position_error'] * 1e3:.3g} mm)"
+    )
     console.result(f"wrote {out}/report.md, {out}/reproduce.json and the figures")
 
 
