@@ -13,6 +13,7 @@ from drake_ibvs import geometry
 
 F = 0.016
 D = 0.130
+EPS = np.finfo(float).eps
 
 finite = st.floats(-1.0, 1.0, allow_nan=False, allow_infinity=False)
 vec3 = arrays(float, 3, elements=finite)
@@ -44,7 +45,9 @@ def test_rotation_from_quaternion_matches_drake():
     for _ in range(20):
         q = rng.normal(size=4)
         expected = RotationMatrix(Quaternion(q / np.linalg.norm(q))).matrix()
-        np.testing.assert_allclose(geometry.rotation_from_quaternion(q), expected, atol=1e-14)
+        np.testing.assert_allclose(
+            geometry.rotation_from_quaternion(q), expected, rtol=0, atol=1e-15
+        )
 
 
 @settings(max_examples=60, deadline=None)
@@ -63,7 +66,7 @@ def test_se3_exponential_matches_expm(rpy, p, v, w, dt):
         dt * twist_matrix(V)
     )
     actual = geometry.transform_from_pose_vector(x_next).GetAsMatrix4()
-    np.testing.assert_allclose(actual, expected, atol=1e-12)
+    np.testing.assert_allclose(actual, expected, rtol=0, atol=1e-12)
     assert abs(np.linalg.norm(x_next[:4]) - 1.0) < 1e-14
 
 
@@ -75,7 +78,9 @@ def test_se3_exponential_small_angle_branch_is_continuous():
         expected = x_matrix = RigidTransform(RollPitchYaw([0.1, -0.2, 0.3]), [0.1, 0.2, 0.3])
         expected = x_matrix.GetAsMatrix4() @ scipy.linalg.expm(0.05 * twist_matrix(V))
         actual = geometry.transform_from_pose_vector(geometry.integrate_body_twist(x, V, 0.05))
-        np.testing.assert_allclose(actual.GetAsMatrix4(), expected, atol=1e-15)
+        # Round-off: each entry (<= 1 in size) is a few O(1) products on either side (expm's
+        # Pade approximant included): 16 eps.
+        np.testing.assert_allclose(actual.GetAsMatrix4(), expected, rtol=0, atol=16 * EPS)
 
 
 def test_stereo_projection_is_paper_eq1():
@@ -150,8 +155,8 @@ def test_stereo_jacobian_rows_are_the_monocular_rows_of_each_camera():
         adjoint = np.block([[np.eye(3), -skew(lever)], [np.zeros((3, 3)), np.eye(3)]])
         J_cam = (L @ adjoint).reshape(-1, 2, 6)
         J_stereo = J.reshape(-1, 4, 6)
-        np.testing.assert_allclose(J_stereo[:, rows[0]], J_cam[:, 0], atol=1e-15)
-        np.testing.assert_allclose(J_stereo[:, rows[1]], J_cam[:, 1], atol=1e-15)
+        np.testing.assert_allclose(J_stereo[:, rows[0]], J_cam[:, 0], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(J_stereo[:, rows[1]], J_cam[:, 1], rtol=0, atol=1e-15)
 
 
 def test_pseudo_inverse_apply_is_moore_penrose():
@@ -204,3 +209,217 @@ def test_an_exactly_singular_jacobian_is_refused_even_with_a_zero_tolerance(rank
         np.stack([J, rng.normal(size=(8, 6))]), np.stack([e, e]), rank_tolerance
     )
     assert ok.tolist() == [False, True] and np.all(np.isfinite(E)) and np.all(E[0] == 0.0)
+
+
+# ---- oracles: the SE(3) step, its series, quaternion normalisation, the pseudo-inverse ----------
+
+
+def _exact_screw_coefficients(theta2, terms=30):
+    """The four screw coefficients at theta^2 (a float), by their full Taylor series summed in
+    exact rational arithmetic (30 terms: the remainder is far below one ulp for theta^2 <= 1):
+    cos(theta/2), sin(theta/2)/theta, (1 - cos theta)/theta^2, (theta - sin theta)/theta^3."""
+    from fractions import Fraction
+    from math import factorial
+
+    t = Fraction(theta2)
+    half_cos = sum((-1) ** k * (t / 4) ** k / factorial(2 * k) for k in range(terms))
+    half_sinc = sum(
+        (-1) ** k * t**k / (2 ** (2 * k + 1) * factorial(2 * k + 1)) for k in range(terms)
+    )
+    a = sum((-1) ** k * t**k / factorial(2 * k + 2) for k in range(terms))
+    b = sum((-1) ** k * t**k / factorial(2 * k + 3) for k in range(terms))
+    return [float(c) for c in (half_cos, half_sinc, a, b)]
+
+
+# The first omitted term of each series, |c_3| theta^6: cos(theta/2) -> 1/(4^3 6!),
+# sin(theta/2)/theta -> 1/(2^7 7!), (1 - cos)/theta^2 -> 1/8!, (theta - sin)/theta^3 -> 1/9!.
+_NEXT_TERM = np.array([1 / (64 * 720), 1 / (128 * 5040), 1 / 40320, 1 / 362880])
+
+
+def test_exact_screw_coefficients_oracle_matches_the_closed_forms():
+    """The rational-series oracle itself, against libm's closed forms where they are accurate."""
+    from drake_ibvs.geometry.se3 import _screw_closed_form
+
+    for theta2 in [0.25, 0.5, 1.0]:
+        theta = np.sqrt(theta2)
+        closed = _screw_closed_form(theta2, theta, np.cos, np.sin)
+        np.testing.assert_allclose(closed, _exact_screw_coefficients(theta2), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("theta2", [0.99e-8, 1e-6, 1e-4, 1e-3, 1e-2])
+def test_small_angle_series_is_exact_to_theta_6(theta2):
+    """Each Taylor coefficient: the series differs from the exact value by at most the first
+    omitted term (alternating series), plus round-off of values <= 1 (2 eps). Any change of a
+    theta^2 or theta^4 coefficient breaks this at one of these angles."""
+    from drake_ibvs.geometry.se3 import _screw_coefficients, _screw_series
+
+    exact = np.array(_exact_screw_coefficients(theta2))
+    series = np.array(_screw_series(theta2))
+    assert np.all(np.abs(series - exact) <= _NEXT_TERM * theta2**3 + 2 * EPS)
+    # Below the switch, the step uses exactly this series (float and batch forms alike).
+    if theta2 < 1e-8:
+        np.testing.assert_allclose(_screw_coefficients(theta2), exact, rtol=0, atol=2 * EPS)
+
+
+@pytest.mark.parametrize("theta", np.concatenate([np.geomspace(1e-9, 1.0, 19), [2.0, 3.0, np.pi]]))
+def test_se3_step_matches_expm_from_1e_9_rad_to_pi(theta):
+    """X exp([V] dt) against scipy's expm of the 4x4 twist matrix, rtol=0, on both sides of the
+    small-angle switch (theta^2 = 1e-8) and up to a half turn; float, batch and AutoDiffXd forms.
+    Round-off: O(1) entries built from a few dozen operations each, expm's included: 32 eps."""
+    rng = np.random.default_rng(int(theta * 1e9) % 2**32)
+    dt = 0.05
+    for _ in range(4):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        V = np.concatenate([rng.uniform(-1, 1, 3), theta * axis]) / dt
+        rpy, p = rng.uniform(-np.pi, np.pi, 3), rng.uniform(-1, 1, 3)
+        X = RigidTransform(RollPitchYaw(rpy), p)
+        x = geometry.pose_vector(X)
+        expected = X.GetAsMatrix4() @ scipy.linalg.expm(dt * twist_matrix(V))
+        x_next = geometry.integrate_body_twist(x, V, dt)
+        actual = geometry.transform_from_pose_vector(x_next).GetAsMatrix4()
+        np.testing.assert_allclose(actual, expected, rtol=0, atol=32 * EPS)
+        batch = geometry.integrate_body_twist_batch(np.stack([x, x]), np.stack([V, 1e-6 * V]), dt)
+        np.testing.assert_allclose(batch[0], x_next, rtol=0, atol=4 * EPS)
+        from pydrake.autodiffutils import AutoDiffXd
+
+        x_ad = geometry.integrate_body_twist(
+            np.array([AutoDiffXd(v) for v in x]), np.array([AutoDiffXd(v) for v in V]), dt
+        )
+        np.testing.assert_allclose([v.value() for v in x_ad], x_next, rtol=0, atol=4 * EPS)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    scale=st.floats(0.5, 2.0),
+    q=arrays(float, 4, elements=st.floats(-1, 1)).filter(lambda q: np.linalg.norm(q) > 0.1),
+    V=arrays(float, 6, elements=st.floats(-5, 5)),
+    p=vec3,
+)
+def test_quaternion_is_renormalised_whatever_the_input_norm(scale, q, V, p):
+    """An input quaternion of norm 0.5..2 gives a unit output quaternion (to 1e-15) and the same
+    pose as the normalised input (the rotation normalises too)."""
+    q_unit = q / np.linalg.norm(q)
+    x_unit = np.concatenate([q_unit, p])
+    x_scaled = np.concatenate([scale * q_unit, p])
+    out = geometry.integrate_body_twist(x_scaled, V, 0.05)
+    assert abs(np.linalg.norm(out[:4]) - 1.0) <= 1e-15
+    reference = geometry.integrate_body_twist(x_unit, V, 0.05)
+    np.testing.assert_allclose(out, reference, rtol=0, atol=32 * EPS)
+    batch = geometry.integrate_body_twist_batch(x_scaled[None], V[None], 0.05)[0]
+    assert abs(np.linalg.norm(batch[:4]) - 1.0) <= 1e-15
+    np.testing.assert_allclose(
+        geometry.rotation_from_quaternion(scale * q_unit),
+        RotationMatrix(Quaternion(q_unit)).matrix(),
+        rtol=0,
+        atol=8 * EPS,
+    )
+    p_WP = np.array([[0.3, -0.2, 1.0], [-1.0, 0.5, 0.2]])
+    expected = (p_WP - p) @ RotationMatrix(Quaternion(q_unit)).matrix()  # R^T (p_W - p_WC)
+    np.testing.assert_allclose(
+        geometry.points_in_camera(x_scaled, p_WP), expected, rtol=0, atol=16 * EPS
+    )
+    np.testing.assert_allclose(
+        geometry.points_in_camera_batch(x_scaled[None], p_WP)[0], expected, rtol=0, atol=16 * EPS
+    )
+
+
+def _matrix_with_singular_values(rng, m, sigma):
+    U, _ = np.linalg.qr(rng.normal(size=(m, len(sigma))))
+    V, _ = np.linalg.qr(rng.normal(size=(len(sigma), len(sigma))))
+    return U @ np.diag(sigma) @ V.T
+
+
+def _autodiff(a):
+    from pydrake.autodiffutils import InitializeAutoDiff
+
+    return InitializeAutoDiff(np.asarray(a).reshape(-1))[:, 0].reshape(np.shape(a))
+
+
+@pytest.mark.parametrize(
+    "ratio, tolerance, accepted",
+    [
+        (1e-3, 1e-6, True),
+        (2e-6, 1e-6, True),
+        (0.5e-6, 1e-6, False),  # below the tolerance, far above the rank floor
+        (1e-3, 0.5, False),
+        (1e-17, 0.0, False),  # below the numerical-rank floor: refused even with tolerance 0
+        (1e-12, 0.0, True),
+    ],
+)
+def test_pseudo_inverse_rank_refusal_float_autodiff_and_batch(ratio, tolerance, accepted):
+    """The float, AutoDiffXd and batch forms accept and refuse the same J (singular values
+    chosen), and where they accept they equal numpy's pinv; AutoDiffXd's derivatives with respect
+    to e are J^+ itself."""
+    from pydrake.autodiffutils import ExtractGradient, ExtractValue
+
+    rng = np.random.default_rng(5)
+    J = _matrix_with_singular_values(rng, 12, np.array([1.0, 0.7, 0.4, 0.3, 0.1, ratio]))
+    e = rng.normal(size=12)
+    assert geometry.singular_value_ratio(J) == pytest.approx(ratio, rel=1e-3, abs=1e-15)
+    E = geometry.pseudo_inverse_apply(J, e, tolerance)
+    E_ad = geometry.pseudo_inverse_apply(J.astype(object) * 1.0, _autodiff(e), tolerance)
+    E_batch, ok = geometry.pseudo_inverse_apply_batch(np.stack([J, J]), np.stack([e, e]), tolerance)
+    assert ok.tolist() == [accepted, accepted]
+    if not accepted:
+        assert E is None and E_ad is None
+        np.testing.assert_array_equal(E_batch, 0.0)
+        return
+    expected = np.linalg.pinv(J, rcond=1e-20) @ e
+    # The least-squares perturbation bound (sigma_max = 1): eps (cond |x| + cond^2 |r|), where
+    # r = e - J x is the residual (not zero: e is not in J's range); the normal equations of the
+    # AutoDiff form: eps cond^2 (|x| + |r|).
+    cond = 1.0 / ratio
+    x_norm, r_norm = np.linalg.norm(expected), np.linalg.norm(e - J @ expected)
+    bound = 16 * EPS * (cond * x_norm + cond**2 * r_norm)
+    np.testing.assert_allclose(E, expected, rtol=0, atol=bound)
+    np.testing.assert_allclose(E_batch[0], expected, rtol=0, atol=bound)
+    if cond < 1e4:
+        np.testing.assert_allclose(
+            ExtractValue(E_ad).ravel(),
+            expected,
+            rtol=0,
+            atol=16 * EPS * cond**2 * (x_norm + r_norm),
+        )
+        np.testing.assert_allclose(
+            ExtractGradient(E_ad), np.linalg.pinv(J), rtol=0, atol=16 * EPS * cond**3
+        )  # cond^2 eps relative, on entries up to |J^+| = cond
+
+
+def test_pseudo_inverse_autodiff_refuses_by_the_values_of_j():
+    """An AutoDiffXd J whose values are rank-deficient is refused, whatever its derivatives."""
+    rng = np.random.default_rng(6)
+    J = rng.normal(size=(8, 6))
+    J[:, 3] = 2.0 * J[:, 1]
+    J_ad = _autodiff(J)  # derivatives: the identity on J's 48 entries (full rank)
+    assert geometry.pseudo_inverse_apply(J_ad, _autodiff(rng.normal(size=8)), 0.0) is None
+    assert geometry.singular_value_ratio(J_ad) == geometry.singular_value_ratio(J)
+    assert geometry.singular_value_ratio(np.zeros((8, 6))) == 0.0
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), tolerance=st.sampled_from([0.0, 1e-9, 1e-6, 1e-3]))
+def test_pseudo_inverse_batch_equals_single(seed, tolerance):
+    """A batch mixing well- and ill-conditioned, near-tolerance and rank-deficient problems:
+    each sample accepted or refused as the single form decides, with the same J^+ e."""
+    rng = np.random.default_rng(seed)
+    ratios = [1.0, 1e-1, 1e-3, 1e-5, 1e-7, 2e-6, 0.9e-6, 1e-3 * 1.01, 0.0, 1e-17]
+    Js = [
+        _matrix_with_singular_values(rng, 10, np.array([1.0, 0.8, 0.5, 0.3, 0.2, r]) * 10**k)
+        for r in ratios
+        for k in (-3, 0, 3)
+    ]
+    es = rng.normal(size=(len(Js), 10))
+    E, ok = geometry.pseudo_inverse_apply_batch(np.stack(Js), es, tolerance)
+    for J, e, Eb, okb in zip(Js, es, E, ok, strict=True):
+        single = geometry.pseudo_inverse_apply(J, e, tolerance)
+        assert okb == (single is not None)
+        if single is None:
+            np.testing.assert_array_equal(Eb, 0.0)
+        else:
+            ratio = geometry.singular_value_ratio(J)
+            np.testing.assert_allclose(
+                Eb, single, rtol=0, atol=64 * EPS / ratio * np.linalg.norm(single)
+            )
+    empty, ok0 = geometry.pseudo_inverse_apply_batch(np.zeros((0, 10, 6)), np.zeros((0, 10)), 1e-6)
+    assert empty.shape == (0, 6) and ok0.shape == (0,)
