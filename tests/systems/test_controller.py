@@ -180,3 +180,353 @@ def test_autodiff_controller_agrees_with_float(kind):
     np.testing.assert_allclose(
         ExtractValue(twist_ad).ravel(), twist, rtol=1e-10, atol=1e-12
     )  # normal equations: eps cond^2
+
+
+# ---- oracles: parameters, latency, twist selection, caches, failure reasons ----------------------
+
+EPS = np.finfo(float).eps
+
+
+def law(J, e, gain):
+    """-lambda J^+ e with numpy."""
+    return -gain * np.linalg.pinv(J) @ e
+
+
+def close_to(actual, expected, cond=1e3):
+    """rtol=0: the SVD's backward error, eps cond relative to the twist's size (|J| ~ 1e-2..1)."""
+    scale = max(np.linalg.norm(expected), 1e-300)
+    np.testing.assert_allclose(actual, expected, rtol=0, atol=64 * EPS * cond * scale)
+
+
+def stereo_pair(depth=0.8, offset=(0.1, 0.02)):
+    return (
+        geometry.stereo_project(square_points(depth=depth, offset=offset), F, D),
+        geometry.stereo_project(square_points(), F, D),
+    )
+
+
+def fixed_context(controller, s, s_desired, feature_status=0.0, depths=None):
+    context = controller.CreateDefaultContext()
+    controller.GetInputPort("features").FixValue(context, s)
+    controller.GetInputPort("desired_features").FixValue(context, s_desired)
+    controller.GetInputPort("feature_status").FixValue(context, [feature_status])
+    if controller.kind.needs_depths:
+        controller.GetInputPort("point_depths").FixValue(context, depths)
+    return context
+
+
+def test_parameters_are_keyword_only_frozen_and_default_as_the_scenario_schema():
+    import dataclasses
+
+    from drake_ibvs.scenarios import ControllerConfig
+
+    p = IbvsParameters(kind="stereo", num_points=4, period=T, focal_length=F, baseline=D)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.gain = 2.0
+    with pytest.raises(TypeError):
+        IbvsParameters("stereo", 4, T, F)
+    # The controller's defaults are the scenario schema's (one documented default each).
+    assert (
+        p.gain == ControllerConfig().gain and p.rank_tolerance == ControllerConfig().rank_tolerance
+    )
+    assert p.latency_periods == ControllerConfig().latency_periods and p.max_error_norm == np.inf
+
+
+@pytest.mark.parametrize(
+    "selection, valid",
+    [
+        ((0, 1, 2, 3, 4, 5), True),
+        ((5, 0), True),
+        ((0, 1, 2, 5), True),
+        ((0, 0, 1), False),
+        ((0, 6), False),
+        ((-1, 2), False),
+    ],
+)
+def test_twist_selection_must_be_distinct_indices_0_to_5(selection, valid):
+    if valid:
+        assert make("stereo", twist_selection=selection).twist_selection == selection
+    else:
+        with pytest.raises(ValueError, match="twist_selection"):
+            make("stereo", twist_selection=selection)
+
+
+@pytest.mark.parametrize("latency", [-1, 2, 3])
+def test_latency_periods_must_be_0_or_1(latency):
+    with pytest.raises(ValueError, match="latency_periods"):
+        make("stereo", latency_periods=latency)
+
+
+@pytest.mark.parametrize("kind", [k.value for k in JacobianKind])
+@pytest.mark.parametrize("latency", [0, 1])
+def test_port_sizes(kind, latency):
+    c = make(kind, latency_periods=latency)
+    nf = (4 if JacobianKind(kind).is_stereo else 2) * 4
+    sizes = {
+        c.get_input_port(i).get_name(): c.get_input_port(i).size()
+        for i in range(c.num_input_ports())
+    }
+    expected = {"features": nf, "desired_features": nf, "feature_status": 1}
+    if JacobianKind(kind).needs_depths:
+        expected["point_depths"] = 4
+    assert sizes == expected
+    assert c.GetOutputPort("camera_twist").size() == 6 and c.GetOutputPort("status").size() == 1
+
+
+def test_latency_one_holds_the_laws_command_updated_every_period():
+    """latency_periods=1: the twist output is the discrete state (zero at first), which the
+    periodic event (period T, offset 0) sets to the latency-0 law's command."""
+    s, s_d = stereo_pair()
+    delayed = make("stereo", latency_periods=1)
+    context = fixed_context(delayed, s, s_d)
+    attribute = delayed.GetUniquePeriodicDiscreteUpdateAttribute()
+    assert attribute.period_sec() == T and attribute.offset_sec() == 0.0
+    np.testing.assert_array_equal(delayed.GetOutputPort("camera_twist").Eval(context), np.zeros(6))
+    direct = make("stereo")
+    command = direct.GetOutputPort("camera_twist").Eval(fixed_context(direct, s, s_d))
+    updated = delayed.EvalUniquePeriodicDiscreteUpdate(context)
+    np.testing.assert_array_equal(updated.get_vector(0).CopyToVector(), command)
+    context.SetDiscreteState(updated.get_vector(0).CopyToVector())
+    np.testing.assert_array_equal(delayed.GetOutputPort("camera_twist").Eval(context), command)
+    # The state is the output: the features changing does not change the twist until the update.
+    delayed.GetInputPort("features").FixValue(context, stereo_pair(depth=0.7)[0])
+    np.testing.assert_array_equal(delayed.GetOutputPort("camera_twist").Eval(context), command)
+    close_to(command, law(geometry.stereo_image_jacobian(s, F, D), s - s_d, GAIN))
+
+
+@pytest.mark.parametrize("selection", [(0, 1, 2, 5), (2, 3), (5, 1, 0)])
+@pytest.mark.parametrize("kind", [k.value for k in JacobianKind])
+def test_twist_selection_is_the_law_on_the_selected_columns_and_zero_elsewhere(selection, kind):
+    stereo = JacobianKind(kind).is_stereo
+    p, p_d = square_points(depth=0.8, offset=(0.1, 0.02)), square_points()
+    project = (
+        (lambda q: geometry.stereo_project(q, F, D))
+        if stereo
+        else (lambda q: geometry.mono_project(q, F))
+    )
+    s, s_d = project(p), project(p_d)
+    if stereo:
+        J = geometry.stereo_image_jacobian(s, F, D)
+    else:
+        J_d = geometry.mono_interaction_matrix(s_d, p_d[:, 2], F)
+        J_c = geometry.mono_interaction_matrix(s, p[:, 2], F)
+        J = {"mono_desired": J_d, "mono_current": J_c, "mono_mean": 0.5 * (J_d + J_c)}[kind]
+    for latency in (0, 1):
+        c = make(kind, twist_selection=selection, latency_periods=latency)
+        context = fixed_context(c, s, s_d, depths=p[:, 2])
+        if latency:
+            context.SetDiscreteState(
+                c.EvalUniquePeriodicDiscreteUpdate(context).get_vector(0).CopyToVector()
+            )
+        twist = c.GetOutputPort("camera_twist").Eval(context)
+        others = [i for i in range(6) if i not in selection]
+        assert np.all(twist[others] == 0.0)
+        close_to(twist[list(selection)], law(J[:, list(selection)], s - s_d, GAIN))
+        assert c.GetOutputPort("status").Eval(context)[0] == 0.0
+
+
+@pytest.mark.parametrize("kind", [k.value for k in JacobianKind])
+def test_gain_and_calibration_parameters_change_the_command_in_one_context(kind):
+    """set_gain / set_calibration in one context: the cached command follows (no rebuild), and
+    equals the law computed with the new values."""
+    stereo = JacobianKind(kind).is_stereo
+    p, p_d = square_points(depth=0.8, offset=(0.1, 0.02)), square_points()
+    project = (
+        (lambda q: geometry.stereo_project(q, F, D))
+        if stereo
+        else (lambda q: geometry.mono_project(q, F))
+    )
+    s, s_d = project(p), project(p_d)
+
+    def expected_J(f, d):
+        if stereo:
+            return geometry.stereo_image_jacobian(s, f, d)
+        J_d = geometry.mono_interaction_matrix(s_d, p_d[:, 2], f)
+        J_c = geometry.mono_interaction_matrix(s, p[:, 2], f)
+        return {"mono_desired": J_d, "mono_current": J_c, "mono_mean": 0.5 * (J_d + J_c)}[kind]
+
+    c = make(kind)
+    context = fixed_context(c, s, s_d, depths=p[:, 2])
+    twist = c.GetOutputPort("camera_twist")
+    assert c.gain(context) == GAIN and c.calibration(context) == (F, D if stereo else 0.0)
+    close_to(twist.Eval(context), law(expected_J(F, D), s - s_d, GAIN))
+    c.set_gain(context, 0.7)
+    assert c.gain(context) == 0.7
+    close_to(twist.Eval(context), law(expected_J(F, D), s - s_d, 0.7))
+    c.set_calibration(context, 0.02, 0.1)
+    assert c.calibration(context) == (0.02, 0.1 if stereo else 0.1)
+    close_to(twist.Eval(context), law(expected_J(0.02, 0.1), s - s_d, 0.7))
+    c.set_calibration(context, 0.018)  # the baseline kept
+    assert c.calibration(context) == (0.018, 0.1)
+    close_to(twist.Eval(context), law(expected_J(0.018, 0.1), s - s_d, 0.7))
+    # The public jacobian(): the built calibration by default, the given one otherwise.
+    np.testing.assert_array_equal(c.jacobian(s, s_d, p[:, 2]), expected_J(F, D))
+    np.testing.assert_array_equal(c.jacobian(s, s_d, p[:, 2], 0.018, 0.1), expected_J(0.018, 0.1))
+    if stereo:
+        np.testing.assert_array_equal(c.jacobian(s, s_d, None, None, 0.1), expected_J(F, 0.1))
+        np.testing.assert_array_equal(c.jacobian(s, s_d, None, 0.018), expected_J(0.018, D))
+
+
+@pytest.mark.parametrize("kind", ["mono_desired", "mono_mean"])
+def test_two_desired_vectors_on_one_controller(kind):
+    """The fixed desired Jacobian is recomputed for new desired features (and a new f), in one
+    controller, in one context or another: never the first vector's."""
+    p = square_points(depth=0.8, offset=(0.1, 0.02))
+    s = geometry.mono_project(p, F)
+    c = make(kind)
+    context = fixed_context(c, s, s, depths=p[:, 2])
+    for p_d, f in [
+        (square_points(), F),
+        (square_points(depth=0.5, offset=(-0.05, 0.0)), F),
+        (square_points(), F),
+        (square_points(), 0.02),
+    ]:
+        s_d = geometry.mono_project(p_d, F)
+        c.GetInputPort("desired_features").FixValue(context, s_d)
+        c.set_calibration(context, f)
+        J_d = geometry.mono_interaction_matrix(s_d, square_points()[:, 2], f)
+        J = (
+            J_d
+            if kind == "mono_desired"
+            else 0.5 * (J_d + geometry.mono_interaction_matrix(s, p[:, 2], f))
+        )
+        close_to(c.GetOutputPort("camera_twist").Eval(context), law(J, s - s_d, GAIN))
+        np.testing.assert_array_equal(c.jacobian(s, s_d, p[:, 2], f), J)
+
+
+@pytest.mark.parametrize("s_value", [0.0, 1e-3])
+@pytest.mark.parametrize("code", [Status.POINT_BEHIND_CAMERA, Status.FEATURE_OUT_OF_VIEW])
+def test_a_refused_sample_gives_exactly_zero_and_the_status_code(code, s_value):
+    """Whatever the features (zeros included), a refused sample's twist is exactly zero and the
+    status port holds the code exactly; a running one holds exactly 0 however large V is."""
+    c = make("stereo")
+    s = np.full(16, s_value)
+    context = fixed_context(c, s, s + 1e-3, feature_status=float(code))
+    twist = c.GetOutputPort("camera_twist").Eval(context)
+    assert np.all(twist == 0.0) and not np.any(np.isnan(twist))
+    assert c.GetOutputPort("status").Eval(context)[0] == float(code)
+    s, s_d = stereo_pair()
+    running = fixed_context(c, s, s_d)
+    assert np.all(c.GetOutputPort("camera_twist").Eval(running) != 0.0)
+    assert c.GetOutputPort("status").Eval(running)[0] == 0.0
+
+
+def test_divergence_is_strictly_above_max_error_norm():
+    s, s_d = stereo_pair()
+    s = s_d.copy()
+    s[0] += 0.5  # e @ e = 0.25 exactly
+    assert evaluate(make("stereo", max_error_norm=0.5), s, s_d)[1] is not Status.DIVERGED
+    assert evaluate(make("stereo", max_error_norm=0.4999), s, s_d)[1] is Status.DIVERGED
+
+
+def test_failure_reasons_state_the_numbers():
+    s, s_d = stereo_pair()
+    c = make("stereo", max_error_norm=1e-6)
+    context = fixed_context(c, s, s_d)
+    assert c.failure_reason(context) == (
+        f"||s - s*|| = {np.linalg.norm(s - s_d):.4g} m, above divergence_ratio times the initial "
+        "error (1e-06 m)"
+    )
+    bad = s.copy()
+    bad[5] = bad[4] + 1e-4  # point 2: Rx > Lx
+    plain = make("stereo")
+    reason = plain.failure_reason(fixed_context(plain, bad, s_d))
+    assert reason == f"target point 2's disparity Lx - Rx = {bad[4] - bad[5]:.4g} m <= 0"
+    assert plain.failure_reason(fixed_context(plain, s, s_d)) is None
+    assert c.failure_reason(fixed_context(c, s, s_d, feature_status=1.0)) is None
+    # Singular: the ratio of the Jacobian the law used (the selected columns), with the
+    # calibration of the context.
+    p = np.repeat(square_points()[:1], 4, axis=0)
+    p[:, 0] += [0.0, 1e-9, 0.0, 0.0]
+    s_mono = geometry.mono_project(p, F)
+    s_mono_d = s_mono + 1e-3
+    for selection in (None, (0, 1, 2, 5)):
+        c = make("mono_current", twist_selection=selection)
+        context = fixed_context(c, s_mono, s_mono_d, depths=p[:, 2])
+        c.set_calibration(context, 0.02)
+        J = geometry.mono_interaction_matrix(s_mono, p[:, 2], 0.02)
+        if selection is not None:
+            J = J[:, list(selection)]
+        assert c.GetOutputPort("status").Eval(context)[0] == float(Status.SINGULAR_JACOBIAN)
+        assert c.failure_reason(context) == (
+            f"the image Jacobian's sigma_min / sigma_max = {geometry.singular_value_ratio(J):.3g}"
+            " is below controller.rank_tolerance = 1e-06"
+        )
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    kind=st.sampled_from([k.value for k in JacobianKind]),
+    latency=st.sampled_from([0, 1]),
+    selection=st.sampled_from([None, (0, 1, 2, 5), (1, 3, 4)]),
+    max_error_norm=st.sampled_from([np.inf, 1e-3]),
+    rank_tolerance=st.sampled_from([1e-6, 0.5]),
+)
+def test_autodiff_copy_equals_the_float_system_on_random_inputs(
+    seed, kind, latency, selection, max_error_norm, rank_tolerance
+):
+    """The AutoDiffXd copy keeps every parameter (IbvsParameters): on random inputs its outputs
+    (twist, status, after the periodic update) equal the float system's."""
+    rng = np.random.default_rng(seed)
+    stereo = JacobianKind(kind).is_stereo
+    p = square_points(depth=rng.uniform(0.5, 1.0), offset=rng.uniform(-0.1, 0.1, 2))
+    project = (
+        (lambda q: geometry.stereo_project(q, F, D))
+        if stereo
+        else (lambda q: geometry.mono_project(q, F))
+    )
+    s, s_d = project(p), project(square_points())
+    kwargs = dict(
+        latency_periods=latency,
+        twist_selection=selection,
+        max_error_norm=max_error_norm,
+        rank_tolerance=rank_tolerance,
+    )
+    c = make(kind, **kwargs)
+    c_ad = c.ToAutoDiffXd()
+    assert c_ad.parameters == c.parameters
+    gain, f = rng.uniform(0.5, 2.0), rng.uniform(0.012, 0.02)
+    outputs = []
+    for system, convert in (
+        (c, np.asarray),
+        (c_ad, lambda a: np.array([AutoDiffXd(v) for v in a])),
+    ):
+        context = fixed_context(system, convert(s), convert(s_d), depths=convert(p[:, 2]))
+        system.set_gain(context, gain)
+        system.set_calibration(context, f)
+        if latency:
+            context.SetDiscreteState(
+                ExtractValue(
+                    system.EvalUniquePeriodicDiscreteUpdate(context).get_vector(0).CopyToVector()
+                ).ravel()
+                if system is c_ad
+                else system.EvalUniquePeriodicDiscreteUpdate(context).get_vector(0).CopyToVector()
+            )
+        twist = ExtractValue(system.GetOutputPort("camera_twist").Eval(context)).ravel()
+        status = ExtractValue(system.GetOutputPort("status").Eval(context)).ravel()
+        outputs.append((twist.astype(float), status.astype(float)))
+    (twist, status), (twist_ad, status_ad) = outputs
+    np.testing.assert_array_equal(status_ad, status)
+    close_to(twist_ad, twist, cond=1e6)  # normal equations: eps cond^2
+
+
+def test_desired_features_is_a_parameter_and_does_not_depend_on_time():
+    from drake_ibvs.systems.controller import DesiredFeatures, DesiredFeatures_
+
+    value = np.array([0.1, -0.2, 0.3])
+    for system in (DesiredFeatures(value), DesiredFeatures_[AutoDiffXd](value)):
+        context = system.CreateDefaultContext()
+        port = system.GetOutputPort("desired_features")
+        np.testing.assert_array_equal(ExtractValue(port.Eval(context)).ravel(), value)
+        prerequisites = port.cache_entry().prerequisites()
+        assert system.time_ticket() not in prerequisites
+        assert system.all_parameters_ticket() in prerequisites
+        port.Eval(context)
+        context.SetTime(1.0)
+        assert not port.cache_entry().is_out_of_date(context)
+        context.get_mutable_numeric_parameter(0).SetAtIndex(1, 0.5)
+        assert port.cache_entry().is_out_of_date(context)
+        np.testing.assert_array_equal(ExtractValue(port.Eval(context)).ravel(), [0.1, 0.5, 0.3])
+    copy = DesiredFeatures(value).ToAutoDiffXd()
+    np.testing.assert_array_equal(copy.value, value)
