@@ -277,3 +277,74 @@ def test_geometry_module_pose_vector_round_trip():
         X.GetAsMatrix4(),
         atol=1e-15,
     )
+
+
+# ---- the SCARA section of the validation: a row each ---------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "overrides, field",
+    [
+        ({}, None),
+        ({"scara.law": "naive"}, None),
+        ({"scara.law": "consistent"}, None),
+        ({"scara.law": "Naive"}, "scara.law"),
+        ({"scara.law": "least_squares"}, "scara.law"),
+        ({"scara.elbow": -1}, None),
+        ({"scara.elbow": 1}, None),
+        ({"scara.elbow": 0}, "scara.elbow"),
+        ({"scara.elbow": 2}, "scara.elbow"),
+        ({"scara.elbow": -2}, "scara.elbow"),
+        # plant_time_step: in range, at most the period, dividing it into whole steps
+        (
+            {"scara.plant_time_step": 0.05, "scara.velocity_gain": 10.0},
+            None,
+        ),  # one plant step per period
+        ({"scara.plant_time_step": 0.025, "scara.velocity_gain": 10.0}, None),
+        ({"scara.plant_time_step": 0.0125, "scara.velocity_gain": 10.0}, None),
+        ({"scara.plant_time_step": 0.0001, "duration": 1.0}, None),
+        ({"scara.plant_time_step": 0.1}, "scara.plant_time_step"),  # above the period
+        ({"scara.plant_time_step": 0.05000001}, "scara.plant_time_step"),
+        ({"scara.plant_time_step": 0.02}, "scara.plant_time_step"),  # 2.5 steps
+        ({"scara.plant_time_step": 0.0011}, "scara.plant_time_step"),
+        ({"scara.plant_time_step": 0.0}, "scara.plant_time_step"),
+        ({"scara.plant_time_step": 1e-7}, "scara.plant_time_step"),  # below the range
+        # velocity_gain * plant_time_step < 1
+        ({"scara.velocity_gain": 999.0}, None),  # 0.999
+        ({"scara.velocity_gain": 1000.0}, "scara.velocity_gain"),  # exactly 1
+        ({"scara.velocity_gain": 1001.0}, "scara.velocity_gain"),
+        ({"scara.plant_time_step": 0.01, "scara.velocity_gain": 99.0}, None),
+        ({"scara.plant_time_step": 0.01, "scara.velocity_gain": 100.0}, "scara.velocity_gain"),
+        ({"scara.velocity_gain": 0.0}, "scara.velocity_gain"),
+        ({"scara.velocity_gain": -1.0}, "scara.velocity_gain"),
+        # the same checks for the kinematic SCARA (they belong to the scara section)
+        ({"robot": "scara_kinematic", "scara.elbow": 0}, "scara.elbow"),
+        ({"robot": "scara_kinematic", "scara.law": "x"}, "scara.law"),
+        ({"robot": "scara_kinematic", "scara.plant_time_step": 0.02}, "scara.plant_time_step"),
+        ({"robot": "scara_kinematic"}, None),
+        # a free camera does not look at the scara section
+        ({"robot": "free_camera", "scara.elbow": 0, "scara.law": "x"}, None),
+    ],
+)
+def test_scara_section_validation_rows(experiment, overrides, field):
+    if field is None:
+        scenario = experiment.with_overrides(overrides)
+        for key, value in overrides.items():
+            section, _, name = key.partition(".")
+            actual = getattr(getattr(scenario, section), name) if name else getattr(scenario, key)
+            assert actual == value
+        return
+    with pytest.raises(ScenarioError) as info:
+        experiment.with_overrides(overrides)
+    assert info.value.field == field
+    assert str(info.value).startswith(field + ":")
+
+
+def test_the_elbow_sign_chooses_the_inverse_kinematics_branch(experiment):
+    """elbow +1 and -1 both validate and start the arm with that sign of the elbow angle."""
+    from drake_ibvs.loop import build_loop
+
+    for elbow in (1, -1):
+        scenario = experiment.with_overrides({"scara.elbow": elbow, "robot": "scara_kinematic"})
+        q0 = build_loop(scenario, loggers=False).q_initial
+        assert np.sign(q0[1]) == elbow
