@@ -136,3 +136,208 @@ def test_load_scenario_reads_utf8_bytes_strictly(tmp_path, valid_yaml):
         load_scenario(str(path))
     path.write_bytes(valid_yaml.encode() + "description: café\n".encode())
     assert load_scenario(str(path)).description == "café"
+
+
+# ---- every documented range, at both ends: inside accepted, just outside refused ---------------
+
+# (base, field, low, high, open_low, open_high, extra overrides); None: that end is not reachable
+# alone (another check refuses it first, e.g. gain * period).
+RANGE_ROWS = [
+    ("free", "camera.focal_length", 1e-4, 1.0, False, False, {}),
+    ("free", "camera.baseline", 1e-3, 10.0, False, False, {}),
+    ("free", "camera.min_depth", 1e-6, None, False, False, {}),
+    ("free", "calibration.focal_length", 1e-4, 1.0, False, False, {}),
+    ("free", "calibration.baseline", 1e-3, 10.0, False, False, {}),
+    ("free", "target.disc_radius", 1e-4, 1.0, False, False, {}),
+    ("free", "controller.period", 1e-5, 10.0, False, False, {"duration": 10.0}),
+    ("free", "controller.gain", 1e-9, None, False, False, {}),
+    ("free", "controller.rank_tolerance", 0.0, 1.0, False, True, {}),
+    ("free", "convergence_tolerance", 0.0, 1.0, True, True, {}),
+    ("free", "divergence_ratio", 1.0, 1e6, True, False, {}),
+    ("rendered", "extraction.threshold", 0.0, 1.0, True, True, {}),
+    ("rendered", "extraction.search_radius", 1e-6, 1e5, False, False, {}),
+    ("rendered", "extraction.epipolar_tolerance", 1e-6, 1e5, False, False, {}),
+    ("scara", "scara.plant_time_step", 1e-6, None, False, False, {"duration": 0.05}),
+    ("scara", "scara.velocity_gain", 1e-9, None, False, False, {}),
+]
+
+
+def _base(name, valid_yaml):
+    if name == "free":
+        return parse_scenario(valid_yaml)
+    return load_scenario(
+        {"rendered": "paper-experiment-rendered", "scara": "paper-experiment"}[name]
+    )
+
+
+@pytest.mark.parametrize("base, field, low, high, open_low, open_high, extra", RANGE_ROWS)
+def test_every_range_end_is_where_the_documentation_puts_it(
+    base, field, low, high, open_low, open_high, extra, valid_yaml
+):
+    from drake_ibvs.scenarios import RANGES
+
+    scenario = _base(base, valid_yaml)
+    documented_low, documented_high, _ = RANGES[field]
+    assert low == documented_low and high in (None, documented_high)
+
+    def accepted(value):
+        try:
+            scenario.with_overrides({**extra, field: value}, max_steps=10**7)
+        except ScenarioError as error:
+            assert error.field == field, str(error)
+            return False
+        return True
+
+    below, above = np.nextafter(low, -np.inf), np.nextafter(low, np.inf)
+    assert accepted(low) is not open_low
+    assert not accepted(below)
+    assert accepted(above)
+    if high is not None:
+        assert accepted(high) is not open_high
+        assert not accepted(np.nextafter(high, np.inf))
+        assert accepted(np.nextafter(high, -np.inf))
+    for bad in (np.nan, np.inf, -np.inf):
+        assert not accepted(bad)
+
+
+@pytest.mark.parametrize(
+    "overrides, field",
+    [
+        ({"controller.gain": 200.0}, None),  # gain * period = 10: the bound, included
+        ({"controller.gain": 200.00001}, "controller.gain"),
+        ({"controller.period": 0.05, "duration": 0.05}, None),  # one period
+        ({"duration": 0.04999}, "duration"),
+        ({"controller.latency_periods": 1}, None),
+        ({"controller.latency_periods": -1}, "controller.latency_periods"),
+        ({"controller.jacobian": "mono_mean"}, None),
+        ({"vision": "rendered"}, "camera.sensor"),  # rendered needs a sensor
+        ({"camera.sensor.width": 2000, "camera.sensor.height": 2000}, None),
+        (
+            {
+                "camera.sensor.width": 2000,
+                "camera.sensor.height": 2000,
+                "camera.sensor.pixel_size": 1e-6,
+            },
+            "camera.sensor",
+        ),  # the goal does not fit
+        (
+            {
+                "camera.sensor.width": 2000,
+                "camera.sensor.height": 2000,
+                "camera.sensor.principal_point": [4000.0, 4000.0],
+            },
+            "camera.sensor",
+        ),  # fits nowhere near
+        (
+            {
+                "camera.sensor.width": 2000,
+                "camera.sensor.height": 2000,
+                "camera.sensor.principal_point": [4001.0, 1000.0],
+            },
+            "camera.sensor.principal_point",
+        ),
+        (
+            {
+                "camera.sensor.width": 2000,
+                "camera.sensor.height": 2000,
+                "camera.sensor.principal_point": [1000.0, -2001.0],
+            },
+            "camera.sensor.principal_point",
+        ),
+        ({"camera.min_depth": 0.5}, None),  # the goal's points at exactly 0.5 m
+        ({"camera.min_depth": 0.50001}, "desired"),
+        ({"description": "x" * 10000}, None),
+        ({"description": "x" * 10001}, "description"),
+        ({"name": "a" * 100}, None),
+        ({"name": "a" * 101}, "name"),
+        ({"target.points": [[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0]]}, None),
+        ({"target.points": [[0, 0, 0], [100.0, 0, 0], [0, 0.1, 0]]}, None),  # |p| = 100: the bound
+        ({"target.points": [[0, 0, 0], [100.001, 0, 0], [0, 0.1, 0]]}, "target.points[1]"),
+        ({"target.points": [[0, 0, 0]] * 2}, "target.points"),
+        ({"target.points": [[0.0, 0.01 * i, 0.0] for i in range(1001)]}, "target.points"),
+    ],
+)
+def test_cross_field_and_boundary_rows(overrides, field, valid_yaml):
+    scenario = parse_scenario(valid_yaml)
+    if field is None:
+        scenario.with_overrides(overrides)
+        return
+    with pytest.raises(ScenarioError) as info:
+        scenario.with_overrides(overrides)
+    assert info.value.field == field, str(info.value)
+
+
+# ---- the calibration overrides reach the law ----------------------------------------------------
+
+
+@pytest.mark.parametrize("jacobian", ["stereo", "mono_desired", "mono_current", "mono_mean"])
+@pytest.mark.parametrize(
+    "calibration",
+    [
+        {},
+        {"calibration.focal_length": 0.018},
+        {"calibration.baseline": 0.12},
+        {"calibration.focal_length": 0.014, "calibration.baseline": 0.15},
+    ],
+)
+def test_calibration_overrides_reach_the_controller_and_change_the_command(
+    jacobian, calibration, valid_yaml
+):
+    """The assumed f and d (calibration.*, else the camera's) are the controller's parameters, and
+    the loop's first command is the law computed with them from the true features."""
+    from drake_ibvs import geometry
+    from drake_ibvs.loop import build_loop
+
+    scenario = parse_scenario(valid_yaml).with_overrides(
+        {"controller.jacobian": jacobian, **calibration}
+    )
+    f = calibration.get("calibration.focal_length", 0.016)
+    d = calibration.get("calibration.baseline", 0.130)
+    assert (scenario.assumed_focal_length, scenario.assumed_baseline) == (f, d)
+    loop = build_loop(scenario, loggers=False)
+    stereo = jacobian == "stereo"
+    assert loop.controller.parameters.focal_length == f
+    assert loop.controller.parameters.baseline == (d if stereo else None)
+    context = loop.diagram.CreateDefaultContext()
+    loop.initialize(context)
+    controller_context = loop.controller.GetMyContextFromRoot(context)
+    assert loop.controller.calibration(controller_context) == (f, d if stereo else 0.0)
+    s = loop.controller.GetInputPort("features").Eval(controller_context)
+    s_d = loop.desired_features
+    # The true features come from the true camera (f = 0.016, d = 0.130).
+    p_CP = scenario.X_CO_desired.multiply(scenario.p_OP.T).T
+    true_s_d = (
+        geometry.stereo_project(p_CP, 0.016, 0.130)
+        if stereo
+        else geometry.mono_project(p_CP, 0.016)
+    )
+    np.testing.assert_allclose(s_d, true_s_d, rtol=0, atol=1e-17)
+    if stereo:
+        J = geometry.stereo_image_jacobian(s, f, d)
+    else:
+        J_d = geometry.mono_interaction_matrix(s_d, p_CP[:, 2], f)
+        depths = (
+            loop.controller.GetInputPort("point_depths").Eval(controller_context)
+            if jacobian != "mono_desired"
+            else None
+        )
+        J = {
+            "mono_desired": lambda: J_d,
+            "mono_current": lambda: geometry.mono_interaction_matrix(s, depths, f),
+            "mono_mean": lambda: 0.5 * (J_d + geometry.mono_interaction_matrix(s, depths, f)),
+        }[jacobian]()
+    expected = -1.0 * np.linalg.pinv(J) @ (s - s_d)
+    twist = loop.diagram.GetOutputPort("camera_twist").Eval(context)
+    np.testing.assert_allclose(twist, expected, rtol=0, atol=1e-11 * np.linalg.norm(expected))
+    if calibration and (stereo or "calibration.focal_length" in calibration):
+        exact = build_loop(
+            parse_scenario(valid_yaml).with_overrides({"controller.jacobian": jacobian}),
+            loggers=False,
+        )
+        exact_context = exact.diagram.CreateDefaultContext()
+        assert not np.allclose(
+            exact.diagram.GetOutputPort("camera_twist").Eval(exact_context),
+            twist,
+            rtol=1e-6,
+            atol=0,
+        )
