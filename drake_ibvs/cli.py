@@ -149,7 +149,7 @@ def _remove_previous_run(out: Path) -> None:
 
 def cmd_simulate(args, console):
     from drake_ibvs.reporting.plotting import plot_run
-    from drake_ibvs.reporting.records import write_run
+    from drake_ibvs.reporting.records import write_atomically, write_run
     from drake_ibvs.simulation import simulate
 
     scenario = _load(args)
@@ -162,7 +162,7 @@ def cmd_simulate(args, console):
         )
     out = _output_folder(args.out or f"out/{scenario.name}-{scenario.controller.jacobian}")
     result = simulate(scenario, max_steps=args.max_steps)
-    plot_run(result, out / "run.png")
+    write_atomically(out / "run.png", lambda path: plot_run(result, path))
     write_run(result, out, extra_files=["run.png"])
     reason = f" ({result.failure_reason})" if result.failure_reason else ""
     console.result(

@@ -43,14 +43,27 @@ def trajectory_table(result: Result):
     return columns, np.column_stack(blocks)
 
 
-def write_text_atomically(path: Path, text: str) -> Path:
-    """Writes a file under a temporary name, then renames it: a reader (or a full disk) never
-    leaves a cut file under the real name."""
+def write_atomically(path: Path, write) -> Path:
+    """Calls ``write(temporary)`` to write a file under a temporary name in path's folder (its
+    suffix kept, for writers that choose the format by it), then renames it to ``path``: a reader
+    (or a full disk) never sees a cut file under the real name. On failure the temporary file is
+    removed and the OSError names ``path`` (a failed flush or close names no file)."""
     path = Path(path)
-    temporary = path.with_name(f".{path.name}.partial")
-    temporary.write_text(text)
-    os.replace(temporary, path)
+    temporary = path.with_name(f".{path.stem}.partial{path.suffix}")
+    try:
+        write(temporary)
+        os.replace(temporary, path)
+    except BaseException as error:
+        temporary.unlink(missing_ok=True)
+        if isinstance(error, OSError) and error.filename is None:
+            raise OSError(error.errno, error.strerror, str(path)) from error
+        raise
     return path
+
+
+def write_text_atomically(path: Path, text: str) -> Path:
+    """Writes a text file atomically (``write_atomically``)."""
+    return write_atomically(path, lambda temporary: temporary.write_text(text))
 
 
 def write_trajectory_csv(result: Result, path: Path) -> Path:
