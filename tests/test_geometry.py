@@ -281,12 +281,25 @@ def test_se3_step_matches_expm_from_1e_9_rad_to_pi(theta):
         np.testing.assert_allclose(actual, expected, rtol=0, atol=32 * EPS)
         batch = geometry.integrate_body_twist_batch(np.stack([x, x]), np.stack([V, 1e-6 * V]), dt)
         np.testing.assert_allclose(batch[0], x_next, rtol=0, atol=4 * EPS)
-        from pydrake.autodiffutils import AutoDiffXd
+        from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, InitializeAutoDiff
 
         x_ad = geometry.integrate_body_twist(
-            np.array([AutoDiffXd(v) for v in x]), np.array([AutoDiffXd(v) for v in V]), dt
+            np.array([AutoDiffXd(v) for v in x]), InitializeAutoDiff(V)[:, 0], dt
         )
         np.testing.assert_allclose([v.value() for v in x_ad], x_next, rtol=0, atol=4 * EPS)
+        # The derivatives with respect to V: central differences (h^2 truncation, eps / h noise).
+        h = 1e-6 / dt
+        central = np.column_stack(
+            [
+                (
+                    geometry.integrate_body_twist(x, V + h * np.eye(6)[i], dt)
+                    - geometry.integrate_body_twist(x, V - h * np.eye(6)[i], dt)
+                )
+                / (2 * h)
+                for i in range(6)
+            ]
+        )
+        np.testing.assert_allclose(ExtractGradient(x_ad), central, rtol=0, atol=1e-8)
 
 
 @settings(max_examples=100, deadline=None)
@@ -344,6 +357,7 @@ def _autodiff(a):
         (0.5e-6, 1e-6, False),  # below the tolerance, far above the rank floor
         (1e-3, 0.5, False),
         (1e-17, 0.0, False),  # below the numerical-rank floor: refused even with tolerance 0
+        (1e-15, 0.0, False),  # below the floor (12 eps) times sigma_max, above it times sigma_2
         (1e-12, 0.0, True),
     ],
 )
@@ -354,11 +368,20 @@ def test_pseudo_inverse_rank_refusal_float_autodiff_and_batch(ratio, tolerance, 
     from pydrake.autodiffutils import ExtractGradient, ExtractValue
 
     rng = np.random.default_rng(5)
-    J = _matrix_with_singular_values(rng, 12, np.array([1.0, 0.7, 0.4, 0.3, 0.1, ratio]))
+    # sigma_max = 1e-3 (not 1: sigma_min / sigma_max is then not sigma_min * sigma_max), and
+    # sigma_2 well below it (the tests compare with sigma_max, not another singular value).
+    sigma_max = 1e-3
+    J = _matrix_with_singular_values(
+        rng, 12, sigma_max * np.array([1.0, 0.1, 0.05, 0.04, 0.03, ratio])
+    )
     e = rng.normal(size=12)
     assert geometry.singular_value_ratio(J) == pytest.approx(ratio, rel=1e-3, abs=1e-15)
+    assert geometry.singular_value_ratio(_autodiff(J)) == geometry.singular_value_ratio(J)
     E = geometry.pseudo_inverse_apply(J, e, tolerance)
     E_ad = geometry.pseudo_inverse_apply(J.astype(object) * 1.0, _autodiff(e), tolerance)
+    # An AutoDiffXd J with a float e, and the reverse: the same decision.
+    E_mixed = geometry.pseudo_inverse_apply(_autodiff(J), e, tolerance)
+    assert (E_mixed is None) == (not accepted)
     E_batch, ok = geometry.pseudo_inverse_apply_batch(np.stack([J, J]), np.stack([e, e]), tolerance)
     assert ok.tolist() == [accepted, accepted]
     if not accepted:
@@ -370,7 +393,7 @@ def test_pseudo_inverse_rank_refusal_float_autodiff_and_batch(ratio, tolerance, 
     # r = e - J x is the residual (not zero: e is not in J's range); the normal equations of the
     # AutoDiff form: eps cond^2 (|x| + |r|).
     cond = 1.0 / ratio
-    x_norm, r_norm = np.linalg.norm(expected), np.linalg.norm(e - J @ expected)
+    x_norm, r_norm = np.linalg.norm(expected), np.linalg.norm(e - J @ expected) / sigma_max
     bound = 16 * EPS * (cond * x_norm + cond**2 * r_norm)
     np.testing.assert_allclose(E, expected, rtol=0, atol=bound)
     np.testing.assert_allclose(E_batch[0], expected, rtol=0, atol=bound)
@@ -382,8 +405,8 @@ def test_pseudo_inverse_rank_refusal_float_autodiff_and_batch(ratio, tolerance, 
             atol=16 * EPS * cond**2 * (x_norm + r_norm),
         )
         np.testing.assert_allclose(
-            ExtractGradient(E_ad), np.linalg.pinv(J), rtol=0, atol=16 * EPS * cond**3
-        )  # cond^2 eps relative, on entries up to |J^+| = cond
+            ExtractGradient(E_ad), np.linalg.pinv(J), rtol=0, atol=16 * EPS * cond**3 / sigma_max
+        )  # cond^2 eps relative, on entries up to |J^+| = cond / sigma_max
 
 
 def test_pseudo_inverse_autodiff_refuses_by_the_values_of_j():
@@ -423,3 +446,46 @@ def test_pseudo_inverse_batch_equals_single(seed, tolerance):
             )
     empty, ok0 = geometry.pseudo_inverse_apply_batch(np.zeros((0, 10, 6)), np.zeros((0, 10)), 1e-6)
     assert empty.shape == (0, 6) and ok0.shape == (0,)
+
+
+def test_batch_kernels_against_numpy_and_the_certified_shortcut():
+    """The batch form's Cholesky kernels against numpy, and its certified shortcut: a batch of
+    well-conditioned problems is solved without any SVD (the bound c = tr(G) tr(G^-1) is
+    cond(J)^2 within a factor k, so every sample passes it)."""
+    from drake_ibvs.geometry import pseudo_inverse as pi
+
+    rng = np.random.default_rng(9)
+    J = rng.normal(size=(5, 12, 6)) * np.array([1.0, 1e-3, 1e2, 1.0, 1.0])[:, None, None]
+    G = np.einsum("bmi,bmj->bij", J, J)
+    G_rows = np.ascontiguousarray(G.transpose(1, 2, 0))
+    np.testing.assert_allclose(
+        pi._gram(np.ascontiguousarray(J.transpose(1, 2, 0))), G_rows, rtol=1e-15, atol=0
+    )
+    L_inv = pi._cholesky_inverse(G_rows)
+    expected = np.linalg.inv(np.linalg.cholesky(G))
+    for actual_b, expected_b in zip(L_inv.transpose(2, 0, 1), expected, strict=True):
+        # cond(G) eps, relative to the largest entry (numpy's inverse leaves 1e-19 above the
+        # diagonal of a triangular matrix)
+        np.testing.assert_allclose(
+            actual_b, expected_b, rtol=0, atol=1e-12 * np.abs(expected_b).max()
+        )
+    g = rng.normal(size=(6, 5))
+    np.testing.assert_allclose(
+        pi._gram_solve(L_inv, g).T, np.linalg.solve(G, g.T[..., None])[..., 0], rtol=1e-11
+    )
+    e = rng.normal(size=(5, 12))
+    calls = []
+    svd = np.linalg.svd
+
+    def counting_svd(*args, **kwargs):
+        calls.append(1)
+        return svd(*args, **kwargs)
+
+    np.linalg.svd = counting_svd
+    try:
+        E, ok = geometry.pseudo_inverse_apply_batch(J, e, 1e-6)
+    finally:
+        np.linalg.svd = svd
+    assert ok.all() and calls == []
+    for Ji, ei, Ei in zip(J, e, E, strict=True):
+        np.testing.assert_allclose(Ei, np.linalg.pinv(Ji) @ ei, rtol=1e-12, atol=0)
