@@ -489,3 +489,56 @@ def test_batch_kernels_against_numpy_and_the_certified_shortcut():
     assert ok.all() and calls == []
     for Ji, ei, Ei in zip(J, e, E, strict=True):
         np.testing.assert_allclose(Ei, np.linalg.pinv(Ji) @ ei, rtol=1e-12, atol=0)
+
+
+def test_image_model_batch_and_autodiff_forms_equal_the_float_forms():
+    """Every image-model function: its batch form row by row, and its AutoDiffXd evaluation (the
+    values), equal the float single form (the same kernels: round-off only, 4 eps relative)."""
+    from pydrake.autodiffutils import ExtractValue
+
+    rng = np.random.default_rng(10)
+    B, n = 6, 5
+    p_CP = np.stack([points_in_front(rng, n) for _ in range(B)])
+
+    def same(actual, expected):
+        expected = np.asarray(expected, dtype=float)
+        np.testing.assert_allclose(
+            np.asarray(actual, dtype=float),
+            expected,
+            rtol=0,
+            atol=4 * EPS * np.abs(expected).max(),
+        )
+
+    def ad_values(a):
+        return ExtractValue(np.asarray(a).reshape(-1)).reshape(np.shape(a))
+
+    s = geometry.stereo_project_batch(p_CP, F, D)
+    m = geometry.mono_project_batch(p_CP, F)
+    J = geometry.stereo_image_jacobian_batch(s, F, D)
+    Z = p_CP[:, :, 2]
+    L = geometry.mono_interaction_matrix_batch(m, Z, F)
+    assert s.shape == (B, 4 * n) and J.shape == (B, 4 * n, 6) and L.shape == (B, 2 * n, 6)
+    same(geometry.disparities(s), F * D / Z)
+    for b in range(B):
+        same(s[b], geometry.stereo_project(p_CP[b], F, D))
+        same(m[b], geometry.mono_project(p_CP[b], F))
+        same(J[b], geometry.stereo_image_jacobian(s[b], F, D))
+        same(L[b], geometry.mono_interaction_matrix(m[b], Z[b], F))
+        same(geometry.disparities(s[b]), F * D / Z[b])
+        # AutoDiffXd scalars through the same functions.
+        p_ad = _autodiff(p_CP[b])
+        s_ad = geometry.stereo_project(p_ad, F, D)
+        same(ad_values(s_ad), s[b])
+        same(ad_values(geometry.mono_project(p_ad, F)), m[b])
+        same(ad_values(geometry.stereo_image_jacobian(s_ad, F, D)), J[b])
+        same(ad_values(geometry.mono_interaction_matrix(_autodiff(m[b]), Z[b], F)), L[b])
+        same(ad_values(geometry.mono_interaction_matrix(m[b], _autodiff(Z[b]), F)), L[b])
+        same(ad_values(geometry.stereo_triangulate(s_ad, F, D)), p_CP[b])
+    # One feature vector with per-sample depths (the depths' leading dimensions), and shared
+    # depths with per-sample features.
+    L_depths = geometry.mono_interaction_matrix(m[0], Z, F)
+    assert L_depths.shape == (B, 2 * n, 6)
+    L_shared = geometry.mono_interaction_matrix(m, Z[0], F)
+    for b in range(B):
+        same(L_depths[b], geometry.mono_interaction_matrix(m[0], Z[b], F))
+        same(L_shared[b], geometry.mono_interaction_matrix(m[b], Z[0], F))
