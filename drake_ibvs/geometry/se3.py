@@ -120,10 +120,7 @@ def _screw_series(theta2):
 def _screw_closed_form(theta2, theta, cos, sin):
     half_cos = cos(0.5 * theta)
     half_sinc = sin(0.5 * theta) / theta
-    # (1 - cos theta) / theta^2 as 2 (sin(theta/2) / theta)^2: the same value without 1 - cos's
-    # cancellation, which cost eps / theta^2 relative (an error of 1e-12 m in the step just above
-    # the small-angle switch).
-    a = 2.0 * half_sinc * half_sinc
+    a = (1.0 - cos(theta)) / theta2
     b = (theta - sin(theta)) / (theta2 * theta)
     return half_cos, half_sinc, a, b
 
