@@ -198,6 +198,15 @@ def test_every_range_end_is_where_the_documentation_puts_it(
         assert accepted(np.nextafter(high, -np.inf))
     for bad in (np.nan, np.inf, -np.inf):
         assert not accepted(bad)
+    # The error states the range, its brackets as open or closed as the check.
+    with pytest.raises(ScenarioError) as info:
+        scenario.with_overrides({**extra, field: below}, max_steps=10**7)
+    if info.value.field == field:
+        documented = (
+            f"{'(' if open_low else '['}{documented_low:g}, {documented_high:g}"
+            f"{')' if open_high else ']'}"
+        )
+        assert f"must be a finite number in {documented}" in str(info.value)
 
 
 @pytest.mark.parametrize(
@@ -341,3 +350,86 @@ def test_calibration_overrides_reach_the_controller_and_change_the_command(
             rtol=1e-6,
             atol=0,
         )
+
+
+# ---- the documented defaults, the caps' boundaries, the error messages' forms ------------------
+
+
+def test_the_schemas_defaults_are_the_readmes_example_values():
+    """The README's scenario example writes out the defaults for every field it does not mean to
+    change (its name, sensor size, calibration and initial error): a default changed in the code
+    but not in the documentation fails here."""
+    import dataclasses
+
+    from drake_ibvs.paths import MODELS_DIR
+    from drake_ibvs.scenarios import Scenario, SensorConfig
+
+    readme = (MODELS_DIR.parent / "README.md").read_text()
+    example = parse_scenario(readme.split("```yaml\n", 1)[1].split("```", 1)[0])
+    default = Scenario()
+    for section in ("controller", "scara", "extraction"):
+        assert dataclasses.asdict(getattr(default, section)) == dataclasses.asdict(
+            getattr(example, section)
+        ), section
+    for field in ("focal_length", "baseline", "min_depth"):
+        assert getattr(default.camera, field) == getattr(example.camera, field), field
+    assert SensorConfig().pixel_size == example.camera.sensor.pixel_size
+    np.testing.assert_array_equal(default.p_OP, example.p_OP)
+    assert default.target.disc_radius == example.target.disc_radius
+    assert default.X_WO.IsExactlyIdentity() and example.X_WO.IsExactlyIdentity()
+    np.testing.assert_array_equal(
+        default.X_CO_desired.GetAsMatrix4(), example.X_CO_desired.GetAsMatrix4()
+    )
+    for field in ("robot", "vision", "duration", "convergence_tolerance", "divergence_ratio"):
+        assert getattr(default, field) == getattr(example, field), field
+
+
+@pytest.mark.parametrize("per_period, field", [(10, None), (11, "duration")])
+def test_the_plant_step_cap_is_ten_times_the_step_cap(per_period, field):
+    """scara_dynamic: at most LIMITS.plant_steps_per_step (10) plant steps per control step of the
+    cap: 100 steps (max_steps=100) allow 1000 plant steps, not 1100."""
+    from drake_ibvs.scenarios import LIMITS
+
+    assert LIMITS.plant_steps_per_step == 10
+    scenario = load_scenario("paper-experiment")
+    overrides = {"duration": 5.0, "scara.plant_time_step": 0.05 / per_period}
+    if field is None:
+        scenario.with_overrides(overrides, max_steps=100)
+        return
+    with pytest.raises(ScenarioError) as info:
+        scenario.with_overrides(overrides, max_steps=100)
+    assert info.value.field == field and "1100 plant steps" in str(info.value)
+    assert "cap of 1000" in str(info.value)
+
+
+def test_nesting_is_counted_from_the_root_up_to_16_levels(valid_yaml):
+    """A document 16 nodes deep passes the loader's precheck (and fails later, on the unknown
+    key), one 17 deep is refused as nested."""
+
+    def error(levels):  # the mapping, then levels - 1 nested lists
+        with pytest.raises(ScenarioError) as info:
+            parse_scenario("x: " + "[" * (levels - 1) + "]" * (levels - 1) + "\n")
+        return info.value
+
+    assert error(16).field == "x"
+    refused = error(17)
+    assert refused.field == "scenario" and "nested more than 16 levels deep" in str(refused)
+
+
+def test_error_messages_show_a_few_items_of_a_value():
+    """_short: at most 8 items of a collection (then ...), lists nested 3 deep, at most `limit`
+    characters; a non-plain key is quoted in the field path within 40 characters."""
+    from drake_ibvs.scenarios import _child, _short
+
+    assert _short(list(range(100))) == "[0, 1, 2, 3, 4, 5, 6, 7, ...]"
+    assert _short(list(range(8))) == "[0, 1, 2, 3, 4, 5, 6, 7]"
+    assert _short(np.arange(100.0)) == "[0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, ...]"
+    assert _short([[[1]]]) == "[[[1]]]" and _short([[[[1]]]]) == "[[[[...]]]]"
+    assert _short({"a": 1}) == "{...}" and _short({}) == "{}"
+    assert len(_short("x" * 500)) == 80 and _short("x" * 500).endswith("...")
+    assert _short(10**40) == str(10**40) + "..." and _short(10**29) == str(10**29)
+    key = "a b " * 30
+    field = _child("camera", key)
+    assert field.startswith("camera.'a b") and len(field) == len("camera.") + 40
+    assert _child("camera", "lens") == "camera.lens" and _child("", 3) == "3"
+    assert _child("camera", None) == "camera.null"
