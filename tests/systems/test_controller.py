@@ -413,6 +413,7 @@ def test_a_refused_sample_gives_exactly_zero_and_the_status_code(code, s_value):
 
 def test_divergence_is_strictly_above_max_error_norm():
     s, s_d = stereo_pair()
+    s_d = np.round(s_d * 2.0**20) / 2.0**20  # dyadic: s_d + 0.5 and its difference are exact
     s = s_d.copy()
     s[0] += 0.5  # e @ e = 0.25 exactly
     assert evaluate(make("stereo", max_error_norm=0.5), s, s_d)[1] is not Status.DIVERGED
