@@ -559,3 +559,10 @@ def test_image_model_batch_and_autodiff_forms_equal_the_float_forms():
     for b in range(B):
         same(L_depths[b], geometry.mono_interaction_matrix(m[0], Z[b], F))
         same(L_shared[b], geometry.mono_interaction_matrix(m[b], Z[0], F))
+    # Two leading dimensions of features over per-sample depths.
+    m3 = np.stack([m, 0.5 * m])
+    L3 = geometry.mono_interaction_matrix(m3, Z, F)
+    assert L3.shape == (2, B, 2 * n, 6)
+    for a in range(2):
+        for b in range(B):
+            same(L3[a, b], geometry.mono_interaction_matrix(m3[a, b], Z[b], F))
