@@ -53,7 +53,10 @@ def test_rows_are_samples_and_the_twist_at_tk_moves_the_camera_over_the_period(c
         )
         np.testing.assert_allclose(result.twists[k], V, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(
-            result.x_WC[k + 1], geometry.integrate_body_twist(result.x_WC[k], V, T), atol=1e-15
+            result.x_WC[k + 1],
+            geometry.integrate_body_twist(result.x_WC[k], V, T),
+            rtol=0,
+            atol=1e-15,
         )
     # The features at t_k are the projection of the pose at t_k.
     p_CP = geometry.points_in_camera(result.x_WC[7], scenario.p_OP)

@@ -34,6 +34,7 @@ def test_initial_pose_convention(valid_yaml):
     np.testing.assert_allclose(
         s.X_OC_initial.GetAsMatrix4(),
         X_OC_desired.GetAsMatrix4() @ X_err.GetAsMatrix4(),
+        rtol=0,
         atol=1e-15,
     )
 

@@ -275,6 +275,7 @@ def test_geometry_module_pose_vector_round_trip():
     np.testing.assert_allclose(
         geometry.transform_from_pose_vector(geometry.pose_vector(X)).GetAsMatrix4(),
         X.GetAsMatrix4(),
+        rtol=0,
         atol=1e-15,
     )
 
