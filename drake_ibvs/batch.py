@@ -49,9 +49,9 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from drake_ibvs import geometry
 from drake_ibvs.conventions import ArmLaw, Robot, Status, Vision
-from drake_ibvs.loop import desired_features, scara_goal_reachable
+from drake_ibvs.loop import desired_features, error_floor, scara_goal_reachable
 from drake_ibvs.scenarios import Scenario
-from drake_ibvs.simulation import classify
+from drake_ibvs.simulation import classify, convergence_threshold, rate_window
 from drake_ibvs.systems import scara
 from drake_ibvs.systems.batch import (
     BatchCamera,
@@ -85,6 +85,7 @@ class BatchLoopSystems:
     loggers: dict  # name -> VectorLogSink, empty without histories
     X_WO: RigidTransform = dataclasses.field(default_factory=RigidTransform)
     robot_controller: object = None  # the SCARA's BatchRobotController
+    initial_error_norms: np.ndarray | None = None  # (B,) e_0 (m)
 
     @property
     def batch_size(self) -> int:
@@ -102,7 +103,8 @@ class BatchResult:
 
     scenario: Scenario
     status_codes: np.ndarray  # (B,) int, Status codes
-    steps: np.ndarray  # (B,) int: the step at which each run stopped (N when it ran to the end)
+    steps: np.ndarray  # (B,) int: the step at which each run stopped (N when it ran to the end;
+    # with stop_converged, a converged run stops at the sample it converged at)
     initial_error_norms: np.ndarray  # (B,) m
     final_error_norms: np.ndarray  # (B,) m
     final_x_WC: np.ndarray  # (B, 7)
@@ -116,6 +118,13 @@ class BatchResult:
     # histories, its joint positions (K+1, B, 4).
     joint_limit_hits: np.ndarray | None = None
     joint_positions: np.ndarray | None = None
+    # simulation.classify's figures per sample (NaN for None): the sample it was classified at
+    # (converged: the first sample at the tolerance), e_end / e_0, the contraction rate (1/s),
+    # the time to tolerance (s).
+    end_steps: np.ndarray | None = None
+    final_error_ratios: np.ndarray | None = None
+    contraction_rates: np.ndarray | None = None
+    times_to_tolerance: np.ndarray | None = None
 
     @property
     def batch_size(self) -> int:
@@ -169,6 +178,7 @@ def build_batch_loop(
     *,
     histories: bool = False,
     X_WO: RigidTransform | None = None,
+    stop_converged: bool = True,
 ) -> BatchLoopSystems:
     """The batch loop of ``scenario`` from the initial errors ``X_errs`` (see the module's diagram).
 
@@ -178,6 +188,8 @@ def build_batch_loop(
             replacing the scenario's ``initial_error``.
         histories: add ``VectorLogSink``s (X_WC, features, camera_twist) sampled every period.
         X_WO: the object's pose in the world (default: the scenario's ``target.X_WO``).
+        stop_converged: stop each sample at the first sample it converged at (its outcome is the
+            same: ``simulation.classify`` ends a converged run there; ``simulate`` runs on).
     """
     if scenario.robot_kind is Robot.SCARA_DYNAMIC:
         raise NotImplementedError("batch loops support the free camera and the kinematic SCARA")
@@ -229,13 +241,20 @@ def build_batch_loop(
         rank_tolerance=ctl.rank_tolerance,
         twist_selection=SCARA_TWIST_SELECTION if consistent_arm else None,
     )
+    initial_error_norms = np.linalg.norm(s_initial - s_desired, axis=1)
     controller = builder.AddNamedSystem(
         "batch_ibvs_controller",
-        BatchIbvsController(
-            parameters,
-            scenario.divergence_ratio * np.linalg.norm(s_initial - s_desired, axis=1),
-        ),
+        BatchIbvsController(parameters, scenario.divergence_ratio * initial_error_norms),
     )
+    watch = {
+        "desired_features": s_desired,
+        "thresholds": [
+            convergence_threshold(e0, scenario.convergence_tolerance, error_floor(scenario))
+            for e0 in initial_error_norms
+        ],
+        "window": rate_window(horizon_steps(scenario)),
+        "stop_converged": stop_converged,
+    }
     source = builder.AddNamedSystem("desired_features", DesiredFeatures_[float](s_desired))
     connections = [
         (camera, "image_points", extractor, "image_points"),
@@ -247,10 +266,11 @@ def build_batch_loop(
     if kind.needs_depths:
         connections.append((camera, "point_depths", controller, "point_depths"))
     if scenario.is_scara:
-        robot = _add_batch_scara(builder, scenario, X_errs, X_WO, controller, B)
+        robot = _add_batch_scara(builder, scenario, X_errs, X_WO, controller, B, watch)
     else:
-        robot = _add_batch_free_camera(builder, scenario, x_WC_initial, controller, B)
+        robot = _add_batch_free_camera(builder, scenario, x_WC_initial, controller, B, watch)
     connections.append((robot.X_WC[0], robot.X_WC[1], camera, "X_WC"))
+    connections.append((extractor, "features", robot.supervisor, "features"))
     for source_system, output, sink_system, input_ in connections:
         builder.Connect(source_system.GetOutputPort(output), sink_system.GetInputPort(input_))
     exported = {
@@ -282,7 +302,13 @@ def build_batch_loop(
         loggers=sinks,
         X_WO=X_WO,
         robot_controller=robot.robot_controller,
+        initial_error_norms=initial_error_norms,
     )
+
+
+def horizon_steps(scenario: Scenario) -> int:
+    """N: the scenario's duration in control samples."""
+    return int(round(scenario.duration / scenario.controller.period))
 
 
 @dataclasses.dataclass
@@ -294,18 +320,18 @@ class _BatchRobot:
     exported: dict = dataclasses.field(default_factory=dict)
 
 
-def _add_batch_free_camera(builder, scenario: Scenario, x_WC_initial, controller, B):
+def _add_batch_free_camera(builder, scenario: Scenario, x_WC_initial, controller, B, watch):
     """The free cameras and the supervisor (one status: the IBVS law's)."""
     period = scenario.controller.period
     plant = builder.AddNamedSystem("batch_free_camera", BatchFreeCamera(period, x_WC_initial))
-    supervisor = builder.AddNamedSystem("batch_supervisor", BatchSupervisor(period, B))
+    supervisor = builder.AddNamedSystem("batch_supervisor", BatchSupervisor(period, B, **watch))
     builder.Connect(controller.GetOutputPort("camera_twist"), plant.GetInputPort("camera_twist"))
     builder.Connect(controller.GetOutputPort("status"), supervisor.GetInputPort("status_0"))
     builder.Connect(supervisor.GetOutputPort("status"), plant.GetInputPort("status"))
     return _BatchRobot(plant, supervisor, (plant, "X_WC"))
 
 
-def _add_batch_scara(builder, scenario: Scenario, X_errs, X_WO, controller, B):
+def _add_batch_scara(builder, scenario: Scenario, X_errs, X_WO, controller, B, watch):
     """The kinematic SCARA (robot controller, ideal servo, head kinematics) and the supervisor
     (the IBVS law's and the arm's statuses, the joint-limit hits)."""
     period = scenario.controller.period
@@ -320,7 +346,7 @@ def _add_batch_scara(builder, scenario: Scenario, X_errs, X_WO, controller, B):
         "batch_head_kinematics", BatchHeadKinematics(B, scenario.head_mounting_error)
     )
     supervisor = builder.AddNamedSystem(
-        "batch_supervisor", BatchSupervisor(period, B, num_inputs=2, count_limit_hits=True)
+        "batch_supervisor", BatchSupervisor(period, B, num_inputs=2, count_limit_hits=True, **watch)
     )
     q = integrator.GetOutputPort("joint_positions")
     for source, output, sink, input_ in (
@@ -365,19 +391,26 @@ def simulate_batch(
     X_errs: Sequence,
     histories: bool = False,
     loop: BatchLoopSystems | None = None,
+    stop_converged: bool = True,
 ) -> BatchResult:
     """Runs the scenario from every initial error at once, until every sample has stopped or the
-    scenario's duration is reached; each sample's outcome is its single ``simulate`` run's.
+    scenario's duration is reached; each sample's outcome (``simulation.classify``) is its single
+    ``simulate`` run's.
 
     Args:
         scenario: a validated scenario (free camera or kinematic SCARA, geometric vision).
         X_errs: B initial errors (see ``build_batch_loop``); ignored when ``loop`` is given.
         histories: keep every sample's poses, twists and features at every step.
         loop: a loop built by ``build_batch_loop`` (with ``histories`` if asked for).
+        stop_converged: stop a sample once it has converged (ignored when ``loop`` is given): its
+            ``steps`` are then the sample it converged at, where ``simulate`` runs to the horizon.
     """
-    loop = build_batch_loop(scenario, X_errs, histories=histories) if loop is None else loop
+    if loop is None:
+        loop = build_batch_loop(
+            scenario, X_errs, histories=histories, stop_converged=stop_converged
+        )
     period = scenario.controller.period
-    num_steps = int(round(scenario.duration / period))
+    num_steps = horizon_steps(scenario)
     simulator = Simulator(loop.diagram)
     root = simulator.get_mutable_context()
     B, nf = loop.batch_size, loop.controller.num_features
@@ -385,48 +418,64 @@ def simulate_batch(
     status_port = loop.diagram.GetOutputPort("status")
     start = time.perf_counter()
     simulator.Initialize()
-    initial_error_norms = np.linalg.norm(
-        to_batch(features_port.Eval(root), nf) - loop.desired_features, axis=1
-    )
     # As simulate: Initialize does not stop, so the sample at t = 0 is checked here.
     if np.any(status_port.Eval(root) == 0.0):
         simulator.AdvanceTo(num_steps * period)
     wall_time = time.perf_counter() - start
 
     last_step = int(round(root.get_time() / period))
-    codes, steps, limit_hits = loop.supervisor.stops(loop.supervisor.GetMyContextFromRoot(root))
+    supervisor_context = loop.supervisor.GetMyContextFromRoot(root)
+    codes, steps, limit_hits, converged_steps = loop.supervisor.stops(supervisor_context)
     steps = np.where(steps < 0, last_step, steps)
+    # Where each run is classified (as simulation.classify_history): the first sample it
+    # converged at, else where it stopped.
+    end_steps = np.where(converged_steps >= 0, converged_steps, steps)
+    tails = loop.supervisor.error_tails(end_steps)
     goal_reachable = scara_goal_reachable(scenario, loop.X_WO) if scenario.is_scara else True
-    final_error_norms = np.linalg.norm(
-        to_batch(features_port.Eval(root), nf) - loop.desired_features, axis=1
-    )
-    status_codes = np.array(
-        [
-            int(
-                classify(
-                    Status.from_code(code),
-                    np.array([e0, e1]),
-                    scenario.convergence_tolerance,
-                    goal_reachable,
-                    int(hits),
-                )
-            )
-            for code, e0, e1, hits in zip(
-                codes, initial_error_norms, final_error_norms, limit_hits, strict=True
-            )
-        ],
-        dtype=int,
-    )
+    floor = error_floor(scenario)
+    outcomes = [
+        classify(
+            Status.RUNNING if converged >= 0 else Status.from_code(code),
+            e0,
+            tail,
+            end,
+            period,
+            num_steps,
+            scenario.convergence_tolerance,
+            goal_reachable,
+            int(hits),
+            floor,
+        )
+        for code, e0, tail, end, converged, hits in zip(
+            codes,
+            loop.initial_error_norms,
+            tails,
+            end_steps,
+            converged_steps,
+            limit_hits,
+            strict=True,
+        )
+    ]
     result = BatchResult(
         scenario=scenario,
-        status_codes=status_codes,
+        status_codes=np.array([int(o.status) for o in outcomes], dtype=int),
         steps=steps,
-        initial_error_norms=initial_error_norms,
-        final_error_norms=final_error_norms,
+        initial_error_norms=np.array(loop.initial_error_norms),
+        final_error_norms=np.linalg.norm(
+            to_batch(features_port.Eval(root), nf) - loop.desired_features, axis=1
+        ),
         final_x_WC=np.array(to_batch(loop.diagram.GetOutputPort("X_WC").Eval(root), 7)),
         desired_features=loop.desired_features,
         wall_time=wall_time,
         joint_limit_hits=limit_hits if scenario.is_scara else None,
+        end_steps=end_steps,
+        final_error_ratios=np.array([o.final_error_ratio for o in outcomes]),
+        contraction_rates=np.array(
+            [np.nan if o.contraction_rate is None else o.contraction_rate for o in outcomes]
+        ),
+        times_to_tolerance=np.array(
+            [np.nan if o.time_to_tolerance is None else o.time_to_tolerance for o in outcomes]
+        ),
     )
     if histories:
         logs = {name: sink.FindLog(root) for name, sink in loop.loggers.items()}

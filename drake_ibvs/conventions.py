@@ -19,9 +19,10 @@ The strings of a scenario file become these enums once, in ``scenarios`` (``Scen
 
 Loop status codes: a status travels through the diagram as a 1-vector (Drake vector ports carry the
 scalar type), so the codes are small integers. ``RUNNING`` (0) means "no failure so far"; the others
-stop the loop, except ``CONVERGED``, ``MAX_TIME``, ``DIVERGED``, ``JOINT_LIMIT`` and
-``UNREACHABLE``, which ``simulate`` assigns when a run ends (``DIVERGED`` also stops a loop whose
-error blows up).
+stop the loop, except ``CONVERGED``, ``CONVERGING``, ``STALLED``, ``DIVERGED``, ``JOINT_LIMIT``,
+``UNREACHABLE`` and ``INFEASIBLE_START``, which ``simulation.classify`` assigns when a run ends
+(``DIVERGED`` also stops a loop whose error blows up; a batch also stops a sample on
+``CONVERGED``).
 """
 
 import enum
@@ -74,7 +75,7 @@ class ArmLaw(enum.Enum):
 class Status(enum.IntEnum):
     RUNNING = 0
     CONVERGED = 1
-    MAX_TIME = 2
+    CONVERGING = 2  # at the horizon, on its way at a steady rate (``simulation.classify``)
     DIVERGED = 3
     POINT_BEHIND_CAMERA = 4
     FEATURE_OUT_OF_VIEW = 5
@@ -84,6 +85,8 @@ class Status(enum.IntEnum):
     UNREACHABLE = 9
     ARM_SINGULARITY = 10
     FEATURE_LOST = 11
+    STALLED = 12  # at the horizon, no progress (``simulation.classify``)
+    INFEASIBLE_START = 13  # the start is out of view, behind the camera or out of the arm's reach
 
     @property
     def label(self) -> str:

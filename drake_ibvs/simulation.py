@@ -2,6 +2,7 @@
 
 import dataclasses
 import importlib.metadata
+import math
 import platform
 import time
 
@@ -46,6 +47,11 @@ class Result:
         joint_velocity_commands: (N+1, 4) SCARA only: the joint velocity command computed at t_k.
         limit_flags: (N+1, 2) SCARA only: ``[velocity_scaled, joints_stopped_at_a_position_limit]``
             of the command at t_k.
+        contraction_rate: the least-squares slope of log ||e|| against t over the last quarter of
+            the run up to the sample it was classified at (``classify``; 1/s, negative when the
+            error shrinks), or None.
+        time_to_tolerance: the first time the error reached the tolerance (s; converged), or the
+            time it would at ``contraction_rate`` (converging), or None.
 
     Derived: ``steps``, ``error_norms``, ``initial_error_norm``, ``final_error_norm``,
     ``converged``, ``joint_limit_hits``, ``velocity_limit_hits``, ``p_OC``, ``rpy_OC``, ``X_OC(k)``;
@@ -65,6 +71,8 @@ class Result:
     joint_positions: np.ndarray | None = None
     joint_velocity_commands: np.ndarray | None = None
     limit_flags: np.ndarray | None = None
+    contraction_rate: float | None = None
+    time_to_tolerance: float | None = None
 
     @property
     def jacobian(self) -> str:
@@ -130,6 +138,8 @@ class Result:
             "initial_error_norm": self.initial_error_norm,
             "final_error_norm": self.final_error_norm,
             "convergence_tolerance": self.scenario.convergence_tolerance,
+            "contraction_rate": self.contraction_rate,
+            "time_to_tolerance": self.time_to_tolerance,
             "final_p_OC": self.p_OC[-1].tolist(),
             "final_rpy_OC": self.rpy_OC[-1].tolist(),
             "desired_features": self.desired_features.tolist(),
@@ -158,35 +168,166 @@ class Result:
 CONVERGENCE_FLOOR = ROUND_OFF_FLOOR
 
 
+# The classification rule (documented in the README's status table; tests/stability/
+# test_classification.py checks it against closed forms).
+RATE_WINDOW_FRACTION = 0.25  # the contraction rate is fitted over the last quarter of the horizon
+STALL_RATE = 0.01  # 1/s: slower than this (an e-fold in 100 s) is no progress
+INFEASIBLE_AT_START = (
+    Status.POINT_BEHIND_CAMERA,
+    Status.FEATURE_OUT_OF_VIEW,
+    Status.INVALID_DISPARITY,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Outcome:
+    """How a run ended (``classify``).
+
+    Attributes:
+        status: the run's status.
+        end_step: the sample k at which it was classified: the first sample at which it converged,
+            the one it failed at, or the horizon N.
+        final_error_ratio: e_k / e_0 at ``end_step`` (1 for a zero initial error).
+        contraction_rate: the least-squares slope of log e_k against t_k over the rate window
+            ending at ``end_step`` (1/s; negative when contracting); None before two samples.
+        time_to_tolerance: when the error reaches the tolerance (s): measured (``end_step`` T)
+            when converged, extrapolated at ``contraction_rate`` when converging, else None.
+    """
+
+    status: Status
+    end_step: int
+    final_error_ratio: float
+    contraction_rate: float | None
+    time_to_tolerance: float | None
+
+
+def rate_window(horizon_steps: int) -> int:
+    """W: the contraction rate is fitted over the samples end_step - W .. end_step (the last quarter
+    of the horizon N, at least one step)."""
+    return max(1, math.ceil(RATE_WINDOW_FRACTION * horizon_steps))
+
+
+def convergence_threshold(initial_error: float, tolerance: float, floor: float) -> float:
+    """The error norm at or below which a run has converged: ``tolerance`` of the initial error, or
+    the floor (round-off, or the rendered features' resolution)."""
+    return max(tolerance * initial_error, floor)
+
+
+def _slope(t: np.ndarray, y: np.ndarray) -> float | None:
+    if len(t) < 2:
+        return None
+    t = t - t.mean()
+    return float(np.dot(t, y - y.mean()) / np.dot(t, t))
+
+
 def classify(
     failure: Status,
-    error_norms: np.ndarray,
+    initial_error: float,
+    tail: np.ndarray,
+    end_step: int,
+    period: float,
+    horizon_steps: int,
     tolerance: float,
     goal_reachable: bool = True,
     joint_limit_hits: int = 0,
     floor: float = ROUND_OFF_FLOOR,
-) -> Status:
-    """The run's status: a failure the loop stopped on, else judged by the final error norm.
+) -> Outcome:
+    """A run's outcome from its measured behaviour (one rule for ``simulate`` and for batches).
 
-    ``unreachable`` when the robot cannot hold its head at the goal at all (the loop still ran: it
-    ends at the best pose the arm can reach); ``converged`` when the final error is at most
-    ``tolerance`` times the initial one, or at most ``floor`` (``loop.error_floor``: round-off,
-    or a tenth of a pixel for rendered features; a start at the goal); ``joint_limit`` when it did not converge and a joint was
-    stopped at a limit on the way; ``diverged`` when it ended above the initial error; ``max_time``
-    otherwise (still on its way).
+    Args:
+        failure: the failure status the loop stopped on at ``end_step``, or ``RUNNING``.
+        initial_error: e_0, the initial error norm (m).
+        tail: the error norms e_k of the samples ``end_step - len(tail) + 1 .. end_step``, at least
+            the rate window (``rate_window(horizon_steps) + 1`` samples, fewer near the start).
+        end_step: the sample at which the run is classified: the first sample whose error is at
+            most ``convergence_threshold`` (a converged run; ``simulate`` runs on, a batch stops
+            it), the sample a failure stopped it at, or the horizon N.
+        period: T (s).
+        horizon_steps: N, the scenario's duration in samples.
+        tolerance, floor: see ``convergence_threshold``.
+        goal_reachable: False when the SCARA cannot hold its head at the goal.
+        joint_limit_hits: samples at which a joint was stopped at a position limit.
+
+    The rule, in order:
+
+    1. a failure at sample 0 that concerns the start's view (a point behind the camera, a feature
+       out of a finite sensor, a non-positive disparity): ``infeasible_start``; any other failure:
+       itself;
+    2. the SCARA cannot hold its head at the goal: ``unreachable``;
+    3. e_end at most the threshold: ``converged`` (time to tolerance: end_step T, measured);
+    4. a joint stopped at a position limit on the way: ``joint_limit``;
+    5. e_end above max(e_0, floor): ``diverged``;
+    6. the rate r (least-squares slope of log e_k against t_k over the last W = ceil(N / 4)
+       samples up to end_step) and the rate over the last half of that window both at most
+       -``STALL_RATE``: ``converging``, with the time to tolerance t_end + log(threshold / e_end) / r
+       (extrapolated); otherwise ``stalled`` (no steady progress).
     """
+    tail = np.asarray(tail, dtype=float)
+    final = float(tail[-1])
+    ratio = final / initial_error if initial_error > 0 else 1.0
+    window = rate_window(horizon_steps)
+    ks = np.arange(end_step - len(tail) + 1, end_step + 1)
+    keep = ks >= end_step - window
+    ks, logs = ks[keep], np.log(np.maximum(tail[keep], 1e-300))
+    rate = _slope(ks * period, logs)
+    threshold = convergence_threshold(initial_error, tolerance, floor)
+
+    def outcome(status, time_to_tolerance=None):
+        return Outcome(status, int(end_step), float(ratio), rate, time_to_tolerance)
+
     if failure is not Status.RUNNING:
-        return failure
+        if end_step == 0 and failure in INFEASIBLE_AT_START:
+            return outcome(Status.INFEASIBLE_START)
+        return outcome(failure)
     if not goal_reachable:
-        return Status.UNREACHABLE
-    initial, final = error_norms[0], error_norms[-1]
-    if final <= max(tolerance * initial, floor):
-        return Status.CONVERGED
+        return outcome(Status.UNREACHABLE)
+    if final <= threshold:
+        return outcome(Status.CONVERGED, end_step * period)
     if joint_limit_hits:
-        return Status.JOINT_LIMIT
-    if final > max(initial, floor):
-        return Status.DIVERGED
-    return Status.MAX_TIME
+        return outcome(Status.JOINT_LIMIT)
+    if final > max(initial_error, floor):
+        return outcome(Status.DIVERGED)
+    half = ks >= end_step - window // 2
+    recent = _slope(ks[half] * period, logs[half])
+    if rate is not None and recent is not None and max(rate, recent) <= -STALL_RATE:
+        return outcome(Status.CONVERGING, end_step * period + math.log(threshold / final) / rate)
+    return outcome(Status.STALLED)
+
+
+def classify_history(
+    failure: Status,
+    error_norms: np.ndarray,
+    period: float,
+    horizon_steps: int,
+    tolerance: float,
+    goal_reachable: bool = True,
+    joint_limit_hits: int = 0,
+    floor: float = ROUND_OFF_FLOOR,
+) -> Outcome:
+    """``classify`` of a whole run's error history e_0..e_K (``simulate``'s): it ends at the first
+    sample at or below the threshold (before any failure), else at its last sample K (the failure's,
+    or the horizon)."""
+    error_norms = np.asarray(error_norms, dtype=float)
+    threshold = convergence_threshold(error_norms[0], tolerance, floor)
+    # A failure is detected at the last sample; the same sample cannot also count as converged.
+    searched = error_norms[:-1] if failure is not Status.RUNNING else error_norms
+    reached = np.flatnonzero(searched <= threshold)
+    end_step = int(reached[0]) if len(reached) else len(error_norms) - 1
+    if len(reached):
+        failure = Status.RUNNING
+    start = max(0, end_step - rate_window(horizon_steps))
+    return classify(
+        failure,
+        float(error_norms[0]),
+        error_norms[start : end_step + 1],
+        end_step,
+        period,
+        horizon_steps,
+        tolerance,
+        goal_reachable,
+        joint_limit_hits,
+        floor,
+    )
 
 
 def versions() -> dict:
@@ -252,15 +393,18 @@ def simulate(scenario: Scenario, loop: LoopSystems | None = None) -> Result:
         }
         goal_reachable = scara_goal_reachable(scenario, loop.X_WO)
     joint_limit_hits = int(np.count_nonzero(joints["limit_flags"][:, 1])) if joints else 0
-    status = classify(
+    outcome = classify_history(
         failure,
         error_norms,
+        period,
+        num_steps,
         scenario.convergence_tolerance,
         goal_reachable,
         joint_limit_hits,
         error_floor(scenario),
     )
-    reason = _failure_reason(loop, root, status, error_norms, scenario, joint_limit_hits)
+    status = outcome.status
+    reason = _failure_reason(loop, root, outcome, error_norms, scenario, joint_limit_hits)
     return Result(
         scenario=scenario,
         status=status,
@@ -272,13 +416,17 @@ def simulate(scenario: Scenario, loop: LoopSystems | None = None) -> Result:
         X_WO=loop.X_WO,
         wall_time=wall_time,
         failure_reason=reason,
+        contraction_rate=outcome.contraction_rate,
+        time_to_tolerance=outcome.time_to_tolerance,
         **joints,
     )
 
 
-def _failure_reason(loop, root, status, error_norms, scenario, joint_limit_hits) -> str | None:
+def _failure_reason(loop, root, outcome, error_norms, scenario, joint_limit_hits) -> str | None:
     """A sentence saying why the run did not converge: asked of the system that stopped the loop
-    (at the sample it stopped), or from the error history."""
+    (at the sample it stopped; for an ``infeasible_start``, what is wrong with the start), or from
+    the error history."""
+    status = outcome.status
     if status is Status.CONVERGED:
         return None
     for system in (loop.feature_extraction, loop.camera, loop.controller, loop.robot_controller):
@@ -298,9 +446,19 @@ def _failure_reason(loop, root, status, error_norms, scenario, joint_limit_hits)
         )
     if status is Status.DIVERGED:
         return f"the error ended at {ratio:.3g} times its initial value"
-    if status is Status.MAX_TIME:
+    rate = outcome.contraction_rate
+    rate_text = "no rate (a single sample)" if rate is None else f"a rate of {rate:.3g}/s"
+    if status is Status.CONVERGING:
         return (
             f"the error ended at {ratio:.3g} of its initial value after {scenario.duration:g} s, "
-            f"above convergence_tolerance = {scenario.convergence_tolerance:g}"
+            f"above convergence_tolerance = {scenario.convergence_tolerance:g}, contracting at "
+            f"{rate_text}: at that rate it reaches the tolerance at t = "
+            f"{outcome.time_to_tolerance:.3g} s"
+        )
+    if status is Status.STALLED:
+        return (
+            f"the error ended at {ratio:.3g} of its initial value after {scenario.duration:g} s, "
+            f"with {rate_text} over the last quarter of the run (no steady progress: converging "
+            f"needs a rate of at most -{STALL_RATE:g}/s)"
         )
     return None

@@ -145,7 +145,8 @@ def test_a_run_folder_reruns_from_its_own_scenario_yaml(tmp_path, experiment):
 def test_a_failure_says_which_point_and_why(case2):
     behind = case2.with_initial_error(RigidTransform([0.0, 0.0, 0.4995]))  # 0.5 mm from it
     result = simulate(behind)
-    assert result.status is drake_ibvs.Status.POINT_BEHIND_CAMERA
+    # At the start: an infeasible start (issue 10 item 3), with the camera's reason.
+    assert result.status is drake_ibvs.Status.INFEASIBLE_START
     assert re.match(
         r"target point \d is at depth Z = .* nearer than camera.min_depth", result.failure_reason
     )
@@ -153,7 +154,7 @@ def test_a_failure_says_which_point_and_why(case2):
         {"camera.sensor.width": 1920, "camera.sensor.height": 1440}
     ).with_initial_error(RigidTransform(RollPitchYaw(0, 0.5, 0), [0.0, 0.0, 0.0]))
     result = simulate(out_of_view)
-    assert result.status is drake_ibvs.Status.FEATURE_OUT_OF_VIEW
+    assert result.status is drake_ibvs.Status.INFEASIBLE_START
     assert re.match(r"target point \d left (left|right) image \(pixel", result.failure_reason)
     assert simulate(case2.with_overrides({"duration": 1.0})).failure_reason.startswith(
         "the error ended at"

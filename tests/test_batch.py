@@ -73,14 +73,35 @@ CALIBRATION = CalibrationConfig(focal_length=0.016 * 1.1, baseline=0.130 * 0.9)
 WORST = {}
 
 
+def assert_same_outcome(batch, b, single, label):
+    """The batch's classification of sample b is the single run's (simulation.classify)."""
+    assert batch.statuses[b] is single.status, (label, b)
+    for batched, expected in (
+        (batch.contraction_rates[b], single.contraction_rate),
+        (batch.times_to_tolerance[b], single.time_to_tolerance),
+    ):
+        if expected is None:
+            assert np.isnan(batched), (label, b)
+        else:
+            np.testing.assert_allclose(batched, expected, rtol=1e-7, atol=1e-9, err_msg=label)
+
+
 def assert_batch_equals_single(scenario, X_errs, label):
-    batch = simulate_batch(scenario, X_errs, histories=True)
+    # The whole trajectories: a batch that runs converged samples on, as simulate does.
+    batch = simulate_batch(scenario, X_errs, histories=True, stop_converged=False)
+    # A sweep's batch stops each sample once it has converged: the same outcomes.
+    stopping = simulate_batch(scenario, X_errs)
     worst = 0.0
     for b, X_err in enumerate(X_errs):
         single = simulate(scenario.with_initial_error(X_err))
         k = single.steps
-        assert batch.statuses[b] is single.status, (label, b)
+        assert_same_outcome(batch, b, single, label)
+        assert_same_outcome(stopping, b, single, label)
         assert batch.steps[b] == k, (label, b)
+        if single.status is Status.CONVERGED:
+            assert stopping.steps[b] * scenario.controller.period == single.time_to_tolerance
+        else:
+            assert stopping.steps[b] == k, (label, b)
         for name, batched, expected in (
             ("x_WC", batch.x_WC[: k + 1, b], single.x_WC),
             ("twists", batch.twists[: k + 1, b], single.twists),
@@ -120,17 +141,29 @@ def test_batch_equals_single_runs(kind, latency):
     batch = assert_batch_equals_single(
         scenario_variant(kind, latency=latency), X_errs, f"{kind.value}-latency{latency}"
     )
-    assert batch.statuses[1] is Status.POINT_BEHIND_CAMERA and batch.steps[1] == 0
+    # A start behind the camera is never run (infeasible_start, no step).
+    assert batch.statuses[1] is Status.INFEASIBLE_START and batch.steps[1] == 0
     assert batch.statuses[3] is Status.CONVERGED
 
 
 @pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
 def test_batch_equals_single_runs_with_a_finite_sensor(kind):
-    X_errs = [PAPER_ERROR, BEHIND_AT_START, *random_errors(2, 8, translation=0.2, rotation_deg=30)]
+    # A rotation of 120 deg about the optical axis: in view at the start, mono_desired's path
+    # leaves the sensor on the way.
+    turn = error([0.0, 0.0, -0.2], [0, 0, 120])
+    X_errs = [
+        PAPER_ERROR,
+        BEHIND_AT_START,
+        turn,
+        *random_errors(2, 8, translation=0.2, rotation_deg=30),
+    ]
     batch = assert_batch_equals_single(
         scenario_variant(kind, sensor=SENSOR), X_errs, f"{kind.value}-sensor"
     )
-    assert Status.FEATURE_OUT_OF_VIEW in batch.statuses
+    # Starts out of the sensor's view are infeasible (never run); the others may leave it later.
+    assert Status.INFEASIBLE_START in batch.statuses
+    if kind is JacobianKind.MONO_DESIRED:
+        assert batch.statuses[2] is Status.FEATURE_OUT_OF_VIEW and batch.steps[2] > 0
 
 
 @pytest.mark.parametrize("latency", [0, 1])
@@ -182,13 +215,14 @@ def test_batch_stops_when_every_sample_has_stopped():
     scenario = scenario_variant(JacobianKind.STEREO, sensor=SENSOR, duration=20.0)
     X_errs = [BEHIND_AT_START, error([0.6, 0.0, 0.0])]  # behind; out of view at the start
     result = simulate_batch(scenario, X_errs, histories=True)
-    assert result.statuses == [Status.POINT_BEHIND_CAMERA, Status.FEATURE_OUT_OF_VIEW]
+    # Behind the camera, or out of view, at the start: infeasible starts, never run.
+    assert result.statuses == [Status.INFEASIBLE_START, Status.INFEASIBLE_START]
     assert result.steps.tolist() == [0, 0]
     assert len(result.times) == 1
     # One sample stops at the start, one diverges later: the run ends where the last one stops.
     diverging = scenario_variant(JacobianKind.STEREO, gain=45.0, duration=20.0)
     result = simulate_batch(diverging, [BEHIND_AT_START, error([0.001, 0.0, 0.0])], histories=True)
-    assert result.statuses == [Status.POINT_BEHIND_CAMERA, Status.DIVERGED]
+    assert result.statuses == [Status.INFEASIBLE_START, Status.DIVERGED]
     assert 0 < result.steps[1] < 400
     assert len(result.times) == result.steps[1] + 1
 

@@ -28,7 +28,9 @@ def test_cli_simulate_writes_summary_trajectory_and_plot(tmp_path, valid_yaml):
     ):
         assert key in summary
     assert summary["jacobian"] == "stereo" and summary["steps"] == 40
-    assert summary["status"] == "max_time" and summary["converged"] is False
+    # Cut short on its way (max_time is gone, issue 10 item 2): converging, with its rate.
+    assert summary["status"] == "converging" and summary["converged"] is False
+    assert summary["contraction_rate"] < 0 and summary["time_to_tolerance"] > 2.0
     assert summary["final_error_norm"] < 0.2 * summary["initial_error_norm"]
     with open(out / "trajectory.csv") as f:
         rows = list(csv.reader(f))

@@ -188,7 +188,9 @@ def test_one_sample_latency_simulation_still_converges(case1):
 def test_point_behind_camera_at_start_stops_at_once(case2):
     scenario = with_error(case2, [0.225, 0.225, 0.675], [20, 20, 20])  # camera past the target
     result = simulate(scenario)
-    assert result.status is Status.POINT_BEHIND_CAMERA
+    # A start behind the camera is infeasible (issue 10 item 3): never run, the reason kept.
+    assert result.status is Status.INFEASIBLE_START
+    assert "nearer than camera.min_depth" in result.failure_reason
     assert result.steps == 0
     assert np.all(np.isfinite(result.features))
 
@@ -201,7 +203,9 @@ def test_feature_leaving_a_finite_sensor_stops_the_loop(case1):
     at_goal = dataclasses.replace(case1, camera=camera, initial_error=Transform())
     assert simulate(dataclasses.replace(at_goal, duration=0.5)).status is Status.CONVERGED
     result = simulate(dataclasses.replace(case1, camera=camera))
-    assert result.status is Status.FEATURE_OUT_OF_VIEW
+    # Out of view at the start: an infeasible start (issue 10 item 3), not a failure of the law.
+    assert result.status is Status.INFEASIBLE_START
+    assert " left " in result.failure_reason
     assert result.steps == 0
 
 
@@ -219,10 +223,13 @@ def test_too_high_gain_diverges_and_stops(case1):
     assert np.all(np.isfinite(result.features))
 
 
-def test_error_stops_short_of_tolerance_is_max_time(case1):
+def test_error_stops_short_of_tolerance_is_converging(case1):
+    # max_time is gone (issue 10 item 2): a run cut short on its way, at a steady rate, is
+    # converging, with the time it would need.
     result = simulate(dataclasses.replace(case1, duration=2.0))
-    assert result.status is Status.MAX_TIME
+    assert result.status is Status.CONVERGING
     assert not result.converged
+    assert 10.0 < result.time_to_tolerance < 20.0
 
 
 def test_object_frame_placement_does_not_change_the_relative_motion(case1):

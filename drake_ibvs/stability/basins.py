@@ -71,7 +71,8 @@ STATUS_ORDER = [s.label for s in Status if s is not Status.RUNNING]
 STATUS_COLOURS = {
     Status.RUNNING: "#ffffff",
     Status.CONVERGED: "#2e7d32",
-    Status.MAX_TIME: "#fbc02d",
+    Status.CONVERGING: "#9ccc65",
+    Status.STALLED: "#fbc02d",
     Status.DIVERGED: "#c62828",
     Status.POINT_BEHIND_CAMERA: "#6a1b9a",
     Status.FEATURE_OUT_OF_VIEW: "#ef6c00",
@@ -81,6 +82,7 @@ STATUS_COLOURS = {
     Status.UNREACHABLE: "#9e9e9e",
     Status.ARM_SINGULARITY: "#000000",
     Status.FEATURE_LOST: "#f06292",
+    Status.INFEASIBLE_START: "#e0e0e0",
 }
 
 

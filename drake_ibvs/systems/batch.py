@@ -400,7 +400,8 @@ class BatchFreeCamera(LeafSystem):
 
 class BatchSupervisor(LeafSystem):
     """Combines the statuses, records where each sample stops (and, for a SCARA, its joint-limit
-    hits), and ends the simulation when every sample has stopped.
+    hits), watches each sample's error for convergence, and ends the simulation when every sample
+    has stopped.
 
     .. pydrake_system::
 
@@ -410,30 +411,52 @@ class BatchSupervisor(LeafSystem):
         - ...
         - status_(n-1)
         - limit_flags (optional)
+        - features (optional)
         output_ports:
         - status
 
-    - ``status``: each sample's first non-zero code among the inputs, or 0 (``LoopSupervisor``'s
-      rule): what the plant freezes a sample on.
+    - ``status``: each sample's first non-zero code among the inputs (``LoopSupervisor``'s rule),
+      then, with ``stop_converged``, ``CONVERGED`` where the error is at most the sample's
+      threshold, or 0: what the plant freezes a sample on.
     - ``limit_flags``: the ``BatchRobotController``'s (2 x B); its second row (joints stopped at a
       position limit) counts as a joint-limit hit at every sample up to and including the one at
       which the sample stops, as ``simulate`` counts them.
+    - ``features``: the features (nf x B) whose distance to ``desired_features`` is each sample's
+      error norm e_k.
 
-    Discrete state ``[codes, steps, limit hits]`` (B each): at each control sample t_k = k T (a
-    periodic update) a sample whose status turns non-zero for the first time gets that code and k
-    (steps -1 while it runs). A periodic publish at the same samples returns ``ReachedTermination``
-    when every status is non-zero, so ``AdvanceTo`` stops there, as ``LoopSupervisor`` stops a
-    single run. The update at the last sample of a run does not happen (a run ends before it):
-    read the result with ``stops``, which includes the current sample.
+    Discrete state ``[codes, steps, limit hits, converged steps]`` (B each): at each control
+    sample t_k = k T (a periodic update) a sample whose status turns non-zero for the first time
+    gets that code and k (steps -1 while it runs), and a running sample whose error is at most its
+    threshold for the first time (with no failure at that sample) gets k as its converged step.
+    A periodic publish at the same samples keeps the error norms of the last ``window`` + 1
+    samples of every sample still running (a ring buffer: what ``simulation.classify`` fits the
+    contraction rate on) and returns ``ReachedTermination`` when every status is non-zero, so
+    ``AdvanceTo`` stops there, as ``LoopSupervisor`` stops a single run. The update at the last
+    sample of a run does not happen (a run ends before it): read the result with ``stops``, which
+    includes the current sample.
 
     Args:
         period: the control period T (s).
         batch_size: B.
         num_inputs: how many status inputs.
         count_limit_hits: add the ``limit_flags`` input.
+        desired_features: s* (nf,): add the ``features`` input and watch the errors.
+        thresholds: each sample's convergence threshold (B; ``simulation.convergence_threshold``).
+        window: the rate window W (``simulation.rate_window``).
+        stop_converged: freeze a sample at the first sample it converged at.
     """
 
-    def __init__(self, period, batch_size, num_inputs=1, count_limit_hits=False):
+    def __init__(
+        self,
+        period,
+        batch_size,
+        num_inputs=1,
+        count_limit_hits=False,
+        desired_features=None,
+        thresholds=None,
+        window=1,
+        stop_converged=False,
+    ):
         super().__init__()
         self.period = float(period)
         self.batch_size = B = int(batch_size)
@@ -441,13 +464,32 @@ class BatchSupervisor(LeafSystem):
         self._limit_flags = (
             self.DeclareVectorInputPort("limit_flags", 2 * B) if count_limit_hits else None
         )
+        self.desired_features = None
+        self._features = None
+        if desired_features is not None:
+            self.desired_features = np.asarray(desired_features, dtype=float).reshape(-1, 1)
+            self.thresholds = np.asarray(thresholds, dtype=float).reshape(B)
+            self._features = self.DeclareVectorInputPort(
+                "features", len(self.desired_features) * B
+            )
+        self.window = int(window)
+        self.stop_converged = bool(stop_converged) and self._features is not None
+        self._tail = np.zeros((B, self.window + 1))
+        self._failure = self.DeclareVectorOutputPort(
+            "failure_status",
+            B,
+            lambda context, out: out.SetFromVector(self.failure_status(context)),
+            prerequisites_of_calc={self.all_input_ports_ticket()},
+        )
         self._status = self.DeclareVectorOutputPort(
             "status",
             B,
             lambda context, out: out.SetFromVector(self.status(context)),
             prerequisites_of_calc={self.all_input_ports_ticket()},
         )
-        self.DeclareDiscreteState(np.concatenate([np.zeros(B), -np.ones(B), np.zeros(B)]))
+        self.DeclareDiscreteState(
+            np.concatenate([np.zeros(B), -np.ones(B), np.zeros(B), -np.ones(B)])
+        )
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self.period, offset_sec=0.0, update=self._update
         )
@@ -455,24 +497,49 @@ class BatchSupervisor(LeafSystem):
             period_sec=self.period, offset_sec=0.0, publish=self._check
         )
 
-    def status(self, context) -> np.ndarray:
+    def failure_status(self, context) -> np.ndarray:
         """Each sample's first non-zero status code among the inputs, or 0 (B)."""
         status = np.array(self._inputs[0].Eval(context))
         for port in self._inputs[1:]:
             status = np.where(status != 0.0, status, port.Eval(context))
         return status
 
+    def error_norms(self, context) -> np.ndarray:
+        """Each sample's error norm ||s - s*|| (B)."""
+        nf = len(self.desired_features)
+        features = np.asarray(self._features.Eval(context)).reshape(nf, -1)
+        return np.linalg.norm(features - self.desired_features, axis=0)
+
+    def status(self, context) -> np.ndarray:
+        """The status the plant freezes samples on (B): the failures, then (``stop_converged``)
+        ``CONVERGED`` where the error is at most the threshold."""
+        status = np.array(self._failure.Eval(context))
+        if self.stop_converged:
+            converged = (status == 0.0) & (self.error_norms(context) <= self.thresholds)
+            status[converged] = float(Status.CONVERGED)
+        return status
+
     def _record(self, context, state):
         B = self.batch_size
-        codes, steps, hits = state[:B], state[B : 2 * B], state[2 * B :]
+        codes, steps, hits = state[:B], state[B : 2 * B], state[2 * B : 3 * B]
+        converged_steps = state[3 * B :]
         running = codes == 0.0
+        k = int(round(context.get_time() / self.period))
         if self._limit_flags is not None:
             hits += running & (self._limit_flags.Eval(context)[B:] != 0.0)
+        if self._features is not None:
+            reached = (
+                running
+                & (converged_steps < 0.0)
+                & (self._failure.Eval(context) == 0.0)
+                & (self.error_norms(context) <= self.thresholds)
+            )
+            converged_steps[reached] = k
         status = self._status.Eval(context)
         first = running & (status != 0.0)
         codes[first] = status[first]
-        steps[first] = int(round(context.get_time() / self.period))
-        return codes, steps, hits
+        steps[first] = k
+        return codes, steps, hits, converged_steps
 
     def _update(self, context, discrete_state):
         state = context.get_discrete_state_vector().CopyToVector()
@@ -480,18 +547,39 @@ class BatchSupervisor(LeafSystem):
         discrete_state.get_mutable_vector(0).SetFromVector(state)
 
     def _check(self, context):
+        if self._features is not None:
+            k = int(round(context.get_time() / self.period))
+            B = self.batch_size
+            state = context.get_discrete_state_vector().get_value()
+            # Samples still running before this sample's record (this sample included: it may be
+            # the one a sample stops or converges at).
+            active = (state[:B] == 0.0) & (state[3 * B :] < 0.0)
+            if k == 0:
+                self._tail[:] = 0.0
+            self._tail[active, k % (self.window + 1)] = self.error_norms(context)[active]
         if np.all(self._status.Eval(context) != 0.0):
             return EventStatus.ReachedTermination(self, "every sample stopped")
         return EventStatus.Succeeded()
 
     def stops(self, context):
-        """``(codes, steps, limit hits)`` (B each) up to and including the current sample: each
-        sample's first non-zero status and the step it appeared at (0 and -1 for a sample still
-        running), and its joint-limit hits."""
-        codes, steps, hits = self._record(
+        """``(codes, steps, limit hits, converged steps)`` (B each) up to and including the current
+        sample: each sample's first non-zero status and the step it appeared at (0 and -1 for a
+        sample still running), its joint-limit hits, and the first sample at which its error was
+        at most its threshold (-1: never)."""
+        codes, steps, hits, converged_steps = self._record(
             context, context.get_discrete_state_vector().CopyToVector()
         )
-        return codes, steps.astype(int), hits.astype(int)
+        return codes, steps.astype(int), hits.astype(int), converged_steps.astype(int)
+
+    def error_tails(self, end_steps) -> list:
+        """Each sample's error norms of the samples max(0, end - W) .. end (``end_steps``: B
+        sample indices, each at most the last sample recorded for it)."""
+        size = self.window + 1
+        tails = []
+        for b, end in enumerate(np.asarray(end_steps, dtype=int)):
+            ks = np.arange(max(0, end - self.window), end + 1)
+            tails.append(self._tail[b, ks % size])
+        return tails
 
 
 # ---- the kinematic SCARA ---------------------------------------------------------------------------
