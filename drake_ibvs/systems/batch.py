@@ -469,9 +469,7 @@ class BatchSupervisor(LeafSystem):
         if desired_features is not None:
             self.desired_features = np.asarray(desired_features, dtype=float).reshape(-1, 1)
             self.thresholds = np.asarray(thresholds, dtype=float).reshape(B)
-            self._features = self.DeclareVectorInputPort(
-                "features", len(self.desired_features) * B
-            )
+            self._features = self.DeclareVectorInputPort("features", len(self.desired_features) * B)
         self.window = int(window)
         self.stop_converged = bool(stop_converged) and self._features is not None
         self._tail = np.zeros((B, self.window + 1))
