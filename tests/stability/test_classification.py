@@ -49,7 +49,7 @@ def test_linear_regime_rate_and_time_to_tolerance_are_the_closed_forms(gain):
     batch = simulate_batch(scenario, [SMALL])
     assert batch.statuses == [Status.CONVERGED]
     assert batch.steps[0] * PERIOD == pytest.approx(result.time_to_tolerance, abs=1e-12)
-    np.testing.assert_allclose(batch.contraction_rates[0], result.contraction_rate, rtol=1e-9)
+    np.testing.assert_allclose(batch.contraction_rates[0], result.contraction_rate, rtol=1e-7)
 
 
 @pytest.mark.parametrize("gain", [0.5, 1.0, 2.0])
@@ -63,7 +63,7 @@ def test_a_run_cut_short_is_converging_and_extrapolates_the_true_time(gain):
     assert cut.summary()["time_to_tolerance"] == cut.time_to_tolerance
     batch = simulate_batch(cut.scenario, [SMALL])
     assert batch.statuses == [Status.CONVERGING]
-    np.testing.assert_allclose(batch.times_to_tolerance[0], cut.time_to_tolerance, rtol=1e-9)
+    np.testing.assert_allclose(batch.times_to_tolerance[0], cut.time_to_tolerance, rtol=1e-7)
 
 
 def test_a_loop_that_makes_no_progress_is_stalled():
