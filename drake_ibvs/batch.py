@@ -122,6 +122,7 @@ class BatchResult:
     # (converged: the first sample at the tolerance), e_end / e_0, the contraction rate (1/s),
     # the time to tolerance (s).
     end_steps: np.ndarray | None = None
+    stop_codes: np.ndarray | None = None  # (B,) the failure code each sample stopped on (0: none)
     final_error_ratios: np.ndarray | None = None
     contraction_rates: np.ndarray | None = None
     times_to_tolerance: np.ndarray | None = None
@@ -469,6 +470,7 @@ def simulate_batch(
         wall_time=wall_time,
         joint_limit_hits=limit_hits if scenario.is_scara else None,
         end_steps=end_steps,
+        stop_codes=np.where(converged_steps >= 0, 0, codes).astype(int),
         final_error_ratios=np.array([o.final_error_ratio for o in outcomes]),
         contraction_rates=np.array(
             [np.nan if o.contraction_rate is None else o.contraction_rate for o in outcomes]

@@ -1,10 +1,26 @@
 """Basins of attraction: full nonlinear runs over grids or random samples of initial errors.
 
-Each sample is one ``simulate`` of the base scenario with another initial error (and Jacobian
-choice, sensor, calibration), classified by its status. Samples run in parallel worker processes
-(the scenario travels as its YAML text: Drake's schema types do not pickle), and the results are
-saved as ``sweep.csv`` (one row per sample), ``sweep.npz`` (the status grids) and
-``sweep.json`` (the specification, counts, fractions converged, throughput).
+Each sample is the base scenario with another initial error (and Jacobian choice, sensor,
+calibration), classified by ``simulation.classify`` (run-length-free: ``converged``,
+``converging``, ``stalled``, ``diverged``, the failures). A start the loop cannot begin from (a
+target point behind the camera, a feature out of a finite sensor's view, a head pose the SCARA
+cannot reach) is ``infeasible_start``: never run, and left out of the basin fractions, which are
+over each Jacobian choice's feasible starts, with a 95 % Wilson interval and the count.
+
+Execution: the samples of one (Jacobian choice, sensor) pair are cut into chunks of at most
+``batch`` samples; each chunk travels as plain data (the sample scenario's YAML text,
+``yaml_dump_typed``, and an array of initial errors as 4 x 4 matrices) to ``run_chunk``, which runs
+it as one batch (``batch.simulate_batch``; samples the batch cannot run, the dynamic SCARA or
+rendered vision, fall back to one ``simulate`` each). Chunks run on any
+``concurrent.futures.Executor``: by default a local process pool (spawn), or a Dask cluster's
+(``dask.distributed.Client(address).get_executor()``); the chunking does not depend on the
+executor, so every executor gives the same sweep. Only per-sample outcomes are kept. On SIGINT or
+SIGTERM the workers are stopped and ``SweepInterrupted`` carries what finished
+(``complete: false``).
+
+Results: ``sweep.csv`` (one row per sample), ``sweep.npz`` (the status grids of a slice) and
+``sweep.json`` (the specification, ``complete``, ``elapsed_s``, ``trajectory_steps``, ``counts``,
+``fractions``; keys in ``SweepResult.metadata``).
 
 Slices (the initial error X_err, in the goal camera frame, ``X_OC_initial = X_OC_desired X_err``):
 
@@ -12,18 +28,22 @@ Slices (the initial error X_err, in the goal camera frame, ``X_OC_initial = X_OC
   about it ``yaw`` (deg): where the fixed monocular Jacobian's depth is most wrong, and the classic
   large-rotation failure of point-feature IBVS.
 - ``lateral_tilt``: lateral offset ``tx`` (m) x tilt about the camera's y axis ``pitch`` (deg).
-- ``random``: uniform samples of all six components within ``RANDOM_BOX``.
-
-For a SCARA, a start that needs a tilt of the head is recorded ``unreachable`` without a run.
+- ``planar`` (for a 4-DoF SCARA: x, y, z, yaw only): ``tx`` x ``ty`` (m), the head's planar offset.
+- ``height_yaw`` (SCARA): ``tz`` (m) x ``yaw`` (deg).
+- ``random``: uniform samples of all six components within ``RANDOM_BOX``; ``random_scara``: of
+  the SCARA's four (``tx, ty, tz, yaw``, within ``RANDOM_BOX``; roll and pitch 0).
 """
 
 import concurrent.futures
+import contextlib
 import csv
 import dataclasses
 import json
 import math
 import multiprocessing
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -33,9 +53,10 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_ibvs import geometry
-from drake_ibvs.conventions import Status
+from drake_ibvs.conventions import Robot, Status, Vision
 from drake_ibvs.scenarios import Scenario, ScenarioError, SensorConfig, parse_scenario, validate
 from drake_ibvs.simulation import simulate
+from drake_ibvs.systems import scara
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,14 +86,30 @@ SLICES = {
         "lateral offset along x (m) x tilt about the camera's y axis (deg)",
     ),
 }
+# Slices that suit a 4-DoF SCARA (its head moves in x, y, z and yaw only).
+SCARA_SLICES = {
+    "planar": Slice(
+        "planar",
+        (("tx", "m", -0.3, 0.3), ("ty", "m", -0.3, 0.3)),
+        "planar offset of the head along x (m) x along y (m)",
+    ),
+    "height_yaw": Slice(
+        "height_yaw",
+        (("tz", "m", -0.3, 0.2), ("yaw", "deg", -180.0, 180.0)),
+        "height along the optical axis (m, + towards the target) x yaw about it (deg)",
+    ),
+}
+ALL_SLICES = {**SLICES, **SCARA_SLICES}
+RANDOM_SLICES = ("random", "random_scara")
+SLICE_NAMES = (*ALL_SLICES, *RANDOM_SLICES)
 # Half-widths of the random sampling box: translations (m), angles (deg).
 RANDOM_BOX = {"tx": 0.3, "ty": 0.3, "tz": 0.4, "roll": 45.0, "pitch": 45.0, "yaw": 180.0}
+SCARA_AXES = ("tx", "ty", "tz", "yaw")
 STATUS_ORDER = [s.label for s in Status if s is not Status.RUNNING]
 STATUS_COLOURS = {
     Status.RUNNING: "#ffffff",
     Status.CONVERGED: "#2e7d32",
     Status.CONVERGING: "#9ccc65",
-    Status.STALLED: "#fbc02d",
     Status.DIVERGED: "#c62828",
     Status.POINT_BEHIND_CAMERA: "#6a1b9a",
     Status.FEATURE_OUT_OF_VIEW: "#ef6c00",
@@ -82,8 +119,32 @@ STATUS_COLOURS = {
     Status.UNREACHABLE: "#9e9e9e",
     Status.ARM_SINGULARITY: "#000000",
     Status.FEATURE_LOST: "#f06292",
+    Status.STALLED: "#fbc02d",
     Status.INFEASIBLE_START: "#e0e0e0",
 }
+# Why a start is infeasible (sweep.csv's infeasible_reason; counts in sweep.json).
+INFEASIBLE_REASONS = {
+    Status.POINT_BEHIND_CAMERA: "behind_camera",
+    Status.FEATURE_OUT_OF_VIEW: "out_of_view",
+    Status.INVALID_DISPARITY: "invalid_disparity",
+    Status.UNREACHABLE: "unreachable_by_the_arm",
+}
+REASON_CODES = {name: i + 1 for i, name in enumerate(INFEASIBLE_REASONS.values())}
+DEFAULT_BATCH = 500
+Z_95 = 1.959963984540054  # the standard normal's 97.5 % quantile
+NOT_RUN = -1  # the status code of a sample an interrupted sweep did not finish
+
+
+def wilson_interval(successes: int, n: int, z: float = Z_95) -> list:
+    """The Wilson score interval [lo, hi] of a binomial proportion (successes of n); [0, 1] for
+    n = 0."""
+    if n == 0:
+        return [0.0, 1.0]
+    p = successes / n
+    denominator = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denominator
+    half = z * math.sqrt(p * (1.0 - p) / n + z * z / (4 * n * n)) / denominator
+    return [max(0.0, centre - half), min(1.0, centre + half)]
 
 
 def fitted_sensor(scenario: Scenario, margin=1.25, pixel_size=10e-6) -> SensorConfig:
@@ -104,7 +165,7 @@ def fitted_sensor(scenario: Scenario, margin=1.25, pixel_size=10e-6) -> SensorCo
 
 @dataclasses.dataclass
 class SweepSpec:
-    """What to sweep. ``grid`` points per axis for a slice, or ``samples`` for ``random``."""
+    """What to sweep. ``grid`` points per axis for a slice, or ``samples`` for the random ones."""
 
     slice: str = "depth_roll"
     grid: int = 13
@@ -117,26 +178,42 @@ class SweepSpec:
     baseline_factor: float = 1.0
     duration: float | None = None  # None: the scenario's
 
+    @property
+    def is_random(self) -> bool:
+        return self.slice in RANDOM_SLICES
+
+    def axes(self) -> list:
+        """The coordinate names of ``points()``'s columns."""
+        return list(RANDOM_BOX) if self.is_random else [a[0] for a in ALL_SLICES[self.slice].axes]
+
     def points(self) -> np.ndarray:
-        """(N, 2) slice coordinates, or (N, 6) for random samples."""
-        if self.slice == "random":
+        """(N, 2) slice coordinates, or (N, 6) for random samples (m and deg)."""
+        if self.is_random:
             rng = np.random.default_rng(self.seed)
             box = np.array(list(RANDOM_BOX.values()))
-            return rng.uniform(-box, box, (self.samples, 6))
-        (_, _, lo0, hi0), (_, _, lo1, hi1) = SLICES[self.slice].axes
+            points = rng.uniform(-box, box, (self.samples, 6))
+            if self.slice == "random_scara":
+                points[:, [3, 4]] = 0.0  # no roll, no pitch
+            return points
+        (_, _, lo0, hi0), (_, _, lo1, hi1) = ALL_SLICES[self.slice].axes
         v0, v1 = np.linspace(lo0, hi0, self.grid), np.linspace(lo1, hi1, self.grid)
         return np.array([(a, b) for b in v1 for a in v0])
 
     def error(self, point) -> RigidTransform:
-        if self.slice == "random":
-            tx, ty, tz, roll, pitch, yaw = point
-            return RigidTransform(RollPitchYaw(*np.radians([roll, pitch, yaw])), [tx, ty, tz])
-        return SLICES[self.slice].error(*point)
+        if self.is_random:
+            return error_from_point(point)
+        return ALL_SLICES[self.slice].error(*point)
 
 
-def sample_scenario(base: Scenario, spec: SweepSpec, point, kind: str, sensor: bool) -> Scenario:
-    """The scenario of one sample."""
-    scenario = base.with_jacobian(kind).with_initial_error(spec.error(point))
+def error_from_point(point) -> RigidTransform:
+    """X_err of (tx, ty, tz, roll, pitch, yaw) (m, deg)."""
+    tx, ty, tz, roll, pitch, yaw = point
+    return RigidTransform(RollPitchYaw(np.radians([roll, pitch, yaw])), [tx, ty, tz])
+
+
+def group_scenario(base: Scenario, spec: SweepSpec, kind: str, sensor: bool) -> Scenario:
+    """The scenario of one (Jacobian choice, sensor) pair of a sweep, at the base's initial error."""
+    scenario = base.with_jacobian(kind)
     camera = dataclasses.replace(base.camera, sensor=fitted_sensor(base) if sensor else None)
     calibration = dataclasses.replace(
         base.calibration,
@@ -149,11 +226,115 @@ def sample_scenario(base: Scenario, spec: SweepSpec, point, kind: str, sensor: b
     return dataclasses.replace(scenario, **changes)
 
 
+def sample_scenario(base: Scenario, spec: SweepSpec, point, kind: str, sensor: bool) -> Scenario:
+    """The scenario of one sample (a user can re-run it: ``yaml_dump_typed``)."""
+    return group_scenario(base, spec, kind, sensor).with_initial_error(spec.error(point))
+
+
+def arm_reaches(scenario: Scenario, X_err: RigidTransform) -> bool:
+    """Whether the SCARA can place its head at the start ``X_err`` (the scenario validation's
+    check)."""
+    X_OC = scenario.X_CO_desired.inverse() @ X_err
+    X_WHn = scenario.X_WO @ X_OC @ scenario.head_mounting_error.inverse()
+    q0 = scara.inverse_kinematics(
+        X_WHn, scenario.scara.elbow, scara.joint_limits(), scara.TILT_TOLERANCE
+    )
+    return q0 is not None
+
+
+def batchable(scenario: Scenario) -> bool:
+    """Whether ``batch.simulate_batch`` runs this scenario (else one ``simulate`` per sample)."""
+    return scenario.robot_kind is not Robot.SCARA_DYNAMIC and (
+        scenario.vision_kind is Vision.GEOMETRIC
+    )
+
+
+def run_chunk(scenario_yaml: str, X_errs) -> dict:
+    """Runs one chunk of a sweep: the samples of one scenario at the initial errors ``X_errs``
+    ((k, 4, 4) homogeneous matrices), as one batch where the batch loop supports the scenario.
+
+    Everything in and out is plain data (it may run in another process or on a Dask worker).
+
+    Returns:
+        arrays of k: ``status`` (Status codes), ``steps`` (the sample at which the run was
+        classified: the first sample at the tolerance when converged), ``final_error_ratio``,
+        ``contraction_rate`` (1/s), ``time_to_tolerance`` (s; NaN for None), ``infeasible_reason``
+        (``REASON_CODES``, 0: feasible); and ``trajectory_steps``, the control steps simulated.
+    """
+    from drake_ibvs.batch import simulate_batch  # the batch module imports simulation
+
+    scenario = parse_scenario(scenario_yaml)
+    X_errs = np.asarray(X_errs, dtype=float).reshape(-1, 4, 4)
+    k = len(X_errs)
+    out = {
+        "status": np.full(k, int(Status.INFEASIBLE_START)),
+        "steps": np.zeros(k, dtype=int),
+        "final_error_ratio": np.ones(k),
+        "contraction_rate": np.full(k, np.nan),
+        "time_to_tolerance": np.full(k, np.nan),
+        "infeasible_reason": np.zeros(k, dtype=int),
+        "trajectory_steps": 0,
+    }
+    transforms = [RigidTransform(X) for X in X_errs]
+    feasible = np.ones(k, dtype=bool)
+    if scenario.is_scara:
+        feasible = np.array([arm_reaches(scenario, X) for X in transforms], dtype=bool)
+        out["infeasible_reason"][~feasible] = REASON_CODES["unreachable_by_the_arm"]
+    index = np.flatnonzero(feasible)
+    if not len(index):
+        return out
+    if batchable(scenario):
+        result = simulate_batch(scenario, [transforms[i] for i in index])
+        out["status"][index] = result.status_codes
+        out["steps"][index] = result.end_steps
+        out["final_error_ratio"][index] = result.final_error_ratios
+        out["contraction_rate"][index] = result.contraction_rates
+        out["time_to_tolerance"][index] = result.times_to_tolerance
+        out["trajectory_steps"] = int(result.trajectory_steps)
+        failures = result.stop_codes
+    else:
+        failures = np.zeros(len(index), dtype=int)
+        period = scenario.controller.period
+        for j, i in enumerate(index):
+            run = simulate(scenario.with_initial_error(transforms[i]))
+            out["status"][i] = int(run.status)
+            ttt = run.time_to_tolerance
+            converged = run.status is Status.CONVERGED
+            out["steps"][i] = int(round(ttt / period)) if converged else run.steps
+            initial = run.initial_error_norm
+            out["final_error_ratio"][i] = (
+                run.error_norms[out["steps"][i]] / initial if initial > 0 else 1.0
+            )
+            out["contraction_rate"][i] = (
+                np.nan if run.contraction_rate is None else run.contraction_rate
+            )
+            out["time_to_tolerance"][i] = np.nan if ttt is None else ttt
+            out["trajectory_steps"] += run.steps
+            failures[j] = int(_stop_code(run))
+    infeasible = out["status"][index] == int(Status.INFEASIBLE_START)
+    for j in np.flatnonzero(infeasible):
+        reason = INFEASIBLE_REASONS.get(Status(int(failures[j])))
+        out["infeasible_reason"][index[j]] = REASON_CODES.get(reason, 0)
+    return out
+
+
+def _stop_code(run) -> Status:
+    """The failure an infeasible single run stopped on (its camera's status at the start)."""
+    if run.status is not Status.INFEASIBLE_START:
+        return run.status
+    reason = run.failure_reason or ""
+    if "nearer than camera.min_depth" in reason:
+        return Status.POINT_BEHIND_CAMERA
+    if "disparity" in reason:
+        return Status.INVALID_DISPARITY
+    return Status.FEATURE_OUT_OF_VIEW
+
+
 def run_sample(base: Scenario, spec: SweepSpec, point, kind: str, sensor: bool) -> dict:
-    """One sample: its simulation's outcome.
+    """One sample run by itself (``simulate``): what ``run_chunk`` gives it.
 
     A start the robot cannot take (a SCARA asked to tilt its head) is not run: it is recorded as
-    ``unreachable`` with no step.
+    ``infeasible_start`` with no step.
     """
     scenario = sample_scenario(base, spec, point, kind, sensor)
     try:
@@ -161,211 +342,431 @@ def run_sample(base: Scenario, spec: SweepSpec, point, kind: str, sensor: bool) 
     except ScenarioError as e:
         if e.field != "initial_error":
             raise
-        return {"status": Status.UNREACHABLE.label, "steps": 0, "final_error_ratio": 1.0}
-    result = simulate(scenario)
+        return {
+            "status": Status.INFEASIBLE_START.label,
+            "steps": 0,
+            "final_error_ratio": 1.0,
+            "contraction_rate": None,
+            "time_to_tolerance": None,
+            "infeasible_reason": "unreachable_by_the_arm",
+        }
+    chunk = run_chunk(
+        yaml_dump_typed(group_scenario(base, spec, kind, sensor)),
+        [spec.error(point).GetAsMatrix4()],
+    )
+    return _row_values(chunk, 0)
+
+
+REASON_NAMES = {code: name for name, code in REASON_CODES.items()}
+
+
+def _optional(value: float):
+    return None if not np.isfinite(value) else float(value)
+
+
+def _row_values(arrays: dict, i: int) -> dict:
     return {
-        "status": result.status.label,
-        "steps": result.steps,
-        "final_error_ratio": result.final_error_norm / max(result.initial_error_norm, 1e-300),
+        "status": Status(int(arrays["status"][i])).label,
+        "steps": int(arrays["steps"][i]),
+        "final_error_ratio": float(arrays["final_error_ratio"][i]),
+        "contraction_rate": _optional(arrays["contraction_rate"][i]),
+        "time_to_tolerance": _optional(arrays["time_to_tolerance"][i]),
+        "infeasible_reason": REASON_NAMES.get(int(arrays["infeasible_reason"][i])),
     }
 
 
-def _worker(base_yaml: str, spec: SweepSpec, tasks: list) -> list:
-    return _worker_local(parse_scenario(base_yaml), spec, tasks)
+FIELDS = ("status", "steps", "final_error_ratio", "contraction_rate", "time_to_tolerance")
 
 
 @dataclasses.dataclass
 class SweepResult:
+    """A sweep's per-sample outcomes: for each (Jacobian choice, sensor) pair, arrays over the
+    sample points (``run_chunk``'s fields; status ``NOT_RUN`` where an interrupted sweep did not
+    finish a sample)."""
+
     spec: SweepSpec
     scenario: str
     points: np.ndarray
-    rows: list  # dicts: index, point, jacobian, sensor, status, steps, final_error_ratio
+    groups: dict  # (jacobian, sensor) -> {field: (N,) array}
     elapsed: float
     workers: int
+    complete: bool = True
+    trajectory_steps: int = 0
+    executor: str = "process pool"
+    batch: int = DEFAULT_BATCH
 
-    def fraction_converged(self) -> dict:
-        """{jacobian: {"unbounded"/"sensor": fraction}}."""
+    def _label(self, sensor: bool) -> str:
+        return "sensor" if sensor else "unbounded"
+
+    def _finished(self, kind, sensor) -> np.ndarray:
+        return self.groups[(kind, sensor)]["status"] != NOT_RUN
+
+    @property
+    def rows(self) -> list:
+        """One dict per finished sample: index, point, jacobian, sensor, and ``run_chunk``'s
+        fields (None where undefined), ordered by Jacobian choice, sensor, index."""
+        out = []
+        for kind in self.spec.jacobians:
+            for sensor in self.spec.sensors:
+                arrays = self.groups[(kind, sensor)]
+                for i in np.flatnonzero(self._finished(kind, sensor)):
+                    out.append({
+                        "index": int(i),
+                        "point": self.points[i].tolist(),
+                        "jacobian": kind,
+                        "sensor": sensor,
+                        **_row_values(arrays, i),
+                    })  # fmt: skip
+        return out
+
+    @property
+    def num_runs(self) -> int:
+        return int(sum(np.count_nonzero(self._finished(k, s)) for k, s in self.groups))
+
+    def counts(self) -> dict:
+        """{jacobian: {"unbounded"/"sensor": {status: count}}}, every status (infeasible_start
+        included; ``not_run`` for the samples an interrupted sweep left)."""
         out = {}
         for kind in self.spec.jacobians:
             out[kind] = {}
             for sensor in self.spec.sensors:
-                rows = [r for r in self.rows if r["jacobian"] == kind and r["sensor"] == sensor]
-                converged = sum(r["status"] == Status.CONVERGED.label for r in rows)
-                out[kind]["sensor" if sensor else "unbounded"] = converged / max(len(rows), 1)
+                codes = self.groups[(kind, sensor)]["status"]
+                counts = {
+                    s: int(np.count_nonzero(codes == Status[s.upper()])) for s in STATUS_ORDER
+                }
+                if not self.complete:
+                    counts["not_run"] = int(np.count_nonzero(codes == NOT_RUN))
+                out[kind][self._label(sensor)] = counts
         return out
 
-    def counts(self) -> dict:
+    def infeasible_reasons(self) -> dict:
+        """{jacobian: {"unbounded"/"sensor": {reason: count}}} of the infeasible starts."""
         out = {}
         for kind in self.spec.jacobians:
+            out[kind] = {}
             for sensor in self.spec.sensors:
-                key = f"{kind}/{'sensor' if sensor else 'unbounded'}"
-                rows = [r for r in self.rows if r["jacobian"] == kind and r["sensor"] == sensor]
-                out[key] = {s: sum(r["status"] == s for r in rows) for s in STATUS_ORDER}
-                out[key] = {s: n for s, n in out[key].items() if n}
+                reasons = self.groups[(kind, sensor)]["infeasible_reason"]
+                out[kind][self._label(sensor)] = {
+                    name: int(np.count_nonzero(reasons == code))
+                    for name, code in REASON_CODES.items()
+                    if np.any(reasons == code)
+                }
         return out
 
+    def fractions(self) -> dict:
+        """{jacobian: {"unbounded"/"sensor": {"converged": x, "interval_95": [lo, hi],
+        "feasible": n}}}: the fraction of the feasible starts (finished, not infeasible_start)
+        that converged, its 95 % Wilson interval and n (``converged`` None when n = 0)."""
+        out = {}
+        for kind in self.spec.jacobians:
+            out[kind] = {}
+            for sensor in self.spec.sensors:
+                codes = self.groups[(kind, sensor)]["status"]
+                feasible = (codes != NOT_RUN) & (codes != Status.INFEASIBLE_START)
+                n = int(np.count_nonzero(feasible))
+                converged = int(np.count_nonzero(codes == Status.CONVERGED))
+                out[kind][self._label(sensor)] = {
+                    "converged": converged / n if n else None,
+                    "interval_95": wilson_interval(converged, n),
+                    "feasible": n,
+                }
+        return out
+
+    def fraction_converged(self) -> dict:
+        """{jacobian: {"unbounded"/"sensor": fraction}} of the feasible starts (0 when none)."""
+        return {
+            kind: {label: v["converged"] or 0.0 for label, v in by_sensor.items()}
+            for kind, by_sensor in self.fractions().items()
+        }
+
     def status_grid(self, kind: str, sensor: bool) -> np.ndarray:
-        """(grid, grid) status codes of a slice sweep, rows along axis 1."""
-        codes = np.zeros(len(self.points), dtype=int)
-        for r in self.rows:
-            if r["jacobian"] == kind and r["sensor"] == sensor:
-                codes[r["index"]] = Status[r["status"].upper()].value
+        """(grid, grid) status codes of a slice sweep, rows along axis 1 (0 where not run)."""
+        codes = np.maximum(self.groups[(kind, sensor)]["status"], 0)
         n = self.spec.grid
         return codes.reshape(n, n)
 
     def disagreements(self, a: str = "stereo", b: str = "mono_desired", examples: int = 5) -> dict:
-        """Where one Jacobian choice converges and the other does not, per sensor setting:
-        counts and a few initial errors (the sweep's coordinates) of each kind."""
+        """Where one Jacobian choice converges and the other does not, over the starts feasible
+        for both, per sensor setting: counts and a few sample indices and points of each kind."""
         out = {}
         if a not in self.spec.jacobians or b not in self.spec.jacobians:
             return out
-        converged = Status.CONVERGED.label
+        converged, infeasible = int(Status.CONVERGED), int(Status.INFEASIBLE_START)
         for sensor in self.spec.sensors:
-            status = {
-                (r["jacobian"], r["index"]): r["status"] for r in self.rows if r["sensor"] == sensor
-            }
-            only_a = [
-                i for i in range(len(self.points)) if status[(a, i)] == converged != status[(b, i)]
-            ]
-            only_b = [
-                i for i in range(len(self.points)) if status[(b, i)] == converged != status[(a, i)]
-            ]
-            out["sensor" if sensor else "unbounded"] = {
+            sa, sb = self.groups[(a, sensor)]["status"], self.groups[(b, sensor)]["status"]
+            both = (sa != NOT_RUN) & (sb != NOT_RUN) & (sa != infeasible) & (sb != infeasible)
+            only_a = np.flatnonzero(both & (sa == converged) & (sb != converged))
+            only_b = np.flatnonzero(both & (sb == converged) & (sa != converged))
+
+            def listed(indices, other, codes):
+                return [
+                    {
+                        "index": int(i),
+                        "point": self.points[i].tolist(),
+                        other: Status(int(codes[i])).label,
+                    }
+                    for i in indices[:examples]
+                ]
+
+            out[self._label(sensor)] = {
+                "feasible_for_both": int(np.count_nonzero(both)),
                 f"{a}_only": len(only_a),
                 f"{b}_only": len(only_b),
-                f"{a}_only_examples": [
-                    {"point": self.points[i].tolist(), b: status[(b, i)]} for i in only_a[:examples]
-                ],
-                f"{b}_only_examples": [
-                    {"point": self.points[i].tolist(), a: status[(a, i)]} for i in only_b[:examples]
-                ],
+                f"{a}_only_examples": listed(only_a, b, sb),
+                f"{b}_only_examples": listed(only_b, a, sa),
             }
         return out
 
     @property
     def throughput(self) -> float:
-        return len(self.rows) / self.elapsed if self.elapsed > 0 else float("nan")
+        return self.num_runs / self.elapsed if self.elapsed > 0 else 0.0
 
     def metadata(self) -> dict:
         spec = dataclasses.asdict(self.spec)
+        slice_ = ALL_SLICES.get(self.spec.slice)
         return {
             "scenario": self.scenario,
             "spec": spec,
             "slice": None
-            if self.spec.slice == "random"
-            else {
-                "axes": [list(a) for a in SLICES[self.spec.slice].axes],
-                "description": SLICES[self.spec.slice].description,
-            },
-            "random_box": RANDOM_BOX if self.spec.slice == "random" else None,
-            "num_runs": len(self.rows),
+            if slice_ is None
+            else {"axes": [list(a) for a in slice_.axes], "description": slice_.description},
+            "random_box": RANDOM_BOX if self.spec.is_random else None,
+            "complete": self.complete,
+            "num_runs": self.num_runs,
             "workers": self.workers,
+            "executor": self.executor,
+            "batch": self.batch,
             "elapsed_s": self.elapsed,
+            "trajectory_steps": self.trajectory_steps,
             "runs_per_second": self.throughput,
-            "fraction_converged": self.fraction_converged(),
             "counts": self.counts(),
+            "infeasible_reasons": self.infeasible_reasons(),
+            "fractions": self.fractions(),
+            "fraction_converged": self.fraction_converged(),
             "stereo_vs_mono_desired": self.disagreements(),
         }
+
+
+class SweepInterrupted(Exception):
+    """A sweep stopped by SIGINT or SIGTERM: ``result`` holds what finished (``complete`` False),
+    ``signum`` the signal."""
+
+    def __init__(self, result: SweepResult, signum: int):
+        super().__init__(f"interrupted by {signal.Signals(signum).name}")
+        self.result = result
+        self.signum = signum
+
+
+class Terminated(BaseException):
+    """Raised in the main thread by ``terminate_as_exception``'s SIGTERM handler (a
+    ``BaseException``, as ``KeyboardInterrupt``: ``except Exception`` does not swallow it)."""
+
+    signum = signal.SIGTERM
+
+
+@contextlib.contextmanager
+def terminate_as_exception():
+    """SIGTERM raises ``Terminated`` in the main thread while inside (so the caller can stop its
+    workers and save what finished); nothing changes outside the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def default_workers() -> int:
     return max(1, multiprocessing.cpu_count())
 
 
+def _pool_worker_init():
+    # Ctrl-C reaches the whole process group: the parent handles it and stops the pool.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from drake_ibvs.batch import tune_allocator
+
+    tune_allocator()
+
+
+def _stop_pool(pool) -> None:
+    """Cancels what is queued and terminates the pool's worker processes (they may be in the
+    middle of a chunk)."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        with contextlib.suppress(Exception):
+            process.terminate()
+    for process in processes:
+        with contextlib.suppress(Exception):
+            process.join(timeout=5)
+            if process.is_alive():
+                process.kill()
+
+
+def sweep_chunks(base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH) -> list:
+    """The sweep's work as plain data: ``(key, indices, scenario_yaml, X_errs)`` per chunk, with
+    ``key`` = (jacobian, sensor), at most ``batch`` samples each (independent of the executor)."""
+    points = spec.points()
+    errors = np.array([spec.error(p).GetAsMatrix4() for p in points]).reshape(-1, 4, 4)
+    chunks = []
+    for kind in spec.jacobians:
+        for sensor in spec.sensors:
+            text = yaml_dump_typed(group_scenario(base, spec, kind, sensor))
+            for start in range(0, len(points), batch):
+                indices = np.arange(start, min(start + batch, len(points)))
+                chunks.append(((kind, sensor), indices, text, errors[indices]))
+    return chunks
+
+
 def run_sweep(
-    base: Scenario, spec: SweepSpec, workers: int | None = None, progress: bool = False
+    base: Scenario,
+    spec: SweepSpec,
+    workers: int | None = None,
+    progress: bool = False,
+    executor: concurrent.futures.Executor | None = None,
+    batch: int = DEFAULT_BATCH,
 ) -> SweepResult:
-    """Runs every sample of the sweep, in ``workers`` processes (1: in this process).
+    """Runs every sample of the sweep, chunk by chunk (``sweep_chunks``, ``run_chunk``).
 
     Args:
+        workers: processes of the local pool (1: in this process); ignored with ``executor``.
         progress: show a progress bar (``tqdm``, on stderr).
+        executor: any ``concurrent.futures.Executor`` to run the chunks on (e.g. a Dask
+            ``Client(address).get_executor()``); it is not shut down here.
+        batch: the most samples in one chunk (one batch loop).
+
+    Raises:
+        SweepInterrupted: on SIGINT or SIGTERM (in the main thread), after stopping the local
+            workers (or cancelling the executor's queued chunks), with what finished.
     """
+    validate(base)
+    if batch < 1:
+        raise ValueError(f"batch must be at least 1 (got {batch})")
     workers = default_workers() if workers is None else workers
     points = spec.points()
-    tasks = [
-        (i, tuple(p), kind, sensor)
+    chunks = sweep_chunks(base, spec, batch)
+    groups = {
+        (kind, sensor): {
+            "status": np.full(len(points), NOT_RUN),
+            "steps": np.zeros(len(points), dtype=int),
+            "final_error_ratio": np.full(len(points), np.nan),
+            "contraction_rate": np.full(len(points), np.nan),
+            "time_to_tolerance": np.full(len(points), np.nan),
+            "infeasible_reason": np.zeros(len(points), dtype=int),
+        }
         for kind in spec.jacobians
         for sensor in spec.sensors
-        for i, p in enumerate(points)
-    ]
-    meta = {(i, kind, sensor): p for i, p, kind, sensor in tasks}
-    results = {}
+    }
+    trajectory_steps = 0
+    total = sum(len(c[1]) for c in chunks)
+    bar = tqdm.tqdm(total=total, unit="run", desc=spec.slice, disable=not progress, file=sys.stderr)
+    if executor is not None:
+        description = type(executor).__name__
+    elif workers == 1:
+        description = "this process"
+    else:
+        description = f"process pool (spawn, {workers} workers)"
+
+    def store(chunk, outcome):
+        nonlocal trajectory_steps
+        key, indices = chunk[0], chunk[1]
+        for field, values in groups[key].items():
+            values[indices] = outcome[field]
+        trajectory_steps += int(outcome["trajectory_steps"])
+        bar.update(len(indices))
+
     start = time.perf_counter()
-    chunk = max(1, min(32, len(tasks) // (4 * workers) or 1))
-    chunks = [tasks[i : i + chunk] for i in range(0, len(tasks), chunk)]
-    bar = tqdm.tqdm(
-        total=len(tasks), unit="run", desc=spec.slice, disable=not progress, file=sys.stderr
+    signum = None
+    pool = None
+    with bar, terminate_as_exception():
+        try:
+            if executor is None and workers == 1:
+                for chunk in chunks:
+                    store(chunk, run_chunk(chunk[2], chunk[3]))
+            else:
+                if executor is None:
+                    pool = concurrent.futures.ProcessPoolExecutor(
+                        max_workers=workers,
+                        mp_context=multiprocessing.get_context("spawn"),
+                        initializer=_pool_worker_init,
+                    )
+                runner = executor if executor is not None else pool
+                futures = {runner.submit(run_chunk, c[2], c[3]): c for c in chunks}
+                pending = set(futures)
+                try:
+                    while pending:
+                        # Wake up now and then: a signal handler runs between waits.
+                        done, pending = concurrent.futures.wait(
+                            pending, timeout=0.5, return_when=concurrent.futures.FIRST_COMPLETED
+                        )
+                        for future in done:
+                            store(futures[future], future.result())
+                except BaseException:
+                    for future in pending:
+                        future.cancel()
+                    raise
+        except KeyboardInterrupt:
+            signum = signal.SIGINT
+        except Terminated:
+            signum = signal.SIGTERM
+        finally:
+            if pool is not None:
+                if signum is None:
+                    pool.shutdown(wait=True)
+                else:
+                    _stop_pool(pool)
+    result = SweepResult(
+        spec,
+        base.name,
+        points,
+        groups,
+        time.perf_counter() - start,
+        1 if executor is None and workers == 1 else workers,
+        complete=signum is None,
+        trajectory_steps=trajectory_steps,
+        executor=description,
+        batch=batch,
     )
-    with bar:
-        if workers == 1:
-            for c in chunks:
-                outcomes = _worker_local(base, spec, c)
-                results.update(outcomes)
-                bar.update(len(outcomes))
-        else:
-            base_yaml = yaml_dump_typed(base)
-            context = multiprocessing.get_context("spawn")
-            with concurrent.futures.ProcessPoolExecutor(
-                max_workers=workers, mp_context=context
-            ) as pool:
-                futures = [pool.submit(_worker, base_yaml, spec, c) for c in chunks]
-                for future in concurrent.futures.as_completed(futures):
-                    outcomes = future.result()
-                    results.update(outcomes)
-                    bar.update(len(outcomes))
-    elapsed = time.perf_counter() - start
-    rows = []
-    for (i, kind, sensor), outcome in sorted(
-        results.items(), key=lambda kv: (kv[0][1], kv[0][2], kv[0][0])
-    ):
-        rows.append(
-            {
-                "index": i,
-                "point": list(meta[(i, kind, sensor)]),
-                "jacobian": kind,
-                "sensor": sensor,
-                **outcome,
-            }
-        )
-    return SweepResult(spec, base.name, points, rows, elapsed, workers)
-
-
-def _worker_local(base, spec, tasks):
-    return [
-        ((index, kind, sensor), run_sample(base, spec, point, kind, sensor))
-        for index, point, kind, sensor in tasks
-    ]
+    if signum is not None:
+        raise SweepInterrupted(result, signum)
+    return result
 
 
 def save_sweep(result: SweepResult, out_dir: Path, name: str = "sweep") -> list:
-    """Writes ``NAME.csv``, ``NAME.npz`` and ``NAME.json``; returns their paths."""
+    """Writes ``NAME.csv``, ``NAME.npz`` and ``NAME.json`` (last: it marks the set complete, or
+    ``complete: false`` for an interrupted sweep); returns their paths."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    axes = (
-        [a[0] for a in SLICES[result.spec.slice].axes]
-        if result.spec.slice != "random"
-        else list(RANDOM_BOX)
-    )
+    axes = result.spec.axes()
     csv_path = out_dir / f"{name}.csv"
+
+    def text(value):
+        return "" if value is None else repr(value)
+
     with open(csv_path, "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(
-            ["index", *axes, "jacobian", "sensor", "status", "steps", "final_error_ratio"]
-        )
+        writer.writerow(["index", *axes, "jacobian", "sensor", *FIELDS, "infeasible_reason"])
         for r in result.rows:
-            writer.writerow(
-                [
-                    r["index"],
-                    *r["point"],
-                    r["jacobian"],
-                    int(r["sensor"]),
-                    r["status"],
-                    r["steps"],
-                    repr(r["final_error_ratio"]),
-                ]
-            )
+            writer.writerow([
+                r["index"],
+                *r["point"],
+                r["jacobian"],
+                int(r["sensor"]),
+                r["status"],
+                r["steps"],
+                repr(r["final_error_ratio"]),
+                text(r["contraction_rate"]),
+                text(r["time_to_tolerance"]),
+                r["infeasible_reason"] or "",
+            ])  # fmt: skip
     arrays = {"points": result.points}
-    if result.spec.slice != "random":
+    if not result.spec.is_random:
         for kind in result.spec.jacobians:
             for sensor in result.spec.sensors:
                 arrays[f"status_{kind}_{'sensor' if sensor else 'unbounded'}"] = result.status_grid(
@@ -377,7 +778,7 @@ def save_sweep(result: SweepResult, out_dir: Path, name: str = "sweep") -> list:
     meta = result.metadata()
     meta["status_codes"] = {s.label: s.value for s in Status}
     meta["files"] = [csv_path.name, npz_path.name]
-    json_path.write_text(json.dumps(meta, indent=2) + "\n")
+    json_path.write_text(json.dumps(meta, indent=2, allow_nan=False) + "\n")
     return [csv_path, npz_path, json_path]
 
 
@@ -388,9 +789,9 @@ def plot_sweep(result: SweepResult, path: Path) -> Path:
     from matplotlib.patches import Rectangle
 
     spec = result.spec
-    if spec.slice == "random":
+    if spec.is_random:
         raise ValueError("maps are for slice sweeps")
-    (n0, u0, lo0, hi0), (n1, u1, lo1, hi1) = SLICES[spec.slice].axes
+    (n0, u0, lo0, hi0), (n1, u1, lo1, hi1) = ALL_SLICES[spec.slice].axes
     codes = [s.value for s in Status]
     colours = [STATUS_COLOURS[s] for s in Status]
     cmap = ListedColormap(colours[: len(codes)])
@@ -410,10 +811,14 @@ def plot_sweep(result: SweepResult, path: Path) -> Path:
             norm=norm,
             interpolation="nearest",
         )
-        fraction = np.mean(grid == Status.CONVERGED.value)
+        fraction = result.fractions()[kind]["sensor" if sensor else "unbounded"]
+        converged = (
+            "no feasible start"
+            if fraction["feasible"] == 0
+            else (f"{fraction['converged']:.0%} of {fraction['feasible']} feasible converged")
+        )
         ax.set_title(
-            f"{kind}, {'finite sensor' if sensor else 'unbounded'}: {fraction:.0%} converged",
-            fontsize=9,
+            f"{kind}, {'finite sensor' if sensor else 'unbounded'}: {converged}", fontsize=9
         )
         ax.set_xlabel(f"{n0} ({u0})")
         ax.set_ylabel(f"{n1} ({u1})")
@@ -427,7 +832,7 @@ def plot_sweep(result: SweepResult, path: Path) -> Path:
         fontsize=8,
     )
     fig.suptitle(
-        f"{result.scenario}: outcome by initial error ({SLICES[spec.slice].description})",
+        f"{result.scenario}: outcome by initial error ({ALL_SLICES[spec.slice].description})",
         fontsize=10,
     )
     fig.tight_layout(rect=(0, 0.06, 1, 0.95))

@@ -144,8 +144,16 @@ def test_one_sweep_sample_equals_a_single_simulate(case2):
     point = spec.points()[4]
     outcome = run_sample(case2, spec, point, "mono_desired", True)
     direct = simulate(sample_scenario(case2, spec, point, "mono_desired", True))
-    assert outcome["status"] == direct.status.label and outcome["steps"] == direct.steps
-    assert outcome["final_error_ratio"] == direct.final_error_norm / direct.initial_error_norm
+    # A sweep runs each sample as a batch, which stops a sample once it has converged: its steps
+    # are the first sample at the tolerance (simulate runs on to the horizon), same outcome.
+    assert outcome["status"] == direct.status.label == "converged"
+    k = round(direct.time_to_tolerance / direct.scenario.controller.period)
+    assert outcome["steps"] == k < direct.steps
+    np.testing.assert_allclose(
+        outcome["final_error_ratio"], direct.error_norms[k] / direct.initial_error_norm, rtol=1e-9
+    )
+    np.testing.assert_allclose(outcome["contraction_rate"], direct.contraction_rate, rtol=1e-7)
+    assert outcome["time_to_tolerance"] == direct.time_to_tolerance
     assert direct.scenario.camera.sensor is not None
 
 
