@@ -251,13 +251,53 @@ def _check_counts(*named):
             raise ScenarioError(name, f"must be an integer in [{low}, {high}] (got {value})")
 
 
+EXIT_INTERRUPTED = {2: 130, 15: 143}  # SIGINT, SIGTERM: 128 + the signal's number
+
+
+def _interrupted(signum, saved: str) -> SystemExit:
+    """One line on stderr, and the exit status of an interrupted command (130 / 143)."""
+    import signal
+
+    print(f"drake-ibvs: interrupted ({signal.Signals(signum).name}): {saved}", file=sys.stderr)
+    return SystemExit(EXIT_INTERRUPTED.get(int(signum), 128 + int(signum)))
+
+
+def _dask_executor(address: str):
+    """(client, executor) of a running Dask scheduler at ``address`` (tcp://HOST:PORT)."""
+    if "://" not in address:
+        raise ScenarioError(
+            "--scheduler", f"must be an address like tcp://HOST:8786 (got {address!r})"
+        )
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise ScenarioError(
+            "--scheduler", "needs dask.distributed: pip install 'drake-ibvs[distributed]'"
+        ) from None
+    try:
+        client = Client(address, timeout=10, set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as e:
+        message = " ".join(str(e).split()) or type(e).__name__
+        raise ScenarioError("--scheduler", f"cannot connect to {address}: {message}") from None
+    return client, client.get_executor()
+
+
 def cmd_sweep(args, console):
-    from drake_ibvs.stability.basins import SweepSpec, plot_sweep, run_sweep, save_sweep
+    from drake_ibvs.stability.basins import (
+        SweepInterrupted,
+        SweepSpec,
+        Terminated,
+        plot_sweep,
+        run_sweep,
+        save_sweep,
+        terminate_as_exception,
+    )
 
     _check_counts(
         ("--grid", args.grid, 2, 1000),
         ("--samples", args.samples, 1, 10_000_000),
         ("--workers", args.workers, 1, MAX_WORKERS),
+        ("--batch", args.batch, 1, 100_000),
     )
     for name, value in (
         ("--focal-factor", args.focal_factor),
@@ -278,21 +318,64 @@ def cmd_sweep(args, console):
         baseline_factor=args.baseline_factor,
     )
     out = _output_folder(args.out or f"out/sweep-{scenario.name}-{args.slice}")
-    result = run_sweep(scenario, spec, workers=args.workers, progress=console.bars)
-    files = save_sweep(result, out)
-    if args.slice != "random":
-        files.append(plot_sweep(result, out / "sweep.png"))
-    for kind, fractions in result.fraction_converged().items():
-        text = ", ".join(f"{k} {v:.1%}" for k, v in fractions.items())
+    client = executor = None
+    try:
+        with terminate_as_exception():
+            if args.scheduler:
+                client, executor = _dask_executor(args.scheduler)
+            try:
+                result = run_sweep(
+                    scenario,
+                    spec,
+                    workers=args.workers,
+                    progress=console.bars,
+                    executor=executor,
+                    batch=args.batch,
+                )
+            except SweepInterrupted as e:
+                if executor is not None:
+                    executor.shutdown(wait=False)  # cancels this sweep's queued chunks
+                files = save_sweep(e.result, out)
+                total = len(e.result.points) * len(e.result.groups)
+                raise _interrupted(
+                    e.signum,
+                    f"saved the {e.result.num_runs} of {total} runs that finished in "
+                    f"{files[-1]} (complete: false)",
+                ) from None
+            files = save_sweep(result, out)
+            if not spec.is_random:
+                files.append(plot_sweep(result, out / "sweep.png"))
+    except KeyboardInterrupt:
+        raise _interrupted(2, "before the sweep ran or while saving it; nothing saved") from None
+    except Terminated:
+        raise _interrupted(15, "before the sweep ran or while saving it; nothing saved") from None
+    finally:
+        if client is not None:
+            client.close()
+    for kind, by_sensor in result.fractions().items():
+        text = ", ".join(
+            f"{k} {v['converged']:.1%} [{v['interval_95'][0]:.1%}, {v['interval_95'][1]:.1%}] "
+            f"of {v['feasible']} feasible"
+            if v["feasible"]
+            else f"{k} no feasible start"
+            for k, v in by_sensor.items()
+        )
         console.result(f"{kind:<13} converged: {text}")
     console.result(
-        f"{len(result.rows)} runs in {result.elapsed:.1f} s ({result.throughput:.1f} runs/s, "
-        f"{result.workers} workers); wrote {', '.join(str(f) for f in files)}"
+        f"{result.num_runs} runs ({result.trajectory_steps} trajectory steps) in "
+        f"{result.elapsed:.1f} s ({result.throughput:.1f} runs/s, {result.executor}); wrote "
+        f"{', '.join(str(f) for f in files)}"
     )
 
 
 def cmd_analyse(args, console):
     from drake_ibvs.reporting.stability_report import analyse
+    from drake_ibvs.stability.basins import (
+        SweepInterrupted,
+        Terminated,
+        save_sweep,
+        terminate_as_exception,
+    )
 
     _check_counts(
         ("--grid", args.grid, 2, 1000),
@@ -300,14 +383,35 @@ def cmd_analyse(args, console):
         ("--workers", args.workers, 1, MAX_WORKERS),
     )
     out = _output_folder(args.out or "out/analysis")
-    data = analyse(
-        out,
-        grid=args.grid,
-        samples=args.samples,
-        workers=args.workers,
-        quick=args.quick,
-        progress=console.progress,
-    )
+
+    def save_interrupted(signum, sweep=None):
+        saved = []
+        if sweep is not None:
+            saved = [p.name for p in save_sweep(sweep, out, "interrupted_sweep")]
+        marker = out / "analysis.json"
+        marker.write_text(
+            json.dumps({"complete": False, "interrupted_by": signum, "files": saved}, indent=2)
+            + "\n"
+        )
+        what = f"the finished runs of the current sweep in {out / saved[-1]}, " if saved else ""
+        return _interrupted(signum, f"saved {what}{marker} (complete: false)")
+
+    try:
+        with terminate_as_exception():
+            data = analyse(
+                out,
+                grid=args.grid,
+                samples=args.samples,
+                workers=args.workers,
+                quick=args.quick,
+                progress=console.progress,
+            )
+    except SweepInterrupted as e:
+        raise save_interrupted(e.signum, e.result) from None
+    except KeyboardInterrupt:
+        raise save_interrupted(2) from None
+    except Terminated:
+        raise save_interrupted(15) from None
     for claim in data["claims"]:
         console.result(f"[{claim['verdict']}] {claim['claim']}")
     console.result(
@@ -388,9 +492,10 @@ def make_parser():
     _add_scenario_arguments(p, jacobian=False)
     p.add_argument(
         "--slice",
-        choices=["depth_roll", "lateral_tilt", "random"],
+        choices=["depth_roll", "lateral_tilt", "planar", "height_yaw", "random", "random_scara"],
         default="depth_roll",
-        help="the initial errors: a 2-D slice, or random samples of all six components",
+        help="the initial errors: a 2-D slice (planar, height_yaw: for a 4-DoF SCARA), or random "
+        "samples of all six components (random_scara: x, y, z, yaw)",
     )
     p.add_argument("--grid", type=int, default=13, help="points per axis of a slice")
     p.add_argument("--samples", type=int, default=200, help="random samples")
@@ -407,6 +512,15 @@ def make_parser():
     p.add_argument("--focal-factor", type=float, default=1.0, help="assumed f / true f")
     p.add_argument("--baseline-factor", type=float, default=1.0, help="assumed d / true d")
     p.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
+    p.add_argument(
+        "--batch", type=int, default=500, help="the most samples simulated together (one chunk)"
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the chunks on a running Dask scheduler, e.g. tcp://HOST:8786 (needs the "
+        "'distributed' extra; --workers is then ignored)",
+    )
     p.add_argument("--out", help="output folder (default: out/sweep-SCENARIO-SLICE)")
     p.set_defaults(func=cmd_sweep)
 
