@@ -317,12 +317,12 @@ def cmd_sweep(args, console):
         focal_factor=args.focal_factor,
         baseline_factor=args.baseline_factor,
     )
-    out = _output_folder(args.out or f"out/sweep-{scenario.name}-{args.slice}")
     client = executor = None
     try:
         with terminate_as_exception():
-            if args.scheduler:
+            if args.scheduler:  # before the output folder: a bad address leaves nothing behind
                 client, executor = _dask_executor(args.scheduler)
+            out = _output_folder(args.out or f"out/sweep-{scenario.name}-{args.slice}")
             try:
                 result = run_sweep(
                     scenario,

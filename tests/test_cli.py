@@ -363,6 +363,8 @@ def test_cli_refuses_bad_counts_before_any_work(tmp_path, capsys):
         ["sweep", "paper-case1", "--workers", "0"],
         ["sweep", "paper-case1", "--workers", "100000"],
         ["sweep", "paper-case1", "--grid", "1"],
+        ["sweep", "paper-case1", "--batch", "0"],
+        ["sweep", "paper-case1", "--scheduler", "localhost"],  # not an address: tcp://HOST:PORT
         ["analyse", "--grid", "0"],
         ["analyse", "--samples", "-1"],
     ):

@@ -76,3 +76,27 @@ def test_a_sweep_on_a_dask_local_cluster_equals_the_serial_sweep(case2):
     assert len(serial.rows) == 4 * 16
     statuses = {r["status"] for r in serial.rows}
     assert "converged" in statuses and "infeasible_start" in statuses
+
+
+def test_cli_sweep_on_a_running_scheduler_equals_the_local_sweep(tmp_path):
+    import json
+
+    from drake_ibvs.cli import main
+
+    common = ["sweep", "paper-case1", "--grid", "3", "--sensor", "both", "--batch", "4"]
+    common += ["--set", "duration=15.0", "--jacobians", "stereo", "mono_desired"]
+    assert main([*common, "--workers", "1", "--out", str(tmp_path / "local")]) == 0
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        address = cluster.scheduler_address
+        assert address.startswith("tcp://127.0.0.1:")
+        assert main([*common, "--scheduler", address, "--out", str(tmp_path / "dask")]) == 0
+    local, on_dask = (
+        json.loads((tmp_path / d / "sweep.json").read_text()) for d in ("local", "dask")
+    )
+    assert on_dask["executor"] == "ClientExecutor" and on_dask["complete"] is True
+    for key in ("counts", "fractions", "trajectory_steps", "num_runs"):
+        assert local[key] == on_dask[key], key
+    rows = [(tmp_path / d / "sweep.csv").read_text() for d in ("local", "dask")]
+    assert rows[0] == rows[1]
