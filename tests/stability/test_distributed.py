@@ -1,7 +1,9 @@
 """A sweep on a Dask cluster (2 worker processes on this machine) equals the serial sweep.
 
 Needs the ``distributed`` extra (``pip install -e '.[test]'`` installs it); skipped without it.
-Nothing may listen beyond loopback: the cluster binds 127.0.0.1 and starts no dashboard.
+Nothing may listen beyond loopback: the cluster binds 127.0.0.1, and its dashboard (which
+``dashboard_address=None`` still starts, on 127.0.0.1:8787, measured with distributed 2026.11) gets a
+free loopback port, so parallel test runs do not collide; the test checks every listening socket.
 """
 
 import ipaddress
@@ -15,6 +17,7 @@ from drake_ibvs.stability.basins import SweepSpec, run_sweep
 distributed = pytest.importorskip("dask.distributed")
 psutil = pytest.importorskip("psutil")
 
+DASHBOARD = "127.0.0.1:0"
 FIELDS = ("status", "steps", "infeasible_reason")
 NUMBERS = ("final_error_ratio", "contraction_rate", "time_to_tolerance")
 
@@ -58,7 +61,7 @@ def test_a_sweep_on_a_dask_local_cluster_equals_the_serial_sweep(case2):
             threads_per_worker=1,
             processes=True,
             host="127.0.0.1",
-            dashboard_address=None,
+            dashboard_address=DASHBOARD,
         ) as cluster,
         distributed.Client(cluster) as client,
     ):
@@ -87,7 +90,11 @@ def test_cli_sweep_on_a_running_scheduler_equals_the_local_sweep(tmp_path):
     common += ["--set", "duration=15.0", "--jacobians", "stereo", "mono_desired"]
     assert main([*common, "--workers", "1", "--out", str(tmp_path / "local")]) == 0
     with distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=DASHBOARD,
     ) as cluster:
         address = cluster.scheduler_address
         assert address.startswith("tcp://127.0.0.1:")
