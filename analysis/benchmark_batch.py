@@ -6,12 +6,16 @@ case 2, 400 steps) is run from B random initial errors around the paper's (B = 1
 same scenario, its microseconds per step); then a 10^4 batch is split over a 2-process
 ``ProcessPoolExecutor`` (spawn; the scenario travels as YAML text, the initial errors as arrays)
 and timed from submission to the last result, with the workers already started; last, the
-kinematic SCARA (the paper's experiment, 3 points) batched beside its single run. The figures are
+kinematic SCARA (the paper's experiment, 3 points) batched beside its single run; last, whole
+sweeps (``run_sweep`` of random 6-D starts, stereo, unbounded image: chunking, transport,
+classification included) on the default executor (a 2-process spawn pool) and on a 2-worker Dask
+``LocalCluster`` (loopback only), and the peak memory of a 10^5-sample sweep (this process and its
+workers: a sweep keeps only per-sample outcomes). The figures are
 wall-clock simulation times (``simulate_batch``'s ``wall_time``: Initialize and AdvanceTo; not the
 diagram's construction, reported apart), with the process's CPU time beside them (on a shared
 machine the wall time also counts what other processes took). Not a test: nothing is asserted.
 
-    python3 analysis/benchmark_batch.py [--quick] [--no-allocator-tuning]
+    python3 analysis/benchmark_batch.py [--quick] [--no-allocator-tuning] [--sweeps-only]
 """
 
 import argparse
@@ -122,6 +126,84 @@ def time_two_processes(scenario: Scenario, X_errs: np.ndarray, allocator_tuning:
     }
 
 
+def time_sweep(scenario: Scenario, samples: int, batch: int, executor=None) -> dict:
+    """A whole random sweep (stereo, unbounded image) on the default executor or ``executor``."""
+    from drake_ibvs.stability.basins import SweepSpec, run_sweep
+
+    spec = SweepSpec(slice="random", samples=samples, jacobians=("stereo",), sensors=(False,))
+    cpu_start = _cpu_seconds()
+    result = run_sweep(scenario, spec, workers=2, executor=executor, batch=batch)
+    return {
+        "elapsed_s": result.elapsed,
+        "runs": result.num_runs,
+        "trajectory_steps": result.trajectory_steps,
+        "runs_per_second": result.throughput,
+        "us_per_trajectory_step": 1e6 * result.elapsed / max(result.trajectory_steps, 1),
+        "cpu_s": _cpu_seconds() - cpu_start,
+        "fractions": result.fractions()["stereo"]["unbounded"],
+    }
+
+
+def _cpu_seconds() -> float:
+    """CPU time of this process and of its finished children (s)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def sweeps(scenario: Scenario, quick: bool) -> None:
+    """Whole-sweep throughput on the default executor and on a 2-worker Dask LocalCluster, and
+    the peak memory of a 10^5-sample sweep."""
+    samples = 2000 if quick else 10_000
+    batch = 500
+    print()
+    print(f"whole sweeps: {samples} random starts (6-D box), stereo, unbounded, batch {batch}")
+    print("| executor | elapsed s | runs/s | trajectory-steps | us per trajectory-step | CPU s |")
+    print("|---|---:|---:|---:|---:|---:|")
+    figures = time_sweep(scenario, samples, batch)
+    print(
+        f"| process pool, 2 workers (spawn; start included) | {figures['elapsed_s']:.1f}"
+        f" | {figures['runs_per_second']:.0f} | {figures['trajectory_steps']}"
+        f" | {figures['us_per_trajectory_step']:.2f} | {figures['cpu_s']:.1f} |"
+    )
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        print("| Dask LocalCluster | not installed (pip install -e '.[distributed]') | | | | |")
+    else:
+        with (
+            LocalCluster(
+                n_workers=2,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address="127.0.0.1:0",
+            ) as cluster,
+            Client(cluster) as client,
+        ):
+            executor = client.get_executor()
+            client.run(tune_allocator)
+            time_sweep(scenario, 20, batch, executor)  # warm the workers (imports, Drake)
+            cpu_before = sum(client.run(time.process_time).values())
+            figures = time_sweep(scenario, samples, batch, executor)
+            cpu = sum(client.run(time.process_time).values()) - cpu_before
+            print(
+                f"| Dask LocalCluster, 2 workers (warm) | {figures['elapsed_s']:.1f}"
+                f" | {figures['runs_per_second']:.0f} | {figures['trajectory_steps']}"
+                f" | {figures['us_per_trajectory_step']:.2f} | {cpu:.1f} (workers) |"
+            )
+    big = 20_000 if quick else 100_000
+    figures = time_sweep(scenario, big, batch)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    print(
+        f"{big} samples (default executor): {figures['elapsed_s']:.1f} s,"
+        f" {figures['runs_per_second']:.0f} runs/s, {figures['us_per_trajectory_step']:.2f} us per"
+        f" trajectory-step, CPU {figures['cpu_s']:.1f} s; peak memory: this process"
+        f" {peak_memory_mb():.0f} MB, largest worker {children:.0f} MB;"
+        f" converged {figures['fractions']['converged']:.3f} of {figures['fractions']['feasible']}"
+    )
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -132,11 +214,17 @@ def main(argv=None):
         action="store_true",
         help="leave glibc's allocator at its defaults (see drake_ibvs.batch.tune_allocator)",
     )
+    parser.add_argument("--sweeps-only", action="store_true", help="only the whole-sweep figures")
     args = parser.parse_args(argv)
     tuning = not args.no_allocator_tuning
     if tuning:
         tune_allocator()
     scenario = load_scenario(SCENARIO)
+    if args.sweeps_only:
+        print(f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+        sweeps(scenario, args.quick)
+        print(f"load average at the end: {os.getloadavg()[0]:.1f}")
+        return
     sizes = [1, 10, 100, 1000] if args.quick else [1, 10, 100, 1000, 10_000]
     two_process_size = 2000 if args.quick else 10_000
     steps = int(round(scenario.duration / scenario.controller.period))
@@ -187,6 +275,7 @@ def main(argv=None):
             f"  batch {size}: {1e6 * wall_time / trajectory_steps:.2f} us per trajectory-step"
             f" (CPU {1e6 * cpu / trajectory_steps:.2f}, build {build:.2f} s)"
         )
+    sweeps(scenario, args.quick)
     print(f"load average at the end: {os.getloadavg()[0]:.1f}")
 
 
