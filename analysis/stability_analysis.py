@@ -5,10 +5,10 @@ Writes ``report.md``, ``analysis.json`` and the figures into ``--out``. The same
 ``drake-ibvs analyse`` (``drake_ibvs.reporting.stability_report.analyse``).
 
     python analysis/stability_analysis.py [--out out/analysis] [--grid 13] [--samples 200]
-                                          [--workers N] [--quick]
+                                          [--workers N] [--samples-6d N] [--quick]
 
 ``--quick`` is a smoke run: coarse gain sweeps, a grid of 2 (5 x 5 condition maps, 2 x 2 basin
-slices), 6 random samples, in this process (unless ``--grid``, ``--samples`` or ``--workers``
+slices), 6 random samples, 100 starts per group of the 6-D study, in this process (unless ``--grid``, ``--samples`` or ``--workers``
 say otherwise); its fractions are not meaningful.
 """
 
@@ -17,8 +17,8 @@ from pathlib import Path
 
 from drake_ibvs.reporting.stability_report import analyse
 
-QUICK = {"grid": 2, "samples": 6, "workers": 1}
-FULL = {"grid": 13, "samples": 200, "workers": None}
+QUICK = {"grid": 2, "samples": 6, "workers": 1, "samples_6d": 100}
+FULL = {"grid": 13, "samples": 200, "workers": None, "samples_6d": 100_000}
 
 
 def main(argv=None):
@@ -29,6 +29,11 @@ def main(argv=None):
     parser.add_argument("--grid", type=int, help=f"points per axis of the sweeps ({FULL['grid']})")
     parser.add_argument("--samples", type=int, help=f"random samples ({FULL['samples']})")
     parser.add_argument("--workers", type=int, help="processes (default: one per core)")
+    parser.add_argument(
+        "--samples-6d",
+        type=int,
+        help=f"feasible starts per Jacobian and image of the 6-D basin study ({FULL['samples_6d']})",
+    )
     parser.add_argument("--quick", action="store_true", help="smoke run (see above)")
     args = parser.parse_args(argv)
     defaults = QUICK if args.quick else FULL

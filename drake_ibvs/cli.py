@@ -389,6 +389,7 @@ def cmd_analyse(args, console):
         ("--grid", args.grid, 2, 1000),
         ("--samples", args.samples, 1, 10_000_000),
         ("--workers", args.workers, 1, MAX_WORKERS),
+        ("--samples-6d", args.samples_6d, 1, 10_000_000),
     )
     out = _output_folder(args.out or "out/analysis")
 
@@ -413,6 +414,7 @@ def cmd_analyse(args, console):
                 workers=args.workers,
                 quick=args.quick,
                 progress=console.progress,
+                samples_6d=args.samples_6d,
             )
     except SweepInterrupted as e:
         raise save_interrupted(e.signum, e.result) from None
@@ -548,6 +550,13 @@ def make_parser():
     p.add_argument("--samples", type=int, default=200, help="random samples")
     p.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
     p.add_argument("--quick", action="store_true", help="coarser gain sweeps")
+    p.add_argument(
+        "--samples-6d",
+        type=int,
+        default=None,
+        help="feasible random starts per Jacobian choice and image of the 6-D basin study "
+        "(default 100000; 1000 with --quick)",
+    )
     p.set_defaults(func=cmd_analyse)
 
     p = sub.add_parser("scenarios", parents=[common], help="list the built-in scenarios")

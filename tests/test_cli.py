@@ -193,6 +193,8 @@ def test_cli_analyse_writes_the_documented_keys(tmp_path):
                 "3",
                 "--samples",
                 "4",
+                "--samples-6d",
+                "50",
                 "--quick",
                 "--workers",
                 "2",
@@ -218,6 +220,15 @@ def test_cli_analyse_writes_the_documented_keys(tmp_path):
         assert set(sweep["stereo_vs_mono_desired"]) == {"unbounded", "sensor"}
     assert (out / "report.md").read_text().count("| ") > 20
     assert len(data["claims"]) == 5
+    # The 6-D basin study: every Jacobian choice and image, 50 feasible starts each, intervals.
+    study = data["basins_6d"]
+    assert set(study["groups"]) == {"stereo", "mono_desired", "mono_current", "mono_mean"}
+    for by_image in study["groups"].values():
+        for group in by_image.values():
+            assert group["fraction"]["feasible"] == 50
+            lo, hi = group["fraction"]["interval_95"]
+            assert lo <= group["fraction"]["converged"] <= hi
+    assert "Basins of attraction in 6-D" in (out / "report.md").read_text()
 
 
 def test_cli_version_module_entry_point_and_help_with_defaults():

@@ -29,6 +29,10 @@ those numbers; ``render_markdown(findings)`` writes ``report.md`` from the findi
   how many runs converge with one and not the other, with example initial errors), ``failures``
   (per Jacobian, unbounded image: how many runs did not converge, their statuses and the range of
   each coordinate over them).
+- ``basins_6d``: the 6-D basin study (``drake_ibvs.stability.basins.basin_study_6d``: per
+  Jacobian and image, the fraction of ``samples`` feasible random starts that converge with its
+  95 % interval, the feasible fraction of the box, counts, the fraction by size of the initial
+  error; stereo against mono_desired, with example scenario files in ``basins_6d_examples/``).
 - ``trajectory_spectral_radius``: per Jacobian, the largest and final spectral radius of the
   Taylor approximation along the case 2 run, and the run's ``status``.
 - ``claims``: the paper's claims with ``verdict`` and ``evidence`` (and the numbers behind them).
@@ -52,8 +56,10 @@ from drake_ibvs.stability.basins import (
     RANDOM_BOX,
     SLICES,
     SweepSpec,
+    basin_study_6d,
     plot_sweep,
     run_sweep,
+    save_basin_study,
     save_sweep,
 )
 
@@ -109,6 +115,7 @@ class AnalysisFindings:
     trajectory_spectral_radius: dict
     sweeps: dict
     calibration: dict
+    basins_6d: dict = dataclasses.field(default_factory=dict)  # basins.basin_study_6d, saved
     figures: list = dataclasses.field(default_factory=list)  # file names
     elapsed_s: float = 0.0
     stage_s: dict = dataclasses.field(default_factory=dict)
@@ -254,7 +261,9 @@ def _large_errors_claim(f: AnalysisFindings) -> dict:
     )
     if "sensor" in fractions["stereo"]:
         failed = {
-            s: n for s, n in sweep["counts"].get("stereo/sensor", {}).items() if s != CONVERGED
+            s: n
+            for s, n in sweep["counts"].get("stereo", {}).get("sensor", {}).items()
+            if s not in (CONVERGED, Status.INFEASIBLE_START.label) and n
         }
         evidence += f"; with a finite sensor {fractions['stereo']['sensor']:.0%} converge"
         if failed:
@@ -552,7 +561,14 @@ def analyse_sweeps(out_dir, grid, samples, workers, progress) -> tuple:
     data, files = {}, []
     specs = {name: SweepSpec(slice=name, grid=grid) for name in SLICES}
     specs["random"] = SweepSpec(slice="random", samples=samples)
-    keys = ("fraction_converged", "counts", "runs_per_second", "num_runs", "stereo_vs_mono_desired")
+    keys = (
+        "fraction_converged",
+        "fractions",
+        "counts",
+        "runs_per_second",
+        "num_runs",
+        "stereo_vs_mono_desired",
+    )
     for name, spec in specs.items():
         progress(f"basin sweep: {name}")
         result = run_sweep(case2, spec, workers=workers)
@@ -563,6 +579,20 @@ def analyse_sweeps(out_dir, grid, samples, workers, progress) -> tuple:
         data[name] = {k: meta[k] for k in keys}
         data[name]["failures"] = sweep_failures(result)
     return data, files
+
+
+SAMPLES_6D = 100_000  # feasible starts per Jacobian choice and image (issue 10)
+SAMPLES_6D_QUICK = 1000
+
+
+def analyse_basins_6d(out_dir, samples, workers, progress) -> dict:
+    """The 6-D basin study of paper-case2 (``basins.basin_study_6d``), saved as
+    ``basins_6d.json`` and ``basins_6d_examples/``; returns what ``basins_6d.json`` holds."""
+    study = basin_study_6d(
+        load_scenario("paper-case2"), samples, workers=workers, progress=progress
+    )
+    json_path = save_basin_study(study, out_dir)[0]
+    return json.loads(Path(json_path).read_text())
 
 
 def analyse_calibration(grid, workers, progress) -> dict:
@@ -644,7 +674,13 @@ def plot_poles_and_gains(findings: AnalysisFindings, out_dir) -> list:
 
 
 def run_analysis(
-    out_dir: Path, grid: int = 13, samples: int = 200, workers=None, quick=False, progress=print
+    out_dir: Path,
+    grid: int = 13,
+    samples: int = 200,
+    workers=None,
+    quick=False,
+    progress=print,
+    samples_6d: int | None = None,
 ) -> AnalysisFindings:
     """Runs the whole analysis and draws its figures in ``out_dir``; returns the findings."""
     out_dir = Path(out_dir)
@@ -663,6 +699,9 @@ def run_analysis(
     trajectory, trajectory_files = timed("trajectory", analyse_trajectory, out_dir, progress)
     sweeps, sweep_files = timed("sweeps", analyse_sweeps, out_dir, grid, samples, workers, progress)
     calibration = timed("calibration", analyse_calibration, grid, workers, progress)
+    if samples_6d is None:
+        samples_6d = SAMPLES_6D_QUICK if quick else SAMPLES_6D
+    basins_6d = timed("basins_6d", analyse_basins_6d, out_dir, samples_6d, workers, progress)
     findings = AnalysisFindings(
         grid=grid,
         samples=samples,
@@ -674,6 +713,7 @@ def run_analysis(
         trajectory_spectral_radius=trajectory,
         sweeps=sweeps,
         calibration=calibration,
+        basins_6d=basins_6d,
         stage_s=stage_s,
     )
     files = plot_poles_and_gains(findings, out_dir)
@@ -684,12 +724,19 @@ def run_analysis(
 
 
 def analyse(
-    out_dir: Path, grid: int = 13, samples: int = 200, workers=None, quick=False, progress=print
+    out_dir: Path,
+    grid: int = 13,
+    samples: int = 200,
+    workers=None,
+    quick=False,
+    progress=print,
+    samples_6d: int | None = None,
 ) -> dict:
     """Runs the whole analysis; writes figures, ``report.md`` and ``analysis.json``; returns
-    ``analysis.json``'s content."""
+    ``analysis.json``'s content. ``samples_6d``: feasible starts per Jacobian and image of the
+    6-D basin study (default 10^5; 10^3 with ``quick``)."""
     out_dir = Path(out_dir)
-    findings = run_analysis(out_dir, grid, samples, workers, quick, progress)
+    findings = run_analysis(out_dir, grid, samples, workers, quick, progress, samples_6d)
     data = findings.to_dict()
     (out_dir / "analysis.json").write_text(json.dumps(data, indent=2) + "\n")
     (out_dir / "report.md").write_text(render_markdown(findings))
@@ -795,6 +842,160 @@ def _trajectory_text(trajectory: dict) -> str:
     return text + "."
 
 
+def _percent(fraction: dict) -> str:
+    if not fraction["feasible"]:
+        return "n/a (no feasible start)"
+    lo, hi = fraction["interval_95"]
+    return f"{fraction['converged']:.1%} [{lo:.1%}, {hi:.1%}]"
+
+
+def _holds_up_to(bins: list, level: float = 0.95):
+    """The upper edge of the last bin before the first (non-empty) one whose fraction converged
+    falls below ``level`` (None when the first does; the last edge when none does)."""
+    edge = None
+    for b in bins:
+        if b["feasible"] and b["converged"] < level:
+            return edge
+        edge = b["range"][1]
+    return edge
+
+
+def _basins_6d_sentences(study: dict) -> list:
+    """Sentences about the 6-D basins, each computed from the study's numbers."""
+    groups = study["groups"]
+    sentences = []
+    for image, label in (("unbounded", "an unbounded image"), ("sensor", "the finite sensor")):
+        ranked = sorted(
+            (
+                (k, g[image]["fraction"])
+                for k, g in groups.items()
+                if g[image]["fraction"]["feasible"]
+            ),
+            key=lambda kv: -kv[1]["converged"],
+        )
+        if not ranked:
+            continue
+        best, worst = ranked[0], ranked[-1]
+        sentences.append(
+            f"With {label}, `{best[0]}` has the largest basin ({_percent(best[1])} of its "
+            f"{best[1]['feasible']} feasible starts converge) and `{worst[0]}` the smallest "
+            f"({_percent(worst[1])})."
+        )
+    if "stereo" in groups and "mono_desired" in groups:
+        stereo, mono = groups["stereo"]["sensor"], groups["mono_desired"]["sensor"]
+        sentences.append(
+            f"The finite sensor admits {stereo['feasible_fraction']:.1%} of the box's starts for "
+            f"the stereo head (both images must hold every point) against "
+            f"{mono['feasible_fraction']:.1%} for one camera: basins are compared over each "
+            "loop's own feasible starts."
+        )
+        for image, d in study["stereo_vs_mono_desired"].items():
+            failures = {}
+            for example in d["stereo_only_examples"]:
+                failures[example["mono_desired"]] = failures.get(example["mono_desired"], 0) + 1
+            counts = groups["mono_desired"][image]["counts"]
+            main_failure = max(
+                (s for s in counts if s not in ("converged", "infeasible_start")),
+                key=lambda s: counts[s],
+            )
+            sentences.append(
+                f"Over the {d['compared']} starts feasible for both ({image} image), stereo "
+                f"converges where mono_desired does not from {d['stereo_only']} and the reverse "
+                f"from {d['mono_desired_only']}; mono_desired's most frequent failure is "
+                f"`{main_failure}` ({counts[main_failure]} runs)."
+            )
+    for kind, g in groups.items():
+        bins = g["unbounded"]["by_rotation"]
+        edge = _holds_up_to(bins)
+        nonempty = [b for b in bins if b["feasible"]]
+        last = nonempty[-1]
+        if edge is None:
+            text = "below 95 % already in the smallest rotation bin"
+        elif edge == bins[-1]["range"][1]:
+            text = "at least 95 % at every rotation size"
+        else:
+            text = f"at least 95 % for rotations up to {edge:g} deg"
+        sentences.append(
+            f"`{kind}` (unbounded image) converges from {text}; from rotations of "
+            f"{last['range'][0]:g}-{last['range'][1]:g} deg, {_percent(last)}."
+        )
+    return sentences
+
+
+def _basins_6d_lines(study: dict) -> list:
+    if not study:
+        return []
+    box = ", ".join(
+        f"{axis} +-{value:g} {study['box_units'][axis]}" for axis, value in study["box"].items()
+    )
+    lines = [
+        "",
+        "## Basins of attraction in 6-D (paper-case2, random starts)",
+        "",
+        f"X_err uniform in the box {box} (goal camera frame), seed {study['seed']}; for each "
+        f"Jacobian choice and image, the first {study['samples']} feasible starts of one stream "
+        "(infeasible starts, out of view or behind the camera, are not run); fractions converged "
+        "with 95 % Wilson intervals. Files: `basins_6d.json`, re-runnable disagreements in "
+        "`basins_6d_examples/`.",
+        "",
+        "| Jacobian | image | feasible starts | of the box | converged [95 %] | other outcomes |",
+        "|---|---|---:|---:|---|---|",
+    ]
+    for kind, by_image in study["groups"].items():
+        for image, g in by_image.items():
+            others = ", ".join(
+                f"`{s}` {n}"
+                for s, n in g["counts"].items()
+                if n and s not in ("converged", "infeasible_start")
+            )
+            lines.append(
+                f"| `{kind}` | {image} | {g['fraction']['feasible']} | "
+                f"{g['feasible_fraction']:.1%} | {_percent(g['fraction'])} | {others or 'none'} |"
+            )
+    lines += ["", "Converged by rotation angle of the initial error (unbounded image):", ""]
+    edges = [b["range"] for b in next(iter(study["groups"].values()))["unbounded"]["by_rotation"]]
+    lines.append("| Jacobian | " + " | ".join(f"{lo:g}-{hi:g} deg" for lo, hi in edges) + " |")
+    lines.append("|---|" + "---|" * len(edges))
+    for kind, by_image in study["groups"].items():
+        cells = [
+            f"{b['converged']:.0%} ({b['feasible']})" if b["feasible"] else "n/a"
+            for b in by_image["unbounded"]["by_rotation"]
+        ]
+        lines.append(f"| `{kind}` | " + " | ".join(cells) + " |")
+    lines += ["", "Converged by translation of the initial error (unbounded image):", ""]
+    edges = [
+        b["range"] for b in next(iter(study["groups"].values()))["unbounded"]["by_translation"]
+    ]
+    lines.append("| Jacobian | " + " | ".join(f"{lo:g}-{hi:g} m" for lo, hi in edges) + " |")
+    lines.append("|---|" + "---|" * len(edges))
+    for kind, by_image in study["groups"].items():
+        cells = [
+            f"{b['converged']:.0%} ({b['feasible']})" if b["feasible"] else "n/a"
+            for b in by_image["unbounded"]["by_translation"]
+        ]
+        lines.append(f"| `{kind}` | " + " | ".join(cells) + " |")
+    lines += [""] + [f"- {sentence}" for sentence in _basins_6d_sentences(study)]
+    examples = [
+        e
+        for d in study["stereo_vs_mono_desired"].values()
+        for key in ("stereo_only_examples", "mono_desired_only_examples")
+        for e in d[key]
+    ]
+    if examples:
+        lines += [
+            "",
+            "Examples (re-run with `drake-ibvs simulate FILE`, `--jacobian` the other):",
+            "",
+        ]
+        for e in examples[:6]:
+            other = "mono_desired" if e["converges_with"] == "stereo" else "stereo"
+            lines.append(
+                f"- `{e['scenario_file']}`: `{e['converges_with']}` converges, `{other}` ends "
+                f"`{e[other]}`."
+            )
+    return lines
+
+
 def render_markdown(findings: AnalysisFindings) -> str:
     """``report.md``: computed from the findings alone (no run, no file)."""
     f = findings
@@ -888,6 +1089,7 @@ def render_markdown(findings: AnalysisFindings) -> str:
     for name, sweep in f.sweeps.items():
         for image, d in sweep["stereo_vs_mono_desired"].items():
             lines.append(f"| {name} | {image} | {d['stereo_only']} | {d['mono_desired_only']} |")
+    lines += _basins_6d_lines(f.basins_6d)
     lines += [
         "",
         "## Calibration robustness (stereo, depth-roll slice)",

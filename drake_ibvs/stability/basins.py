@@ -609,10 +609,10 @@ def _stop_pool(pool) -> None:
                 process.kill()
 
 
-def sweep_chunks(base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH) -> list:
+def sweep_chunks(base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH, points=None) -> list:
     """The sweep's work as plain data: ``(key, indices, scenario_yaml, X_errs)`` per chunk, with
     ``key`` = (jacobian, sensor), at most ``batch`` samples each (independent of the executor)."""
-    points = spec.points()
+    points = spec.points() if points is None else points
     errors = np.array([spec.error(p).GetAsMatrix4() for p in points]).reshape(-1, 4, 4)
     chunks = []
     for kind in spec.jacobians:
@@ -631,6 +631,7 @@ def run_sweep(
     progress: bool = False,
     executor: concurrent.futures.Executor | None = None,
     batch: int = DEFAULT_BATCH,
+    points: np.ndarray | None = None,
 ) -> SweepResult:
     """Runs every sample of the sweep, chunk by chunk (``sweep_chunks``, ``run_chunk``).
 
@@ -640,6 +641,8 @@ def run_sweep(
         executor: any ``concurrent.futures.Executor`` to run the chunks on (e.g. a Dask
             ``Client(address).get_executor()``); it is not shut down here.
         batch: the most samples in one chunk (one batch loop).
+        points: the sample points to run instead of ``spec.points()`` (the random slices'
+            (N, 6) coordinates, m and deg).
 
     Raises:
         SweepInterrupted: on SIGINT or SIGTERM (in the main thread), after stopping the local
@@ -649,8 +652,8 @@ def run_sweep(
     if batch < 1:
         raise ValueError(f"batch must be at least 1 (got {batch})")
     workers = default_workers() if workers is None else workers
-    points = spec.points()
-    chunks = sweep_chunks(base, spec, batch)
+    points = spec.points() if points is None else np.asarray(points, dtype=float)
+    chunks = sweep_chunks(base, spec, batch, points)
     groups = {
         (kind, sensor): {
             "status": np.full(len(points), NOT_RUN),
@@ -736,6 +739,208 @@ def run_sweep(
     if signum is not None:
         raise SweepInterrupted(result, signum)
     return result
+
+
+# ---- the 6-D basin study --------------------------------------------------------------------------
+
+# The study's box: X_err uniform in translation (m) and roll, pitch, yaw (deg), each within +-
+# these half-widths (RANDOM_BOX: the goal camera frame; yaw covers every rotation about the optical
+# axis).
+STUDY_BOX = RANDOM_BOX
+STUDY_JACOBIANS = ("stereo", "mono_desired", "mono_current", "mono_mean")
+# Bins of the initial error's size: |t| (m) and the rotation angle of R_err (deg).
+TRANSLATION_BINS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.6)
+ROTATION_BINS = (0.0, 30.0, 60.0, 90.0, 120.0, 150.0, 180.0)
+
+
+def start_statuses(scenario: Scenario, X_errs) -> np.ndarray:
+    """Each start's status before any step (B codes): ``POINT_BEHIND_CAMERA``,
+    ``FEATURE_OUT_OF_VIEW`` (the loop's own camera rule, ``BatchCamera.status_of``),
+    ``UNREACHABLE`` (a SCARA that cannot place its head there), or 0 (feasible)."""
+    from drake_ibvs.batch import initial_pose_vectors
+    from drake_ibvs.systems.batch import BatchCamera
+
+    X_errs = np.asarray(X_errs, dtype=float).reshape(-1, 4, 4)
+    x_WC = initial_pose_vectors(scenario, X_errs)
+    p_WP = scenario.X_WO.multiply(scenario.p_OP.T).T
+    cam = scenario.camera
+    camera = BatchCamera(
+        p_WP,
+        cam.focal_length,
+        cam.baseline if scenario.jacobian_kind.is_stereo else None,
+        scenario.image_sensor,
+        cam.min_depth,
+        len(X_errs),
+    )
+    codes = camera.status_of(geometry.points_in_camera_batch(x_WC, p_WP)).astype(int)
+    if scenario.is_scara:
+        for b, X in enumerate(X_errs):
+            if codes[b] == 0 and not arm_reaches(scenario, RigidTransform(X)):
+                codes[b] = int(Status.UNREACHABLE)
+    return codes
+
+
+def _sizes(points: np.ndarray) -> tuple:
+    """(|t| in m, rotation angle in deg) of each point's X_err."""
+    translation = np.linalg.norm(points[:, :3], axis=1)
+    angles = np.array(
+        [np.degrees(error_from_point(p).rotation().ToAngleAxis().angle()) for p in points]
+    )
+    return translation, angles
+
+
+def _binned(values, edges, converged) -> list:
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        inside = (values >= lo) & ((values < hi) | (hi == edges[-1]) & (values <= hi))
+        n = int(np.count_nonzero(inside))
+        x = int(np.count_nonzero(converged & inside))
+        out.append({
+            "range": [lo, hi],
+            "feasible": n,
+            "converged": x / n if n else None,
+            "interval_95": wilson_interval(x, n),
+        })  # fmt: skip
+    return out
+
+
+def basin_study_6d(
+    base: Scenario,
+    samples: int = 100_000,
+    jacobians: tuple = STUDY_JACOBIANS,
+    seed: int = 0,
+    workers: int | None = None,
+    executor=None,
+    batch: int = DEFAULT_BATCH,
+    progress=None,
+    examples: int = 5,
+) -> dict:
+    """The 6-D basin study: for each Jacobian choice and image (unbounded, finite sensor), the
+    first ``samples`` feasible starts of one stream of X_err uniform in ``STUDY_BOX`` (seeded), run
+    to their outcome; plain data.
+
+    Returns:
+        ``box``, ``samples``, ``seed``; per Jacobian and image (``unbounded``/``sensor``):
+        ``drawn`` (starts drawn to find ``samples`` feasible ones), ``feasible_fraction`` of the
+        box with its interval, ``fraction`` (``converged``, ``interval_95``, ``feasible``),
+        ``counts`` (every status), ``by_translation`` and ``by_rotation`` (fraction converged per
+        size bin of the initial error), ``trajectory_steps``, ``elapsed_s``; and
+        ``stereo_vs_mono_desired`` per image: over the starts feasible and run for both, how many
+        converge with one only, with ``examples`` of each (their coordinates, the other's status
+        and the sample's scenario as YAML text, ``yaml_dump_typed``, to re-run).
+    """
+    rng = np.random.default_rng(seed)
+    box = np.array(list(STUDY_BOX.values()))
+    stream = np.zeros((0, 6))
+    images = {False: "unbounded", True: "sensor"}
+    needed = {(k, sensor): samples for k in jacobians for sensor in images}
+    chosen = {}
+    feasible_masks = {}
+    templates = {key: group_scenario(base, SweepSpec(), *key) for key in needed}
+    # Draw until every group has `samples` feasible starts (a finite sensor rejects most).
+    while True:
+        block = rng.uniform(-box, box, (max(samples, 1000), 6))
+        errors = np.array([error_from_point(p).GetAsMatrix4() for p in block])
+        stream = np.concatenate([stream, block])
+        for key, template in templates.items():
+            ok = start_statuses(template, errors) == 0
+            feasible_masks[key] = np.concatenate([feasible_masks.get(key, np.zeros(0, bool)), ok])
+        if all(np.count_nonzero(m) >= samples for m in feasible_masks.values()):
+            break
+    out = {
+        "box": dict(STUDY_BOX),
+        "box_units": {"tx": "m", "ty": "m", "tz": "m", "roll": "deg", "pitch": "deg", "yaw": "deg"},
+        "samples": samples,
+        "seed": seed,
+        "translation_bins_m": list(TRANSLATION_BINS),
+        "rotation_bins_deg": list(ROTATION_BINS),
+        "groups": {},
+        "stereo_vs_mono_desired": {},
+    }
+    outcomes = {}
+    for key, mask in feasible_masks.items():
+        kind, sensor = key
+        index = np.flatnonzero(mask)[:samples]
+        drawn = int(index[-1]) + 1 if len(index) else len(stream)
+        chosen[key] = index
+        if progress:
+            progress(f"6-D basin study: {kind}, {images[sensor]} ({samples} feasible starts)")
+        spec = SweepSpec(
+            slice="random", samples=samples, seed=seed, jacobians=(kind,), sensors=(sensor,)
+        )
+        result = run_sweep(
+            base, spec, workers=workers, executor=executor, batch=batch, points=stream[index]
+        )
+        codes = result.groups[key]["status"]
+        outcomes[key] = dict(zip(index.tolist(), codes.tolist(), strict=True))
+        converged = codes == Status.CONVERGED
+        translation, angle = _sizes(stream[index])
+        n_feasible = int(np.count_nonzero(mask[:drawn]))
+        out["groups"].setdefault(kind, {})[images[sensor]] = {
+            "drawn": drawn,
+            "feasible_fraction": n_feasible / drawn,
+            "feasible_fraction_interval_95": wilson_interval(n_feasible, drawn),
+            "fraction": result.fractions()[kind][images[sensor]],
+            "counts": result.counts()[kind][images[sensor]],
+            "by_translation": _binned(translation, TRANSLATION_BINS, converged),
+            "by_rotation": _binned(angle, ROTATION_BINS, converged),
+            "trajectory_steps": result.trajectory_steps,
+            "elapsed_s": result.elapsed,
+        }
+    if "stereo" in jacobians and "mono_desired" in jacobians:
+        converged = int(Status.CONVERGED)
+        for sensor, image in images.items():
+            a, b = outcomes[("stereo", sensor)], outcomes[("mono_desired", sensor)]
+            both = sorted(set(a) & set(b))
+            only = {
+                "stereo_only": [i for i in both if a[i] == converged != b[i]],
+                "mono_desired_only": [i for i in both if b[i] == converged != a[i]],
+            }
+            entry = {"compared": len(both), **{k: len(v) for k, v in only.items()}}
+            for name, indices in only.items():
+                other, statuses = ("mono_desired", b) if name == "stereo_only" else ("stereo", a)
+                kind = "stereo" if name == "stereo_only" else "mono_desired"
+                entry[f"{name}_examples"] = [
+                    {
+                        "point": stream[i].tolist(),
+                        other: Status(statuses[i]).label,
+                        "scenario_yaml": yaml_dump_typed(
+                            dataclasses.replace(
+                                templates[(other, sensor)].with_initial_error(
+                                    error_from_point(stream[i])
+                                ),
+                                name=f"{base.name}-6d-{image}-{name.replace('_', '-')}-{j}",
+                            )
+                        ),
+                        "converges_with": kind,
+                    }
+                    for j, i in enumerate(indices[:examples])
+                ]
+            out["stereo_vs_mono_desired"][image] = entry
+    return out
+
+
+def save_basin_study(study: dict, out_dir: Path, name: str = "basins_6d") -> list:
+    """Writes ``NAME.json`` (the study without the YAML texts) and each disagreement's scenario
+    as ``NAME_examples/<scenario name>.scenario.yaml`` (with the Jacobian that does not converge;
+    ``drake-ibvs simulate FILE`` re-runs it, ``--jacobian`` the other); returns the paths."""
+    out_dir = Path(out_dir)
+    folder = out_dir / f"{name}_examples"
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    data = json.loads(json.dumps(study))
+    for entry in data["stereo_vs_mono_desired"].values():
+        for key in ("stereo_only_examples", "mono_desired_only_examples"):
+            for example in entry.get(key, []):
+                text = example.pop("scenario_yaml")
+                scenario_name = parse_scenario(text).name
+                path = folder / f"{scenario_name}.scenario.yaml"
+                path.write_text(text)
+                example["scenario_file"] = f"{folder.name}/{path.name}"
+                paths.append(path)
+    json_path = out_dir / f"{name}.json"
+    json_path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+    return [json_path, *paths]
 
 
 def save_sweep(result: SweepResult, out_dir: Path, name: str = "sweep") -> list:
