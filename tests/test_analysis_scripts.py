@@ -45,7 +45,8 @@ def test_reproduce_paper_quick_writes_the_report(tmp_path):
     data = json.loads((out / "reproduce.json").read_text())
     assert data["model"]["duration_override"] == 1.0
     # 1 s runs do not converge: the report says what it measured.
-    assert data["cases"]["paper-case2"]["stereo"]["status"] == "max_time"
+    # (max_time is gone, issue 10 item 2: on its way at a steady rate is converging.)
+    assert data["cases"]["paper-case2"]["stereo"]["status"] == "converging"
     assert data["verdict"]["reproduced"] is False
     report = (out / "report.md").read_text()
     assert "**Smoke run:**" in report and "end of the 1 s run" in report

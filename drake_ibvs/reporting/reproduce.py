@@ -779,8 +779,9 @@ Claim: {verdict["claim"]} (paper, section 3, Fig. 5).
 
 ### One-dimensional sweeps of the initial error (outcome of each run)
 
-`max_time` means still converging at the end of the {model["duration"]:g} s run (the error shrank,
-but not to {model["convergence_tolerance"]:g} of its initial value). Maps over two-dimensional
+`converging` means still on its way at the end of the {model["duration"]:g} s run, at a steady rate
+(the error shrank, but not yet to {model["convergence_tolerance"]:g} of its initial value; its
+`time_to_tolerance` is extrapolated), `stalled` that it made no steady progress. Maps over two-dimensional
 slices, basins and the eq. 18 condition: `drake-ibvs analyse`.
 
 {sweep_tables}

@@ -135,7 +135,7 @@ def test_reproduce_case2_verdict_follows_the_statuses():
     assert "**Reproduced.**" in text
     assert "ends `diverged` after 37 steps" in text
 
-    stereo_fails = reproduction_findings({"mono_desired": "diverged", "stereo": "max_time"})
+    stereo_fails = reproduction_findings({"mono_desired": "diverged", "stereo": "converging"})
     text = reproduce.render_markdown(stereo_fails)
     assert stereo_fails.verdict()["reproduced"] is False
     assert "the stereo loop does not converge" in text
@@ -151,13 +151,13 @@ def test_reproduce_sentences_follow_sweeps_reading_linearisation_and_experiment(
     assert "**Confirmed.** With f x 1.15" in text and "**Reproduced.**" not in text
 
     changed = copy.deepcopy(findings)
-    changed.error_sweeps[0].statuses["mono_desired"]["3"] = "max_time"
+    changed.error_sweeps[0].statuses["mono_desired"]["3"] = "stalled"
     changed.sign_flipped.flipped_min_depth = 0.2
     changed.linearization.by_jacobian["mono_desired"]["eigenvalues"][1] = [0.9, 0.0]
     changed.experiment.runs[1].summary["status"] = "joint_limit"
     changed.experiment.runs[-1].summary["status"] = "diverged"
     text = reproduce.render_markdown(changed)
-    assert "end differently at 3 (stereo `converged`, mono_desired `max_time`)" in text
+    assert "end differently at 3 (stereo `converged`, mono_desired `stalled`)" in text
     assert "so the reading is feasible" in text and "not a feasible start" not in text
     assert "linearisations differ" in text
     assert "3 of 4 Jacobian choices converge" in text and "`mono_desired` `joint_limit`" in text
