@@ -405,19 +405,21 @@ class SweepResult:
     def rows(self) -> list:
         """One dict per finished sample: index, point, jacobian, sensor, and ``run_chunk``'s
         fields (None where undefined), ordered by Jacobian choice, sensor, index."""
-        out = []
+        return list(self.iter_rows())
+
+    def iter_rows(self):
+        """``rows``, one at a time (a large sweep keeps only its arrays)."""
         for kind in self.spec.jacobians:
             for sensor in self.spec.sensors:
                 arrays = self.groups[(kind, sensor)]
                 for i in np.flatnonzero(self._finished(kind, sensor)):
-                    out.append({
+                    yield {
                         "index": int(i),
                         "point": self.points[i].tolist(),
                         "jacobian": kind,
                         "sensor": sensor,
                         **_row_values(arrays, i),
-                    })  # fmt: skip
-        return out
+                    }
 
     @property
     def num_runs(self) -> int:
@@ -829,6 +831,30 @@ def basin_study_6d(
         converge with one only, with ``examples`` of each (their coordinates, the other's status
         and the sample's scenario as YAML text, ``yaml_dump_typed``, to re-run).
     """
+    workers = default_workers() if workers is None else workers
+    if executor is not None or workers == 1:
+        return _basin_study_6d(
+            base, samples, jacobians, seed, workers, executor, batch, progress, examples
+        )
+    # One local pool for every group (spawning one per group costs seconds each); stopped, with
+    # its workers, if anything (an interrupt) ends the study early.
+    pool = concurrent.futures.ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_pool_worker_init,
+    )
+    try:
+        study = _basin_study_6d(
+            base, samples, jacobians, seed, workers, pool, batch, progress, examples
+        )
+    except BaseException:
+        _stop_pool(pool)
+        raise
+    pool.shutdown(wait=True)
+    return study
+
+
+def _basin_study_6d(base, samples, jacobians, seed, workers, executor, batch, progress, examples):
     rng = np.random.default_rng(seed)
     box = np.array(list(STUDY_BOX.values()))
     stream = np.zeros((0, 6))
@@ -957,7 +983,7 @@ def save_sweep(result: SweepResult, out_dir: Path, name: str = "sweep") -> list:
     with open(csv_path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["index", *axes, "jacobian", "sensor", *FIELDS, "infeasible_reason"])
-        for r in result.rows:
+        for r in result.iter_rows():
             writer.writerow([
                 r["index"],
                 *r["point"],

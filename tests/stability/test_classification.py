@@ -55,7 +55,7 @@ def test_linear_regime_rate_and_time_to_tolerance_are_the_closed_forms(gain):
 @pytest.mark.parametrize("gain", [0.5, 1.0, 2.0])
 def test_a_run_cut_short_is_converging_and_extrapolates_the_true_time(gain):
     full = simulate(case1(gain, duration=60.0))
-    cut = simulate(case1(gain, duration=0.4 * full.time_to_tolerance))
+    cut = simulate(case1(gain, duration=PERIOD * round(0.4 * full.time_to_tolerance / PERIOD)))
     assert full.status is Status.CONVERGED and cut.status is Status.CONVERGING
     np.testing.assert_allclose(cut.contraction_rate, linear_rate(gain), rtol=2e-3)
     # Extrapolated from the last quarter of the short run, within a step of the measured time.
