@@ -155,7 +155,9 @@ def sweeps(scenario: Scenario, quick: bool) -> None:
     """Whole-sweep throughput on the default executor and on a 2-worker Dask LocalCluster, and
     the peak memory of a 10^5-sample sweep."""
     samples = 2000 if quick else 10_000
-    batch = 500
+    from drake_ibvs.stability.basins import DEFAULT_BATCH
+
+    batch = DEFAULT_BATCH
     print()
     print(f"whole sweeps: {samples} random starts (6-D box), stereo, unbounded, batch {batch}")
     print("| executor | elapsed s | runs/s | trajectory-steps | us per trajectory-step | CPU s |")

@@ -529,7 +529,10 @@ def make_parser():
     p.add_argument("--baseline-factor", type=float, default=1.0, help="assumed d / true d")
     p.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
     p.add_argument(
-        "--batch", type=int, default=500, help="the most samples simulated together (one chunk)"
+        "--batch",
+        type=int,
+        default=2000,  # basins.DEFAULT_BATCH
+        help="the most samples simulated together (one chunk)",
     )
     p.add_argument(
         "--scheduler",

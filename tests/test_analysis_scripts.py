@@ -10,7 +10,13 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SCRIPTS = ("reproduce_paper.py", "stability_analysis.py", "basins.py", "benchmark.py")
+SCRIPTS = (
+    "reproduce_paper.py",
+    "stability_analysis.py",
+    "basins.py",
+    "basins_6d.py",
+    "benchmark.py",
+)
 
 
 def _run(script, *args, cwd):
