@@ -28,7 +28,9 @@ def test_cli_simulate_writes_summary_trajectory_and_plot(tmp_path, valid_yaml):
     ):
         assert key in summary
     assert summary["jacobian"] == "stereo" and summary["steps"] == 40
-    assert summary["status"] == "max_time" and summary["converged"] is False
+    # Cut short on its way (max_time is gone, issue 10 item 2): converging, with its rate.
+    assert summary["status"] == "converging" and summary["converged"] is False
+    assert summary["contraction_rate"] < 0 and summary["time_to_tolerance"] > 2.0
     assert summary["final_error_norm"] < 0.2 * summary["initial_error_norm"]
     with open(out / "trajectory.csv") as f:
         rows = list(csv.reader(f))
@@ -191,6 +193,8 @@ def test_cli_analyse_writes_the_documented_keys(tmp_path):
                 "3",
                 "--samples",
                 "4",
+                "--samples-6d",
+                "50",
                 "--quick",
                 "--workers",
                 "2",
@@ -216,6 +220,15 @@ def test_cli_analyse_writes_the_documented_keys(tmp_path):
         assert set(sweep["stereo_vs_mono_desired"]) == {"unbounded", "sensor"}
     assert (out / "report.md").read_text().count("| ") > 20
     assert len(data["claims"]) == 5
+    # The 6-D basin study: every Jacobian choice and image, 50 feasible starts each, intervals.
+    study = data["basins_6d"]
+    assert set(study["groups"]) == {"stereo", "mono_desired", "mono_current", "mono_mean"}
+    for by_image in study["groups"].values():
+        for group in by_image.values():
+            assert group["fraction"]["feasible"] == 50
+            lo, hi = group["fraction"]["interval_95"]
+            assert lo <= group["fraction"]["converged"] <= hi
+    assert "Basins of attraction in 6-D" in (out / "report.md").read_text()
 
 
 def test_cli_version_module_entry_point_and_help_with_defaults():
@@ -361,6 +374,8 @@ def test_cli_refuses_bad_counts_before_any_work(tmp_path, capsys):
         ["sweep", "paper-case1", "--workers", "0"],
         ["sweep", "paper-case1", "--workers", "100000"],
         ["sweep", "paper-case1", "--grid", "1"],
+        ["sweep", "paper-case1", "--batch", "0"],
+        ["sweep", "paper-case1", "--scheduler", "localhost"],  # not an address: tcp://HOST:PORT
         ["analyse", "--grid", "0"],
         ["analyse", "--samples", "-1"],
     ):
