@@ -265,6 +265,7 @@ def test_every_range_end_is_where_the_documentation_puts_it(
         ({"target.points": [[0, 0, 0], [100.001, 0, 0], [0, 0.1, 0]]}, "target.points[1]"),
         ({"target.points": [[0, 0, 0]] * 2}, "target.points"),
         ({"target.points": [[0, 0, 0], [0.1, 0], [0, 0.1, 0]]}, "target.points[1]"),  # 2 numbers
+        ({"target.points": [[10**400, 0, 0], [0.1, 0, 0], [0, 0.1, 0]]}, "target.points[0][0]"),
         ({"target.points": [[0, 0, 0], [0.1, 0, 0, 0], [0, 0.1, 0]]}, "target.points[1]"),
         ({"target.points": [[0.0, 0.01 * i, 0.0] for i in range(1001)]}, "target.points"),
     ],
