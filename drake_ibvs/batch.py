@@ -48,8 +48,14 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from drake_ibvs import geometry
-from drake_ibvs.conventions import ArmLaw, Robot, Status, Vision
-from drake_ibvs.loop import desired_features, error_floor, scara_goal_reachable
+from drake_ibvs.conventions import Robot, Status, Vision
+from drake_ibvs.loop import (
+    controller_parameters,
+    desired_features,
+    divergence_threshold,
+    error_floor,
+    scara_goal_reachable,
+)
 from drake_ibvs.scenarios import Scenario
 from drake_ibvs.simulation import classify, convergence_threshold, rate_window
 from drake_ibvs.systems import scara
@@ -65,8 +71,7 @@ from drake_ibvs.systems.batch import (
     to_batch,
 )
 from drake_ibvs.systems.camera import GeometricCamera_
-from drake_ibvs.systems.controller import DesiredFeatures_, IbvsParameters
-from drake_ibvs.systems.robot_controller import SCARA_TWIST_SELECTION
+from drake_ibvs.systems.controller import DesiredFeatures_
 
 
 @dataclasses.dataclass
@@ -226,26 +231,13 @@ def build_batch_loop(
         "batch_feature_extraction", BatchFeatureExtractor(len(p_WP), kind.is_stereo, B)
     )
     s_initial = camera.project(geometry.points_in_camera_batch(x_WC_initial, p_WP))
-    # As loop._add_controller's parameters.
-    consistent_arm = scenario.is_scara and scenario.arm_law is ArmLaw.CONSISTENT
-    parameters = IbvsParameters(
-        kind=kind,
-        num_points=len(p_WP),
-        period=ctl.period,
-        gain=ctl.gain,
-        focal_length=scenario.assumed_focal_length,
-        baseline=scenario.assumed_baseline if kind.is_stereo else None,
-        desired_depths=None
-        if kind.is_stereo
-        else scenario.X_CO_desired.multiply(scenario.p_OP.T).T[:, 2],
-        latency_periods=ctl.latency_periods,
-        rank_tolerance=ctl.rank_tolerance,
-        twist_selection=SCARA_TWIST_SELECTION if consistent_arm else None,
-    )
     initial_error_norms = np.linalg.norm(s_initial - s_desired, axis=1)
     controller = builder.AddNamedSystem(
         "batch_ibvs_controller",
-        BatchIbvsController(parameters, scenario.divergence_ratio * initial_error_norms),
+        BatchIbvsController(
+            controller_parameters(scenario),
+            divergence_threshold(scenario, initial_error_norms),
+        ),
     )
     watch = {
         "desired_features": s_desired,

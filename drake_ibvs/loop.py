@@ -327,13 +327,18 @@ def _add_rendered_vision(builder, scenario: Scenario, camera, X_WO) -> _Extracti
     return _Extraction(extractor, head.head_pose)
 
 
-def _add_controller(builder, scenario: Scenario, camera, extractor, s_desired, X_WO):
-    """The IBVS law, its desired features (a source) and, for the oracles, the true depths."""
+def divergence_threshold(scenario: Scenario, initial_error_norm):
+    """The error norm above which the loop stops as diverged: ``divergence_ratio`` times the
+    initial error, or times the error floor for a start at the goal (float or array)."""
+    return scenario.divergence_ratio * np.maximum(initial_error_norm, error_floor(scenario))
+
+
+def controller_parameters(scenario: Scenario, max_error_norm: float = np.inf) -> IbvsParameters:
+    """The IBVS law's parameters for a scenario (shared by the single and the batched loops)."""
     kind = scenario.jacobian_kind
     ctl = scenario.controller
-    s_initial = initial_features(scenario, camera, X_WO)
     consistent_arm = scenario.is_scara and scenario.arm_law is ArmLaw.CONSISTENT
-    parameters = IbvsParameters(
+    return IbvsParameters(
         kind=kind,
         num_points=len(scenario.p_OP),
         period=ctl.period,
@@ -345,9 +350,18 @@ def _add_controller(builder, scenario: Scenario, camera, extractor, s_desired, X
         else scenario.X_CO_desired.multiply(scenario.p_OP.T).T[:, 2],
         latency_periods=ctl.latency_periods,
         rank_tolerance=ctl.rank_tolerance,
-        max_error_norm=scenario.divergence_ratio
-        * max(float(np.linalg.norm(s_initial - s_desired)), error_floor(scenario)),
+        max_error_norm=float(max_error_norm),
         twist_selection=SCARA_TWIST_SELECTION if consistent_arm else None,
+    )
+
+
+def _add_controller(builder, scenario: Scenario, camera, extractor, s_desired, X_WO):
+    """The IBVS law, its desired features (a source) and, for the oracles, the true depths."""
+    kind = scenario.jacobian_kind
+    s_initial = initial_features(scenario, camera, X_WO)
+    parameters = controller_parameters(
+        scenario,
+        max_error_norm=divergence_threshold(scenario, np.linalg.norm(s_initial - s_desired)),
     )
     controller = builder.AddNamedSystem("ibvs_controller", IbvsController_[float](parameters))
     source = builder.AddNamedSystem("desired_features", DesiredFeatures_[float](s_desired))

@@ -398,3 +398,17 @@ def test_geometry_batch_forms_equal_the_single_forms():
         geometry.pseudo_inverse_apply(Ji, ei, 1e-6) for Ji, ei in zip(J[1:], e[1:], strict=True)
     ]
     np.testing.assert_allclose(E[1:], np.array(singles), rtol=1e-10, atol=1e-14)
+
+
+def test_a_batch_start_at_the_goal_converges_as_the_single_run_does(case1):
+    """Both loops take the divergence threshold from ``loop.divergence_threshold`` (a start at
+    the goal has a zero initial error: the floor keeps the threshold above zero)."""
+    from pydrake.common.schema import Transform
+
+    from drake_ibvs.batch import simulate_batch
+
+    scenario = dataclasses.replace(case1, initial_error=Transform(), duration=1.0)
+    single = simulate(scenario)
+    batch = simulate_batch(scenario, [RigidTransform()])
+    assert single.status is Status.CONVERGED
+    assert batch.status_codes[0] == Status.CONVERGED
