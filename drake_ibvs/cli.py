@@ -291,11 +291,12 @@ def _dask_executor(address: str):
 
 
 def cmd_sweep(args, console):
+    from drake_ibvs.reporting.plotting import plot_sweep
+    from drake_ibvs.reporting.records import write_scenario_yaml
     from drake_ibvs.stability.basins import (
         SweepInterrupted,
         SweepSpec,
         Terminated,
-        plot_sweep,
         run_sweep,
         save_sweep,
         terminate_as_exception,
@@ -351,6 +352,8 @@ def cmd_sweep(args, console):
                     f"{files[-1]} (complete: false)",
                 ) from None
             files = save_sweep(result, out)
+            # The base scenario, every default filled in: `drake-ibvs sweep DIR/scenario.yaml`.
+            files.append(write_scenario_yaml(scenario, out / "scenario.yaml"))
             if not spec.is_random:
                 files.append(plot_sweep(result, out / "sweep.png"))
     except KeyboardInterrupt:

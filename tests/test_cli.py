@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from drake_ibvs.cli import main
+from drake_ibvs.scenarios import load_scenario
 
 
 def test_cli_simulate_writes_summary_trajectory_and_plot(tmp_path, valid_yaml):
@@ -177,6 +178,8 @@ def test_cli_sweep_and_bad_arguments(tmp_path, capsys):
         == 0
     )
     assert (out / "sweep.csv").exists() and (out / "sweep.png").exists()
+    rerun = load_scenario(str(out / "scenario.yaml"))  # the base scenario, resolved
+    assert rerun.name == "paper-case1" and rerun.controller == load_scenario("paper-case1").controller
     assert main(["sweep", "paper-case1", "--grid", "0"]) == 2
     assert "--grid" in capsys.readouterr().err
 

@@ -49,6 +49,7 @@ from matplotlib.figure import Figure  # figures without pyplot: no backend is se
 
 from drake_ibvs.conventions import Robot, Status
 from drake_ibvs.loop import build_loop
+from drake_ibvs.reporting.plotting import plot_sweep
 from drake_ibvs.scenarios import load_scenario
 from drake_ibvs.simulation import simulate
 from drake_ibvs.stability import condition, linearization
@@ -57,7 +58,6 @@ from drake_ibvs.stability.basins import (
     SLICES,
     SweepSpec,
     basin_study_6d,
-    plot_sweep,
     run_sweep,
     save_basin_study,
     save_sweep,

@@ -106,22 +106,6 @@ SLICE_NAMES = (*ALL_SLICES, *RANDOM_SLICES)
 RANDOM_BOX = {"tx": 0.3, "ty": 0.3, "tz": 0.4, "roll": 45.0, "pitch": 45.0, "yaw": 180.0}
 SCARA_AXES = ("tx", "ty", "tz", "yaw")
 STATUS_ORDER = [s.label for s in Status if s is not Status.RUNNING]
-STATUS_COLOURS = {
-    Status.RUNNING: "#ffffff",
-    Status.CONVERGED: "#2e7d32",
-    Status.CONVERGING: "#9ccc65",
-    Status.DIVERGED: "#c62828",
-    Status.POINT_BEHIND_CAMERA: "#6a1b9a",
-    Status.FEATURE_OUT_OF_VIEW: "#ef6c00",
-    Status.SINGULAR_JACOBIAN: "#1565c0",
-    Status.INVALID_DISPARITY: "#00838f",
-    Status.JOINT_LIMIT: "#5d4037",
-    Status.UNREACHABLE: "#9e9e9e",
-    Status.ARM_SINGULARITY: "#000000",
-    Status.FEATURE_LOST: "#f06292",
-    Status.STALLED: "#fbc02d",
-    Status.INFEASIBLE_START: "#e0e0e0",
-}
 # Why a start is infeasible (sweep.csv's infeasible_reason; counts in sweep.json).
 INFEASIBLE_REASONS = {
     Status.POINT_BEHIND_CAMERA: "behind_camera",
@@ -1011,61 +995,3 @@ def save_sweep(result: SweepResult, out_dir: Path, name: str = "sweep") -> list:
     meta["files"] = [csv_path.name, npz_path.name]
     json_path.write_text(json.dumps(meta, indent=2, allow_nan=False) + "\n")
     return [csv_path, npz_path, json_path]
-
-
-def plot_sweep(result: SweepResult, path: Path) -> Path:
-    """Status maps of a slice sweep: one panel per Jacobian choice and sensor setting."""
-    from matplotlib.colors import BoundaryNorm, ListedColormap
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Rectangle
-
-    spec = result.spec
-    if spec.is_random:
-        raise ValueError("maps are for slice sweeps")
-    (n0, u0, lo0, hi0), (n1, u1, lo1, hi1) = ALL_SLICES[spec.slice].axes
-    codes = [s.value for s in Status]
-    colours = [STATUS_COLOURS[s] for s in Status]
-    cmap = ListedColormap(colours[: len(codes)])
-    norm = BoundaryNorm(np.arange(len(codes) + 1) - 0.5, cmap.N)
-    panels = [(k, s) for k in spec.jacobians for s in spec.sensors]
-    fig = Figure(figsize=(4.2 * len(spec.jacobians), 3.8 * len(spec.sensors)))
-    axes = fig.subplots(len(spec.sensors), len(spec.jacobians), squeeze=False)
-    for (kind, sensor), ax in zip(panels, axes.T.ravel(), strict=True):
-        grid = result.status_grid(kind, sensor)
-        h0, h1 = (hi0 - lo0) / (2 * (spec.grid - 1)), (hi1 - lo1) / (2 * (spec.grid - 1))
-        ax.imshow(
-            grid,
-            origin="lower",
-            extent=[lo0 - h0, hi0 + h0, lo1 - h1, hi1 + h1],  # cells centred on the samples
-            aspect="auto",
-            cmap=cmap,
-            norm=norm,
-            interpolation="nearest",
-        )
-        fraction = result.fractions()[kind]["sensor" if sensor else "unbounded"]
-        converged = (
-            "no feasible start"
-            if fraction["feasible"] == 0
-            else (f"{fraction['converged']:.0%} of {fraction['feasible']} feasible converged")
-        )
-        ax.set_title(
-            f"{kind}, {'finite sensor' if sensor else 'unbounded'}: {converged}", fontsize=9
-        )
-        ax.set_xlabel(f"{n0} ({u0})")
-        ax.set_ylabel(f"{n1} ({u1})")
-    present = sorted({c for k, s in panels for c in np.unique(result.status_grid(k, s))})
-    handles = [Rectangle((0, 0), 1, 1, color=colours[c]) for c in present]
-    fig.legend(
-        handles,
-        [Status(c).label for c in present],
-        loc="lower center",
-        ncol=len(present),
-        fontsize=8,
-    )
-    fig.suptitle(
-        f"{result.scenario}: outcome by initial error ({ALL_SLICES[spec.slice].description})",
-        fontsize=10,
-    )
-    fig.tight_layout(rect=(0, 0.06, 1, 0.95))
-    fig.savefig(path, dpi=100)
-    return Path(path)
