@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from pydrake.math import RigidTransform, RollPitchYaw
 
@@ -104,10 +104,13 @@ def test_gain_sweep_follows_one_minus_lambda_T(case2):
 def test_stereo_condition_eigenvalues_are_exactly_one_with_exact_calibration(t, rpy):
     scenario = load_scenario("paper-case2")
     X_CO = (scenario.X_CO_desired.inverse() @ RigidTransform(RollPitchYaw(*rpy), list(t))).inverse()
+    # J_true is central differences of the projection (stability.condition): its error grows as a
+    # point nears the camera (1.3e-6 at 2.4 mm). Poses with every point at least 5 cm in front
+    # keep it below 1e-7; the analytic stereo Jacobian must match to that.
+    p_CP = X_CO.multiply(scenario.p_OP.T).T
+    assume(p_CP[:, 2].min() >= 0.05)
     eigenvalues = condition.condition_eigenvalues(scenario, X_CO)
-    if eigenvalues is None:  # a point behind the camera: no image
-        return
-    np.testing.assert_allclose(eigenvalues, 1.0, atol=1e-9)
+    np.testing.assert_allclose(eigenvalues, 1.0, rtol=0, atol=1e-7)
 
 
 def test_monocular_condition_is_exact_at_the_goal_and_not_away(case2):
