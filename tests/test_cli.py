@@ -179,7 +179,9 @@ def test_cli_sweep_and_bad_arguments(tmp_path, capsys):
     )
     assert (out / "sweep.csv").exists() and (out / "sweep.png").exists()
     rerun = load_scenario(str(out / "scenario.yaml"))  # the base scenario, resolved
-    assert rerun.name == "paper-case1" and rerun.controller == load_scenario("paper-case1").controller
+    assert (
+        rerun.name == "paper-case1" and rerun.controller == load_scenario("paper-case1").controller
+    )
     assert main(["sweep", "paper-case1", "--grid", "0"]) == 2
     assert "--grid" in capsys.readouterr().err
 

@@ -453,14 +453,21 @@ def test_pseudo_inverse_batch_equals_single(seed, tolerance):
     E, ok = geometry.pseudo_inverse_apply_batch(np.stack(Js), es, tolerance)
     for J, e, Eb, okb in zip(Js, es, E, ok, strict=True):
         single = geometry.pseudo_inverse_apply(J, e, tolerance)
+        ratio = geometry.singular_value_ratio(J)
+        if abs(ratio - tolerance) <= 1e-9 * tolerance:
+            # Exactly at the tolerance: two SVD implementations (LAPACK's gesdd called directly,
+            # numpy's batched svd) may round sigma_min / sigma_max to either side of it.
+            continue
         assert okb == (single is not None)
         if single is None:
             np.testing.assert_array_equal(Eb, 0.0)
         else:
-            ratio = geometry.singular_value_ratio(J)
-            np.testing.assert_allclose(
-                Eb, single, rtol=0, atol=64 * EPS / ratio * np.linalg.norm(single)
-            )
+            # Two backward-stable least-squares solves differ by the perturbation bound
+            # eps (cond |x| + cond^2 |r|) (sigma_max-scaled residual: e is not in J's range).
+            cond, sigma_max = 1.0 / ratio, np.linalg.norm(J, 2)
+            r_norm = np.linalg.norm(e - J @ single) / sigma_max
+            bound = 64 * EPS * (cond * np.linalg.norm(single) + cond**2 * r_norm)
+            np.testing.assert_allclose(Eb, single, rtol=0, atol=bound)
     empty, ok0 = geometry.pseudo_inverse_apply_batch(np.zeros((0, 10, 6)), np.zeros((0, 10)), 1e-6)
     assert empty.shape == (0, 6) and ok0.shape == (0,)
 
