@@ -19,9 +19,7 @@ from pathlib import Path
 from drake_ibvs.conventions import JacobianKind
 from drake_ibvs.reporting.plotting import plot_sweep
 from drake_ibvs.scenarios import load_scenario
-from drake_ibvs.stability.basins import SLICES, SweepSpec, run_sweep, save_sweep
-
-SENSORS = {"off": (False,), "on": (True,), "both": (False, True)}
+from drake_ibvs.stability.basins import SENSOR_CHOICES, SLICES, SweepSpec, run_sweep, save_sweep
 
 
 def main(argv=None):
@@ -41,7 +39,9 @@ def main(argv=None):
         choices=[k.value for k in JacobianKind],
         default=["stereo", "mono_desired", "mono_mean"],
     )
-    parser.add_argument("--sensor", choices=list(SENSORS), default="both", help="finite sensor")
+    parser.add_argument(
+        "--sensor", choices=list(SENSOR_CHOICES), default="both", help="finite sensor"
+    )
     parser.add_argument("--workers", type=int, default=None, help="processes (default: per core)")
     parser.add_argument("--out", help="output folder (default out/sweep-SCENARIO-SLICE)")
     parser.add_argument("--quick", action="store_true", help="smoke run (see above)")
@@ -56,7 +56,7 @@ def main(argv=None):
         samples=args.samples,
         seed=args.seed,
         jacobians=tuple(args.jacobians),
-        sensors=SENSORS[args.sensor],
+        sensors=SENSOR_CHOICES[args.sensor],
     )
     out = Path(args.out or f"out/sweep-{scenario.name}-{args.slice}")
     result = run_sweep(scenario, spec, workers=args.workers)

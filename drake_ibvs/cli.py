@@ -294,6 +294,7 @@ def cmd_sweep(args, console):
     from drake_ibvs.reporting.plotting import plot_sweep
     from drake_ibvs.reporting.records import write_scenario_yaml
     from drake_ibvs.stability.basins import (
+        SENSOR_CHOICES,
         SweepInterrupted,
         SweepSpec,
         Terminated,
@@ -315,7 +316,7 @@ def cmd_sweep(args, console):
         if not value > 0:
             raise ScenarioError(name, f"must be > 0 (got {value})")
     scenario = _load(args)
-    sensors = {"off": (False,), "on": (True,), "both": (False, True)}[args.sensor]
+    sensors = SENSOR_CHOICES[args.sensor]
     spec = SweepSpec(
         slice=args.slice,
         grid=args.grid,

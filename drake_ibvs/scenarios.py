@@ -293,6 +293,14 @@ class Scenario:
         return scenario
 
 
+def _optional_inner(schema):
+    """``(X, True)`` for a schema ``X | None``, else ``(schema, False)``."""
+    if typing.get_origin(schema) in (typing.Union, types.UnionType):
+        (inner,) = [a for a in typing.get_args(schema) if a is not type(None)]
+        return inner, True
+    return schema, False
+
+
 def _override(obj, keys, value, path, prefix):
     """``obj`` (a dataclass or a Transform) with the field ``keys`` set to ``value``."""
     key, rest = keys[0], keys[1:]
@@ -317,16 +325,14 @@ def _override(obj, keys, value, path, prefix):
         return dataclasses.replace(obj, **{key: _decoded(value, schema, field)})
     current = getattr(obj, key)
     if current is None:  # an absent optional section: start from its defaults
-        (schema,) = [a for a in typing.get_args(schema) if a is not type(None)]
-        current = schema()
+        current = _optional_inner(schema)[0]()
     return dataclasses.replace(obj, **{key: _override(current, rest, value, path, field)})
 
 
 def _decoded(value, schema, field):
     """A value for a field of type ``schema``: checked, and parsed when given as YAML text."""
     structured = dataclasses.is_dataclass(schema) or schema in (Transform, Rotation)
-    optional = typing.get_origin(schema) in (typing.Union, types.UnionType)
-    inner = [a for a in typing.get_args(schema) if a is not type(None)] if optional else [schema]
+    inner = [_optional_inner(schema)[0]]
     if isinstance(value, str) and schema is not str:
         if structured or (len(inner) == 1 and dataclasses.is_dataclass(inner[0])):
             target = schema if structured else inner[0]
@@ -351,10 +357,9 @@ def _decoded(value, schema, field):
 
 def _as_floats(value, schema, field):
     """A checked raw value with its float leaves read as Drake's loader reads them."""
-    if typing.get_origin(schema) in (typing.Union, types.UnionType):
-        if value is None:
-            return None
-        (schema,) = [a for a in typing.get_args(schema) if a is not type(None)]
+    schema, optional = _optional_inner(schema)
+    if optional and value is None:
+        return None
     if schema is float:
         return _yaml_number(value, field)
     if typing.get_origin(schema) is list:
@@ -573,12 +578,10 @@ def _yaml_number(value, field):
 
 def _check_shape(value, schema, field):
     """Checks a raw YAML value against the schema's types, so errors name the field."""
+    schema, optional = _optional_inner(schema)
+    if optional and value is None:
+        return
     origin = typing.get_origin(schema)
-    if origin in (typing.Union, types.UnionType):  # X | None
-        if value is None:
-            return
-        (schema,) = [a for a in typing.get_args(schema) if a is not type(None)]
-        origin = typing.get_origin(schema)
     name = field or "scenario"
     if dataclasses.is_dataclass(schema):
         if field == "":
@@ -790,12 +793,10 @@ def _number(value, field, key=None, open_low=False, open_high=False):
 def _check_object(value, schema, field):
     """Checks a Python value against the schema's types (for a hand-built ``Scenario``)."""
     name = field or "scenario"
+    schema, optional = _optional_inner(schema)
+    if optional and value is None:
+        return
     origin = typing.get_origin(schema)
-    if origin in (typing.Union, types.UnionType):  # X | None
-        if value is None:
-            return
-        (schema,) = [a for a in typing.get_args(schema) if a is not type(None)]
-        origin = typing.get_origin(schema)
     if dataclasses.is_dataclass(schema):
         _require(isinstance(value, schema), name, f"must be a {schema.__name__}")
         for f in dataclasses.fields(schema):

@@ -58,6 +58,9 @@ from drake_ibvs.scenarios import Scenario, ScenarioError, SensorConfig, parse_sc
 from drake_ibvs.simulation import simulate
 from drake_ibvs.systems import scara
 
+# The command line's --sensor choices: which image settings a sweep runs (False: unbounded).
+SENSOR_CHOICES = {"off": (False,), "on": (True,), "both": (False, True)}
+
 
 @dataclasses.dataclass(frozen=True)
 class Slice:
