@@ -1,6 +1,6 @@
 """The drake-ibvs command line: simulate, compare, linearise and analyse IBVS loops.
 
-  drake-ibvs simulate SCENARIO    one run: summary.json, trajectory.csv, scenario.yaml, run.png
+  drake-ibvs simulate SCENARIO    one run: summary.json, trajectory.csv, scenario.yaml, figures
   drake-ibvs compare SCENARIO     every Jacobian choice on one scenario (the Fig. 5 / 6 analogue)
   drake-ibvs linearize SCENARIO   the closed loop linearised at its goal: linearization.json
   drake-ibvs reproduce            the paper's cases and experiment, figures and report.md
@@ -148,28 +148,23 @@ def _remove_previous_run(out: Path) -> None:
 
 
 def cmd_simulate(args, console):
-    from drake_ibvs.reporting.plotting import plot_run
-    from drake_ibvs.reporting.records import write_atomically, write_run
+    from drake_ibvs.reporting.plotting import write_run_figures
+    from drake_ibvs.reporting.records import write_run
     from drake_ibvs.simulation import simulate
 
     scenario = _load(args)
     if args.save_frames and scenario.camera.sensor is None:
         raise ScenarioError("camera.sensor", "--save-frames needs a finite sensor")
-    if args.meshcat_html and not scenario.is_scara:
-        raise ScenarioError(
-            "robot",
-            "--meshcat-html shows SCARA runs only (robot: scara_kinematic or scara_dynamic)",
-        )
     out = _output_folder(args.out or f"out/{scenario.name}-{scenario.controller.jacobian}")
     result = simulate(scenario, max_steps=args.max_steps)
-    write_atomically(out / "run.png", lambda path: plot_run(result, path))
-    write_run(result, out, extra_files=["run.png"])
+    figures = [path.name for path in write_run_figures(result, out, args.format)]
+    write_run(result, out, extra_files=figures)
     reason = f" ({result.failure_reason})" if result.failure_reason else ""
     console.result(
         f"{scenario.name} [{result.jacobian}, {scenario.robot}]: {result.status.label}{reason} "
         f"after {result.steps} steps ({result.times[-1]:g} s), error "
         f"{result.initial_error_norm:.4g} -> {result.final_error_norm:.4g} m; wrote "
-        f"{out}/summary.json, trajectory.csv, scenario.yaml, run.png"
+        f"{out}/summary.json, trajectory.csv, scenario.yaml, {', '.join(figures)}"
     )
     if args.meshcat_html:
         from drake_ibvs.reporting.meshcat_replay import record_html
@@ -196,7 +191,7 @@ def cmd_compare(args, console):
             f"{result.jacobian:<13} {result.status.label:<20} steps {result.steps:>4}  "
             f"error {result.initial_error_norm:.4g} -> {result.final_error_norm:.4g} m"
         )
-    files = plot_comparison(results, out, scenario.name)
+    files = plot_comparison(results, out, scenario.name, args.format)
     console.result(f"wrote {', '.join(str(f) for f in files)} and one folder per Jacobian in {out}")
 
 
@@ -235,7 +230,7 @@ def cmd_reproduce(args, console):
     from drake_ibvs.reporting.reproduce import reproduce
 
     out = _output_folder(args.out or "out/reproduce")
-    data = reproduce(out, progress=console.progress)
+    data = reproduce(out, progress=console.progress, figure_format=args.format)
     verdict = data["verdict"]
     console.result(f"claim: {verdict['claim']}")
     console.result(
@@ -356,7 +351,7 @@ def cmd_sweep(args, console):
             # The base scenario, every default filled in: `drake-ibvs sweep DIR/scenario.yaml`.
             files.append(write_scenario_yaml(scenario, out / "scenario.yaml"))
             if not spec.is_random:
-                files.append(plot_sweep(result, out / "sweep.png"))
+                files.append(plot_sweep(result, out / f"sweep.{args.format}"))
     except KeyboardInterrupt:
         raise _interrupted(2, "before the sweep ran or while saving it; nothing saved") from None
     except Terminated:
@@ -419,6 +414,7 @@ def cmd_analyse(args, console):
                 quick=args.quick,
                 progress=console.progress,
                 samples_6d=args.samples_6d,
+                figure_format=args.format,
             )
     except SweepInterrupted as e:
         raise save_interrupted(e.signum, e.result) from None
@@ -460,6 +456,19 @@ def _add_scenario_arguments(p, jacobian=True):
     )
 
 
+# plotting.FORMATS (a test pins them equal), here so that --help imports no plotting.
+FIGURE_FORMATS = ("png", "svg", "pdf")
+
+
+def _add_format_argument(p):
+    p.add_argument(
+        "--format",
+        choices=FIGURE_FORMATS,
+        default="png",
+        help="the figures' file format (svg, pdf: vector, for papers)",
+    )
+
+
 def make_parser():
     parser = _Parser(prog="drake-ibvs", description=__doc__)
     parser.add_argument("--version", action="version", version=f"drake-ibvs {__version__}")
@@ -481,18 +490,22 @@ def make_parser():
     _add_scenario_arguments(p)
     p.add_argument("--out", help="output folder (default: out/SCENARIO-JACOBIAN)")
     p.add_argument(
-        "--meshcat-html", metavar="FILE", help="SCARA runs: save a 3D replay as standalone HTML"
+        "--meshcat-html",
+        metavar="FILE",
+        help="save a 3D replay (camera frame, path, target; the SCARA) as standalone HTML",
     )
     p.add_argument(
         "--save-frames",
         metavar="DIR",
         help="save rendered frames with the detected and desired features",
     )
+    _add_format_argument(p)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("compare", parents=[common], help="run every Jacobian choice on a scenario")
     _add_scenario_arguments(p, jacobian=False)
     p.add_argument("--out", help="output folder (default: out/compare-SCENARIO)")
+    _add_format_argument(p)
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("linearize", parents=[common], help="linearise the closed loop at its goal")
@@ -504,6 +517,7 @@ def make_parser():
         "reproduce", parents=[common], help="the paper's simulation cases, figures and a report"
     )
     p.add_argument("--out", help="output folder (default: out/reproduce)")
+    _add_format_argument(p)
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser(
@@ -545,6 +559,7 @@ def make_parser():
         "'distributed' extra; --workers is then ignored)",
     )
     p.add_argument("--out", help="output folder (default: out/sweep-SCENARIO-SLICE)")
+    _add_format_argument(p)
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser(
@@ -564,6 +579,7 @@ def make_parser():
         help="feasible random starts per Jacobian choice and image of the 6-D basin study "
         "(default 100000; 1000 with --quick)",
     )
+    _add_format_argument(p)
     p.set_defaults(func=cmd_analyse)
 
     p = sub.add_parser("scenarios", parents=[common], help="list the built-in scenarios")

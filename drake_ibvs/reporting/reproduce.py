@@ -30,8 +30,8 @@ import numpy as np
 from pydrake.common.schema import Rotation, Transform
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from drake_ibvs import geometry
 from drake_ibvs.conventions import JacobianKind, Status
+from drake_ibvs.reporting.derived import point_depths
 from drake_ibvs.reporting.plotting import plot_comparison
 from drake_ibvs.reporting.records import write_run
 from drake_ibvs.scenarios import Scenario, load_scenario
@@ -110,16 +110,11 @@ def run_all_jacobians(scenario: Scenario, max_steps: int | None = None) -> list:
     return [simulate(scenario.with_jacobian(kind), max_steps=max_steps) for kind in JacobianKind]
 
 
-def _point_depths(result: Result, k: int) -> np.ndarray:
-    p_WP = result.X_WO.multiply(result.scenario.p_OP.T).T
-    return geometry.points_in_camera(result.x_WC[k], p_WP)[:, 2]
-
-
 def run_metrics(result: Result) -> dict:
     """Figures of merit of one run, beyond its summary."""
     e = result.error_norms / max(result.initial_error_norm, 1e-300)
     below = np.nonzero(e <= 0.01)[0]
-    depths = np.array([_point_depths(result, k).min() for k in range(len(result.times))])
+    depths = point_depths(result).min(axis=1)
     path = np.sum(np.linalg.norm(np.diff(result.p_OC, axis=0), axis=1))
     goal = result.scenario.X_CO_desired.inverse().translation()
     return {
@@ -347,11 +342,11 @@ def _load(name: str, duration: float | None) -> Scenario:
     return scenario if duration is None else dataclasses.replace(scenario, duration=duration)
 
 
-def _run_case(name: str, out_dir: Path, progress, duration=None) -> CaseFindings:
+def _run_case(name: str, out_dir: Path, progress, duration=None, figure_format="png"):
     scenario = _load(name, duration)
     progress(f"{name}: running {len(JacobianKind)} Jacobian choices")
     results = run_all_jacobians(scenario)
-    figures = plot_comparison(results, out_dir, name)
+    figures = plot_comparison(results, out_dir, name, figure_format)
     runs = [RunFindings.of(r, out_dir=out_dir / f"{name}-{r.jacobian}") for r in results]
     return CaseFindings(name, scenario.description, runs, [Path(f).name for f in figures])
 
@@ -410,7 +405,7 @@ def _miscalibrated(scenario: Scenario) -> Scenario:
     return dataclasses.replace(scenario, calibration=calibration)
 
 
-def _run_experiment(out_dir: Path, progress, duration=None) -> ExperimentFindings:
+def _run_experiment(out_dir: Path, progress, duration=None, figure_format="png"):
     """The paper's experiment (Fig. 6): the SCARA, on geometric features and on rendered images,
     exactly calibrated and not."""
     experiment = _load("paper-experiment", duration)
@@ -421,8 +416,8 @@ def _run_experiment(out_dir: Path, progress, duration=None) -> ExperimentFinding
     rendered = simulate(rendered_scenario)
     progress("paper-experiment: with calibration errors (stereo)")
     miscalibrated = simulate(_miscalibrated(experiment))
-    figures = plot_comparison(results, out_dir, "paper-experiment")
-    figures += plot_comparison([rendered], out_dir, "paper-experiment-rendered")
+    figures = plot_comparison(results, out_dir, "paper-experiment", figure_format)
+    figures += plot_comparison([rendered], out_dir, "paper-experiment-rendered", figure_format)
 
     m = MISCALIBRATION
     mounting_mm = float(np.linalg.norm(m["mounting_translation"]) * 1e3)
@@ -464,7 +459,7 @@ def _run_experiment(out_dir: Path, progress, duration=None) -> ExperimentFinding
 
 
 def run_reproduction(
-    out_dir: Path, progress=print, duration: float | None = None
+    out_dir: Path, progress=print, duration: float | None = None, figure_format: str = "png"
 ) -> ReproductionFindings:
     """Runs everything the reproduction reports; writes each run's files and the figures into
     ``out_dir``; returns the findings (no Markdown).
@@ -472,10 +467,11 @@ def run_reproduction(
     Args:
         duration: every run's length (s) instead of its scenario's (a smoke run: the outcomes are
             then not the paper's).
+        figure_format: png, svg or pdf (``plotting.FORMATS``).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    cases = [_run_case(name, out_dir, progress, duration) for name in PAPER_CASES]
+    cases = [_run_case(name, out_dir, progress, duration, figure_format) for name in PAPER_CASES]
     case2 = _load("paper-case2", duration)
     return ReproductionFindings(
         model={**_model(case2), "duration_override": duration},
@@ -483,15 +479,18 @@ def run_reproduction(
         error_sweeps=_run_error_sweeps(case2, progress),
         sign_flipped=_run_sign_flipped(case2, progress),
         linearization=_linearize_at_goal(case2),
-        experiment=_run_experiment(out_dir, progress, duration),
+        experiment=_run_experiment(out_dir, progress, duration, figure_format),
     )
 
 
-def reproduce(out_dir: Path, progress=print, duration: float | None = None) -> dict:
+def reproduce(
+    out_dir: Path, progress=print, duration: float | None = None, figure_format: str = "png"
+) -> dict:
     """Runs the paper's simulation cases and writes figures, ``report.md`` and ``reproduce.json``;
-    returns ``reproduce.json``'s content (``duration``: see ``run_reproduction``)."""
+    returns ``reproduce.json``'s content (``duration``, ``figure_format``: see
+    ``run_reproduction``)."""
     out_dir = Path(out_dir)
-    findings = run_reproduction(out_dir, progress, duration)
+    findings = run_reproduction(out_dir, progress, duration, figure_format)
     data = findings.to_dict()
     (out_dir / "report.md").write_text(render_markdown(findings))
     (out_dir / "reproduce.json").write_text(json.dumps(data, indent=2) + "\n")
@@ -802,5 +801,6 @@ slices, basins and the eq. 18 condition: `drake-ibvs analyse`.
 
 `<case>-<jacobian>/summary.json` and `trajectory.csv` per run; `<case>_errors.png` (the Fig. 5
 analogue: feature errors in x and y against time, every Jacobian choice, the left and right images
-for stereo) and `<case>_image_trajectories.png`; `reproduce.json` (all figures above).
+for stereo), `<case>_image_trajectories.png` and `<case>_error_norms.png` (the log error norms of
+every run in one panel; `.svg` or `.pdf` with `--format`); `reproduce.json` (all figures above).
 """

@@ -49,7 +49,7 @@ from matplotlib.figure import Figure  # figures without pyplot: no backend is se
 
 from drake_ibvs.conventions import Robot, Status
 from drake_ibvs.loop import build_loop
-from drake_ibvs.reporting.plotting import plot_sweep
+from drake_ibvs.reporting.plotting import figure_path, plot_sweep, save_figure, styled
 from drake_ibvs.scenarios import load_scenario
 from drake_ibvs.simulation import simulate
 from drake_ibvs.stability import condition, linearization
@@ -452,7 +452,8 @@ def _condition_stats(low, high, values) -> dict:
     }
 
 
-def analyse_condition(out_dir, grid, progress) -> tuple:
+@styled
+def analyse_condition(out_dir, grid, progress, figure_format="png") -> tuple:
     """(condition, figure paths): the eq. 18 maps over the slices and at case 2's start."""
     case2 = load_scenario("paper-case2")
     data, files = {}, []
@@ -476,6 +477,7 @@ def analyse_condition(out_dir, grid, progress) -> tuple:
                 vmax=1,
             )
             ax.contour(values[0], values[1], low, levels=[0.0], colors="k", linewidths=1.2)
+            ax.grid(False)  # a map: no grid over the cells
             ax.set_title(f"{kind}: min eig sym(J_used+ J_true)", fontsize=9)
             ax.set_xlabel(f"{n0} ({u0})")
             ax.set_ylabel(f"{n1} ({u1})")
@@ -483,9 +485,9 @@ def analyse_condition(out_dir, grid, progress) -> tuple:
         fig.suptitle(
             f"{case2.name}, eq. 18 condition over {spec.description} (black: 0)", fontsize=10
         )
-        path = Path(out_dir) / f"condition_{slice_name}.png"
-        fig.savefig(path, dpi=100)
-        files.append(path)
+        files.append(
+            save_figure(fig, figure_path(out_dir, f"condition_{slice_name}", figure_format))
+        )
     start = (case2.X_CO_desired.inverse() @ case2.initial_error.GetDeterministicValue()).inverse()
     data["case2_initial"] = {
         kind: condition.condition_eigenvalues(case2.with_jacobian(kind), start).tolist()
@@ -494,7 +496,8 @@ def analyse_condition(out_dir, grid, progress) -> tuple:
     return data, files
 
 
-def analyse_trajectory(out_dir, progress) -> tuple:
+@styled
+def analyse_trajectory(out_dir, progress, figure_format="png") -> tuple:
     """(trajectory_spectral_radius, figure paths): the case 2 runs and their local contraction."""
     progress("spectral radius along the case 2 trajectories")
     case2 = load_scenario("paper-case2")
@@ -520,9 +523,7 @@ def analyse_trajectory(out_dir, progress) -> tuple:
     ax.set_title(f"{case2.name}: local contraction along the run")
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    path = Path(out_dir) / "spectral_radius_along_case2.png"
-    fig.savefig(path, dpi=100)
+    path = save_figure(fig, figure_path(out_dir, "spectral_radius_along_case2", figure_format))
     return data, [path]
 
 
@@ -555,7 +556,7 @@ def sweep_failures(result) -> dict:
     return out
 
 
-def analyse_sweeps(out_dir, grid, samples, workers, progress) -> tuple:
+def analyse_sweeps(out_dir, grid, samples, workers, progress, figure_format="png") -> tuple:
     """(sweeps, figure paths): the basins over the slices and random samples."""
     case2 = load_scenario("paper-case2")
     data, files = {}, []
@@ -574,7 +575,7 @@ def analyse_sweeps(out_dir, grid, samples, workers, progress) -> tuple:
         result = run_sweep(case2, spec, workers=workers)
         save_sweep(result, out_dir, f"sweep_{name}")
         if spec.slice != "random":
-            files.append(plot_sweep(result, Path(out_dir) / f"sweep_{name}.png"))
+            files.append(plot_sweep(result, figure_path(out_dir, f"sweep_{name}", figure_format)))
         meta = result.metadata()
         data[name] = {k: meta[k] for k in keys}
         data[name]["failures"] = sweep_failures(result)
@@ -630,8 +631,9 @@ def analyse_calibration(grid, workers, progress) -> dict:
     return data
 
 
-def plot_poles_and_gains(findings: AnalysisFindings, out_dir) -> list:
-    fig = Figure(figsize=(12, 5))
+@styled
+def plot_poles_and_gains(findings: AnalysisFindings, out_dir, figure_format="png") -> list:
+    fig = Figure(figsize=(10, 4.5))
     axes = fig.subplots(1, 2)
     ax = axes[0]
     theta = np.linspace(0, 2 * np.pi, 400)
@@ -667,10 +669,7 @@ def plot_poles_and_gains(findings: AnalysisFindings, out_dir) -> list:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     ax.set_title("gain and latency")
-    fig.tight_layout()
-    path = Path(out_dir) / "poles_and_gains.png"
-    fig.savefig(path, dpi=100)
-    return [path]
+    return [save_figure(fig, figure_path(out_dir, "poles_and_gains", figure_format))]
 
 
 def run_analysis(
@@ -681,6 +680,7 @@ def run_analysis(
     quick=False,
     progress=print,
     samples_6d: int | None = None,
+    figure_format: str = "png",
 ) -> AnalysisFindings:
     """Runs the whole analysis and draws its figures in ``out_dir``; returns the findings."""
     out_dir = Path(out_dir)
@@ -695,9 +695,15 @@ def run_analysis(
         return value
 
     loops, gain_sweep, closed_forms = timed("loops", analyse_loops, quick, progress)
-    condition_data, condition_files = timed("condition", analyse_condition, out_dir, grid, progress)
-    trajectory, trajectory_files = timed("trajectory", analyse_trajectory, out_dir, progress)
-    sweeps, sweep_files = timed("sweeps", analyse_sweeps, out_dir, grid, samples, workers, progress)
+    condition_data, condition_files = timed(
+        "condition", analyse_condition, out_dir, grid, progress, figure_format
+    )
+    trajectory, trajectory_files = timed(
+        "trajectory", analyse_trajectory, out_dir, progress, figure_format
+    )
+    sweeps, sweep_files = timed(
+        "sweeps", analyse_sweeps, out_dir, grid, samples, workers, progress, figure_format
+    )
     calibration = timed("calibration", analyse_calibration, grid, workers, progress)
     if samples_6d is None:
         samples_6d = SAMPLES_6D_QUICK if quick else SAMPLES_6D
@@ -716,7 +722,7 @@ def run_analysis(
         basins_6d=basins_6d,
         stage_s=stage_s,
     )
-    files = plot_poles_and_gains(findings, out_dir)
+    files = plot_poles_and_gains(findings, out_dir, figure_format)
     files += condition_files + trajectory_files + sweep_files
     findings.figures = [Path(f).name for f in files]
     findings.elapsed_s = time.perf_counter() - start
@@ -731,12 +737,15 @@ def analyse(
     quick=False,
     progress=print,
     samples_6d: int | None = None,
+    figure_format: str = "png",
 ) -> dict:
     """Runs the whole analysis; writes figures, ``report.md`` and ``analysis.json``; returns
     ``analysis.json``'s content. ``samples_6d``: feasible starts per Jacobian and image of the
-    6-D basin study (default 10^5; 10^3 with ``quick``)."""
+    6-D basin study (default 10^5; 10^3 with ``quick``); ``figure_format``: png, svg or pdf."""
     out_dir = Path(out_dir)
-    findings = run_analysis(out_dir, grid, samples, workers, quick, progress, samples_6d)
+    findings = run_analysis(
+        out_dir, grid, samples, workers, quick, progress, samples_6d, figure_format
+    )
     data = findings.to_dict()
     (out_dir / "analysis.json").write_text(json.dumps(data, indent=2) + "\n")
     (out_dir / "report.md").write_text(render_markdown(findings))
