@@ -77,6 +77,7 @@ STYLE = {
     "figure.constrained_layout.use": True,
     "figure.dpi": 100,
     "savefig.dpi": PNG_DPI,
+    "svg.hashsalt": "drake-ibvs",  # ids in SVG files fixed, not random: reproducible files
     "pdf.fonttype": 42,
     "ps.fonttype": 42,
     "mathtext.fontset": "dejavusans",
@@ -431,9 +432,9 @@ def _title(fig, result: Result, what: str):
 
 
 def _outer_labels(top_row):
-    # Shared time axes: the t label once, under the bottom row (only the top row's goes).
+    # Shared time axes (their tick labels hidden by sharex): the t label once, under the bottom.
     for ax in np.ravel(top_row):
-        ax.label_outer()
+        ax.set_xlabel("")
 
 
 @styled
