@@ -153,7 +153,13 @@ def test_cli_simulate_experiment_with_joint_columns_and_meshcat(tmp_path):
     assert header[-8:] == [f"q_{i}" for i in range(4)] + [f"qdot_cmd_{i}" for i in range(4)]
     text = html.read_text()
     assert html.stat().st_size > 100_000 and "meshcat" in text.lower()
-    assert main(["simulate", "paper-case1", "--meshcat-html", str(tmp_path / "x.html")]) == 2
+    # The SCARA's joints figure, beside the others.
+    assert "joints.png" in summary["files"] and (out / "joints.png").exists()
+    # Free-camera runs have a replay too (the camera frame, its path, the target).
+    free = tmp_path / "free.html"
+    argv = ["simulate", "paper-case1", "--set", "duration=0.5", "--out", str(tmp_path / "f")]
+    assert main([*argv, "--meshcat-html", str(free)]) == 0
+    assert free.stat().st_size > 100_000 and "meshcat" in free.read_text().lower()
 
 
 def test_cli_sweep_and_bad_arguments(tmp_path, capsys):
@@ -173,11 +179,13 @@ def test_cli_sweep_and_bad_arguments(tmp_path, capsys):
                 "1",
                 "--out",
                 str(out),
+                "--format",
+                "svg",
             ]
         )
         == 0
     )
-    assert (out / "sweep.csv").exists() and (out / "sweep.png").exists()
+    assert (out / "sweep.csv").exists() and _is_a("svg", (out / "sweep.svg").read_bytes())
     rerun = load_scenario(str(out / "scenario.yaml"))  # the base scenario, resolved
     assert (
         rerun.name == "paper-case1" and rerun.controller == load_scenario("paper-case1").controller
@@ -203,11 +211,16 @@ def test_cli_analyse_writes_the_documented_keys(tmp_path):
                 "--quick",
                 "--workers",
                 "2",
+                "--format",
+                "pdf",
             ]
         )
         == 0
     )
     data = json.loads((out / "analysis.json").read_text())
+    assert data["figures"] and all(name.endswith(".pdf") for name in data["figures"])
+    for name in data["figures"]:
+        assert _is_a("pdf", (out / name).read_bytes()), name
     for key in (
         "free_camera/stereo",
         "free_camera/mono_desired",
@@ -372,6 +385,63 @@ def test_cli_replaces_the_previous_run_in_a_folder(tmp_path):
     assert summary["steps"] == 2 and sorted(summary["files"]) == sorted(
         p.name for p in out.iterdir() if not p.name.startswith(".")
     )
+
+
+RUN_FIGURES = (
+    "run",
+    "feature_errors",
+    "error_norm",
+    "twist",
+    "pose",
+    "jacobian_condition",
+    "camera_path",
+)
+
+
+def _is_a(figure_format, data: bytes) -> bool:
+    return {
+        "png": data[:8] == b"\x89PNG\r\n\x1a\n",
+        "svg": data.lstrip().startswith(b"<?xml") and b"<svg" in data[:1000],
+        "pdf": data[:5] == b"%PDF-",
+    }[figure_format]
+
+
+def test_cli_simulate_writes_every_run_figure_in_the_format_asked(tmp_path):
+    out = tmp_path / "fmt"
+    argv = ["simulate", "paper-case1", "--set", "duration=0.5", "--out", str(out), "-q"]
+    assert main([*argv, "--format", "svg"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    expected = [f"{name}.svg" for name in RUN_FIGURES]
+    assert [f for f in summary["files"] if f.endswith(".svg")] == expected
+    for name in expected:
+        assert _is_a("svg", (out / name).read_bytes()), name
+    # The next run into the folder removes the previous run's figures (summary.json lists them).
+    assert main([*argv, "--format", "pdf"]) == 0
+    assert not list(out.glob("*.svg")) and not list(out.glob("*.png"))
+    for name in RUN_FIGURES:
+        assert _is_a("pdf", (out / f"{name}.pdf").read_bytes()), name
+
+
+def test_cli_format_is_one_of_the_choices_on_every_figure_command(tmp_path, capsys):
+    from drake_ibvs.cli import FIGURE_FORMATS
+    from drake_ibvs.reporting.plotting import FORMATS
+
+    assert FIGURE_FORMATS == FORMATS
+    for command in (["simulate", "paper-case1"], ["compare", "paper-case1"], ["reproduce"],
+                    ["analyse"], ["sweep", "paper-case1"]):  # fmt: skip
+        with pytest.raises(SystemExit) as info:
+            main([*command, "--format", "bmp", "--out", str(tmp_path / "x")])
+        assert info.value.code == 2
+        assert "--format" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_cli_compare_overlays_the_error_norms_in_the_format_asked(tmp_path):
+    out = tmp_path / "cmp"
+    argv = ["compare", "paper-case1", "--set", "duration=0.5", "--out", str(out), "-q"]
+    assert main([*argv, "--format", "pdf"]) == 0
+    for kind in ("errors", "image_trajectories", "error_norms"):
+        assert _is_a("pdf", (out / f"paper-case1_{kind}.pdf").read_bytes()), kind
 
 
 def test_cli_refuses_bad_counts_before_any_work(tmp_path, capsys):

@@ -567,21 +567,24 @@ def write_run_figures(result: Result, out_dir: Path, figure_format: str = "png")
 
 @styled
 def error_norm_comparison_figure(results: list, name: str) -> Figure:
-    """The log error norms of every run in one panel (labels: ``run_labels``), with each run's
-    convergence threshold when they differ, else one."""
+    """The log error norms of every run in one panel (labels: ``run_labels``), each with its
+    convergence threshold (dotted, in its colour: the tolerance is relative to its initial
+    error)."""
     fig = Figure(figsize=(6.0, 3.8), layout="constrained")
     ax = fig.subplots()
-    for result, label in zip(results, run_labels(results), strict=True):
+    for i, (result, label) in enumerate(zip(results, run_labels(results), strict=True)):
         plot_error_norm(ax, result, label=f"{label} ({result.status.label})", threshold=False)
-    levels = sorted({
-        convergence_threshold(r.initial_error_norm, r.scenario.convergence_tolerance,
-                              error_floor(r.scenario))
-        for r in results
-    })  # fmt: skip
-    for i, level in enumerate(levels):
-        label = "convergence threshold" if i == 0 else "_nolegend_"
-        ax.axhline(np.log10(level), color="k", ls=":", lw=1.0, label=label)
-    ax.legend()
+        level = convergence_threshold(
+            result.initial_error_norm,
+            result.scenario.convergence_tolerance,
+            error_floor(result.scenario),
+        )
+        ax.axhline(np.log10(level), color=ax.get_lines()[-1].get_color(), ls=":", lw=1.0,
+                   label="_nolegend_" if i else "convergence threshold (dotted)")  # fmt: skip
+    handles, labels = ax.get_legend_handles_labels()
+    order = [k for k, text in enumerate(labels) if not text.startswith("convergence")]
+    order += [k for k, text in enumerate(labels) if text.startswith("convergence")]
+    ax.legend([handles[k] for k in order], [labels[k] for k in order])
     ax.set_title(f"{name}: feature error norm, every run")
     return fig
 

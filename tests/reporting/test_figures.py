@@ -268,7 +268,11 @@ def test_compare_overlays_every_runs_log_error_norm(stereo_run, mono_current_run
     for line, r in zip(_lines(ax), runs, strict=True):
         np.testing.assert_allclose(line.get_ydata(), np.log10(r.error_norms), atol=1e-12)
     labels = _legend_texts(ax)
-    assert len(labels) == 3 and labels[-1] == "convergence threshold"
+    assert len(labels) == 3 and labels[-1].startswith("convergence threshold")
+    thresholds = [line for line in ax.get_lines() if len(line.get_xdata()) == 2]
+    for line, r in zip(thresholds, runs, strict=True):  # each at its tolerance x initial error
+        level = np.log10(r.scenario.convergence_tolerance * r.initial_error_norm)
+        np.testing.assert_allclose(line.get_ydata(), level)
     assert labels[0].startswith("stereo") and labels[1].startswith("mono_current")
     figures = plotting.comparison_figures(runs, "case")
     n = len(stereo_run.scenario.p_OP)
