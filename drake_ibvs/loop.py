@@ -52,6 +52,7 @@ from drake_ibvs.systems.feature_extraction import (
     ExtractionParameters,
     FeatureExtractor,
     GeometricFeatureExtractor_,
+    MeasurementModel,
 )
 from drake_ibvs.systems.free_camera import FreeCamera_
 from drake_ibvs.systems.rendered_head import add_rendered_head
@@ -152,13 +153,50 @@ ROUND_OFF_FLOOR = 1e-12
 RENDERED_FLOOR_PIXELS = 0.1
 
 
+# With a measurement model, the error is judged against this multiple of the noise's expected norm
+# sigma sqrt(nf): the measured error of a loop at rest at the goal is about that norm, and exceeds
+# three times it with a probability below 1e-8 for nf >= 6 (chi distribution).
+NOISE_FLOOR_MULTIPLE = 3.0
+
+
+def measurement_model(scenario: Scenario) -> MeasurementModel | None:
+    """The geometric extractor's measurement model (None when ``measurement`` is all off)."""
+    m = scenario.measurement
+    if not m.is_active:
+        return None
+    sensor = scenario.image_sensor
+    pixel_noise = m.pixel_noise_std * sensor.pixel_size if m.pixel_noise_std > 0.0 else 0.0
+    return MeasurementModel(
+        noise_std=float(np.hypot(m.noise_std, pixel_noise)),
+        sensor=sensor,
+        quantize=m.quantize,
+        dropout_probability=m.dropout_probability,
+        seed=m.seed,
+        period=scenario.controller.period,
+    )
+
+
+def num_features(scenario: Scenario) -> int:
+    return (4 if scenario.jacobian_kind.is_stereo else 2) * len(scenario.p_OP)
+
+
+def noise_norm(scenario: Scenario) -> float:
+    """sigma sqrt(nf): the expected norm of the measurement error of the features (m; 0 without a
+    measurement model), sigma the per-coordinate standard deviation of noise and rounding."""
+    model = measurement_model(scenario)
+    if model is None:
+        return 0.0
+    return model.coordinate_std() * float(np.sqrt(num_features(scenario)))
+
+
 def error_floor(scenario: Scenario) -> float:
     """The image error norm (m) below which the loop cannot resolve the error: round-off for
-    geometric features, a tenth of a pixel per coordinate for rendered ones. Convergence and
+    exact geometric features, ``NOISE_FLOOR_MULTIPLE`` times the noise's expected norm with a
+    measurement model, a tenth of a pixel per coordinate for rendered ones. Convergence and
     divergence are judged against at least this (a start at the goal has a zero initial error)."""
     if scenario.vision_kind is Vision.GEOMETRIC:
-        return ROUND_OFF_FLOOR
-    nf = (4 if scenario.jacobian_kind.is_stereo else 2) * len(scenario.p_OP)
+        return max(ROUND_OFF_FLOOR, NOISE_FLOOR_MULTIPLE * noise_norm(scenario))
+    nf = num_features(scenario)
     return RENDERED_FLOOR_PIXELS * scenario.image_sensor.pixel_size * float(np.sqrt(nf))
 
 
@@ -277,7 +315,9 @@ def _add_feature_extraction(builder, scenario: Scenario, camera, X_WO) -> _Extra
     if scenario.vision_kind is Vision.GEOMETRIC:
         extractor = builder.AddNamedSystem(
             "feature_extraction",
-            GeometricFeatureExtractor_[float](len(scenario.p_OP), camera.is_stereo),
+            GeometricFeatureExtractor_[float](
+                len(scenario.p_OP), camera.is_stereo, measurement_model(scenario)
+            ),
         )
         builder.Connect(
             camera.GetOutputPort("image_points"), extractor.GetInputPort("image_points")
@@ -352,6 +392,7 @@ def controller_parameters(scenario: Scenario, max_error_norm: float = np.inf) ->
         rank_tolerance=ctl.rank_tolerance,
         max_error_norm=float(max_error_norm),
         twist_selection=SCARA_TWIST_SELECTION if consistent_arm else None,
+        hold_on_dropped_frames=scenario.measurement.dropout_probability > 0.0,
     )
 
 
@@ -371,6 +412,10 @@ def _add_controller(builder, scenario: Scenario, camera, extractor, s_desired, X
         features.GetOutputPort("feature_status"), controller.GetInputPort("feature_status")
     )
     builder.Connect(source.get_output_port(), controller.GetInputPort("desired_features"))
+    if parameters.hold_on_dropped_frames:
+        builder.Connect(
+            features.GetOutputPort("frame_dropped"), controller.GetInputPort("frame_dropped")
+        )
     if kind.needs_depths:
         builder.Connect(
             camera.GetOutputPort("point_depths"), controller.GetInputPort("point_depths")

@@ -115,6 +115,38 @@ class ExtractionConfig:
 
 
 @dataclasses.dataclass
+class MeasurementConfig:
+    """What the geometric loops' feature extraction measures (``vision: geometric`` only): the
+    true image points, plus Gaussian noise, rounded to the sensor's pixels, with dropped frames.
+
+    All off by default (the paper's simulation: exact features). Deterministic for a ``seed``: the
+    draws of control sample k depend on (seed, k) only. A dropped frame delivers nothing: the
+    controller holds its previous command (the first frame is never dropped). With any of these on,
+    a run converges when its error falls to, and stays within, the noise floor (see
+    ``loop.error_floor``) until the end of the run.
+    """
+
+    # Standard deviation of the noise on each image coordinate, m on the image plane: 0..1e-3.
+    noise_std: float = 0.0
+    # The same in pixels (needs camera.sensor): 0..100 px. Adds to noise_std (independent).
+    pixel_noise_std: float = 0.0
+    # Round each image point to the centre of its pixel (needs camera.sensor).
+    quantize: bool = False
+    # The probability that a control sample's frame is lost, [0, 1).
+    dropout_probability: float = 0.0
+    seed: int = 0  # 0..2^32 - 1
+
+    @property
+    def is_active(self) -> bool:
+        return (
+            self.noise_std > 0.0
+            or self.pixel_noise_std > 0.0
+            or self.quantize
+            or self.dropout_probability > 0.0
+        )
+
+
+@dataclasses.dataclass
 class CalibrationConfig:
     """What the controllers assume, where it differs from the truth (None / identity: exact).
 
@@ -182,6 +214,8 @@ class Scenario:
     # geometric: features projected from the pose; rendered: Drake's cameras and the extractor.
     vision: str = "geometric"
     extraction: ExtractionConfig = dataclasses.field(default_factory=ExtractionConfig)
+    # Noise, quantisation and dropped frames of the geometric loops' measurements.
+    measurement: MeasurementConfig = dataclasses.field(default_factory=MeasurementConfig)
     # s: a whole number of controller.period (within 1e-9 relative), at most LIMITS.max_steps
     # (10^6) periods and, for scara_dynamic, 10^7 plant steps (``max_steps=`` lifts both).
     duration: float = 20.0
@@ -653,6 +687,8 @@ def _check_shape(value, schema, field):
         (item_schema,) = typing.get_args(schema)
         for i, item in enumerate(value):
             _check_shape(item, item_schema, f"{field}[{i}]")
+    elif schema is bool:
+        _require(isinstance(value, bool), field, f"must be true or false (got {_short(value)})")
     elif schema is float:
         _yaml_number(value, field)
     elif schema is int:
@@ -757,6 +793,10 @@ RANGES = {
     "extraction.min_blob_area": (1, 10**8, "px"),
     "extraction.search_radius": (1e-6, 1e5, "px"),
     "extraction.epipolar_tolerance": (1e-6, 1e5, "px"),
+    "measurement.noise_std": (0.0, 1e-3, "m"),
+    "measurement.pixel_noise_std": (0.0, 100.0, "px"),
+    "measurement.dropout_probability": (0.0, 1.0, ""),  # [0, 1)
+    "measurement.seed": (0, 2**32 - 1, ""),
     "duration": (1e-5, 1e9, "s"),  # and a whole number of periods, within the step cap
     "convergence_tolerance": (0.0, 1.0, ""),  # (0, 1)
     "divergence_ratio": (1.0, 1e6, ""),  # (1, 1e6]
@@ -812,6 +852,10 @@ def _check_object(value, schema, field):
         (item_schema,) = typing.get_args(schema)
         for i, item in enumerate(value):
             _check_object(item, item_schema, f"{field}[{i}]")
+    elif schema is bool:
+        _require(
+            isinstance(value, (bool, np.bool_)), name, f"must be true or false (got {_short(value)})"
+        )
     elif schema is float:
         _require(_is_number(value), name, f"must be a number (got {_short(value)})")
     elif schema is int:
@@ -1025,9 +1069,27 @@ def validate(scenario: Scenario, *, max_steps: int | None = None) -> None:
         _number(ext.min_blob_area, "extraction.min_blob_area")
         _number(ext.search_radius, "extraction.search_radius")
         _number(ext.epipolar_tolerance, "extraction.epipolar_tolerance")
+    _validate_measurement(scenario)
     _validate_duration(scenario, max_steps)
     _number(scenario.convergence_tolerance, "convergence_tolerance", open_low=True, open_high=True)
     _number(scenario.divergence_ratio, "divergence_ratio", open_low=True)
+
+
+def _validate_measurement(scenario: Scenario) -> None:
+    m = scenario.measurement
+    _number(m.noise_std, "measurement.noise_std")
+    _number(m.pixel_noise_std, "measurement.pixel_noise_std")
+    _number(m.dropout_probability, "measurement.dropout_probability", open_high=True)
+    _number(m.seed, "measurement.seed")
+    if scenario.camera.sensor is None:
+        for field, on in (("pixel_noise_std", m.pixel_noise_std > 0.0), ("quantize", m.quantize)):
+            _require(not on, f"measurement.{field}", "needs camera.sensor (its pixel size)")
+    if m.is_active:
+        _require(
+            scenario.vision_kind is Vision.GEOMETRIC,
+            "measurement",
+            "applies to vision: geometric only (rendered images have their own pixels)",
+        )
 
 
 def _validate_duration(scenario: Scenario, max_steps: int | None) -> None:

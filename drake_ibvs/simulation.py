@@ -53,7 +53,12 @@ class Result:
         time_to_tolerance: the first time the error reached the tolerance (s; converged), or the
             time it would at ``contraction_rate`` (converging), or None.
 
-    Derived: ``steps``, ``error_norms``, ``initial_error_norm``, ``final_error_norm``,
+        true_features: (N+1, nf) the exact features at the logged poses (what a noise-free camera
+            sees; equal to ``features`` without a measurement model).
+        steady_state_start: the first sample of the steady state (``steady_state()``): where the
+            run converged, else the start of the last quarter of the run.
+
+    Derived: ``steps``, ``error_norms``, ``true_error_norms``, ``steady_state()``, ``initial_error_norm``, ``final_error_norm``,
     ``converged``, ``joint_limit_hits``, ``velocity_limit_hits``, ``p_OC``, ``rpy_OC``, ``X_OC(k)``;
     ``summary()`` is what ``summary.json`` holds.
     """
@@ -73,6 +78,8 @@ class Result:
     limit_flags: np.ndarray | None = None
     contraction_rate: float | None = None
     time_to_tolerance: float | None = None
+    true_features: np.ndarray | None = None
+    steady_state_start: int | None = None
 
     @property
     def jacobian(self) -> str:
@@ -85,6 +92,41 @@ class Result:
     @property
     def error_norms(self) -> np.ndarray:
         return np.linalg.norm(self.features - self.desired_features, axis=1)
+
+    @property
+    def true_error_norms(self) -> np.ndarray:
+        """||s_true - s*|| at each t_k: the error of the exact features (m)."""
+        truth = self.features if self.true_features is None else self.true_features
+        return np.linalg.norm(truth - self.desired_features, axis=1)
+
+    def steady_state(self) -> dict:
+        """Statistics of the run from ``steady_state_start`` to its end: the measured and the true
+        image error norms (m: mean, rms, max), the camera's pose error from the goal (position in
+        m, rotation angle in rad: rms, max), the number of samples and the expected noise norm."""
+        from drake_ibvs.loop import noise_norm
+
+        start = 0 if self.steady_state_start is None else self.steady_state_start
+        X_OC_goal = self.scenario.X_CO_desired.inverse()
+        position, angle = [], []
+        for k in range(start, len(self.times)):
+            X_err = X_OC_goal.inverse() @ self.X_OC(k)
+            position.append(np.linalg.norm(X_err.translation()))
+            angle.append(abs(X_err.rotation().ToAngleAxis().angle()))
+
+        def stats(x, keys=("mean", "rms", "max")):
+            x = np.asarray(x, dtype=float)
+            values = {"mean": x.mean(), "rms": np.sqrt(np.mean(x**2)), "max": x.max()}
+            return {key: float(values[key]) for key in keys}
+
+        return {
+            "from_time": float(self.times[start]),
+            "samples": len(self.times) - start,
+            "noise_norm": noise_norm(self.scenario),
+            "error_norm": stats(self.error_norms[start:]),
+            "true_error_norm": stats(self.true_error_norms[start:]),
+            "position_error": stats(position, ("rms", "max")),
+            "rotation_error": stats(angle, ("rms", "max")),
+        }
 
     @property
     def initial_error_norm(self) -> float:
@@ -140,6 +182,7 @@ class Result:
             "convergence_tolerance": self.scenario.convergence_tolerance,
             "contraction_rate": self.contraction_rate,
             "time_to_tolerance": self.time_to_tolerance,
+            "steady_state": self.steady_state(),
             "final_p_OC": self.p_OC[-1].tolist(),
             "final_rpy_OC": self.rpy_OC[-1].tolist(),
             "desired_features": self.desired_features.tolist(),
@@ -148,6 +191,7 @@ class Result:
                 "focal_length": self.scenario.camera.focal_length,
                 "baseline": self.scenario.camera.baseline,
             },
+            "measurement": dataclasses.asdict(self.scenario.measurement),
             "assumed_calibration": {
                 "focal_length": self.scenario.assumed_focal_length,
                 "baseline": self.scenario.assumed_baseline,
@@ -303,15 +347,25 @@ def classify_history(
     goal_reachable: bool = True,
     joint_limit_hits: int = 0,
     floor: float = ROUND_OFF_FLOOR,
+    settle: bool = False,
 ) -> Outcome:
     """``classify`` of a whole run's error history e_0..e_K (``simulate``'s): it ends at the first
     sample at or below the threshold (before any failure), else at its last sample K (the failure's,
-    or the horizon)."""
+    or the horizon).
+
+    With ``settle`` (a run with measurement noise, whose error hovers at the noise floor): it ends
+    at the first sample from which the error stays at or below the threshold to the end of the
+    run (K included), so that a noise dip below the floor on the way does not count."""
     error_norms = np.asarray(error_norms, dtype=float)
     threshold = convergence_threshold(error_norms[0], tolerance, floor)
     # A failure is detected at the last sample; the same sample cannot also count as converged.
     searched = error_norms[:-1] if failure is not Status.RUNNING else error_norms
-    reached = np.flatnonzero(searched <= threshold)
+    if settle:
+        above = np.flatnonzero(error_norms > threshold)
+        first_settled = 0 if len(above) == 0 else int(above[-1]) + 1
+        reached = np.arange(first_settled, len(searched))[:1]
+    else:
+        reached = np.flatnonzero(searched <= threshold)
     end_step = int(reached[0]) if len(reached) else len(error_norms) - 1
     if len(reached):
         failure = Status.RUNNING
@@ -406,6 +460,7 @@ def simulate(
         goal_reachable,
         joint_limit_hits,
         error_floor(scenario),
+        settle=scenario.measurement.is_active,
     )
     status = outcome.status
     reason = _failure_reason(loop, root, outcome, error_norms, scenario, joint_limit_hits)
@@ -422,8 +477,18 @@ def simulate(
         failure_reason=reason,
         contraction_rate=outcome.contraction_rate,
         time_to_tolerance=outcome.time_to_tolerance,
+        true_features=_true_features(loop, data["X_WC"]),
+        steady_state_start=outcome.end_step
+        if status is Status.CONVERGED
+        else max(0, len(times) - 1 - rate_window(num_steps)),
         **joints,
     )
+
+
+def _true_features(loop: LoopSystems, x_WC: np.ndarray) -> np.ndarray:
+    """The exact features at each logged pose (the geometric camera's projection)."""
+    p_WP = loop.X_WO.multiply(loop.scenario.p_OP.T).T
+    return np.array([loop.camera.project(geometry.points_in_camera(x, p_WP)) for x in x_WC])
 
 
 def _failure_reason(loop, root, outcome, error_norms, scenario, joint_limit_hits) -> str | None:

@@ -62,6 +62,7 @@ class IbvsParameters:
     rank_tolerance: float = 1e-6
     max_error_norm: float = math.inf
     twist_selection: tuple | None = None
+    hold_on_dropped_frames: bool = False
 
     def __post_init__(self):
         # Normalise the types once (a frozen dataclass sets its fields through object.__setattr__).
@@ -102,6 +103,7 @@ def IbvsController_(T):
             - desired_features
             - feature_status
             - point_depths (mono_current and mono_mean only)
+            - frame_dropped (hold_on_dropped_frames only)
             output_ports:
             - camera_twist
             - status
@@ -110,6 +112,9 @@ def IbvsController_(T):
           With ``latency_periods = 0`` it is computed from the features at the same instant
           (direct feedthrough: the command from the image at t_k acts over [t_k, t_k + T)). With
           ``latency_periods = 1`` it is a discrete state updated every ``period`` (one sample late).
+        - ``frame_dropped`` (with ``hold_on_dropped_frames``): 1 when this sample's frame was lost;
+          the twist is then the previous sample's (a discrete state, updated every ``period``)
+          and the status ``RUNNING``: nothing new was measured.
         - ``status``: ``Status.RUNNING`` (0) or the reason the law cannot be applied to the current
           features: the extractor's ``feature_status``, ``INVALID_DISPARITY`` (a stereo disparity
           at or below zero), ``SINGULAR_JACOBIAN`` (``sigma_min / sigma_max`` below
@@ -166,25 +171,37 @@ def IbvsController_(T):
                     self.all_parameters_ticket(),
                 },
             ).cache_index()
+            output_prerequisites = {self.cache_entry_ticket(self._command)}
+            self._frame_dropped = None
+            if parameters.hold_on_dropped_frames:
+                self._frame_dropped = self.DeclareVectorInputPort("frame_dropped", 1)
+                self._previous_twist = self.DeclareDiscreteState(6)
+                self.DeclarePeriodicDiscreteUpdateEvent(
+                    period_sec=self.period, offset_sec=0.0, update=self._remember_twist
+                )
+                output_prerequisites |= {
+                    self.input_port_ticket(self._frame_dropped.get_index()),
+                    self.discrete_state_ticket(self._previous_twist),
+                }
             self.DeclareVectorOutputPort(
                 "status",
                 1,
-                lambda context, out: out.SetAtIndex(0, self.evaluate_command(context)[6]),
-                prerequisites_of_calc={self.cache_entry_ticket(self._command)},
+                lambda context, out: out.SetAtIndex(0, self.applied_command(context)[6]),
+                prerequisites_of_calc=output_prerequisites,
             )
             if parameters.latency_periods == 0:
                 self.DeclareVectorOutputPort(
                     "camera_twist",
                     6,
-                    lambda context, out: out.SetFromVector(self.evaluate_command(context)[:6]),
-                    prerequisites_of_calc={self.cache_entry_ticket(self._command)},
+                    lambda context, out: out.SetFromVector(self.applied_command(context)[:6]),
+                    prerequisites_of_calc=output_prerequisites,
                 )
             else:
-                held = self.DeclareDiscreteState(6)
+                self._held = self.DeclareDiscreteState(6)
                 self.DeclarePeriodicDiscreteUpdateEvent(
                     period_sec=self.period, offset_sec=0.0, update=self._hold_command
                 )
-                self.DeclareStateOutputPort("camera_twist", held)
+                self.DeclareStateOutputPort("camera_twist", self._held)
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.parameters, converter=converter)
@@ -218,8 +235,23 @@ def IbvsController_(T):
             """``[V (6), status]`` at the current inputs (cached)."""
             return self.get_cache_entry(self._command).Eval(context)
 
+        def applied_command(self, context):
+            """``[V (6), status]`` this sample applies: the law's, or on a dropped frame the
+            previous sample's twist with the status ``RUNNING``."""
+            if self._frame_dropped is not None and self._frame_dropped.Eval(context)[0] != 0.0:
+                held = context.get_discrete_state(self._previous_twist).value()
+                return np.concatenate([held, [0.0 * held[0]]])
+            return self.evaluate_command(context)
+
+        def _remember_twist(self, context, discrete_state):
+            discrete_state.get_mutable_vector(self._previous_twist).SetFromVector(
+                self.applied_command(context)[:6]
+            )
+
         def _hold_command(self, context, discrete_state):
-            discrete_state.get_mutable_vector(0).SetFromVector(self.evaluate_command(context)[:6])
+            discrete_state.get_mutable_vector(self._held).SetFromVector(
+                self.applied_command(context)[:6]
+            )
 
         def _calc_command(self, context, output):
             focal_length, baseline = self.calibration(context)

@@ -29,9 +29,65 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from pydrake.systems.sensors import ImageRgba8U
 from scipy import ndimage
 
+from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import ImageSensor
 from drake_ibvs.systems.camera import image_point_order
+
+
+@dataclasses.dataclass(frozen=True)
+class MeasurementModel:
+    """What the geometric extractor adds to the true image points (scenario ``measurement``).
+
+    Attributes:
+        noise_std: sigma of the Gaussian noise on each image coordinate (m on the image plane; the
+            scenario's ``noise_std`` and ``pixel_noise_std`` combined, independent draws).
+        sensor: the ``ImageSensor`` whose pixels ``quantize`` rounds to.
+        quantize: round each noisy image point to the centre of its pixel.
+        dropout_probability: the probability that a sample's frame is lost (never the first).
+        seed: with the sample index k, all a sample's draws depend on.
+        period: T (s): the sample index of a time is k = round(t / T).
+    """
+
+    noise_std: float = 0.0
+    sensor: ImageSensor | None = None
+    quantize: bool = False
+    dropout_probability: float = 0.0
+    seed: int = 0
+    period: float = 0.05
+
+    def __post_init__(self):
+        if self.quantize and self.sensor is None:
+            raise ValueError("quantize needs a sensor")
+        if not 0.0 <= self.dropout_probability < 1.0:
+            raise ValueError("dropout_probability must be in [0, 1)")
+
+    @property
+    def drops_frames(self) -> bool:
+        return self.dropout_probability > 0.0
+
+    def coordinate_std(self) -> float:
+        """The standard deviation of the measured minus the true image coordinate (m): the noise
+        and, with ``quantize``, the rounding's pixel_size / sqrt(12) (uniform over a pixel)."""
+        rounding = self.sensor.pixel_size**2 / 12.0 if self.quantize else 0.0
+        return float(np.sqrt(self.noise_std**2 + rounding))
+
+    def draws(self, k: int, size: int):
+        """``(dropped, noise (size,))`` of sample k: the same for the same (seed, k), whatever
+        was asked before (a counter-based stream, not one generator advanced by the loop)."""
+        rng = np.random.default_rng([self.seed, k])
+        dropped = bool(rng.random() < self.dropout_probability) and k > 0
+        return dropped, self.noise_std * rng.standard_normal(size)
+
+    def quantized(self, image_points: np.ndarray) -> np.ndarray:
+        """Each (x, y) moved to the centre of the pixel it falls in (``ImageSensor``'s convention:
+        pixel i spans [i, i + 1) of the pinhole coordinate u = cx + x / pixel_size)."""
+        sensor = self.sensor
+        xy = np.array(image_points, dtype=float).reshape(-1, 2)
+        u, v = sensor.to_pixels(xy[:, 0], xy[:, 1])
+        xy[:, 0] = (np.floor(u) + 0.5 - sensor.cx) * sensor.pixel_size
+        xy[:, 1] = (np.floor(v) + 0.5 - sensor.cy) * sensor.pixel_size
+        return xy.reshape(-1)
 
 
 @TemplateSystem.define("GeometricFeatureExtractor_", T_list=[float, AutoDiffXd])
@@ -48,45 +104,123 @@ def GeometricFeatureExtractor_(T):
             output_ports:
             - features
             - feature_status
+            - frame_dropped (with dropped frames only)
 
         - ``image_points``: per camera, ``(x1, y1, ..., xn, yn)`` (m; left then right for stereo).
         - ``features``: stereo ``(Lx1, Rx1, Ly1, Ry1, ...)`` (4n) or monocular ``(x1, y1, ...)``
           (2n): the stereo correspondence of an ideal extractor (point i in both images).
-        - ``feature_status``: the camera's ``image_status`` passed on.
+        - ``feature_status``: the camera's ``image_status`` passed on (``RUNNING`` on a dropped
+          frame: nothing was measured).
+        - ``frame_dropped``: 1 when the frame of this sample was lost (the features are then the
+          last delivered ones, and the controller holds its previous command), else 0.
 
-        Direct feedthrough, no state: the features at t_k are those of the image at t_k.
+        Without a measurement model: direct feedthrough, no state, the features at t_k those of
+        the image at t_k. With one (``MeasurementModel``): the image points plus the noise of
+        sample k = round(t / T), rounded to pixels; with dropped frames, the last delivered
+        features are discrete state (updated every T). The noise is a constant of each sample,
+        so the AutoDiffXd copy differentiates the noise-free map (rounding has no derivative).
 
         Args:
             num_points: n.
             stereo: two images or one.
+            measurement: a ``MeasurementModel``, or None for exact features.
         """
 
-        def _construct(self, num_points, stereo, converter=None):
+        def _construct(self, num_points, stereo, measurement=None, converter=None):
             LeafSystem_[T].__init__(self, converter)
             self.num_points = int(num_points)
             self.stereo = bool(stereo)
+            self.measurement = measurement
             size = (4 if self.stereo else 2) * self.num_points
+            self.num_features = size
             # features[order] = image_points, so features = image_points[inverse].
             self._from_image_points = np.argsort(image_point_order(self.num_points, self.stereo))
             self._image_points = self.DeclareVectorInputPort("image_points", size)
             self._image_status = self.DeclareVectorInputPort("image_status", 1)
+            points_ticket = self.input_port_ticket(self._image_points.get_index())
+            status_ticket = self.input_port_ticket(self._image_status.get_index())
+            if measurement is None:
+                self.DeclareVectorOutputPort(
+                    "features",
+                    size,
+                    lambda context, out: out.SetFromVector(
+                        self._image_points.Eval(context)[self._from_image_points]
+                    ),
+                    prerequisites_of_calc={points_ticket},
+                )
+                self.DeclareVectorOutputPort(
+                    "feature_status",
+                    1,
+                    lambda context, out: out.SetFromVector(self._image_status.Eval(context)),
+                    prerequisites_of_calc={status_ticket},
+                )
+                return
+            prerequisites = {points_ticket, status_ticket, self.time_ticket()}
+            self._delivered = None
+            if measurement.drops_frames:
+                self._delivered = self.DeclareDiscreteState(size)
+                self.DeclarePeriodicDiscreteUpdateEvent(
+                    period_sec=measurement.period, offset_sec=0.0, update=self._deliver
+                )
+                prerequisites.add(self.discrete_state_ticket(self._delivered))
+            self._measured = self.DeclareCacheEntry(
+                "measured",
+                ValueProducer(
+                    allocate=AbstractValue.Make((None, 0.0, 0.0)).Clone, calc=self._measure
+                ),
+                prerequisites_of_calc=prerequisites,
+            )
+            after = {self._measured.ticket()}
             self.DeclareVectorOutputPort(
                 "features",
                 size,
-                lambda context, out: out.SetFromVector(
-                    self._image_points.Eval(context)[self._from_image_points]
-                ),
-                prerequisites_of_calc={self.input_port_ticket(self._image_points.get_index())},
+                lambda context, out: out.SetFromVector(self._measured.Eval(context)[0]),
+                prerequisites_of_calc=after,
             )
             self.DeclareVectorOutputPort(
                 "feature_status",
                 1,
-                lambda context, out: out.SetFromVector(self._image_status.Eval(context)),
-                prerequisites_of_calc={self.input_port_ticket(self._image_status.get_index())},
+                lambda context, out: out.SetAtIndex(0, self._measured.Eval(context)[1]),
+                prerequisites_of_calc=after,
             )
+            if measurement.drops_frames:
+                self.DeclareVectorOutputPort(
+                    "frame_dropped",
+                    1,
+                    lambda context, out: out.SetAtIndex(0, self._measured.Eval(context)[2]),
+                    prerequisites_of_calc=after,
+                )
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other.num_points, other.stereo, converter=converter)
+            Impl._construct(
+                self, other.num_points, other.stereo, other.measurement, converter=converter
+            )
+
+        def sample_index(self, context) -> int:
+            return int(round(geometry.scalar_value(context.get_time()) / self.measurement.period))
+
+        def _measure(self, context, value):
+            """(features, feature status, dropped) of this sample."""
+            m = self.measurement
+            dropped, noise = m.draws(self.sample_index(context), self.num_features)
+            if dropped:
+                delivered = context.get_discrete_state(self._delivered).value()
+                value.set_value((np.array(delivered), 0.0, 1.0))
+                return
+            points = self._image_points.Eval(context) + noise
+            if m.quantize and points.dtype != object:
+                points = m.quantized(points)
+            elif m.quantize:
+                # Rounding is not differentiable: the AutoDiffXd copy keeps the derivatives of
+                # the unrounded points (a zero-mean error of at most half a pixel).
+                points = points + (m.quantized(geometry.values(points)) - geometry.values(points))
+            status = self._image_status.Eval(context)[0]
+            value.set_value((points[self._from_image_points], status, 0.0))
+
+        def _deliver(self, context, discrete_state):
+            discrete_state.get_mutable_vector(self._delivered).SetFromVector(
+                self._measured.Eval(context)[0]
+            )
 
     return Impl
 
