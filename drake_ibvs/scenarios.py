@@ -854,7 +854,9 @@ def _check_object(value, schema, field):
             _check_object(item, item_schema, f"{field}[{i}]")
     elif schema is bool:
         _require(
-            isinstance(value, (bool, np.bool_)), name, f"must be true or false (got {_short(value)})"
+            isinstance(value, (bool, np.bool_)),
+            name,
+            f"must be true or false (got {_short(value)})",
         )
     elif schema is float:
         _require(_is_number(value), name, f"must be a number (got {_short(value)})")

@@ -231,8 +231,10 @@ def arm_reaches(scenario: Scenario, X_err: RigidTransform) -> bool:
 
 def batchable(scenario: Scenario) -> bool:
     """Whether ``batch.simulate_batch`` runs this scenario (else one ``simulate`` per sample)."""
-    return scenario.robot_kind is not Robot.SCARA_DYNAMIC and (
-        scenario.vision_kind is Vision.GEOMETRIC
+    return (
+        scenario.robot_kind is not Robot.SCARA_DYNAMIC
+        and scenario.vision_kind is Vision.GEOMETRIC
+        and not scenario.measurement.is_active  # the batched extractor is exact
     )
 
 

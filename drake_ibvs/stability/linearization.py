@@ -34,7 +34,7 @@ from pydrake.systems.primitives import FirstOrderTaylorApproximation, Linearize
 
 from drake_ibvs.conventions import Vision
 from drake_ibvs.loop import LoopSystems, build_loop
-from drake_ibvs.scenarios import Scenario
+from drake_ibvs.scenarios import MeasurementConfig, Scenario
 from drake_ibvs.simulation import Result
 
 # A state whose one-period step moves it by less than this (in the state's units) is taken as an
@@ -87,6 +87,9 @@ def linearize(scenario: Scenario, at=None, *, loop: LoopSystems | None = None) -
             by inverse kinematics, at rest), or a state vector of the loop's Diagram.
         loop: the scenario's built loop, to reuse (default: built here, without loggers).
 
+    A ``measurement`` model (noise, rounding, dropped frames) is a disturbance of the loop, not
+    part of its dynamics: the loop is linearised without it.
+
     Raises:
         LinearizationError: rendered vision (not scalar-convertible), a pose the SCARA cannot
             hold, a state vector of the wrong size, or any failure of Drake's linearisation.
@@ -96,6 +99,8 @@ def linearize(scenario: Scenario, at=None, *, loop: LoopSystems | None = None) -
             "vision: rendered loops cannot be linearised (Drake's cameras are not "
             "scalar-convertible); linearise the same scenario with vision: geometric"
         )
+    if scenario.measurement.is_active:
+        scenario = dataclasses.replace(scenario, measurement=MeasurementConfig())
     loop = build_loop(scenario, loggers=False) if loop is None else loop
     return linearize_loop(loop, state_context(loop, at))
 

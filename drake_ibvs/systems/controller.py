@@ -239,7 +239,7 @@ def IbvsController_(T):
             """``[V (6), status]`` this sample applies: the law's, or on a dropped frame the
             previous sample's twist with the status ``RUNNING``."""
             if self._frame_dropped is not None and self._frame_dropped.Eval(context)[0] != 0.0:
-                held = context.get_discrete_state(self._previous_twist).value()
+                held = context.get_discrete_state(self._previous_twist).CopyToVector()
                 return np.concatenate([held, [0.0 * held[0]]])
             return self.evaluate_command(context)
 

@@ -204,8 +204,8 @@ def GeometricFeatureExtractor_(T):
             m = self.measurement
             dropped, noise = m.draws(self.sample_index(context), self.num_features)
             if dropped:
-                delivered = context.get_discrete_state(self._delivered).value()
-                value.set_value((np.array(delivered), 0.0, 1.0))
+                delivered = context.get_discrete_state(self._delivered).CopyToVector()
+                value.set_value((delivered, 0.0, 1.0))
                 return
             points = self._image_points.Eval(context) + noise
             if m.quantize and points.dtype != object:

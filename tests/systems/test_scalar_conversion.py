@@ -16,7 +16,7 @@ from drake_ibvs.geometry import ImageSensor
 from drake_ibvs.systems import scara
 from drake_ibvs.systems.camera import GeometricCamera_
 from drake_ibvs.systems.controller import DesiredFeatures_, IbvsController_, IbvsParameters
-from drake_ibvs.systems.feature_extraction import GeometricFeatureExtractor_
+from drake_ibvs.systems.feature_extraction import GeometricFeatureExtractor_, MeasurementModel
 from drake_ibvs.systems.free_camera import FreeCamera_
 from drake_ibvs.systems.robot_controller import SCARA_TWIST_SELECTION, RobotController_
 from drake_ibvs.systems.supervisor import LoopSupervisor_
@@ -82,6 +82,25 @@ CASES = {
     "mono_feature_extraction": (
         lambda: GeometricFeatureExtractor_[float](4, False),
         lambda rng: {"image_points": rng.normal(0, 0.005, 8), "image_status": [4.0]},
+    ),
+    "stereo_feature_extraction_measured": (
+        lambda: GeometricFeatureExtractor_[float](
+            4,
+            True,
+            MeasurementModel(
+                noise_std=1e-5,
+                sensor=ImageSensor(640, 480, 1e-5),
+                quantize=True,
+                dropout_probability=0.5,
+                seed=3,
+                period=T,
+            ),
+        ),
+        lambda rng: {"image_points": rng.normal(0, 0.002, 16), "image_status": [0.0]},
+    ),
+    "controller_mono_desired_holding_dropped_frames": (
+        lambda: controller("mono_desired", hold_on_dropped_frames=True),
+        lambda rng: {**controller_inputs("mono_desired", rng), "frame_dropped": [1.0]},
     ),
     **{
         f"controller_{kind.value}": (
