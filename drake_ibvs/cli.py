@@ -17,6 +17,7 @@ simulation that diverged ran: read summary.json's status), 1 for an internal err
 """
 
 import argparse
+import dataclasses
 import fcntl
 import json
 import sys
@@ -190,11 +191,23 @@ def cmd_compare(args, console):
     scenario = _load(args)
     out = _output_folder(args.out or f"out/compare-{scenario.name}")
     results = run_all_jacobians(scenario, max_steps=args.max_steps)
+    if scenario.controller.adaptive_gain is not None:
+        # Side by side: each Jacobian with the constant gain, then with the adaptive one.
+        constant = dataclasses.replace(
+            scenario, controller=dataclasses.replace(scenario.controller, adaptive_gain=None)
+        )
+        constant_results = run_all_jacobians(constant, max_steps=args.max_steps)
+        results = [run for pair in zip(constant_results, results, strict=True) for run in pair]
     for result in results:
-        write_run(result, out / result.jacobian)
+        write_run(result, out / result.folder_name)
+        converge = (
+            ""
+            if result.time_to_tolerance is None
+            else f"  tolerance at {result.time_to_tolerance:.4g} s"
+        )
         console.result(
-            f"{result.jacobian:<13} {result.status.label:<20} steps {result.steps:>4}  "
-            f"error {result.initial_error_norm:.4g} -> {result.final_error_norm:.4g} m"
+            f"{result.folder_name:<28} {result.status.label:<20} steps {result.steps:>4}  "
+            f"error {result.initial_error_norm:.4g} -> {result.final_error_norm:.4g} m{converge}"
         )
     files = plot_comparison(results, out, scenario.name)
     console.result(f"wrote {', '.join(str(f) for f in files)} and one folder per Jacobian in {out}")

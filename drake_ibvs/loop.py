@@ -47,7 +47,12 @@ from drake_ibvs.conventions import ArmLaw, Robot, Vision
 from drake_ibvs.scenarios import Scenario
 from drake_ibvs.systems import scara
 from drake_ibvs.systems.camera import GeometricCamera_
-from drake_ibvs.systems.controller import DesiredFeatures_, IbvsController_, IbvsParameters
+from drake_ibvs.systems.controller import (
+    AdaptiveGain,
+    DesiredFeatures_,
+    IbvsController_,
+    IbvsParameters,
+)
 from drake_ibvs.systems.feature_extraction import (
     ExtractionParameters,
     FeatureExtractor,
@@ -393,6 +398,13 @@ def controller_parameters(scenario: Scenario, max_error_norm: float = np.inf) ->
         max_error_norm=float(max_error_norm),
         twist_selection=SCARA_TWIST_SELECTION if consistent_arm else None,
         hold_on_dropped_frames=scenario.measurement.dropout_probability > 0.0,
+        adaptive_gain=None
+        if ctl.adaptive_gain is None
+        else AdaptiveGain(
+            ctl.adaptive_gain.at_zero,
+            ctl.adaptive_gain.at_infinity,
+            ctl.adaptive_gain.slope_at_zero,
+        ),
     )
 
 

@@ -178,6 +178,17 @@ class ScaraConfig:
 
 
 @dataclasses.dataclass
+class AdaptiveGainConfig:
+    """ViSP's adaptive gain (``vpAdaptiveGain``): lambda(x) = a exp(-b x) + c, with lambda(0) =
+    at_zero, lambda(inf) = at_infinity, -lambda'(0) = slope_at_zero, x = ||s - s*||_inf / f (the
+    error in normalised image coordinates, as ViSP's features)."""
+
+    at_zero: float = 4.0  # 1/s: 1e-9..1e9, and at_zero * period <= 10 (as gain)
+    at_infinity: float = 0.4  # 1/s: 1e-9..1e9, at most at_zero
+    slope_at_zero: float = 30.0  # 1/s per unit of x: 0..1e12
+
+
+@dataclasses.dataclass
 class ControllerConfig:
     """The IBVS law ``V = -gain J^+ (s - s_d)``."""
 
@@ -189,6 +200,8 @@ class ControllerConfig:
     latency_periods: int = 0  # 0 or 1 sample of delay between image and command
     # The smallest sigma_min / sigma_max of the Jacobian before the loop stops as singular, [0, 1).
     rank_tolerance: float = 1e-6
+    # A gain that falls with the error (ViSP's adaptive gain); None: the constant gain above.
+    adaptive_gain: AdaptiveGainConfig | None = None
 
 
 @dataclasses.dataclass
@@ -367,6 +380,12 @@ def _decoded(value, schema, field):
     """A value for a field of type ``schema``: checked, and parsed when given as YAML text."""
     structured = dataclasses.is_dataclass(schema) or schema in (Transform, Rotation)
     inner = [_optional_inner(schema)[0]]
+    section = schema if dataclasses.is_dataclass(schema) else inner[0]
+    if dataclasses.is_dataclass(section):
+        if isinstance(value, section):
+            return value
+        if isinstance(value, dict):  # a section as a Python dict: checked as its YAML text
+            value = yaml.safe_dump(value, default_flow_style=True).strip()
     if isinstance(value, str) and schema is not str:
         if structured or (len(inner) == 1 and dataclasses.is_dataclass(inner[0])):
             target = schema if structured else inner[0]
@@ -787,6 +806,9 @@ RANGES = {
     "controller.period": (1e-5, 10.0, "s"),
     "controller.gain": (1e-9, 1e9, "1/s"),  # and gain * period in (0, 10]
     "controller.rank_tolerance": (0.0, 1.0, ""),  # [0, 1)
+    "controller.adaptive_gain.at_zero": (1e-9, 1e9, "1/s"),  # and times period in (0, 10]
+    "controller.adaptive_gain.at_infinity": (1e-9, 1e9, "1/s"),  # and at most at_zero
+    "controller.adaptive_gain.slope_at_zero": (0.0, 1e12, "1/s"),
     "scara.plant_time_step": (1e-6, 10.0, "s"),  # and at most controller.period
     "scara.velocity_gain": (1e-9, 1e9, "1/s"),  # and times plant_time_step < 1
     "extraction.threshold": (0.0, 1.0, ""),  # (0, 1)
@@ -1050,6 +1072,24 @@ def validate(scenario: Scenario, *, max_steps: int | None = None) -> None:
         f"must be 0 or 1 (got {_short(ctl.latency_periods)})",
     )
     _number(ctl.rank_tolerance, "controller.rank_tolerance", open_high=True)
+    if ctl.adaptive_gain is not None:
+        adaptive = ctl.adaptive_gain
+        field = "controller.adaptive_gain"
+        at_zero = _number(adaptive.at_zero, f"{field}.at_zero")
+        _require(
+            at_zero * period <= MAX_GAIN_TIMES_PERIOD,
+            f"{field}.at_zero",
+            f"times controller.period must be in (0, {MAX_GAIN_TIMES_PERIOD:g}] (got "
+            f"{at_zero * period:g}; the discrete loop is unstable above 2)",
+        )
+        at_infinity = _number(adaptive.at_infinity, f"{field}.at_infinity")
+        _require(
+            at_infinity <= at_zero,
+            f"{field}.at_infinity",
+            f"must be at most at_zero = {at_zero:g} 1/s (the gain falls with the error; got "
+            f"{at_infinity:g})",
+        )
+        _number(adaptive.slope_at_zero, f"{field}.slope_at_zero")
     _enum(scenario.robot, ROBOTS, "robot")
     for field in ("focal_length", "baseline"):
         value = getattr(scenario.calibration, field)

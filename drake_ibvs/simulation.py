@@ -86,6 +86,20 @@ class Result:
         return self.scenario.controller.jacobian
 
     @property
+    def label(self) -> str:
+        """What distinguishes this run in a comparison: its Jacobian choice, and the adaptive gain
+        when it has one (mathtext for lambda)."""
+        if self.scenario.controller.adaptive_gain is None:
+            return self.jacobian
+        return f"{self.jacobian}, adaptive $\\lambda$"
+
+    @property
+    def folder_name(self) -> str:
+        """The run's folder in a comparison (``stereo``, ``stereo-adaptive_gain``)."""
+        adaptive = self.scenario.controller.adaptive_gain is not None
+        return f"{self.jacobian}-adaptive_gain" if adaptive else self.jacobian
+
+    @property
     def steps(self) -> int:
         return len(self.times) - 1
 
@@ -192,6 +206,10 @@ class Result:
                 "baseline": self.scenario.camera.baseline,
             },
             "measurement": dataclasses.asdict(self.scenario.measurement),
+            "gain": self.scenario.controller.gain,
+            "adaptive_gain": None
+            if self.scenario.controller.adaptive_gain is None
+            else dataclasses.asdict(self.scenario.controller.adaptive_gain),
             "assumed_calibration": {
                 "focal_length": self.scenario.assumed_focal_length,
                 "baseline": self.scenario.assumed_baseline,

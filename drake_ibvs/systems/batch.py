@@ -346,6 +346,9 @@ class BatchIbvsController(LeafSystem):
             J = J[:, :, self.twist_selection]
         E, ok = geometry.pseudo_inverse_apply_batch(J, e, self.rank_tolerance)
         status[index[~ok]] = float(Status.SINGULAR_JACOBIAN)
+        adaptive = self.parameters.adaptive_gain
+        if adaptive is not None:  # one lambda per sample, as the single law's
+            gain = adaptive(np.max(np.abs(e[ok]), axis=1) / f)[:, None]
         if self.twist_selection is None:
             V[index[ok]] = -gain * E[ok]
         else:

@@ -26,6 +26,41 @@ from drake_ibvs import geometry
 from drake_ibvs.conventions import JacobianKind, Status
 
 
+@dataclasses.dataclass(frozen=True)
+class AdaptiveGain:
+    """ViSP's ``vpAdaptiveGain``: ``lambda(x) = a exp(-b x) + c`` with ``a = lambda(0) -
+    lambda(inf)``, ``b = lambda'(0) / a``, ``c = lambda(inf)`` (so lambda(0) = at_zero, lambda(x) ->
+    at_infinity, and the slope at zero is -slope_at_zero), x the infinity norm of the error.
+
+    As in ViSP, whose features are normalised image coordinates, x is ``||s - s*||_inf / f`` (the
+    error in units of the focal length the law assumes), so ViSP's settings carry over: the issue's
+    example ``(4.0, 0.4, 30.0)`` gives lambda = 4 at the goal and about 0.4 from errors of 0.1 f.
+
+    Attributes:
+        at_zero: lambda(0) (1/s).
+        at_infinity: lambda(inf) (1/s), at most at_zero.
+        slope_at_zero: -lambda'(0) (1/s per unit of x), >= 0.
+    """
+
+    at_zero: float
+    at_infinity: float
+    slope_at_zero: float
+
+    def __call__(self, x):
+        """lambda(x), for x a float, an AutoDiffXd or an array (the batched law)."""
+        a = self.at_zero - self.at_infinity
+        # ViSP: a constant gain when a is zero (b is then undefined).
+        b = 0.0 if abs(a) <= np.finfo(float).eps else self.slope_at_zero / a
+        return a * np.exp(-b * x) + self.at_infinity
+
+
+def infinity_norm(e):
+    """max_i |e_i| of a float or AutoDiffXd vector (the AutoDiffXd one keeps its derivatives)."""
+    if e.dtype != object:
+        return np.max(np.abs(e))
+    return abs(e[int(np.argmax(np.abs(geometry.values(e))))])
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class IbvsParameters:
     """What an ``IbvsController`` is built with (keyword-only, immutable).
@@ -63,6 +98,7 @@ class IbvsParameters:
     max_error_norm: float = math.inf
     twist_selection: tuple | None = None
     hold_on_dropped_frames: bool = False
+    adaptive_gain: AdaptiveGain | None = None
 
     def __post_init__(self):
         # Normalise the types once (a frozen dataclass sets its fields through object.__setattr__).
@@ -70,6 +106,8 @@ class IbvsParameters:
         set_field("kind", JacobianKind(self.kind))
         if self.desired_depths is not None:
             set_field("desired_depths", tuple(float(z) for z in self.desired_depths))
+        if self.adaptive_gain is not None and not isinstance(self.adaptive_gain, AdaptiveGain):
+            set_field("adaptive_gain", AdaptiveGain(*self.adaptive_gain))
         if self.twist_selection is not None:
             set_field("twist_selection", tuple(int(i) for i in self.twist_selection))
             if len(set(self.twist_selection)) != len(self.twist_selection) or not set(
@@ -120,6 +158,10 @@ def IbvsController_(T):
           at or below zero), ``SINGULAR_JACOBIAN`` (``sigma_min / sigma_max`` below
           ``rank_tolerance``), ``DIVERGED`` (error norm above ``max_error_norm``). The twist is zero
           then; it is never computed from a rank-deficient Jacobian.
+
+        With ``adaptive_gain`` (an ``AdaptiveGain``), lambda is that function of the error's
+        infinity norm over the assumed f, recomputed every sample; the ``gain`` parameter is then
+        unused.
 
         Numeric parameters (change them in a context, not in the diagram): ``gain`` (index 0,
         lambda in 1/s) and ``calibration`` (index 1, ``[f, d]`` the law assumes, m; d is unused by
@@ -339,6 +381,9 @@ def IbvsController_(T):
             E = geometry.pseudo_inverse_apply(J, e, self.rank_tolerance)
             if E is None:
                 return zero, Status.SINGULAR_JACOBIAN
+            if self.parameters.adaptive_gain is not None:
+                f = self.parameters.focal_length if focal_length is None else focal_length
+                gain = self.parameters.adaptive_gain(infinity_norm(e) / f)
             if self.twist_selection is None:
                 return -gain * E, Status.RUNNING
             V = zero.copy()

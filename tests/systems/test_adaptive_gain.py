@@ -1,0 +1,170 @@
+"""ViSP's adaptive gain (``controller.adaptive_gain``) against its closed form and the loop.
+
+Oracles: lambda(0), lambda(inf) and lambda'(0) of ``AdaptiveGain`` (limits and a central
+difference), the law's twist equal to the constant-gain law's at lambda(||e||_inf / f), the
+linearisation at the goal (eigenvalue 1 - lambda(0) T), the per-sample contraction of an exact
+Jacobian loop (e_{k+1} = (1 - lambda_k T) e_k near the goal), and the batched law equal to the
+single one.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drake_ibvs import linearize, load_scenario, simulate
+from drake_ibvs.batch import simulate_batch
+from drake_ibvs.conventions import Status
+from drake_ibvs.loop import controller_parameters
+from drake_ibvs.scenarios import ScenarioError
+from drake_ibvs.systems.controller import AdaptiveGain, IbvsController_
+
+VISP = {"at_zero": 4.0, "at_infinity": 0.4, "slope_at_zero": 30.0}
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.floats(0.1, 100.0),
+    st.floats(0.01, 1.0),
+    st.floats(0.0, 1000.0),
+)
+def test_the_gain_has_the_stated_value_limit_and_slope(at_zero, fraction, slope):
+    at_infinity = fraction * at_zero
+    gain = AdaptiveGain(at_zero, at_infinity, slope)
+    assert gain(0.0) == pytest.approx(at_zero, rel=1e-12)
+    if at_zero - at_infinity > 1e-12 and slope > 1e-3:
+        big = 50.0 * (at_zero - at_infinity) / max(slope, 1e-300)
+        assert gain(big) == pytest.approx(at_infinity, rel=1e-9, abs=1e-12)
+        h = 1e-6 * (at_zero - at_infinity) / max(slope, 1.0)
+        derivative = (gain(h) - gain(-h)) / (2 * h)
+        assert derivative == pytest.approx(-slope, rel=1e-5, abs=1e-6)
+    # Monotone: more error, less gain.
+    x = np.linspace(0.0, 1.0, 50)
+    assert np.all(np.diff(gain(x)) <= 1e-12)
+
+
+def test_equal_ends_give_a_constant_gain_as_visp():
+    gain = AdaptiveGain(2.0, 2.0, 30.0)
+    assert gain(0.0) == gain(0.3) == gain(1e6) == 2.0
+
+
+def test_visp_example_values():
+    """The issue's settings: a = 3.6, b = 30 / 3.6, so lambda(0.1) = 3.6 e^{-0.8333} + 0.4."""
+    gain = AdaptiveGain(**VISP)
+    assert gain(0.1) == pytest.approx(3.6 * math.exp(-30.0 / 3.6 * 0.1) + 0.4, rel=1e-14)
+
+
+@pytest.mark.parametrize("kind", ["stereo", "mono_desired", "mono_current", "mono_mean"])
+def test_the_law_is_the_constant_law_at_the_adaptive_value(kind):
+    scenario = load_scenario("paper-case2").with_jacobian(kind)
+    adaptive = scenario.with_overrides({"controller.adaptive_gain": VISP})
+    law = IbvsController_[float](controller_parameters(adaptive))
+    constant = IbvsController_[float](controller_parameters(scenario))
+    rng = np.random.default_rng(4)
+    nf = law.num_features
+    s_desired = rng.normal(0, 2e-3, nf)
+    if kind == "stereo":  # positive disparities Lx - Rx (order Lx, Rx, Ly, Ry per point)
+        s_desired[1::4] = s_desired[0::4] - 1e-2
+    depths = rng.uniform(0.4, 0.6, law.num_points)
+    f = scenario.assumed_focal_length
+    for scale in (1e-5, 3e-4, 1e-3):
+        s = s_desired + rng.normal(0, scale, nf)
+        V, status = law.compute_twist(s, s_desired, 0.0, depths, 1.0)
+        lam = AdaptiveGain(**VISP)(np.max(np.abs(s - s_desired)) / f)
+        V_constant, _ = constant.compute_twist(s, s_desired, 0.0, depths, lam)
+        assert status is Status.RUNNING
+        np.testing.assert_allclose(V, V_constant, rtol=1e-13, atol=1e-16)
+
+
+def test_linearisation_at_the_goal_uses_the_gain_at_zero():
+    scenario = load_scenario("paper-case2").with_overrides({"controller.adaptive_gain": VISP})
+    eigenvalues = linearize(scenario).eigenvalues
+    T = scenario.controller.period
+    moving = eigenvalues[np.abs(eigenvalues) > 1e-9]
+    np.testing.assert_allclose(moving, 1.0 - VISP["at_zero"] * T, atol=1e-9)
+
+
+def test_the_exact_jacobian_loop_contracts_at_one_minus_lambda_k_t_near_the_goal():
+    """Stereo, free camera, a small start: the error's one-step ratio is 1 - lambda(x_k) T, with
+    x_k = ||e_k||_inf / f, to second order in the error."""
+    scenario = load_scenario("paper-case1").with_overrides({
+        "controller.adaptive_gain": VISP,
+        "initial_error.translation": [0.002, -0.001, 0.003],
+        "duration": 2.0,
+    })  # fmt: skip
+    result = simulate(scenario)
+    e = result.features - result.desired_features
+    norms = np.linalg.norm(e, axis=1)
+    x = np.max(np.abs(e), axis=1) / scenario.assumed_focal_length
+    predicted = 1.0 - AdaptiveGain(**VISP)(x[:-1]) * scenario.controller.period
+    valid = norms[:-1] > 1e-10
+    np.testing.assert_allclose(norms[1:][valid] / norms[:-1][valid], predicted[valid], atol=2e-3)
+
+
+def test_adaptive_gain_converges_sooner_than_its_asymptotic_constant_gain():
+    """From the paper's case 2: lambda >= at_infinity everywhere, so the adaptive loop reaches
+    the tolerance no later than the constant loop at lambda = at_infinity, and, with lambda(0) =
+    4, sooner than the constant lambda = 1 of the paper."""
+    base = load_scenario("paper-case2")
+    adaptive = simulate(base.with_overrides({"controller.adaptive_gain": VISP}))
+    slow = simulate(base.with_overrides({"controller.gain": 0.4, "duration": 60.0}))
+    paper = simulate(base)
+    assert adaptive.status is Status.CONVERGED
+    assert adaptive.time_to_tolerance < paper.time_to_tolerance < slow.time_to_tolerance
+
+
+def test_the_batched_law_equals_the_single_law():
+    scenario = load_scenario("paper-case2").with_overrides(
+        {"controller.adaptive_gain": VISP, "duration": 4.0}
+    )
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    rng = np.random.default_rng(8)
+    X_errs = [
+        RigidTransform(RollPitchYaw(rng.normal(0, 0.3, 3)), rng.normal(0, 0.1, 3)) for _ in range(4)
+    ]
+    batch = simulate_batch(scenario, X_errs, histories=True, stop_converged=False)
+    for b, X_err in enumerate(X_errs):
+        single = simulate(scenario.with_initial_error(X_err))
+        k = single.steps
+        assert batch.statuses[b] is single.status
+        np.testing.assert_allclose(batch.x_WC[: k + 1, b], single.x_WC, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(batch.twists[: k + 1, b], single.twists, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "adaptive, field",
+    [
+        ({"at_zero": 1.0, "at_infinity": 2.0}, "controller.adaptive_gain.at_infinity"),
+        ({"at_zero": 300.0}, "controller.adaptive_gain.at_zero"),  # times T = 15 > 10
+        ({"at_zero": -1.0}, "controller.adaptive_gain.at_zero"),
+        ({"slope_at_zero": -1.0}, "controller.adaptive_gain.slope_at_zero"),
+        ({"at_infinity": math.inf}, "controller.adaptive_gain.at_infinity"),
+    ],
+)
+def test_bad_adaptive_gains_name_the_field(adaptive, field):
+    with pytest.raises(ScenarioError) as error:
+        load_scenario("paper-case2").with_overrides({"controller.adaptive_gain": adaptive})
+    assert error.value.field == field
+
+
+def test_compare_runs_constant_and_adaptive_gain_side_by_side(tmp_path, capsys):
+    """With ``controller.adaptive_gain`` set, ``compare`` runs each Jacobian twice; the adaptive
+    runs' summaries hold their gain, and each reaches the tolerance sooner here (lambda >= 1)."""
+    import json
+
+    from drake_ibvs.cli import main
+
+    out = tmp_path / "cmp"
+    settings = ["--set", "controller.adaptive_gain={at_zero: 4.0, at_infinity: 1.0}"]
+    assert main(["compare", "paper-case1", "--out", str(out), *settings]) == 0
+    for kind in ("stereo", "mono_desired"):
+        constant = json.loads((out / kind / "summary.json").read_text())
+        adaptive = json.loads((out / f"{kind}-adaptive_gain" / "summary.json").read_text())
+        assert constant["adaptive_gain"] is None
+        assert adaptive["adaptive_gain"]["at_zero"] == 4.0
+        assert adaptive["time_to_tolerance"] < constant["time_to_tolerance"]
+    printed = capsys.readouterr().out
+    assert "stereo-adaptive_gain" in printed and "tolerance at" in printed
