@@ -33,6 +33,11 @@ those numbers; ``render_markdown(findings)`` writes ``report.md`` from the findi
   Jacobian and image, the fraction of ``samples`` feasible random starts that converge with its
   95 % interval, the feasible fraction of the box, counts, the fraction by size of the initial
   error; stereo against mono_desired, with example scenario files in ``basins_6d_examples/``).
+- ``points_noise``: the number of points against noise (``drake_ibvs.stability.points_noise``):
+  ``steady_state`` rows (points, coplanar, jacobian, noise_std, quantize; ``measured`` and
+  ``predicted`` RMS position, rotation and true image errors of the loop at rest at the goal) and
+  ``basins`` rows (points, coplanar, noise_std; per Jacobian the converged fraction of random
+  6-D starts with its 95 % interval, and the status counts).
 - ``trajectory_spectral_radius``: per Jacobian, the largest and final spectral radius of the
   Taylor approximation along the case 2 run, and the run's ``status``.
 - ``claims``: the paper's claims with ``verdict`` and ``evidence`` (and the numbers behind them).
@@ -52,7 +57,7 @@ from drake_ibvs.loop import build_loop
 from drake_ibvs.reporting.plotting import plot_sweep
 from drake_ibvs.scenarios import load_scenario
 from drake_ibvs.simulation import simulate
-from drake_ibvs.stability import condition, linearization
+from drake_ibvs.stability import condition, linearization, points_noise
 from drake_ibvs.stability.basins import (
     RANDOM_BOX,
     SLICES,
@@ -116,6 +121,7 @@ class AnalysisFindings:
     sweeps: dict
     calibration: dict
     basins_6d: dict = dataclasses.field(default_factory=dict)  # basins.basin_study_6d, saved
+    points_noise: dict = dataclasses.field(default_factory=dict)  # points_noise_study
     figures: list = dataclasses.field(default_factory=list)  # file names
     elapsed_s: float = 0.0
     stage_s: dict = dataclasses.field(default_factory=dict)
@@ -673,6 +679,91 @@ def plot_poles_and_gains(findings: AnalysisFindings, out_dir) -> list:
     return [path]
 
 
+def analyse_points_noise(out_dir, quick, workers, progress) -> tuple:
+    """The points-against-noise study on paper-case1's loop, and its figure."""
+    progress("number of points against noise (steady state at the goal, basins)")
+    study = points_noise.points_noise_study(
+        load_scenario("paper-case1"), quick=quick, workers=workers, progress=progress
+    )
+    path = Path(out_dir) / "points_noise.png"
+    plot_points_noise(study).savefig(path, dpi=150)
+    return study, [path]
+
+
+def plot_points_noise(study: dict) -> Figure:
+    """Left: the RMS camera position error at rest against the number of points (measured:
+    markers, the closed form: lines), per law and noise level; right: the converged fraction of
+    random starts against the number of points, without noise and at the largest noise."""
+    fig = Figure(figsize=(12, 5))
+    ax, bx = fig.subplots(1, 2)
+    rows = [r for r in study["steady_state"] if not r["quantize"]]
+    noises = sorted({r["noise_std"] for r in rows})
+    colours = dict(zip(noises, ["C0", "C1", "C2", "C3", "C4"], strict=False))
+    for kind, style in (("stereo", "-"), (MONO_DESIRED, "--")):
+        for coplanar, marker in ((True, "o"), (False, "s")):
+            for sigma in noises:
+                chosen = [
+                    r
+                    for r in rows
+                    if r["jacobian"] == kind
+                    and r["coplanar"] == coplanar
+                    and r["noise_std"] == sigma
+                ]
+                if not chosen:
+                    continue
+                n = [r["points"] for r in chosen]
+                ax.plot(
+                    n,
+                    [r["measured"]["position_rms"] * 1e3 for r in chosen],
+                    marker,
+                    color=colours[sigma],
+                    mfc="none" if kind == MONO_DESIRED else colours[sigma],
+                )
+                ax.plot(
+                    n,
+                    [r["predicted"]["position_rms"] * 1e3 for r in chosen],
+                    style,
+                    color=colours[sigma],
+                    lw=0.8,
+                    label=f"{kind}, {'coplanar' if coplanar else '3-D'}, "
+                    f"$\\sigma$ = {sigma * 1e6:g} $\\mu$m",
+                )
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("number of points n")
+    ax.set_ylabel("RMS camera position error at rest (mm)")
+    ax.set_title("steady state: measured (markers), closed form (lines)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=6, ncol=2)
+    for row_noise, style in ((0.0, "-"), (max(r["noise_std"] for r in study["basins"]), "--")):
+        for kind, colour in (("stereo", "C0"), (MONO_DESIRED, "C3")):
+            for coplanar, marker in ((True, "o"), (False, "s")):
+                chosen = [
+                    r
+                    for r in study["basins"]
+                    if r["noise_std"] == row_noise and r["coplanar"] == coplanar
+                ]
+                if not chosen:
+                    continue
+                fractions = [r["fractions"][kind]["converged"] or 0.0 for r in chosen]
+                bx.plot(
+                    [r["points"] for r in chosen],
+                    fractions,
+                    style + marker,
+                    color=colour,
+                    label=f"{kind}, {'coplanar' if coplanar else '3-D'}, "
+                    f"$\\sigma$ = {row_noise * 1e6:g} $\\mu$m",
+                )
+    bx.set_xlabel("number of points n")
+    bx.set_ylabel("fraction of feasible random starts converged")
+    bx.set_ylim(0, 1.05)
+    bx.set_title(f"basins ({study['basin_samples']} random 6-D starts each)")
+    bx.grid(alpha=0.3)
+    bx.legend(fontsize=6)
+    fig.tight_layout()
+    return fig
+
+
 def run_analysis(
     out_dir: Path,
     grid: int = 13,
@@ -702,6 +793,9 @@ def run_analysis(
     if samples_6d is None:
         samples_6d = SAMPLES_6D_QUICK if quick else SAMPLES_6D
     basins_6d = timed("basins_6d", analyse_basins_6d, out_dir, samples_6d, workers, progress)
+    points_noise, points_noise_files = timed(
+        "points_noise", analyse_points_noise, out_dir, quick, workers, progress
+    )
     findings = AnalysisFindings(
         grid=grid,
         samples=samples,
@@ -714,10 +808,11 @@ def run_analysis(
         sweeps=sweeps,
         calibration=calibration,
         basins_6d=basins_6d,
+        points_noise=points_noise,
         stage_s=stage_s,
     )
     files = plot_poles_and_gains(findings, out_dir)
-    files += condition_files + trajectory_files + sweep_files
+    files += condition_files + trajectory_files + sweep_files + points_noise_files
     findings.figures = [Path(f).name for f in files]
     findings.elapsed_s = time.perf_counter() - start
     return findings
@@ -1090,6 +1185,7 @@ def render_markdown(findings: AnalysisFindings) -> str:
         for image, d in sweep["stereo_vs_mono_desired"].items():
             lines.append(f"| {name} | {image} | {d['stereo_only']} | {d['mono_desired_only']} |")
     lines += _basins_6d_lines(f.basins_6d)
+    lines += _points_noise_lines(f.points_noise)
     lines += [
         "",
         "## Calibration robustness (stereo, depth-roll slice)",
@@ -1108,3 +1204,95 @@ def render_markdown(findings: AnalysisFindings) -> str:
     stages = ", ".join(f"{k} {v:.1f} s" for k, v in f.stage_s.items())
     lines += ["", f"Total time: {f.elapsed_s:.1f} s ({stages}).", ""]
     return "\n".join(lines)
+
+
+def _points_noise_lines(study: dict) -> list:
+    """The points-against-noise section: computed from the study's rows."""
+    if not study:
+        return []
+    rows = [r for r in study["steady_state"] if not r["quantize"]]
+    ratios = np.array(
+        [
+            r["measured"][key] / r["predicted"][key]
+            for r in rows
+            for key in ("position_rms", "rotation_rms", "true_image_rms")
+            if r["predicted"][key] > 0
+        ]
+    )
+    lines = [
+        "",
+        "## Number of points against noise (the paper's open question)",
+        "",
+        f"paper-case1's free-camera loop (lambda T = {study['gain_T']:g}) with n points on a circle "
+        f"of radius {study['radius'] * 1e3:g} mm, coplanar or alternately "
+        f"{study['relief'] * 1e3:g} mm in front of and behind the plane, Gaussian noise sigma on "
+        "each image coordinate. At rest at the goal the pose error's covariance is predicted by "
+        "lambda T / (2 - lambda T) sigma^2 (J^T J)^-1 (`drake_ibvs.stability.points_noise`); "
+        f"measured over {study['steady_state_duration']:g} s, the RMS errors are "
+        f"{ratios.min():.2f} to {ratios.max():.2f} times the prediction ({len(ratios)} "
+        "comparisons).",
+        "",
+        "| n | points | Jacobian | sigma (um) | position RMS (mm) | predicted | rotation RMS "
+        "(mrad) | predicted | true image RMS (um) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in study["steady_state"]:
+        m, p = r["measured"], r["predicted"]
+        sigma = "rounding" if r["quantize"] else f"{r['noise_std'] * 1e6:g}"
+        lines.append(
+            f"| {r['points']} | {'coplanar' if r['coplanar'] else '3-D'} | `{r['jacobian']}` | "
+            f"{sigma} | {m['position_rms'] * 1e3:.4g} | "
+            f"{'n/a' if p is None else format(p['position_rms'] * 1e3, '.4g')} | "
+            f"{m['rotation_rms'] * 1e3:.4g} | "
+            f"{'n/a' if p is None else format(p['rotation_rms'] * 1e3, '.4g')} | "
+            f"{m['true_image_rms'] * 1e6:.3g} |"
+        )
+    lines += ["", _points_noise_scaling_text(rows), ""]
+    lines += [
+        "| n | points | sigma (um) | "
+        + " | ".join(f"`{k}` converged [95 %]" for k in points_noise.JACOBIANS)
+        + " |",
+        "|---|---|---|" + "---|" * len(points_noise.JACOBIANS),
+    ]
+    for r in study["basins"]:
+        cells = []
+        for kind in points_noise.JACOBIANS:
+            fr = r["fractions"][kind]
+            value = "n/a" if fr["converged"] is None else f"{100 * fr['converged']:.0f} %"
+            lo, hi = fr["interval_95"]
+            cells.append(f"{value} [{100 * lo:.0f}, {100 * hi:.0f}] of {fr['feasible']}")
+        lines.append(
+            f"| {r['points']} | {'coplanar' if r['coplanar'] else '3-D'} | "
+            f"{r['noise_std'] * 1e6:g} | " + " | ".join(cells) + " |"
+        )
+    return lines
+
+
+def _points_noise_scaling_text(rows: list) -> str:
+    """How the position error scales with n (a least-squares slope on log-log axes, per law, for
+    the coplanar sets at the largest noise)."""
+    sigma = max(r["noise_std"] for r in rows)
+    parts = []
+    for kind in points_noise.JACOBIANS:
+        chosen = [
+            r for r in rows if r["jacobian"] == kind and r["coplanar"] and r["noise_std"] == sigma
+        ]
+        if len(chosen) < 2:
+            continue
+        n = np.log([r["points"] for r in chosen])
+        y = np.log([r["measured"]["position_rms"] for r in chosen])
+        slope = float(np.polyfit(n, y, 1)[0])
+        first, last = chosen[0], chosen[-1]
+        parts.append(
+            f"`{kind}`: {first['measured']['position_rms'] * 1e3:.3g} mm at n = "
+            f"{first['points']} to {last['measured']['position_rms'] * 1e3:.3g} mm at n = "
+            f"{last['points']} (slope {slope:.2f} on log-log axes; 1 / sqrt(n) is -0.5)"
+        )
+    image = [r["measured"]["true_image_rms"] for r in rows if r["noise_std"] == sigma]
+    return (
+        f"At sigma = {sigma * 1e6:g} um, coplanar points, the RMS position error goes from "
+        + "; ".join(parts)
+        + f". The true image error stays between {min(image) * 1e6:.3g} and "
+        f"{max(image) * 1e6:.3g} um whatever n (predicted sigma sqrt(6 lambda T / (2 - lambda "
+        "T))): more points buy pose accuracy, not image accuracy."
+    )
