@@ -396,6 +396,21 @@ FIELD_ROWS = [
     ("free", "controller.period", 20.0, "controller.period"),
     ("free", "controller.latency_periods", 2, "controller.latency_periods"),
     ("free", "controller.rank_tolerance", 1.0, "controller.rank_tolerance"),
+    ("free", "controller.adaptive_gain.at_zero", 0.0, "controller.adaptive_gain.at_zero"),
+    ("free", "controller.adaptive_gain.at_zero", 1e3, "controller.adaptive_gain.at_zero"),
+    ("free", "controller.adaptive_gain.at_infinity", 9.0, "controller.adaptive_gain.at_infinity"),
+    (
+        "free",
+        "controller.adaptive_gain.slope_at_zero",
+        math.nan,
+        "controller.adaptive_gain.slope_at_zero",
+    ),
+    ("free", "measurement.noise_std", math.inf, "measurement.noise_std"),
+    ("free", "measurement.pixel_noise_std", 1.0, "measurement.pixel_noise_std"),  # no sensor
+    ("free", "measurement.quantize", 1, "measurement.quantize"),
+    ("free", "measurement.dropout_probability", 1.0, "measurement.dropout_probability"),
+    ("free", "measurement.seed", 2**40, "measurement.seed"),
+    ("rendered", "measurement.noise_std", 1e-6, "measurement"),
     ("free", "calibration.focal_length", math.inf, "calibration.focal_length"),
     ("free", "calibration.baseline", 0.0, "calibration.baseline"),
     (
