@@ -115,6 +115,38 @@ class ExtractionConfig:
 
 
 @dataclasses.dataclass
+class MeasurementConfig:
+    """What the geometric loops' feature extraction measures (``vision: geometric`` only): the
+    true image points, plus Gaussian noise, rounded to the sensor's pixels, with dropped frames.
+
+    All off by default (the paper's simulation: exact features). Deterministic for a ``seed``: the
+    draws of control sample k depend on (seed, k) only. A dropped frame delivers nothing: the
+    controller holds its previous command (the first frame is never dropped). With any of these on,
+    a run converges when its error falls to, and stays within, the noise floor (see
+    ``loop.error_floor``) until the end of the run.
+    """
+
+    # Standard deviation of the noise on each image coordinate, m on the image plane: 0..1e-3.
+    noise_std: float = 0.0
+    # The same in pixels (needs camera.sensor): 0..100 px. Adds to noise_std (independent).
+    pixel_noise_std: float = 0.0
+    # Round each image point to the centre of its pixel (needs camera.sensor).
+    quantize: bool = False
+    # The probability that a control sample's frame is lost, [0, 1).
+    dropout_probability: float = 0.0
+    seed: int = 0  # 0..2^32 - 1
+
+    @property
+    def is_active(self) -> bool:
+        return (
+            self.noise_std > 0.0
+            or self.pixel_noise_std > 0.0
+            or self.quantize
+            or self.dropout_probability > 0.0
+        )
+
+
+@dataclasses.dataclass
 class CalibrationConfig:
     """What the controllers assume, where it differs from the truth (None / identity: exact).
 
@@ -146,6 +178,17 @@ class ScaraConfig:
 
 
 @dataclasses.dataclass
+class AdaptiveGainConfig:
+    """ViSP's adaptive gain (``vpAdaptiveGain``): lambda(x) = a exp(-b x) + c, with lambda(0) =
+    at_zero, lambda(inf) = at_infinity, -lambda'(0) = slope_at_zero, x = ||s - s*||_inf / f (the
+    error in normalised image coordinates, as ViSP's features)."""
+
+    at_zero: float = 4.0  # 1/s: 1e-9..1e9, and at_zero * period <= 10 (as gain)
+    at_infinity: float = 0.4  # 1/s: 1e-9..1e9, at most at_zero
+    slope_at_zero: float = 30.0  # 1/s per unit of x: 0..1e12
+
+
+@dataclasses.dataclass
 class ControllerConfig:
     """The IBVS law ``V = -gain J^+ (s - s_d)``."""
 
@@ -157,6 +200,8 @@ class ControllerConfig:
     latency_periods: int = 0  # 0 or 1 sample of delay between image and command
     # The smallest sigma_min / sigma_max of the Jacobian before the loop stops as singular, [0, 1).
     rank_tolerance: float = 1e-6
+    # A gain that falls with the error (ViSP's adaptive gain); None: the constant gain above.
+    adaptive_gain: AdaptiveGainConfig | None = None
 
 
 @dataclasses.dataclass
@@ -182,6 +227,8 @@ class Scenario:
     # geometric: features projected from the pose; rendered: Drake's cameras and the extractor.
     vision: str = "geometric"
     extraction: ExtractionConfig = dataclasses.field(default_factory=ExtractionConfig)
+    # Noise, quantisation and dropped frames of the geometric loops' measurements.
+    measurement: MeasurementConfig = dataclasses.field(default_factory=MeasurementConfig)
     # s: a whole number of controller.period (within 1e-9 relative), at most LIMITS.max_steps
     # (10^6) periods and, for scara_dynamic, 10^7 plant steps (``max_steps=`` lifts both).
     duration: float = 20.0
@@ -333,6 +380,12 @@ def _decoded(value, schema, field):
     """A value for a field of type ``schema``: checked, and parsed when given as YAML text."""
     structured = dataclasses.is_dataclass(schema) or schema in (Transform, Rotation)
     inner = [_optional_inner(schema)[0]]
+    section = schema if dataclasses.is_dataclass(schema) else inner[0]
+    if dataclasses.is_dataclass(section):
+        if isinstance(value, section):
+            return value
+        if isinstance(value, dict):  # a section as a Python dict: checked as its YAML text
+            value = yaml.safe_dump(value, default_flow_style=True).strip()
     if isinstance(value, str) and schema is not str:
         if structured or (len(inner) == 1 and dataclasses.is_dataclass(inner[0])):
             target = schema if structured else inner[0]
@@ -653,6 +706,8 @@ def _check_shape(value, schema, field):
         (item_schema,) = typing.get_args(schema)
         for i, item in enumerate(value):
             _check_shape(item, item_schema, f"{field}[{i}]")
+    elif schema is bool:
+        _require(isinstance(value, bool), field, f"must be true or false (got {_short(value)})")
     elif schema is float:
         _yaml_number(value, field)
     elif schema is int:
@@ -751,12 +806,19 @@ RANGES = {
     "controller.period": (1e-5, 10.0, "s"),
     "controller.gain": (1e-9, 1e9, "1/s"),  # and gain * period in (0, 10]
     "controller.rank_tolerance": (0.0, 1.0, ""),  # [0, 1)
+    "controller.adaptive_gain.at_zero": (1e-9, 1e9, "1/s"),  # and times period in (0, 10]
+    "controller.adaptive_gain.at_infinity": (1e-9, 1e9, "1/s"),  # and at most at_zero
+    "controller.adaptive_gain.slope_at_zero": (0.0, 1e12, "1/s"),
     "scara.plant_time_step": (1e-6, 10.0, "s"),  # and at most controller.period
     "scara.velocity_gain": (1e-9, 1e9, "1/s"),  # and times plant_time_step < 1
     "extraction.threshold": (0.0, 1.0, ""),  # (0, 1)
     "extraction.min_blob_area": (1, 10**8, "px"),
     "extraction.search_radius": (1e-6, 1e5, "px"),
     "extraction.epipolar_tolerance": (1e-6, 1e5, "px"),
+    "measurement.noise_std": (0.0, 1e-3, "m"),
+    "measurement.pixel_noise_std": (0.0, 100.0, "px"),
+    "measurement.dropout_probability": (0.0, 1.0, ""),  # [0, 1)
+    "measurement.seed": (0, 2**32 - 1, ""),
     "duration": (1e-5, 1e9, "s"),  # and a whole number of periods, within the step cap
     "convergence_tolerance": (0.0, 1.0, ""),  # (0, 1)
     "divergence_ratio": (1.0, 1e6, ""),  # (1, 1e6]
@@ -812,6 +874,12 @@ def _check_object(value, schema, field):
         (item_schema,) = typing.get_args(schema)
         for i, item in enumerate(value):
             _check_object(item, item_schema, f"{field}[{i}]")
+    elif schema is bool:
+        _require(
+            isinstance(value, (bool, np.bool_)),
+            name,
+            f"must be true or false (got {_short(value)})",
+        )
     elif schema is float:
         _require(_is_number(value), name, f"must be a number (got {_short(value)})")
     elif schema is int:
@@ -1004,6 +1072,24 @@ def validate(scenario: Scenario, *, max_steps: int | None = None) -> None:
         f"must be 0 or 1 (got {_short(ctl.latency_periods)})",
     )
     _number(ctl.rank_tolerance, "controller.rank_tolerance", open_high=True)
+    if ctl.adaptive_gain is not None:
+        adaptive = ctl.adaptive_gain
+        field = "controller.adaptive_gain"
+        at_zero = _number(adaptive.at_zero, f"{field}.at_zero")
+        _require(
+            at_zero * period <= MAX_GAIN_TIMES_PERIOD,
+            f"{field}.at_zero",
+            f"times controller.period must be in (0, {MAX_GAIN_TIMES_PERIOD:g}] (got "
+            f"{at_zero * period:g}; the discrete loop is unstable above 2)",
+        )
+        at_infinity = _number(adaptive.at_infinity, f"{field}.at_infinity")
+        _require(
+            at_infinity <= at_zero,
+            f"{field}.at_infinity",
+            f"must be at most at_zero = {at_zero:g} 1/s (the gain falls with the error; got "
+            f"{at_infinity:g})",
+        )
+        _number(adaptive.slope_at_zero, f"{field}.slope_at_zero")
     _enum(scenario.robot, ROBOTS, "robot")
     for field in ("focal_length", "baseline"):
         value = getattr(scenario.calibration, field)
@@ -1025,9 +1111,27 @@ def validate(scenario: Scenario, *, max_steps: int | None = None) -> None:
         _number(ext.min_blob_area, "extraction.min_blob_area")
         _number(ext.search_radius, "extraction.search_radius")
         _number(ext.epipolar_tolerance, "extraction.epipolar_tolerance")
+    _validate_measurement(scenario)
     _validate_duration(scenario, max_steps)
     _number(scenario.convergence_tolerance, "convergence_tolerance", open_low=True, open_high=True)
     _number(scenario.divergence_ratio, "divergence_ratio", open_low=True)
+
+
+def _validate_measurement(scenario: Scenario) -> None:
+    m = scenario.measurement
+    _number(m.noise_std, "measurement.noise_std")
+    _number(m.pixel_noise_std, "measurement.pixel_noise_std")
+    _number(m.dropout_probability, "measurement.dropout_probability", open_high=True)
+    _number(m.seed, "measurement.seed")
+    if scenario.camera.sensor is None:
+        for field, on in (("pixel_noise_std", m.pixel_noise_std > 0.0), ("quantize", m.quantize)):
+            _require(not on, f"measurement.{field}", "needs camera.sensor (its pixel size)")
+    if m.is_active:
+        _require(
+            scenario.vision_kind is Vision.GEOMETRIC,
+            "measurement",
+            "applies to vision: geometric only (rendered images have their own pixels)",
+        )
 
 
 def _validate_duration(scenario: Scenario, max_steps: int | None) -> None:

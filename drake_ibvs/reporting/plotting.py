@@ -169,8 +169,16 @@ class LabelSetting:
 # Settings a comparison's labels name when they differ between its runs, in this order. Add a row
 # for a new setting (an adaptive gain, say); a differing setting without a row still shows, as
 # ``key=value``.
+def _gain_text(scenario) -> str:
+    adaptive = scenario.controller.adaptive_gain
+    if adaptive is None:
+        return rf"$\lambda$ = {scenario.controller.gain:g} 1/s"
+    return rf"adaptive $\lambda$ {adaptive.at_zero:g} to {adaptive.at_infinity:g} 1/s"
+
+
 LABEL_SETTINGS = (
-    LabelSetting("controller.gain", lambda s: rf"$\lambda$ = {s.controller.gain:g} 1/s"),
+    LabelSetting("controller.adaptive_gain", _gain_text),
+    LabelSetting("controller.gain", _gain_text),
     LabelSetting("controller.latency_periods", lambda s: f"latency {s.controller.latency_periods}"),
     LabelSetting("calibration.focal_length", lambda s: f"f = {s.assumed_focal_length * MM:.4g} mm"),
     LabelSetting("calibration.baseline", lambda s: f"d = {s.assumed_baseline * MM:.4g} mm"),
@@ -205,7 +213,9 @@ def run_labels(results: list) -> list:
         named = set()
         for row in LABEL_SETTINGS:
             if any(k == row.key or k.startswith(row.key + ".") for k in differing):
-                parts.append(row.text(result.scenario))
+                text = row.text(result.scenario)
+                if text not in parts:
+                    parts.append(text)
                 named |= {k for k in differing if k == row.key or k.startswith(row.key + ".")}
         parts += [f"{k}={settings.get(k)}" for k in differing if k not in named]
         labels.append(", ".join(parts))
@@ -456,6 +466,10 @@ def error_norm_figure(result: Result) -> Figure:
     fig = Figure(figsize=(5.0, 3.4), layout="constrained")
     ax = fig.subplots()
     plot_error_norm(ax, result, label=r"$\|s - s^*\|$")
+    if not np.array_equal(result.true_error_norms, result.error_norms):  # a measurement model
+        with np.errstate(divide="ignore"):
+            ax.plot(result.times, np.log10(result.true_error_norms), ls="--",
+                    label=r"$\|s_{true} - s^*\|$ (noise-free)")  # fmt: skip
     ax.legend()
     _title(fig, result, "error norm")
     return fig
@@ -604,8 +618,10 @@ def comparison_figures(results: list, name: str) -> dict:
         rows = int(np.ceil(len(panels) / columns))
         fig = Figure(figsize=(3.6 * columns, 3.0 * rows + 0.4), layout="constrained")
         axes = fig.subplots(rows, columns, squeeze=False)
+        labels = dict(zip(map(id, results), run_labels(results), strict=True))
         for ax, (result, image) in zip(axes.ravel(), panels, strict=False):
             plot(ax, result, image)
+            ax.set_title(f"{labels[id(result)]} ({result.status.label}): {image} image")
         for ax in axes.ravel()[len(panels) :]:
             ax.set_visible(False)
         fig.suptitle(f"{name}: {title}")

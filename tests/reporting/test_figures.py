@@ -252,6 +252,12 @@ def test_run_labels_name_the_jacobian_and_what_differs(case2):
         r"stereo, $\lambda$ = 1 1/s",
         r"stereo, $\lambda$ = 2.5 1/s",
     ]
+    adaptive = case2.with_overrides({"controller.adaptive_gain": "{at_zero: 4, at_infinity: 0.4}"})
+    pair = [_fake("stereo", case2), _fake("stereo", adaptive)]
+    assert plotting.run_labels(pair) == [
+        r"stereo, $\lambda$ = 1 1/s",
+        r"stereo, adaptive $\lambda$ 4 to 0.4 1/s",
+    ]
     # A setting without a LABEL_SETTINGS row still tells the runs apart.
     other = [
         _fake("stereo", case2.with_overrides({"controller.rank_tolerance": t}))
