@@ -1285,7 +1285,12 @@ def _points_noise_scaling_text(rows: list) -> str:
     parts = []
     for kind in points_noise.JACOBIANS:
         chosen = [
-            r for r in rows if r["jacobian"] == kind and r["coplanar"] and r["noise_std"] == sigma
+            r
+            for r in rows
+            if r["jacobian"] == kind
+            and r["coplanar"]
+            and r["noise_std"] == sigma
+            and r["measured"]["position_rms"] > 0.0  # a log-log fit
         ]
         if len(chosen) < 2:
             continue

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from pydrake.autodiffutils import AutoDiffXd
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -34,12 +35,16 @@ def test_the_gain_has_the_stated_value_limit_and_slope(at_zero, fraction, slope)
     at_infinity = fraction * at_zero
     gain = AdaptiveGain(at_zero, at_infinity, slope)
     assert gain(0.0) == pytest.approx(at_zero, rel=1e-12)
-    if at_zero - at_infinity > 1e-12 and slope > 1e-3:
-        big = 50.0 * (at_zero - at_infinity) / max(slope, 1e-300)
-        assert gain(big) == pytest.approx(at_infinity, rel=1e-9, abs=1e-12)
-        h = 1e-6 * (at_zero - at_infinity) / max(slope, 1.0)
-        derivative = (gain(h) - gain(-h)) / (2 * h)
-        assert derivative == pytest.approx(-slope, rel=1e-5, abs=1e-6)
+    a = at_zero - at_infinity
+    # lambda'(0) by AutoDiffXd through the same expression, and by a central difference at a
+    # step well inside the exponential's scale a / slope.
+    derivative = gain(AutoDiffXd(0.0, [1.0])).derivatives()[0]
+    assert derivative == pytest.approx(-slope, rel=1e-12, abs=1e-12)
+    if a > 1e-3 * at_zero and slope > 1e-3:
+        assert gain(50.0 * a / slope) == pytest.approx(at_infinity, rel=1e-9, abs=1e-12)
+        h = 1e-4 * a / slope
+        difference = (gain(h) - gain(-h)) / (2 * h)
+        assert difference == pytest.approx(-slope, rel=1e-5)
     # Monotone: more error, less gain.
     x = np.linspace(0.0, 1.0, 50)
     assert np.all(np.diff(gain(x)) <= 1e-12)
