@@ -35,6 +35,9 @@ class JacobianKind(enum.Enum):
     MONO_DESIRED = "mono_desired"
     MONO_CURRENT = "mono_current"
     MONO_MEAN = "mono_mean"
+    # At the current features, like mono_current, with the depths of a pose estimate from the one
+    # image and the target's known geometry (``systems.pose_estimator``): no oracle.
+    MONO_ESTIMATED = "mono_estimated"
 
     @property
     def is_stereo(self) -> bool:
@@ -42,8 +45,23 @@ class JacobianKind(enum.Enum):
 
     @property
     def needs_depths(self) -> bool:
+        """Whether the law has a ``point_depths`` input (the current depths: true or estimated)."""
+        return self in (
+            JacobianKind.MONO_CURRENT,
+            JacobianKind.MONO_MEAN,
+            JacobianKind.MONO_ESTIMATED,
+        )
+
+    @property
+    def reads_true_depths(self) -> bool:
         """Whether the law reads the true current depths (a simulation-only oracle)."""
         return self in (JacobianKind.MONO_CURRENT, JacobianKind.MONO_MEAN)
+
+    @property
+    def estimates_depths(self) -> bool:
+        """Whether the depths come from a pose estimator (float only: the loop is not
+        scalar-convertible, and the batch loop does not run it)."""
+        return self is JacobianKind.MONO_ESTIMATED
 
 
 class Robot(enum.Enum):
@@ -87,6 +105,7 @@ class Status(enum.IntEnum):
     FEATURE_LOST = 11
     STALLED = 12  # at the horizon, no progress (``simulation.classify``)
     INFEASIBLE_START = 13  # the start is out of view, behind the camera or out of the arm's reach
+    POSE_ESTIMATION_FAILED = 14  # mono_estimated: no usable pose from the image (``PoseEstimator``)
 
     @property
     def label(self) -> str:

@@ -54,6 +54,7 @@ from drake_ibvs.systems.feature_extraction import (
     GeometricFeatureExtractor_,
 )
 from drake_ibvs.systems.free_camera import FreeCamera_
+from drake_ibvs.systems.pose_estimator import EstimatorParameters, PoseEstimator
 from drake_ibvs.systems.rendered_head import add_rendered_head
 from drake_ibvs.systems.robot_controller import SCARA_TWIST_SELECTION, RobotController_
 from drake_ibvs.systems.supervisor import LoopSupervisor_
@@ -80,6 +81,14 @@ class LoopSystems:
     @property
     def robot(self) -> Robot:
         return self.scenario.robot_kind
+
+    @property
+    def pose_estimator(self):
+        """The ``PoseEstimator`` whose depths the law reads (``jacobian: mono_estimated``), or
+        None."""
+        if not self.scenario.jacobian_kind.estimates_depths:
+            return None
+        return self.diagram.GetSubsystemByName("pose_estimator")
 
     @property
     def is_single_rate(self) -> bool:
@@ -138,6 +147,9 @@ class LoopSystems:
         self.controller.set_calibration(
             self.controller.GetMyContextFromRoot(root_context), focal_length, baseline
         )
+        if self.pose_estimator is not None:  # it assumes the law's f
+            estimator = self.pose_estimator
+            estimator.set_focal_length(estimator.GetMyContextFromRoot(root_context), focal_length)
 
 
 def initial_pose_vector(scenario: Scenario, X_WO: RigidTransform) -> np.ndarray:
@@ -356,7 +368,8 @@ def controller_parameters(scenario: Scenario, max_error_norm: float = np.inf) ->
 
 
 def _add_controller(builder, scenario: Scenario, camera, extractor, s_desired, X_WO):
-    """The IBVS law, its desired features (a source) and, for the oracles, the true depths."""
+    """The IBVS law, its desired features (a source) and, for the oracles, the true depths; for
+    ``mono_estimated``, the pose estimator's depths, its status as the law's feature status."""
     kind = scenario.jacobian_kind
     s_initial = initial_features(scenario, camera, X_WO)
     parameters = controller_parameters(
@@ -366,15 +379,28 @@ def _add_controller(builder, scenario: Scenario, camera, extractor, s_desired, X
     controller = builder.AddNamedSystem("ibvs_controller", IbvsController_[float](parameters))
     source = builder.AddNamedSystem("desired_features", DesiredFeatures_[float](s_desired))
     features = extractor.system
-    builder.Connect(features.GetOutputPort("features"), controller.GetInputPort("features"))
-    builder.Connect(
-        features.GetOutputPort("feature_status"), controller.GetInputPort("feature_status")
-    )
-    builder.Connect(source.get_output_port(), controller.GetInputPort("desired_features"))
-    if kind.needs_depths:
-        builder.Connect(
-            camera.GetOutputPort("point_depths"), controller.GetInputPort("point_depths")
+    feature_status = features.GetOutputPort("feature_status")
+    depths = camera.GetOutputPort("point_depths") if kind.reads_true_depths else None
+    if kind.estimates_depths:
+        estimator = builder.AddNamedSystem(
+            "pose_estimator",
+            PoseEstimator(
+                scenario.p_OP,
+                scenario.assumed_focal_length,
+                scenario.X_CO_desired,
+                scenario.controller.period,
+                EstimatorParameters(min_depth=scenario.camera.min_depth),
+            ),
         )
+        builder.Connect(features.GetOutputPort("features"), estimator.GetInputPort("features"))
+        builder.Connect(feature_status, estimator.GetInputPort("feature_status"))
+        feature_status = estimator.GetOutputPort("status")
+        depths = estimator.GetOutputPort("point_depths")
+    builder.Connect(features.GetOutputPort("features"), controller.GetInputPort("features"))
+    builder.Connect(feature_status, controller.GetInputPort("feature_status"))
+    builder.Connect(source.get_output_port(), controller.GetInputPort("desired_features"))
+    if depths is not None:
+        builder.Connect(depths, controller.GetInputPort("point_depths"))
     return controller
 
 

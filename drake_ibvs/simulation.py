@@ -433,7 +433,8 @@ def _failure_reason(loop, root, outcome, error_norms, scenario, joint_limit_hits
     status = outcome.status
     if status is Status.CONVERGED:
         return None
-    for system in (loop.feature_extraction, loop.camera, loop.controller, loop.robot_controller):
+    systems = (loop.feature_extraction, loop.camera, loop.pose_estimator, loop.controller)
+    for system in (*systems, loop.robot_controller):
         explain = getattr(system, "failure_reason", None)
         if explain is not None:
             reason = explain(system.GetMyContextFromRoot(root))

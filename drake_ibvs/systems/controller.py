@@ -247,7 +247,8 @@ def IbvsController_(T):
             if self.kind is JacobianKind.MONO_DESIRED:
                 return J_desired
             J_current = geometry.mono_interaction_matrix(s, point_depths, f)
-            if self.kind is JacobianKind.MONO_CURRENT:
+            # mono_estimated: the same matrix, its point_depths from the pose estimator.
+            if self.kind in (JacobianKind.MONO_CURRENT, JacobianKind.MONO_ESTIMATED):
                 return J_current
             return 0.5 * (J_current + J_desired)
 
