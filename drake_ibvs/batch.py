@@ -201,6 +201,10 @@ def build_batch_loop(
         raise NotImplementedError("batch loops support the free camera and the kinematic SCARA")
     if scenario.vision_kind is not Vision.GEOMETRIC:
         raise NotImplementedError("batch loops support geometric vision only")
+    if scenario.jacobian_kind.estimates_depths:
+        raise NotImplementedError(
+            "batch loops have no pose estimator: run mono_estimated by simulate"
+        )
     X_WO = scenario.X_WO if X_WO is None else X_WO
     x_WC_initial = initial_pose_vectors(scenario, X_errs, X_WO)
     B = len(x_WC_initial)

@@ -149,7 +149,7 @@ class ScaraConfig:
 class ControllerConfig:
     """The IBVS law ``V = -gain J^+ (s - s_d)``."""
 
-    jacobian: str = "stereo"  # stereo | mono_desired | mono_current | mono_mean
+    jacobian: str = "stereo"  # stereo | mono_desired | mono_current | mono_mean | mono_estimated
     # lambda, 1/s: 1e-9..1e9 and gain * period in (0, 10] (the loop is unstable above 2; a user
     # may want to see it diverge).
     gain: float = 1.0

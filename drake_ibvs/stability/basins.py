@@ -230,9 +230,12 @@ def arm_reaches(scenario: Scenario, X_err: RigidTransform) -> bool:
 
 
 def batchable(scenario: Scenario) -> bool:
-    """Whether ``batch.simulate_batch`` runs this scenario (else one ``simulate`` per sample)."""
-    return scenario.robot_kind is not Robot.SCARA_DYNAMIC and (
-        scenario.vision_kind is Vision.GEOMETRIC
+    """Whether ``batch.simulate_batch`` runs this scenario (else one ``simulate`` per sample; the
+    batch loop has no pose estimator, so ``mono_estimated`` runs one sample at a time)."""
+    return (
+        scenario.robot_kind is not Robot.SCARA_DYNAMIC
+        and scenario.vision_kind is Vision.GEOMETRIC
+        and not scenario.jacobian_kind.estimates_depths
     )
 
 
@@ -736,6 +739,8 @@ def run_sweep(
 # these half-widths (RANDOM_BOX: the goal camera frame; yaw covers every rotation about the optical
 # axis).
 STUDY_BOX = RANDOM_BOX
+# Not mono_estimated: it runs one sample at a time (no batch loop), and each step solves a pose
+# (analysis/benchmark.py); pass it in ``jacobians`` with fewer samples.
 STUDY_JACOBIANS = ("stereo", "mono_desired", "mono_current", "mono_mean")
 # Bins of the initial error's size: |t| (m) and the rotation angle of R_err (deg).
 TRANSLATION_BINS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.6)

@@ -13,6 +13,8 @@ the control-period step map, with its eigenvalues, spectral radius and the metho
 - ``step_map_simulated``: a multi-rate loop (the dynamic SCARA: a 1 ms plant under the 50 ms
   controller), which ``Linearize`` refuses: the exact Jacobian of ``x(t_k) -> x(t_k + T)`` through
   ``Simulator_[AutoDiffXd]`` (or central finite differences, ``method="fd"``).
+- ``step_map_finite_differences``: a loop that is not scalar-convertible (``mono_estimated``, whose
+  pose estimator runs scipy's solver): central differences of the float simulator's step.
 
 State order is the Diagram's: each subsystem's discrete state groups in the order the builder added
 them. The free camera's state is ``[q_WC; p_WC]`` (7; its quaternion's norm, renormalised every
@@ -48,7 +50,8 @@ class LinearizationError(ValueError):
 
 @dataclasses.dataclass
 class Linearization:
-    """A discrete-time linearisation ``dx[k+1] = A dx[k]`` of the closed loop (period T)."""
+    """A discrete-time linearisation ``dx[k+1] = A dx[k]`` of the closed loop (period T); its
+    ``method``, one of the module's list (``step_map_finite_differences`` for ``mono_estimated``)."""
 
     A: np.ndarray
     period: float
@@ -137,6 +140,9 @@ def linearize_loop(loop: LoopSystems, context) -> Linearization:
     """The loop linearised at the context's state, by the method its structure allows."""
     period = loop.scenario.controller.period
     try:
+        if loop.pose_estimator is not None:  # float only: no AutoDiffXd through it
+            A = step_map_jacobian_by_simulation(loop, context, period, method="fd")
+            return Linearization(A, period, "step_map_finite_differences")
         if not loop.is_single_rate:
             A = step_map_jacobian_by_simulation(loop, context, period)
             return Linearization(A, period, "step_map_simulated")
