@@ -164,6 +164,7 @@ STATUS_COLOURS = {
     Status.FEATURE_LOST: "#f06292",
     Status.STALLED: "#fbc02d",
     Status.INFEASIBLE_START: "#e0e0e0",
+    Status.POSE_ESTIMATION_FAILED: "#ffab91",
 }
 
 

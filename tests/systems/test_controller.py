@@ -71,7 +71,17 @@ def test_gain_is_a_parameter():
     np.testing.assert_allclose(twist_2, 2 * twist_1, rtol=1e-14)
 
 
-@pytest.mark.parametrize("kind", ["mono_desired", "mono_current", "mono_mean"])
+# Each monocular law's matrix from the desired and current ones (mono_estimated: the current one,
+# at the depths on its point_depths input, which the loop takes from the pose estimator).
+MONO_JACOBIANS = {
+    "mono_desired": lambda J_d, J_c: J_d,
+    "mono_current": lambda J_d, J_c: J_c,
+    "mono_mean": lambda J_d, J_c: 0.5 * (J_d + J_c),
+    "mono_estimated": lambda J_d, J_c: J_c,
+}
+
+
+@pytest.mark.parametrize("kind", ["mono_desired", "mono_current", "mono_mean", "mono_estimated"])
 def test_monocular_jacobian_choices(kind):
     p_desired = square_points()
     p_current = square_points(depth=0.9, offset=(-0.05, 0.04))
@@ -83,6 +93,7 @@ def test_monocular_jacobian_choices(kind):
         "mono_desired": J_desired,
         "mono_current": J_current,
         "mono_mean": 0.5 * (J_desired + J_current),
+        "mono_estimated": J_current,  # its point_depths input: the estimator's
     }[kind]
     twist, status = evaluate(make(kind), s, s_d, depths=p_current[:, 2])
     assert status is Status.RUNNING
@@ -310,7 +321,7 @@ def test_twist_selection_is_the_law_on_the_selected_columns_and_zero_elsewhere(s
     else:
         J_d = geometry.mono_interaction_matrix(s_d, p_d[:, 2], F)
         J_c = geometry.mono_interaction_matrix(s, p[:, 2], F)
-        J = {"mono_desired": J_d, "mono_current": J_c, "mono_mean": 0.5 * (J_d + J_c)}[kind]
+        J = MONO_JACOBIANS[kind](J_d, J_c)
     for latency in (0, 1):
         c = make(kind, twist_selection=selection, latency_periods=latency)
         context = fixed_context(c, s, s_d, depths=p[:, 2])
@@ -343,7 +354,7 @@ def test_gain_and_calibration_parameters_change_the_command_in_one_context(kind)
             return geometry.stereo_image_jacobian(s, f, d)
         J_d = geometry.mono_interaction_matrix(s_d, p_d[:, 2], f)
         J_c = geometry.mono_interaction_matrix(s, p[:, 2], f)
-        return {"mono_desired": J_d, "mono_current": J_c, "mono_mean": 0.5 * (J_d + J_c)}[kind]
+        return MONO_JACOBIANS[kind](J_d, J_c)
 
     c = make(kind)
     context = fixed_context(c, s, s_d, depths=p[:, 2])
