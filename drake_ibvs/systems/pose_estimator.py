@@ -20,10 +20,11 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import pose_estimation, pose_vector
 
-# An rms reprojection residual above this fraction of f (1 mrad: 1.6 px for f = 16 mm and 10 um
-# pixels) means the image is not the target's (a lost or swapped point, a wrong model or f):
-# geometric features fit to round-off, rendered ones to about a tenth of a pixel.
-MAX_RMS_RESIDUAL_ANGLE = 1e-3
+# An rms reprojection residual above this fraction of f (10 mrad: 16 px for f = 16 mm and 10 um
+# pixels) means the image is not the target's model (a lost or swapped point): geometric features
+# fit to round-off, rendered ones to about a tenth of a pixel, and a wrong f leaves a bias (case 1's
+# square at its start: 0.0013 f for f + 5 %, 0.0055 f for + 30 %; two points swapped: 0.2 f).
+MAX_RMS_RESIDUAL_ANGLE = 1e-2
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,363 @@
+"""The monocular pose estimate (geometry.pose_estimation) and its system (PoseEstimator).
+
+Oracles: the package's own projection (``geometry.mono_project`` of ``points_in_camera``-style
+transforms, written independently of the estimator's residual) for exact features; the
+monocular interaction matrix (MODEL_NOTES) for the residual's Jacobian at the seed, and central
+differences elsewhere; the Gauss-Newton covariance ``sigma^2 (J^T J)^-1`` for noisy images.
+"""
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from scipy.spatial.transform import Rotation
+
+from drake_ibvs import geometry
+from drake_ibvs.conventions import Status
+from drake_ibvs.geometry import pose_estimation as pe
+from drake_ibvs.systems.pose_estimator import EstimatorParameters, PoseEstimator
+
+F = 0.016
+
+
+def features(p_OP, X_CO: RigidTransform):
+    """The image of the model from X_CO, by the package's projection."""
+    return geometry.mono_project(X_CO.multiply(np.asarray(p_OP).T).T, F)
+
+
+def depths(p_OP, X_CO: RigidTransform):
+    return X_CO.multiply(np.asarray(p_OP).T).T[:, 2]
+
+
+def chart_error(estimate, X_true: RigidTransform) -> np.ndarray:
+    """(delta, phi) with X_est = (exp([phi]x), delta) X_true: the estimate's error in the chart."""
+    R_true, p_true = X_true.rotation().matrix(), X_true.translation()
+    R_error = estimate.R_CO @ R_true.T
+    return np.concatenate(
+        [estimate.p_CO - R_error @ p_true, Rotation.from_matrix(R_error).as_rotvec()]
+    )
+
+
+def pose(rpy, p):
+    return RigidTransform(RollPitchYaw(*rpy), list(p))
+
+
+# ---- strategies ----------------------------------------------------------------------------------
+
+unit = st.floats(-1.0, 1.0)
+
+
+@st.composite
+def targets(draw):
+    """(p_OP (n, 3), coplanar): 3..12 points uniform within 0.15 m (numpy, from a drawn seed:
+    hypothesis's own floats favour repeated values, degenerate for the closed forms), well spread,
+    on a random plane or not."""
+    n = draw(st.integers(3, 12))
+    coplanar = n == 3 or draw(st.booleans())
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    for _ in range(20):
+        p = rng.uniform(-0.15, 0.15, (n, 3))
+        if coplanar:
+            p[:, 2] = 0.0
+            p = p @ RotationMatrix(RollPitchYaw(*rng.uniform(-0.5, 0.5, 3))).matrix().T
+        if well_spread(p, coplanar):
+            return p, coplanar
+    assume(False)
+
+
+def spread(p) -> np.ndarray:
+    return np.linalg.svd(p - p.mean(axis=0), compute_uv=False)
+
+
+def well_spread(p, coplanar) -> bool:
+    """Points 2 cm apart or more, spread in two (coplanar) or three directions, also with any one
+    point left out (no DLT-critical set: all but one point on a plane); four coplanar points with
+    no three within 1 cm of a line (the homography's condition)."""
+    n = len(p)
+    if min(np.linalg.norm(p[i] - p[j]) for i in range(n) for j in range(i)) < 0.02:
+        return False
+    if coplanar and n == 4:
+        for k in range(4):
+            a, b, c = np.delete(p, k, axis=0)
+            u, v = b - a, c - a
+            if np.linalg.norm(np.cross(u, v)) / max(np.linalg.norm(u), np.linalg.norm(v)) < 0.01:
+                return False
+    dims = 2 if coplanar else 3
+    subsets = [p] if n == 3 else [np.delete(p, i, axis=0) for i in range(n)]
+    return all(spread(q)[dims - 1] > 0.3 * spread(q)[0] for q in subsets)
+
+
+@st.composite
+def views(draw):
+    """A pose X_CO with the target 0.4-1 m in front, rotated up to 0.6 rad about each axis."""
+    rpy = 0.6 * np.array(draw(st.tuples(unit, unit, unit)))
+    p = np.array(draw(st.tuples(unit, unit, st.floats(0.4, 1.0)))) * [0.1, 0.1, 1.0]
+    return pose(rpy, p)
+
+
+def nearby(X: RigidTransform, draw, angle=0.05, distance=0.02) -> RigidTransform:
+    """X moved by up to ``angle`` rad and ``distance`` m (a previous sample's estimate)."""
+    rpy = angle * np.array(draw(st.tuples(unit, unit, unit)))
+    return X @ pose(rpy, distance * np.array(draw(st.tuples(unit, unit, unit))))
+
+
+def assert_exact(estimate, p_OP, X_true, rtol=1e-9):
+    np.testing.assert_allclose(estimate.R_CO, X_true.rotation().matrix(), rtol=0, atol=rtol)
+    np.testing.assert_allclose(estimate.p_CO, X_true.translation(), rtol=rtol, atol=rtol * 1e-3)
+    np.testing.assert_allclose(estimate.depths, depths(p_OP, X_true), rtol=rtol)
+    assert estimate.converged and estimate.rms_residual < 1e-12 * F
+
+
+# ---- (a) exact without noise ---------------------------------------------------------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(target=targets(), X_true=views(), data=st.data())
+def test_exact_pose_and_depths_from_a_nearby_seed(target, X_true, data):
+    p_OP, _ = target
+    assume(np.all(depths(p_OP, X_true) > 0.2))
+    seed = nearby(X_true, data.draw)
+    R, p = seed.rotation().matrix(), seed.translation()
+    estimate = pe.refine_pose(p_OP, features(p_OP, X_true), F, R, p)
+    assert_exact(estimate, p_OP, X_true)
+
+
+@settings(max_examples=60, deadline=None)
+@given(target=targets(), X_true=views())
+def test_the_closed_form_pose_is_exact_where_the_points_allow_one(target, X_true):
+    """Homography (>= 4 coplanar points) or camera-matrix DLT (>= 6 non-coplanar), then refined
+    without any seed; None below those counts."""
+    p_OP, coplanar = target
+    assume(np.all(depths(p_OP, X_true) > 0.2))
+    s = features(p_OP, X_true)
+    closed_form = pe.linear_pose(p_OP, s, F)
+    if len(p_OP) < (4 if coplanar else 6):
+        assert closed_form is None
+        return
+    R, p = closed_form
+    np.testing.assert_allclose(R, X_true.rotation().matrix(), atol=1e-9)
+    np.testing.assert_allclose(p, X_true.translation(), atol=1e-9)
+    assert_exact(pe.estimate_pose(p_OP, s, F, [], linear=True), p_OP, X_true)
+
+
+def test_estimate_pose_keeps_the_lowest_residual_seed():
+    """From a seed in the wrong place and the homography, the exact pose (the homography's) wins;
+    with neither, it refuses to guess."""
+    p_OP = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]])
+    X_true = pose([0.3, -0.2, 0.4], [0.02, 0.05, 0.6])
+    s = features(p_OP, X_true)
+    bad = pose([0.0, np.pi, 0.0], [0.0, 0.0, -0.6])  # behind the camera, looking away
+    estimate = pe.estimate_pose(p_OP, s, F, [(bad.rotation().matrix(), bad.translation())])
+    assert_exact(estimate, p_OP, X_true)
+    with pytest.raises(ValueError, match="seed"):
+        pe.estimate_pose(p_OP[:3], s[:6], F, [], linear=True)
+
+
+@settings(max_examples=40, deadline=None)
+@given(target=targets(), X_true=views(), data=st.data())
+def test_the_residual_jacobian_is_minus_the_interaction_matrix_at_the_seed(target, X_true, data):
+    """At xi = 0, d r / d xi = -L(s, Z) (MODEL_NOTES' matrix: a camera twist V moves the points by
+    -v - w x p); at xi != 0 the analytic Jacobian matches central differences of the residual."""
+    p_OP, _ = target
+    assume(np.all(depths(p_OP, X_true) > 0.2))
+    R, p = X_true.rotation().matrix(), X_true.translation()
+    s = features(p_OP, X_true)
+    L = geometry.mono_interaction_matrix(s, depths(p_OP, X_true), F)
+    np.testing.assert_allclose(pe.residual_jacobian(p_OP, R, p, F), -L, rtol=1e-12, atol=1e-15)
+    refinement = pe._Refinement(X_true.multiply(p_OP.T).T, s, F)
+    z = refinement.OFFSET + 0.05 * np.array(data.draw(st.tuples(*[unit] * 6)))
+    h = 1e-6
+    columns = [(refinement.fun(z + h * e) - refinement.fun(z - h * e)) / (2 * h) for e in np.eye(6)]
+    np.testing.assert_allclose(refinement.jac(z), np.column_stack(columns), rtol=0, atol=1e-8)
+
+
+def test_three_points_have_several_exact_poses_and_tracking_keeps_the_nearest():
+    """P3P: the paper's three points reproject exactly from more than one pose (at most four);
+    each refinement ends on the solution whose basin holds its seed, and a seed near the truth
+    ends on the truth."""
+    side = 0.087
+    p_OP = side * np.array(
+        [[0.0, 1 / np.sqrt(3), 0.0], [-0.5, -0.5 / np.sqrt(3), 0.0], [0.5, -0.5 / np.sqrt(3), 0.0]]
+    )
+    X_true = pose([0.35, -0.25, 0.3], [0.03, -0.02, 0.5])
+    s = features(p_OP, X_true)
+    rng = np.random.default_rng(3)
+    solutions = []
+    for _ in range(60):
+        seed = X_true @ pose(rng.uniform(-1.2, 1.2, 3), rng.uniform(-0.1, 0.1, 3))
+        estimate = pe.refine_pose(p_OP, s, F, seed.rotation().matrix(), seed.translation())
+        if estimate.converged and estimate.rms_residual < 1e-12 * F and min(estimate.depths) > 0:
+            np.testing.assert_allclose(features(p_OP, estimate.X_CO), s, atol=1e-14)
+            if not any(np.allclose(estimate.p_CO, q, atol=1e-7) for q in solutions):
+                solutions.append(estimate.p_CO)
+    assert 2 <= len(solutions) <= 4
+    tracked = X_true @ pose([0.02, -0.01, 0.02], [0.005, 0.0, -0.005])
+    estimate = pe.refine_pose(p_OP, s, F, tracked.rotation().matrix(), tracked.translation())
+    assert_exact(estimate, p_OP, X_true)
+
+
+# ---- (b) noise -----------------------------------------------------------------------------------
+
+SQUARE = np.array([[-0.15, -0.15, 0.0], [0.15, -0.15, 0.0], [0.15, 0.15, 0.0], [-0.15, 0.15, 0.0]])
+TRIANGLE = 0.087 * np.array(
+    [[0.0, 1 / np.sqrt(3), 0.0], [-0.5, -0.5 / np.sqrt(3), 0.0], [0.5, -0.5 / np.sqrt(3), 0.0]]
+)
+SIGMA = 1e-6  # m on the image plane: a tenth of a 10 um pixel
+
+
+def noisy_errors(p_OP, X_true, sigma, noise):
+    """The chart errors of the estimates from the exact image plus ``sigma`` times each row of
+    ``noise`` (seeded at the truth, as tracking is)."""
+    s = features(p_OP, X_true)
+    R, p = X_true.rotation().matrix(), X_true.translation()
+    return np.array(
+        [chart_error(pe.refine_pose(p_OP, s + sigma * e, F, R, p), X_true) for e in noise]
+    )
+
+
+@pytest.mark.parametrize("p_OP", [SQUARE, TRIANGLE], ids=["square", "triangle"])
+def test_the_pose_error_covariance_is_the_gauss_newton_prediction(p_OP):
+    """With independent image noise sigma per coordinate, the chart error's covariance is
+    sigma^2 (L^T L)^-1 to first order (L: the interaction matrix at the truth). Whitened by the
+    prediction, 400 errors have a mean Mahalanobis norm 6 +- 5 sqrt(12 / 400), a covariance within
+    5 standard errors of I and a mean within 5 standard errors of 0."""
+    X_true = pose([0.2, -0.15, 0.1], [0.05, 0.08, 0.55])
+    L = geometry.mono_interaction_matrix(features(p_OP, X_true), depths(p_OP, X_true), F)
+    predicted = SIGMA**2 * np.linalg.inv(L.T @ L)
+    N = 400
+    noise = np.random.default_rng(12).standard_normal((N, 2 * len(p_OP)))
+    errors = noisy_errors(p_OP, X_true, SIGMA, noise)
+    whitened = np.linalg.solve(np.linalg.cholesky(predicted), errors.T).T
+    mahalanobis = np.mean(np.sum(whitened**2, axis=1))
+    assert abs(mahalanobis - 6.0) < 5 * np.sqrt(12.0 / N)
+    np.testing.assert_allclose(np.cov(whitened.T), np.eye(6), atol=5 * np.sqrt(2.0 / N))
+    np.testing.assert_allclose(whitened.mean(axis=0), 0.0, atol=5 / np.sqrt(N))
+
+
+@pytest.mark.parametrize("p_OP", [SQUARE, TRIANGLE], ids=["square", "triangle"])
+def test_the_pose_error_scales_linearly_with_the_noise(p_OP):
+    """error(sigma e) = sigma J^+ e + O(sigma^2): the same noise draws at sigma and 10 sigma give
+    errors ten times larger, and the relative departure from that, O(sigma), is ten times
+    smaller at sigma / 10 (the triangle's is ten times the square's: its pose is worse fixed)."""
+    X_true = pose([0.2, -0.15, 0.1], [0.05, 0.08, 0.55])
+    noise = np.random.default_rng(5).standard_normal((30, 2 * len(p_OP)))
+
+    def departure(sigma):
+        small = noisy_errors(p_OP, X_true, sigma, noise)
+        large = noisy_errors(p_OP, X_true, 10 * sigma, noise)
+        return np.abs(large - 10 * small).max() / np.abs(10 * small).max()
+
+    coarse, fine = departure(1e-7), departure(1e-8)
+    assert coarse < 1e-2
+    assert 8.0 < coarse / fine < 12.0
+
+
+# ---- the system ----------------------------------------------------------------------------------
+
+X_PRIOR = pose([0.0, 0.0, 0.0], [0.0, 0.0, 0.5])
+T = 0.05
+
+
+def estimator_context(p_OP=SQUARE, parameters=None):
+    system = PoseEstimator(p_OP, F, X_PRIOR, T, parameters)
+    return system, system.CreateDefaultContext()
+
+
+def fix(system, context, s, status=Status.RUNNING):
+    system.GetInputPort("features").FixValue(context, s)
+    system.GetInputPort("feature_status").FixValue(context, [float(status)])
+
+
+def test_the_estimator_outputs_the_depths_of_the_image_and_tracks_its_estimate():
+    """The outputs at t_k are those of the image at t_k; the update stores the estimate and marks
+    it as one (the next sample refines from it)."""
+    system, context = estimator_context()
+    attribute = system.GetUniquePeriodicDiscreteUpdateAttribute()
+    assert attribute.period_sec() == T and attribute.offset_sec() == 0.0
+    X_true = pose([0.3, -0.2, 0.25], [0.04, -0.03, 0.7])
+    fix(system, context, features(SQUARE, X_true))
+    np.testing.assert_allclose(
+        system.GetOutputPort("point_depths").Eval(context), depths(SQUARE, X_true), rtol=1e-9
+    )
+    assert system.GetOutputPort("status").Eval(context)[0] == 0.0
+    assert system.failure_reason(context) is None
+    x = system.GetOutputPort("X_CO_estimate").Eval(context)
+    np.testing.assert_allclose(
+        geometry.transform_from_pose_vector(x).GetAsMatrix4(), X_true.GetAsMatrix4(), atol=1e-9
+    )
+    updated = system.EvalUniquePeriodicDiscreteUpdate(context).get_vector(0).CopyToVector()
+    np.testing.assert_allclose(updated, np.concatenate([x, [1.0]]))
+    context.SetDiscreteState(updated)
+    X_next = X_true @ pose([0.01, 0.0, -0.01], [0.002, 0.001, 0.0])
+    fix(system, context, features(SQUARE, X_next))
+    np.testing.assert_allclose(
+        system.GetOutputPort("point_depths").Eval(context), depths(SQUARE, X_next), rtol=1e-9
+    )
+
+
+def test_the_estimator_passes_a_failure_of_the_features_on_without_estimating():
+    system, context = estimator_context()
+    fix(system, context, np.full(8, 1e3), Status.FEATURE_OUT_OF_VIEW)
+    assert (
+        Status.from_code(system.GetOutputPort("status").Eval(context)[0])
+        is Status.FEATURE_OUT_OF_VIEW
+    )
+    np.testing.assert_allclose(
+        system.GetOutputPort("point_depths").Eval(context), depths(SQUARE, X_PRIOR)
+    )
+    assert system.failure_reason(context) is None  # the camera explains it
+    state = context.get_discrete_state(0).CopyToVector()
+    np.testing.assert_array_equal(
+        system.EvalUniquePeriodicDiscreteUpdate(context).get_vector(0).CopyToVector(), state
+    )
+
+
+@pytest.mark.parametrize(
+    "parameters, image, words",
+    [
+        # Two points swapped: no pose reprojects the model onto this image (rms 0.2 f).
+        (None, "swapped", "rms reprojection residual"),
+        (EstimatorParameters(max_evaluations=1), "exact", "did not converge in"),
+        (EstimatorParameters(min_depth=0.65), "exact", "nearer than camera.min_depth"),
+    ],
+)
+def test_a_refused_estimate_stops_with_pose_estimation_failed_and_a_reason(
+    parameters, image, words
+):
+    system, context = estimator_context(parameters=parameters)
+    # Tracking from the prior (the first sample's closed-form seed would be exact here).
+    context.SetDiscreteState(np.concatenate([geometry.pose_vector(X_PRIOR), [1.0]]))
+    X_true = pose([0.3, -0.2, 0.25], [0.04, -0.03, 0.7])
+    s = features(SQUARE, X_true)
+    if image == "swapped":
+        s = s.reshape(4, 2)[[1, 0, 2, 3]].reshape(-1)
+    fix(system, context, s)
+    assert (
+        Status.from_code(system.GetOutputPort("status").Eval(context)[0])
+        is Status.POSE_ESTIMATION_FAILED
+    )
+    assert words in system.failure_reason(context)
+    # The depths stay the last good ones (finite), and the state is not updated.
+    np.testing.assert_allclose(
+        system.GetOutputPort("point_depths").Eval(context), depths(SQUARE, X_PRIOR)
+    )
+    state = context.get_discrete_state(0).CopyToVector()
+    np.testing.assert_array_equal(
+        system.EvalUniquePeriodicDiscreteUpdate(context).get_vector(0).CopyToVector(), state
+    )
+
+
+def test_the_estimator_uses_the_focal_length_of_its_parameter():
+    """With f set to the image's true one, exact; with the wrong one in the parameter, not."""
+    system, context = estimator_context()
+    X_true = pose([0.3, -0.2, 0.25], [0.04, -0.03, 0.7])
+    fix(system, context, features(SQUARE, X_true))
+    system.set_focal_length(context, 1.3 * F)
+    assert system.focal_length(context) == 1.3 * F
+    wrong = system.GetOutputPort("point_depths").Eval(context)
+    assert np.max(np.abs(wrong - depths(SQUARE, X_true))) > 1e-3
+    system.set_focal_length(context, F)
+    np.testing.assert_allclose(
+        system.GetOutputPort("point_depths").Eval(context), depths(SQUARE, X_true), rtol=1e-9
+    )
