@@ -2,8 +2,9 @@
 
 Runs each variant (stereo and the monocular Jacobians, on a built-in scenario) for a fixed number of
 control steps, several times, and prints the median and the best figure per variant in one table,
-with the cost of the controller update alone beside it; with ``--out DIR`` also writes the table
-as ``DIR/benchmark.json``. Not a test: nothing is asserted.
+with the cost of the controller update alone beside it, then the cost of one pose estimate (the
+``mono_estimated`` loop's estimator, tracking and at the first sample); with ``--out DIR`` also
+writes the tables as ``DIR/benchmark.json``. Not a test: nothing is asserted.
 
     python3 analysis/benchmark.py [--scenario paper-case1] [--steps 400] [--repeats 5]
                                   [--calls 20000] [--vision] [--out DIR] [--quick]
@@ -19,6 +20,7 @@ import time
 from pathlib import Path
 
 from drake_ibvs.conventions import JacobianKind, Status
+from drake_ibvs.geometry import pose_estimation
 from drake_ibvs.loop import build_loop
 from drake_ibvs.scenarios import load_scenario
 from drake_ibvs.simulation import simulate
@@ -62,6 +64,33 @@ def time_controller_update(scenario, repeats, calls=20000):
     return figures
 
 
+def time_pose_estimate(scenario, repeats, calls=200):
+    """(seconds per tracking estimate, mean solver evaluations, seconds per first-sample estimate)
+    of the ``mono_estimated`` loop's estimator, on the images of a ``mono_current`` run (the same
+    path): each sample refined from the previous sample's pose; the first from the prior X_CO*
+    and the closed form."""
+    run = simulate(scenario.with_jacobian(JacobianKind.MONO_CURRENT))
+    f = scenario.assumed_focal_length
+    poses = [run.X_OC(k).inverse() for k in range(min(run.steps + 1, calls + 1))]
+    pairs = [(pose.rotation().matrix(), pose.translation()) for pose in poses]
+    images = [pose_estimation.project(scenario.p_OP, R, p, f) for R, p in pairs]
+    tracking, evaluations = [], []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for k in range(1, len(pairs)):
+            estimate = pose_estimation.refine_pose(scenario.p_OP, images[k], f, *pairs[k - 1])
+            evaluations.append(estimate.evaluations)
+        tracking.append((time.perf_counter() - start) / (len(pairs) - 1))
+    prior = (scenario.X_CO_desired.rotation().matrix(), scenario.X_CO_desired.translation())
+    first = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for image in images[:20]:
+            pose_estimation.estimate_pose(scenario.p_OP, image, f, [prior], linear=True)
+        first.append((time.perf_counter() - start) / len(images[:20]))
+    return statistics.median(tracking), statistics.mean(evaluations), statistics.median(first)
+
+
 def variants(args):
     """(label, scenario) pairs: the free camera with every Jacobian, then the SCARA loops."""
     free = load_scenario(args.scenario)
@@ -69,7 +98,7 @@ def variants(args):
         yield f"free/{kind.value}", free.with_jacobian(kind)
     experiment = load_scenario("paper-experiment")
     for robot, kinds in (
-        ("scara_kinematic", ("stereo", "mono_desired")),
+        ("scara_kinematic", ("stereo", "mono_desired", "mono_current", "mono_estimated")),
         ("scara_dynamic", ("stereo",)),
     ):
         for kind in kinds:
@@ -147,14 +176,20 @@ def main(argv=None):
 
     experiment = load_scenario("paper-experiment")
     plant_steps = round(experiment.controller.period / experiment.scara.plant_time_step)
-    table = {"steps": args.steps, "repeats": args.repeats, "loops": {}, "rendered": {}}
+    table = {
+        "steps": args.steps,
+        "repeats": args.repeats,
+        "loops": {},
+        "pose_estimates": {},
+        "rendered": {},
+    }
     print(
         f"free camera: {args.scenario}; SCARA: paper-experiment "
         f"({len(experiment.p_OP)} points); T = {experiment.controller.period * 1e3:g} ms; "
         f"{args.steps} control steps x {args.repeats} runs per variant (median and best)"
     )
     header = (
-        f"{'variant':<22}{'us/step med':>12}{'us/step best':>13}{'steps/s':>10}"
+        f"{'variant':<26}{'us/step med':>12}{'us/step best':>13}{'steps/s':>10}"
         f"{'x real time':>12}{'ctrl us':>9}"
     )
     print(header)
@@ -171,13 +206,37 @@ def main(argv=None):
             "controller_update_s": statistics.median(ctrl_figures),
         }
         print(
-            f"{label:<22}{med * 1e6:>12.1f}{min(loop_figures) * 1e6:>13.1f}"
+            f"{label:<26}{med * 1e6:>12.1f}{min(loop_figures) * 1e6:>13.1f}"
             f"{1.0 / med:>10.0f}{period / med:>12.1f}{statistics.median(ctrl_figures) * 1e6:>9.1f}"
         )
     print(
         "us/step: wall time per control step of the whole closed loop (for scara_dynamic,"
         f" {plant_steps} plant steps of {experiment.scara.plant_time_step * 1e3:g} ms each);"
         " ctrl us: the IBVS law's compute_twist alone."
+    )
+    print()
+    header = f"{'pose estimate':<22}{'points':>7}{'track us':>10}{'evals':>7}{'first us':>10}"
+    print(header)
+    print("-" * len(header))
+    for name in (args.scenario, "paper-experiment"):
+        scenario = load_scenario(name)
+        track, evaluations, first = time_pose_estimate(
+            scenario, args.repeats, calls=20 if args.quick else 200
+        )
+        table["pose_estimates"][name] = {
+            "points": len(scenario.p_OP),
+            "tracking_s": track,
+            "tracking_evaluations": evaluations,
+            "first_sample_s": first,
+        }
+        print(
+            f"{name:<22}{len(scenario.p_OP):>7}{track * 1e6:>10.1f}{evaluations:>7.1f}"
+            f"{first * 1e6:>10.1f}"
+        )
+    print(
+        "track us: one estimate refined from the previous sample's pose (scipy least_squares,"
+        " Levenberg-Marquardt; evals: residual evaluations); first us: from the prior X_CO* and"
+        " the closed-form pose where the points allow one."
     )
     if args.vision:
         print()

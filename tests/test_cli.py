@@ -117,7 +117,7 @@ def test_cli_unknown_scenario_and_bad_option_exit_2(capsys):
 def test_cli_compare_runs_every_jacobian(tmp_path):
     out = tmp_path / "cmp"
     assert main(["compare", "paper-case1", "--out", str(out)]) == 0
-    for kind in ("stereo", "mono_desired", "mono_current", "mono_mean"):
+    for kind in ("stereo", "mono_desired", "mono_current", "mono_mean", "mono_estimated"):
         assert json.loads((out / kind / "summary.json").read_text())["status"] == "converged"
     assert (out / "paper-case1_errors.png").exists()
     assert (out / "paper-case1_image_trajectories.png").exists()

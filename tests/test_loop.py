@@ -278,6 +278,7 @@ def test_camera_reports_which_features_are_in_view(case1):
     [
         ("paper-case1", {}),
         ("paper-case1", {"controller.jacobian": "mono_current"}),
+        ("paper-case1", {"controller.jacobian": "mono_estimated"}),
         ("paper-experiment", {"robot": "scara_kinematic"}),
         ("paper-experiment", {}),
         ("paper-experiment-rendered", {}),
