@@ -22,7 +22,7 @@ from drake_ibvs.scenarios import CalibrationConfig, SensorConfig, load_scenario
 from drake_ibvs.simulation import simulate
 
 TOLERANCE = 1e-9
-KINDS = list(JacobianKind)
+KINDS = [k for k in JacobianKind if not k.estimates_depths]  # no pose estimator in a batch
 
 
 def random_errors(seed, count, translation=0.15, rotation_deg=25.0):

@@ -23,7 +23,8 @@ from drake_ibvs.stability.linearization import (
     step_map_jacobian,
 )
 
-KINDS = [k.value for k in JacobianKind]
+# mono_estimated's loop is float only (tests/test_mono_estimated.py linearises it).
+KINDS = [k.value for k in JacobianKind if not k.estimates_depths]
 
 
 def with_error(scenario, translation, rpy_deg, **changes):
