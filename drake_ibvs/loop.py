@@ -21,7 +21,8 @@ Every loop has the paper's chain, camera -> feature extraction -> controller -> 
 
 Exported outputs: ``X_WC``, ``features``, ``camera_twist``, ``status`` (and ``joint_positions`` for
 a SCARA). Everything in a geometric loop (``vision: geometric``) is scalar-convertible, so
-``diagram.ToAutoDiffXd()`` and ``Linearize`` work on it; the rendered loops are simulated only.
+``diagram.ToAutoDiffXd()`` and ``Linearize`` work on it, except ``mono_estimated``'s pose estimator
+(scipy's solver); the rendered loops are simulated only.
 
 Timing: the plant and (with latency) the controller update every period T at t_k = k T; the
 twist computed from the image at t_k acts over [t_k, t_k+1). Loggers record one row per t_k.
