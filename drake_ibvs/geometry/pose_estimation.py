@@ -28,7 +28,8 @@ poses (the P3P solutions) reproject them exactly, and the residual cannot tell t
 refinement converges to the solution in whose basin the seed lies: tracking from the previous
 estimate follows the solution it started on (the true one, when the first seed, X_CO*, is nearer
 to it, as it is near the goal). Four or more coplanar points in general position, or six or more
-points in general position, fix the pose uniquely.
+points in general position, fix the pose uniquely (with a closed form); four or five non-coplanar
+points generically do too, with no closed form here (the seed starts the refinement).
 
 Noise. With independent image noise of standard deviation sigma per coordinate, the estimate's
 error in the chart at the true pose has, to first order, the covariance ``sigma^2 (J^T J)^-1``
@@ -49,7 +50,7 @@ from drake_ibvs.geometry.se3 import _screw_coefficients
 # largest spread (the homography then applies; round-off of a planar target is ~1e-16).
 COPLANAR_TOLERANCE = 1e-9
 # Levenberg-Marquardt's tolerances: the refinement runs to round-off (an exact image gives the
-# pose to ~1e-12 relative), so finite differences of the loop through it stay accurate.
+# pose to ~1e-15), so finite differences of the loop through it stay accurate.
 SOLVER_TOLERANCE = 1e-15
 # The most residual evaluations of one refinement (a converging refinement from a previous
 # sample's estimate needs fewer than ten).
