@@ -119,7 +119,12 @@ class PoseEstimator(LeafSystem):
         )
         self._estimate = self.DeclareCacheEntry(
             "estimate",
-            ValueProducer(allocate=AbstractValue.Make(None).Clone, calc=self._calc_estimate),
+            ValueProducer(
+                allocate=AbstractValue.Make(
+                    _Estimate(Status.RUNNING, np.zeros(n), np.zeros(7))
+                ).Clone,
+                calc=self._calc_estimate,
+            ),
             prerequisites_of_calc={
                 self.all_input_ports_ticket(),
                 self.discrete_state_ticket(self._state_index),
