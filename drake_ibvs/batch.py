@@ -206,6 +206,10 @@ def build_batch_loop(
             "batch loops measure exact features: run a scenario with a measurement model "
             "(noise, quantize, dropped frames) with simulate"
         )
+    if scenario.jacobian_kind.estimates_depths:
+        raise NotImplementedError(
+            "batch loops have no pose estimator: run mono_estimated by simulate"
+        )
     X_WO = scenario.X_WO if X_WO is None else X_WO
     x_WC_initial = initial_pose_vectors(scenario, X_errs, X_WO)
     B = len(x_WC_initial)

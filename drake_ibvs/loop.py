@@ -21,7 +21,8 @@ Every loop has the paper's chain, camera -> feature extraction -> controller -> 
 
 Exported outputs: ``X_WC``, ``features``, ``camera_twist``, ``status`` (and ``joint_positions`` for
 a SCARA). Everything in a geometric loop (``vision: geometric``) is scalar-convertible, so
-``diagram.ToAutoDiffXd()`` and ``Linearize`` work on it; the rendered loops are simulated only.
+``diagram.ToAutoDiffXd()`` and ``Linearize`` work on it, except ``mono_estimated``'s pose estimator
+(scipy's solver); the rendered loops are simulated only.
 
 Timing: the plant and (with latency) the controller update every period T at t_k = k T; the
 twist computed from the image at t_k acts over [t_k, t_k+1). Loggers record one row per t_k.
@@ -60,6 +61,7 @@ from drake_ibvs.systems.feature_extraction import (
     MeasurementModel,
 )
 from drake_ibvs.systems.free_camera import FreeCamera_
+from drake_ibvs.systems.pose_estimator import EstimatorParameters, PoseEstimator
 from drake_ibvs.systems.rendered_head import add_rendered_head
 from drake_ibvs.systems.robot_controller import SCARA_TWIST_SELECTION, RobotController_
 from drake_ibvs.systems.supervisor import LoopSupervisor_
@@ -86,6 +88,14 @@ class LoopSystems:
     @property
     def robot(self) -> Robot:
         return self.scenario.robot_kind
+
+    @property
+    def pose_estimator(self):
+        """The ``PoseEstimator`` whose depths the law reads (``jacobian: mono_estimated``), or
+        None."""
+        if not self.scenario.jacobian_kind.estimates_depths:
+            return None
+        return self.diagram.GetSubsystemByName("pose_estimator")
 
     @property
     def is_single_rate(self) -> bool:
@@ -144,6 +154,9 @@ class LoopSystems:
         self.controller.set_calibration(
             self.controller.GetMyContextFromRoot(root_context), focal_length, baseline
         )
+        if self.pose_estimator is not None:  # it assumes the law's f
+            estimator = self.pose_estimator
+            estimator.set_focal_length(estimator.GetMyContextFromRoot(root_context), focal_length)
 
 
 def initial_pose_vector(scenario: Scenario, X_WO: RigidTransform) -> np.ndarray:
@@ -409,7 +422,8 @@ def controller_parameters(scenario: Scenario, max_error_norm: float = np.inf) ->
 
 
 def _add_controller(builder, scenario: Scenario, camera, extractor, s_desired, X_WO):
-    """The IBVS law, its desired features (a source) and, for the oracles, the true depths."""
+    """The IBVS law, its desired features (a source) and, for the oracles, the true depths; for
+    ``mono_estimated``, the pose estimator's depths, its status as the law's feature status."""
     kind = scenario.jacobian_kind
     s_initial = initial_features(scenario, camera, X_WO)
     parameters = controller_parameters(
@@ -419,19 +433,32 @@ def _add_controller(builder, scenario: Scenario, camera, extractor, s_desired, X
     controller = builder.AddNamedSystem("ibvs_controller", IbvsController_[float](parameters))
     source = builder.AddNamedSystem("desired_features", DesiredFeatures_[float](s_desired))
     features = extractor.system
+    feature_status = features.GetOutputPort("feature_status")
+    depths = camera.GetOutputPort("point_depths") if kind.reads_true_depths else None
+    if kind.estimates_depths:
+        estimator = builder.AddNamedSystem(
+            "pose_estimator",
+            PoseEstimator(
+                scenario.p_OP,
+                scenario.assumed_focal_length,
+                scenario.X_CO_desired,
+                scenario.controller.period,
+                EstimatorParameters(min_depth=scenario.camera.min_depth),
+            ),
+        )
+        builder.Connect(features.GetOutputPort("features"), estimator.GetInputPort("features"))
+        builder.Connect(feature_status, estimator.GetInputPort("feature_status"))
+        feature_status = estimator.GetOutputPort("status")
+        depths = estimator.GetOutputPort("point_depths")
     builder.Connect(features.GetOutputPort("features"), controller.GetInputPort("features"))
-    builder.Connect(
-        features.GetOutputPort("feature_status"), controller.GetInputPort("feature_status")
-    )
+    builder.Connect(feature_status, controller.GetInputPort("feature_status"))
     builder.Connect(source.get_output_port(), controller.GetInputPort("desired_features"))
     if parameters.hold_on_dropped_frames:
         builder.Connect(
             features.GetOutputPort("frame_dropped"), controller.GetInputPort("frame_dropped")
         )
-    if kind.needs_depths:
-        builder.Connect(
-            camera.GetOutputPort("point_depths"), controller.GetInputPort("point_depths")
-        )
+    if depths is not None:
+        builder.Connect(depths, controller.GetInputPort("point_depths"))
     return controller
 
 

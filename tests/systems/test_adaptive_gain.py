@@ -11,9 +11,9 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.autodiffutils import AutoDiffXd
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pydrake.autodiffutils import AutoDiffXd
 
 from drake_ibvs import linearize, load_scenario, simulate
 from drake_ibvs.batch import simulate_batch
