@@ -14,7 +14,8 @@ Every loop has the paper's chain, camera -> feature extraction -> controller -> 
   ``RgbdSensor`` pair, whose colour images feed the image ``FeatureExtractor`` instead (the
   geometric camera then only gives the true depths the monocular oracles read).
 - robot: the ``FreeCamera`` (X_WC is its state), or the SCARA: ``RobotController`` (twist to joint
-  velocities), an ideal velocity servo (``scara_kinematic``: q[k+1] = q[k] + T qdot_cmd[k]) or the
+  velocities), an ideal velocity servo (``scara_kinematic``: q[k+1] = q[k] + T qdot_cmd[k] without
+  latency) or the
   1 ms ``MultibodyPlant`` with its computed-torque velocity servo (``scara_dynamic``), and
   ``HeadKinematics`` (q to X_WC).
 - a ``LoopSupervisor`` stops the simulation at the first control sample with a failure status.
@@ -23,8 +24,16 @@ Exported outputs: ``X_WC``, ``features``, ``camera_twist``, ``status`` (and ``jo
 a SCARA). Everything in a geometric loop (``vision: geometric``) is scalar-convertible, so
 ``diagram.ToAutoDiffXd()`` and ``Linearize`` work on it; the rendered loops are simulated only.
 
-Timing: the plant and (with latency) the controller update every period T at t_k = k T; the
-twist computed from the image at t_k acts over [t_k, t_k+1). Loggers record one row per t_k.
+Timing: the plant updates every period T at t_k = k T. The twist V_k is computed from the image
+at t_k (direct feedthrough through the extractor and the IBVS law) and acts from t_k + tau, the
+latency (``Scenario.latency``, 0 <= tau <= T), V_{k-1} before that: one mechanism, on the robot's
+side. The free camera integrates both pieces exactly on SE(3),
+``X[k+1] = X[k] exp(tau V_{k-1}) exp((T - tau) V_k)``. On a SCARA the joint command qdot_k is
+computed at t_k from (V_k, q_k) and acts from t_k + tau: the ideal servo makes
+``q[k+1] = q[k] + tau qdot[k-1] + (T - tau) qdot[k]``, the dynamic plant's servo receives the
+command latched at t_k at its step at t_k + tau (``servo_command_latency``, a ``ZeroOrderHold``).
+tau = 0 builds exactly the loops without latency. Loggers record one row per t_k: the logged
+``camera_twist`` is V_k, the twist computed at t_k (not the one acting at t_k when tau > 0).
 """
 
 import dataclasses
@@ -40,6 +49,7 @@ from pydrake.systems.primitives import (
     LogVectorOutput,
     MatrixGain,
     Saturation,
+    ZeroOrderHold,
 )
 
 from drake_ibvs import geometry
@@ -114,9 +124,7 @@ class LoopSystems:
         """
         if self.robot is Robot.FREE_CAMERA:
             plant_context = self.plant.GetMyContextFromRoot(root_context)
-            plant_context.get_mutable_discrete_state_vector().SetFromVector(
-                geometry.pose_vector(X_WC)
-            )
+            plant_context.get_mutable_discrete_state(0).SetFromVector(geometry.pose_vector(X_WC))
             return
         X_WHn = X_WC @ self.scenario.head_mounting_error.inverse()
         q = scara.inverse_kinematics(
@@ -348,7 +356,6 @@ def controller_parameters(scenario: Scenario, max_error_norm: float = np.inf) ->
         desired_depths=None
         if kind.is_stereo
         else scenario.X_CO_desired.multiply(scenario.p_OP.T).T[:, 2],
-        latency_periods=ctl.latency_periods,
         rank_tolerance=ctl.rank_tolerance,
         max_error_norm=float(max_error_norm),
         twist_selection=SCARA_TWIST_SELECTION if consistent_arm else None,
@@ -389,10 +396,13 @@ class _Robot:
 
 
 def _add_free_camera(builder, scenario: Scenario, controller, X_WO) -> _Robot:
-    """The free-flying camera of the paper's simulation: the twist integrated on SE(3)."""
+    """The free-flying camera of the paper's simulation: the twists integrated on SE(3), each
+    from the latency after the image it was computed from."""
     plant = builder.AddNamedSystem(
         "free_camera",
-        FreeCamera_[float](scenario.controller.period, initial_pose_vector(scenario, X_WO)),
+        FreeCamera_[float](
+            scenario.controller.period, initial_pose_vector(scenario, X_WO), scenario.latency
+        ),
     )
     builder.Connect(controller.GetOutputPort("camera_twist"), plant.GetInputPort("camera_twist"))
     return _Robot(plant, plant.GetOutputPort("X_WC"))
@@ -425,9 +435,14 @@ def _add_scara(builder, scenario: Scenario, controller, X_WO, add_servo) -> _Rob
 
 
 def _add_ideal_servo(builder, scenario: Scenario, robot_controller):
-    """The ideal velocity servo: q[k+1] = q[k] + T qdot_cmd[k]. Returns (plant, q port)."""
+    """The ideal velocity servo: q[k+1] = q[k] + T qdot_cmd[k], or with a latency tau,
+    q[k+1] = q[k] + tau qdot_cmd[k-1] + (T - tau) qdot_cmd[k]. Returns (plant, q port)."""
+    period, latency = scenario.controller.period, scenario.latency
     integrator = builder.AddNamedSystem(
-        "joint_integrator", DiscreteTimeIntegrator(scara.NUM_JOINTS, scenario.controller.period)
+        "joint_integrator",
+        scara.LatentJointIntegrator_[float](period, latency)
+        if latency > 0.0
+        else DiscreteTimeIntegrator(scara.NUM_JOINTS, period),
     )
     builder.Connect(
         robot_controller.GetOutputPort("joint_velocity_command"), integrator.get_input_port()
@@ -442,6 +457,12 @@ def _add_dynamic_servo(builder, scenario: Scenario, robot_controller):
     ``a_des = Kv (qdot_cmd - v)``, saturated at the URDF's effort limits: a first-order velocity
     loop of time constant 1 / Kv where the torques are not saturated. All C++ systems: nothing in
     Python runs at the plant's rate.
+
+    Latency tau > 0: a ``ZeroOrderHold`` (``servo_command_latency``) passes the command latched at
+    t_k on to the servo half a plant step before t_k + tau, so the plant's step at t_k + tau (a
+    whole number of plant steps, ``validate``) is the first to use it, whatever the rounding of
+    the two event clocks (a hold at exactly t_k + tau would be simultaneous with that step, which
+    reads the value from before it).
 
     Returns:
         (plant, the output port of its joint positions).
@@ -469,9 +490,19 @@ def _add_dynamic_servo(builder, scenario: Scenario, robot_controller):
     builder.Connect(state, q_of_state.get_input_port())
     builder.Connect(state, minus_kv_v.get_input_port())
     builder.Connect(state, inverse_dynamics.get_input_port_estimated_state())
-    builder.Connect(
-        robot_controller.GetOutputPort("joint_velocity_command"), kv_command.get_input_port()
-    )
+    command = robot_controller.GetOutputPort("joint_velocity_command")
+    if scenario.latency > 0.0:
+        hold = builder.AddNamedSystem(
+            "servo_command_latency",
+            ZeroOrderHold(
+                scenario.controller.period,
+                n,
+                offset_sec=scenario.latency - 0.5 * config.plant_time_step,
+            ),
+        )
+        builder.Connect(command, hold.get_input_port())
+        command = hold.get_output_port()
+    builder.Connect(command, kv_command.get_input_port())
     builder.Connect(kv_command.get_output_port(), desired_acceleration.get_input_port(0))
     builder.Connect(minus_kv_v.get_output_port(), desired_acceleration.get_input_port(1))
     builder.Connect(

@@ -154,7 +154,12 @@ class ControllerConfig:
     # may want to see it diverge).
     gain: float = 1.0
     period: float = 0.05  # T, s: 1e-5..10
-    latency_periods: int = 0  # 0 or 1 sample of delay between image and command
+    # tau, s: the command computed from the image at t_k acts from t_k + latency (the previous
+    # command before that), 0 <= latency <= period; for scara_dynamic a whole number of
+    # scara.plant_time_step. latency_periods 0 or 1 is the shorthand for 0 or period; setting
+    # both, they must agree.
+    latency: float = 0.0
+    latency_periods: int = 0  # 0 or 1 (period): the shorthand for latency
     # The smallest sigma_min / sigma_max of the Jacobian before the loop stops as singular, [0, 1).
     rank_tolerance: float = 1e-6
 
@@ -209,6 +214,13 @@ class Scenario:
     @property
     def arm_law(self) -> ArmLaw:
         return ArmLaw(self.scara.law)
+
+    @property
+    def latency(self) -> float:
+        """tau (s): when the command computed from the image at t_k starts to act (t_k + tau),
+        from ``controller.latency`` or its shorthand ``controller.latency_periods``."""
+        ctl = self.controller
+        return float(ctl.period) if ctl.latency_periods == 1 else float(ctl.latency)
 
     @property
     def p_OP(self) -> np.ndarray:
@@ -751,6 +763,7 @@ RANGES = {
     "controller.period": (1e-5, 10.0, "s"),
     "controller.gain": (1e-9, 1e9, "1/s"),  # and gain * period in (0, 10]
     "controller.rank_tolerance": (0.0, 1.0, ""),  # [0, 1)
+    "controller.latency": (0.0, 10.0, "s"),  # and at most controller.period
     "scara.plant_time_step": (1e-6, 10.0, "s"),  # and at most controller.period
     "scara.velocity_gain": (1e-9, 1e9, "1/s"),  # and times plant_time_step < 1
     "extraction.threshold": (0.0, 1.0, ""),  # (0, 1)
@@ -1003,6 +1016,7 @@ def validate(scenario: Scenario, *, max_steps: int | None = None) -> None:
         "controller.latency_periods",
         f"must be 0 or 1 (got {_short(ctl.latency_periods)})",
     )
+    _validate_latency(ctl, period)
     _number(ctl.rank_tolerance, "controller.rank_tolerance", open_high=True)
     _enum(scenario.robot, ROBOTS, "robot")
     for field in ("focal_length", "baseline"):
@@ -1028,6 +1042,21 @@ def validate(scenario: Scenario, *, max_steps: int | None = None) -> None:
     _validate_duration(scenario, max_steps)
     _number(scenario.convergence_tolerance, "convergence_tolerance", open_low=True, open_high=True)
     _number(scenario.divergence_ratio, "divergence_ratio", open_low=True)
+
+
+def _validate_latency(ctl: ControllerConfig, period: float) -> None:
+    latency = _number(ctl.latency, "controller.latency")
+    _require(
+        latency <= period,
+        "controller.latency",
+        f"must be in [0, controller.period = {period:g}] s (got {latency:g})",
+    )
+    _require(
+        ctl.latency_periods == 0 or latency in (0.0, period),
+        "controller.latency",
+        f"= {latency:g} s disagrees with controller.latency_periods = 1 (which means latency = "
+        f"controller.period = {period:g} s): set one of them",
+    )
 
 
 def _validate_duration(scenario: Scenario, max_steps: int | None) -> None:
@@ -1085,6 +1114,15 @@ def _validate_scara(scenario: Scenario) -> None:
         "scara.plant_time_step",
         f"must divide controller.period ({period} s) into whole steps",
     )
+    if scenario.robot == Robot.SCARA_DYNAMIC.value:
+        # The command reaches the servo at a plant step (loop._add_dynamic_servo).
+        latency_steps = scenario.latency / dt
+        _require(
+            abs(latency_steps - round(latency_steps)) < 1e-9 * max(1.0, latency_steps),
+            "controller.latency",
+            f"must be a whole number of scara.plant_time_step = {dt:g} s with robot: "
+            f"scara_dynamic (got {scenario.latency:g} s, {latency_steps:.6g} steps)",
+        )
     kv = _number(config.velocity_gain, "scara.velocity_gain")
     _require(
         kv * dt < 1.0,

@@ -202,8 +202,8 @@ class BatchIbvsController(LeafSystem):
 
     The same law, checks and order as ``IbvsController.compute_twist`` (feature status, divergence,
     disparity, rank), per sample; the desired features (nf) are shared. ``camera_twist`` (6B) and
-    ``status`` (B) as the single controller's, with ``latency_periods`` 0 (direct feedthrough) or 1
-    (a held discrete state). Numeric parameters ``gain`` (index 0) and ``calibration`` (index 1,
+    ``status`` (B) as the single controller's (direct feedthrough; the robot applies the
+    command late, ``BatchFreeCamera``, ``BatchJointIntegrator``). Numeric parameters ``gain`` (index 0) and ``calibration`` (index 1,
     ``[f, d]``), shared by the samples.
 
     Args:
@@ -254,21 +254,12 @@ class BatchIbvsController(LeafSystem):
             lambda context, out: out.SetFromVector(self.evaluate_command(context)[1]),
             prerequisites_of_calc=after_command,
         )
-        if parameters.latency_periods == 0:
-            self.DeclareVectorOutputPort(
-                "camera_twist",
-                6 * B,
-                lambda context, out: out.SetFromVector(
-                    from_batch(self.evaluate_command(context)[0])
-                ),
-                prerequisites_of_calc=after_command,
-            )
-        else:
-            held = self.DeclareDiscreteState(6 * B)
-            self.DeclarePeriodicDiscreteUpdateEvent(
-                period_sec=parameters.period, offset_sec=0.0, update=self._hold_command
-            )
-            self.DeclareStateOutputPort("camera_twist", held)
+        self.DeclareVectorOutputPort(
+            "camera_twist",
+            6 * B,
+            lambda context, out: out.SetFromVector(from_batch(self.evaluate_command(context)[0])),
+            prerequisites_of_calc=after_command,
+        )
 
     def set_gain(self, context, gain: float) -> None:
         context.get_mutable_numeric_parameter(self._gain_index).SetAtIndex(0, gain)
@@ -282,11 +273,6 @@ class BatchIbvsController(LeafSystem):
     def evaluate_command(self, context):
         """``(V (B, 6), status codes (B))`` at the current inputs (cached)."""
         return self._command.Eval(context)
-
-    def _hold_command(self, context, discrete_state):
-        discrete_state.get_mutable_vector(0).SetFromVector(
-            from_batch(self.evaluate_command(context)[0])
-        )
 
     def _calc_command(self, context, value):
         calibration = context.get_numeric_parameter(self._calibration_index)

@@ -42,7 +42,6 @@ class IbvsParameters:
         focal_length: the focal length f the law assumes (m).
         baseline: the baseline d it assumes (m); stereo only.
         desired_depths: the depths Z* of the points at the goal (m); monocular only.
-        latency_periods: 0 or 1.
         rank_tolerance: the smallest allowed ``sigma_min / sigma_max`` of the Jacobian.
         max_error_norm: ``||s - s_d||`` above which the loop is declared diverged (m).
         twist_selection: the twist components the robot can make (indices into
@@ -58,7 +57,6 @@ class IbvsParameters:
     gain: float = 1.0
     baseline: float | None = None
     desired_depths: tuple | None = None
-    latency_periods: int = 0
     rank_tolerance: float = 1e-6
     max_error_norm: float = math.inf
     twist_selection: tuple | None = None
@@ -81,8 +79,6 @@ class IbvsParameters:
             raise ValueError("the stereo Jacobian needs a baseline")
         if not self.kind.is_stereo and self.desired_depths is None:
             raise ValueError(f"the {self.kind.value} Jacobian needs the desired depths")
-        if self.latency_periods not in (0, 1):
-            raise ValueError("latency_periods must be 0 or 1")
 
     @property
     def num_features(self) -> int:
@@ -107,9 +103,8 @@ def IbvsController_(T):
             - status
 
         - ``camera_twist``: ``V = (vx, vy, vz, wx, wy, wz)`` in the head frame C (m/s, rad/s).
-          With ``latency_periods = 0`` it is computed from the features at the same instant
-          (direct feedthrough: the command from the image at t_k acts over [t_k, t_k + T)). With
-          ``latency_periods = 1`` it is a discrete state updated every ``period`` (one sample late).
+          It is computed from the features at the same instant (direct feedthrough): the robot
+          applies the command from the image at t_k from t_k + latency (``loop``'s Timing).
         - ``status``: ``Status.RUNNING`` (0) or the reason the law cannot be applied to the current
           features: the extractor's ``feature_status``, ``INVALID_DISPARITY`` (a stereo disparity
           at or below zero), ``SINGULAR_JACOBIAN`` (``sigma_min / sigma_max`` below
@@ -172,19 +167,12 @@ def IbvsController_(T):
                 lambda context, out: out.SetAtIndex(0, self.evaluate_command(context)[6]),
                 prerequisites_of_calc={self.cache_entry_ticket(self._command)},
             )
-            if parameters.latency_periods == 0:
-                self.DeclareVectorOutputPort(
-                    "camera_twist",
-                    6,
-                    lambda context, out: out.SetFromVector(self.evaluate_command(context)[:6]),
-                    prerequisites_of_calc={self.cache_entry_ticket(self._command)},
-                )
-            else:
-                held = self.DeclareDiscreteState(6)
-                self.DeclarePeriodicDiscreteUpdateEvent(
-                    period_sec=self.period, offset_sec=0.0, update=self._hold_command
-                )
-                self.DeclareStateOutputPort("camera_twist", held)
+            self.DeclareVectorOutputPort(
+                "camera_twist",
+                6,
+                lambda context, out: out.SetFromVector(self.evaluate_command(context)[:6]),
+                prerequisites_of_calc={self.cache_entry_ticket(self._command)},
+            )
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.parameters, converter=converter)
@@ -217,9 +205,6 @@ def IbvsController_(T):
         def evaluate_command(self, context):
             """``[V (6), status]`` at the current inputs (cached)."""
             return self.get_cache_entry(self._command).Eval(context)
-
-        def _hold_command(self, context, discrete_state):
-            discrete_state.get_mutable_vector(0).SetFromVector(self.evaluate_command(context)[:6])
 
         def _calc_command(self, context, output):
             focal_length, baseline = self.calibration(context)

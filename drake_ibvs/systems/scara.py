@@ -218,3 +218,62 @@ def HeadKinematics_(T):
 
 
 HeadKinematics = HeadKinematics_[None]
+
+
+@TemplateSystem.define("LatentJointIntegrator_", T_list=[float, AutoDiffXd])
+def LatentJointIntegrator_(T):
+    class Impl(LeafSystem_[T]):
+        """The ideal joint velocity servo with a command latency tau (``scara_kinematic``).
+
+        .. pydrake_system::
+
+            name: LatentJointIntegrator
+            input_ports:
+            - joint_velocity_command
+            output_ports:
+            - joint_positions
+
+        The command ``qdot_k`` computed at t_k acts from t_k + tau, the previous one before that:
+
+            q[k+1] = q[k] + tau qdot[k-1] + (T - tau) qdot[k]
+
+        Discrete state: group 0, q (4); group 1, ``qdot[k-1]`` (zero at the start). Both update
+        every ``period``. With tau = 0 the loop uses Drake's ``DiscreteTimeIntegrator`` instead
+        (the same update, no held command).
+
+        Args:
+            period: T (s).
+            latency: tau (s), 0 < tau <= T.
+        """
+
+        def _construct(self, period, latency, converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            self.period, self.latency = float(period), float(latency)
+            if not 0.0 < self.latency <= self.period:
+                raise ValueError(
+                    f"latency must be in (0, period = {self.period:g}] s (got {self.latency:g})"
+                )
+            self._command = self.DeclareVectorInputPort("joint_velocity_command", NUM_JOINTS)
+            q = self.DeclareDiscreteState(NUM_JOINTS)
+            self.DeclareDiscreteState(NUM_JOINTS)  # qdot[k-1]
+            self.DeclarePeriodicDiscreteUpdateEvent(
+                period_sec=self.period, offset_sec=0.0, update=self._update
+            )
+            self.DeclareStateOutputPort("joint_positions", q)
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other.period, other.latency, converter=converter)
+
+        def _update(self, context, discrete_state):
+            q = context.get_discrete_state(0).CopyToVector()
+            qdot = self._command.Eval(context)
+            q = q + self.latency * context.get_discrete_state(1).CopyToVector()
+            if self.latency < self.period:
+                q = q + (self.period - self.latency) * qdot
+            discrete_state.get_mutable_vector(0).SetFromVector(q)
+            discrete_state.get_mutable_vector(1).SetFromVector(qdot)
+
+    return Impl
+
+
+LatentJointIntegrator = LatentJointIntegrator_[None]
