@@ -27,7 +27,7 @@ for the whole batch.
 Supported: the free camera and the kinematic SCARA (both arm laws; its plant's kinematics and
 Jacobian are evaluated sample by sample, the rest is vectorised), geometric vision, both camera
 kinds, every Jacobian choice, the finite sensor, calibration errors (the law's f, d; the head's
-mounting), latency 0 or 1. Not batched: the dynamic SCARA (a 1 ms MultibodyPlant per sample) and
+mounting), any latency 0 <= tau <= T. Not batched: the dynamic SCARA (a 1 ms MultibodyPlant per sample) and
 rendered vision.
 
 Trajectories equal the single runs' to round-off (tests/test_batch.py), except where the loop
@@ -316,7 +316,9 @@ class _BatchRobot:
 def _add_batch_free_camera(builder, scenario: Scenario, x_WC_initial, controller, B, watch):
     """The free cameras and the supervisor (one status: the IBVS law's)."""
     period = scenario.controller.period
-    plant = builder.AddNamedSystem("batch_free_camera", BatchFreeCamera(period, x_WC_initial))
+    plant = builder.AddNamedSystem(
+        "batch_free_camera", BatchFreeCamera(period, x_WC_initial, scenario.latency)
+    )
     supervisor = builder.AddNamedSystem("batch_supervisor", BatchSupervisor(period, B, **watch))
     builder.Connect(controller.GetOutputPort("camera_twist"), plant.GetInputPort("camera_twist"))
     builder.Connect(controller.GetOutputPort("status"), supervisor.GetInputPort("status_0"))
@@ -333,7 +335,9 @@ def _add_batch_scara(builder, scenario: Scenario, X_errs, X_WO, controller, B, w
     )
     integrator = builder.AddNamedSystem(
         "batch_joint_integrator",
-        BatchJointIntegrator(period, initial_joint_positions(scenario, X_errs, X_WO)),
+        BatchJointIntegrator(
+            period, initial_joint_positions(scenario, X_errs, X_WO), scenario.latency
+        ),
     )
     head = builder.AddNamedSystem(
         "batch_head_kinematics", BatchHeadKinematics(B, scenario.head_mounting_error)

@@ -48,10 +48,20 @@ AT_GOAL = RigidTransform()
 
 
 def scenario_variant(
-    kind, *, latency=0, sensor=None, calibration=None, gain=None, rank_tolerance=None, duration=8.0
+    kind,
+    *,
+    latency=0.0,
+    sensor=None,
+    calibration=None,
+    gain=None,
+    rank_tolerance=None,
+    duration=8.0,
 ):
+    """paper-case2 with these changes; ``latency`` as a fraction of the period T."""
     scenario = load_scenario("paper-case2").with_jacobian(kind)
-    controller = dataclasses.replace(scenario.controller, latency_periods=latency)
+    controller = dataclasses.replace(
+        scenario.controller, latency=latency * scenario.controller.period, latency_periods=0
+    )
     if gain is not None:
         controller.gain = gain
     if rank_tolerance is not None:
@@ -134,7 +144,11 @@ def assert_batch_equals_single(scenario, X_errs, label):
     return batch
 
 
-@pytest.mark.parametrize("latency", [0, 1])
+# Latencies as fractions of T: none, the paper's experiment's 36 ms of 50 ms, one whole period.
+LATENCIES = [0.0, 0.72, 1.0]
+
+
+@pytest.mark.parametrize("latency", LATENCIES)
 @pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
 def test_batch_equals_single_runs(kind, latency):
     X_errs = [PAPER_ERROR, BEHIND_AT_START, SPIN, AT_GOAL, *random_errors(1, 6)]
@@ -166,7 +180,7 @@ def test_batch_equals_single_runs_with_a_finite_sensor(kind):
         assert batch.statuses[2] is Status.FEATURE_OUT_OF_VIEW and batch.steps[2] > 0
 
 
-@pytest.mark.parametrize("latency", [0, 1])
+@pytest.mark.parametrize("latency", [0.0, 0.3])
 @pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
 def test_batch_equals_single_runs_with_calibration_errors(kind, latency):
     X_errs = [PAPER_ERROR, SPIN, *random_errors(3, 5)]
@@ -205,7 +219,9 @@ def test_batch_equals_single_runs_with_rank_refusals(kind):
 def test_batch_of_mono_camera_with_calibration_and_latency_and_sensor():
     X_errs = [PAPER_ERROR, *random_errors(6, 6, translation=0.2, rotation_deg=30)]
     assert_batch_equals_single(
-        scenario_variant(JacobianKind.MONO_MEAN, latency=1, sensor=SENSOR, calibration=CALIBRATION),
+        scenario_variant(
+            JacobianKind.MONO_MEAN, latency=0.5, sensor=SENSOR, calibration=CALIBRATION
+        ),
         X_errs,
         "mono_mean-everything",
     )
@@ -256,14 +272,18 @@ def test_initial_errors_as_homogeneous_matrices():
 # ---- the kinematic SCARA ----------------------------------------------------------------------------
 
 
-def scara_variant(kind, *, law="consistent", latency=0, gain=3.0, calibration=None):
+def scara_variant(kind, *, law="consistent", latency=0.0, gain=3.0, calibration=None):
+    """paper-experiment on the kinematic SCARA; ``latency`` as a fraction of the period T."""
     base = load_scenario("paper-experiment").with_jacobian(kind)
+    period = base.controller.period
     scenario = dataclasses.replace(
         base,
         robot="scara_kinematic",
         duration=5.0,
         scara=dataclasses.replace(base.scara, law=law),
-        controller=dataclasses.replace(base.controller, gain=gain, latency_periods=latency),
+        controller=dataclasses.replace(
+            base.controller, gain=gain, latency=latency * period, latency_periods=0
+        ),
     )
     if calibration is not None:
         scenario.calibration = calibration
@@ -297,7 +317,7 @@ SCARA_CALIBRATION = CalibrationConfig(
 )
 
 
-@pytest.mark.parametrize("latency", [0, 1])
+@pytest.mark.parametrize("latency", LATENCIES)
 @pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
 def test_kinematic_scara_batch_equals_single_runs(kind, latency):
     batch = assert_batch_equals_single(

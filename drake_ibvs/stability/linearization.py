@@ -4,11 +4,11 @@
 the control-period step map, with its eigenvalues, spectral radius and the method used:
 
 - ``Linearize`` (Drake): a single-rate loop with one discrete state group (the free camera, or the
-  kinematic SCARA, with no controller latency) at an equilibrium. Ports are explicit: no input,
+  kinematic SCARA, with no latency) at an equilibrium. Ports are explicit: no input,
   no output.
 - ``FirstOrderTaylorApproximation`` (Drake): the same loops away from an equilibrium.
-- ``step_map_autodiff``: a single-rate loop with several discrete groups (``latency_periods = 1``,
-  whose held command is a second group): the exact Jacobian of one
+- ``step_map_autodiff``: a single-rate loop with several discrete groups (a latency tau > 0, whose
+  held command ``V_{k-1}`` or ``qdot_{k-1}`` is the plant's second group): the exact Jacobian of one
   ``EvalUniquePeriodicDiscreteUpdate`` with ``AutoDiffXd``.
 - ``step_map_simulated``: a multi-rate loop (the dynamic SCARA: a 1 ms plant under the 50 ms
   controller), which ``Linearize`` refuses: the exact Jacobian of ``x(t_k) -> x(t_k + T)`` through
@@ -16,8 +16,11 @@ the control-period step map, with its eigenvalues, spectral radius and the metho
 
 State order is the Diagram's: each subsystem's discrete state groups in the order the builder added
 them. The free camera's state is ``[q_WC; p_WC]`` (7; its quaternion's norm, renormalised every
-step, is one eigenvalue 0); the kinematic SCARA's, q (4); the dynamic SCARA's, ``[q; v]`` of the
-plant and the robot controller's held command.
+step, is one eigenvalue 0), then with a latency the held twist (6); the kinematic SCARA's, q (4),
+then with a latency the held joint command (4); the dynamic SCARA's, ``[q; v]`` of the plant, the
+robot controller's held command and, with a latency, the servo's (``servo_command_latency``).
+Near the goal, with an exact Jacobian, each pose (or joint) mode of a loop with latency tau has the
+two poles ``z^2 - (1 - lambda (T - tau)) z + lambda tau = 0``.
 
 Gain and calibration studies change the controller's numeric parameters in a context of one built
 loop (``gain_sweep``, ``max_stable_gain``): the diagram is built once per structure.
@@ -34,7 +37,7 @@ from pydrake.systems.primitives import FirstOrderTaylorApproximation, Linearize
 
 from drake_ibvs.conventions import Vision
 from drake_ibvs.loop import LoopSystems, build_loop
-from drake_ibvs.scenarios import Scenario
+from drake_ibvs.scenarios import Scenario, validate
 from drake_ibvs.simulation import Result
 
 # A state whose one-period step moves it by less than this (in the state's units) is taken as an
@@ -268,7 +271,7 @@ def step_map_jacobian_by_simulation(
 def spectral_radius_along(loop: LoopSystems, result: Result, stride: int = 1) -> tuple:
     """(times, spectral radii) of the linearisation at every ``stride``-th logged sample of a
     single-rate free-camera or kinematic-SCARA run (the state rebuilt from the logs)."""
-    if not loop.is_single_rate or loop.scenario.controller.latency_periods:
+    if not loop.is_single_rate or loop.scenario.latency > 0.0:
         raise LinearizationError("spectral_radius_along needs a single-rate loop without latency")
     context = loop.diagram.CreateDefaultContext()
     loop.initialize(context)
@@ -282,19 +285,28 @@ def spectral_radius_along(loop: LoopSystems, result: Result, stride: int = 1) ->
     return np.array(times), np.array(radii)
 
 
-def _with_latency(scenario: Scenario, latency: int | None) -> Scenario:
-    if latency is None or latency == scenario.controller.latency_periods:
+def with_latency(scenario: Scenario, latency: float | None) -> Scenario:
+    """The scenario with ``controller.latency = latency`` (s; ``latency_periods`` cleared), or
+    itself for None; validated."""
+    if latency is None or (latency == scenario.latency and not scenario.controller.latency_periods):
         return scenario
-    controller = dataclasses.replace(scenario.controller, latency_periods=latency)
-    return dataclasses.replace(scenario, controller=controller)
+    controller = dataclasses.replace(scenario.controller, latency=float(latency), latency_periods=0)
+    changed = dataclasses.replace(scenario, controller=controller)
+    validate(changed)
+    return changed
 
 
 class GainStudy:
     """The spectral radius at the goal as a function of lambda T, on one built loop: each gain is
-    set in the controller's parameter (the diagram is not rebuilt)."""
+    set in the controller's parameter (the diagram is not rebuilt).
 
-    def __init__(self, scenario: Scenario, latency: int | None = None):
-        self.scenario = _with_latency(scenario, latency)
+    Args:
+        scenario: a validated scenario.
+        latency: tau (s), replacing the scenario's (None: keep it).
+    """
+
+    def __init__(self, scenario: Scenario, *, latency: float | None = None):
+        self.scenario = with_latency(scenario, latency)
         self.period = self.scenario.controller.period
         self.loop = build_loop(self.scenario, loggers=False)
         self.context = state_context(self.loop)
@@ -304,21 +316,24 @@ class GainStudy:
         return linearize_loop(self.loop, self.context).spectral_radius
 
 
-def gain_sweep(scenario: Scenario, gains_T, latency: int | None = None) -> np.ndarray:
-    """The spectral radius at the goal for each lambda T in ``gains_T``."""
-    study = GainStudy(scenario, latency)
+def gain_sweep(scenario: Scenario, gains_T, *, latency: float | None = None) -> np.ndarray:
+    """The spectral radius at the goal for each lambda T in ``gains_T`` (latency tau in s,
+    None: the scenario's)."""
+    study = GainStudy(scenario, latency=latency)
     return np.array([study.spectral_radius(g) for g in gains_T])
 
 
 def max_stable_gain(
     scenario: Scenario,
-    latency: int | None = None,
+    *,
+    latency: float | None = None,
     upper_T: float = 4.0,
     tolerance=1e-4,
     coarse=None,
 ) -> float:
-    """The largest lambda T with spectral radius below 1 at the goal (scan, then bisection)."""
-    study = GainStudy(scenario, latency)
+    """The largest lambda T with spectral radius below 1 at the goal (scan, then bisection;
+    latency tau in s, None: the scenario's). ``upper_T`` when the whole scan is stable."""
+    study = GainStudy(scenario, latency=latency)
     grid = np.linspace(0.02, upper_T, 50) if coarse is None else np.asarray(coarse)
     stable = [study.spectral_radius(g) < 1.0 for g in grid]
     if not stable[0]:

@@ -29,6 +29,7 @@ from drake_ibvs.geometry.scalars import batch_rows
 from drake_ibvs.systems import scara
 from drake_ibvs.systems.camera import image_point_order
 from drake_ibvs.systems.controller import IbvsParameters
+from drake_ibvs.systems.free_camera import check_latency
 from drake_ibvs.systems.robot_controller import SCARA_TWIST_SELECTION, RobotController_
 
 
@@ -351,36 +352,51 @@ class BatchFreeCamera(LeafSystem):
         output_ports:
         - X_WC
 
-    Discrete state: the B poses (7 x B), updated every ``period`` by ``X_WC <- X_WC exp(T [V])``
-    (``geometry.integrate_body_twist_batch``) for the samples whose ``status`` is 0; the others keep
-    their pose (where a single run stops).
+    Discrete state: group 0, the B poses (7 x B), updated every ``period`` by
+    ``X_WC <- X_WC exp(tau [V_{k-1}]) exp((T - tau) [V_k])`` (``FreeCamera``'s update, with
+    ``geometry.integrate_body_twist_batch``) for the samples whose ``status`` is 0; the others keep
+    their pose (where a single run stops). With a latency tau > 0, group 1 holds the twists
+    ``V_{k-1}`` (6 x B).
 
     Args:
         period: T (s).
         x_WC_initial: the initial poses, (B, 7).
+        latency: tau (s), 0 <= tau <= T.
     """
 
-    def __init__(self, period, x_WC_initial):
+    def __init__(self, period, x_WC_initial, latency=0.0):
         super().__init__()
-        self.period = float(period)
+        self.period, self.latency = check_latency(period, latency)
         self.x_WC_initial = np.array(x_WC_initial, dtype=float).reshape(-1, 7)
         self.batch_size = B = len(self.x_WC_initial)
         self._camera_twist = self.DeclareVectorInputPort("camera_twist", 6 * B)
         self._status = self.DeclareVectorInputPort("status", B)
         state = self.DeclareDiscreteState(from_batch(self.x_WC_initial))
+        if self.latency > 0.0:
+            self.DeclareDiscreteState(6 * B)  # V_{k-1}
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self.period, offset_sec=0.0, update=self._update
         )
         self.DeclareStateOutputPort("X_WC", state)
 
     def _update(self, context, discrete_state):
-        x = to_batch(context.get_discrete_state_vector().CopyToVector(), 7)
-        V = to_batch(self._camera_twist.Eval(context), 6)
+        x = to_batch(context.get_discrete_state(0).CopyToVector(), 7)
+        twist = self._camera_twist.Eval(context)
+        V = to_batch(twist, 6)
         moving = np.flatnonzero(self._status.Eval(context) == 0.0)
-        if len(moving) == len(x):
-            x = geometry.integrate_body_twist_batch(x, V, self.period)
-        elif len(moving):
-            x[moving] = geometry.integrate_body_twist_batch(x[moving], V[moving], self.period)
+        pieces = [(V, self.period - self.latency)]  # tau = T: V_k waits for the next period
+        if self.latency > 0.0:
+            pieces.insert(
+                0, (to_batch(context.get_discrete_state(1).CopyToVector(), 6), self.latency)
+            )
+            discrete_state.get_mutable_vector(1).SetFromVector(twist)
+            if self.latency == self.period:
+                pieces.pop()
+        for twists, dt in pieces:
+            if len(moving) == len(x):
+                x = geometry.integrate_body_twist_batch(x, twists, dt)
+            elif len(moving):
+                x[moving] = geometry.integrate_body_twist_batch(x[moving], twists[moving], dt)
         discrete_state.get_mutable_vector(0).SetFromVector(from_batch(x))
 
 
@@ -710,7 +726,9 @@ class BatchRobotController(LeafSystem):
 
 class BatchJointIntegrator(LeafSystem):
     """The ideal velocity servo for B samples, ``q[k+1] = q[k] + T qdot_cmd[k]``
-    (``DiscreteTimeIntegrator``'s update); a sample whose ``status`` is not 0 does not move.
+    (``DiscreteTimeIntegrator``'s update), or with a latency tau > 0
+    ``q[k+1] = q[k] + tau qdot_cmd[k-1] + (T - tau) qdot_cmd[k]`` (``scara.LatentJointIntegrator``,
+    the held commands in discrete state group 1); a sample whose ``status`` is not 0 does not move.
 
     .. pydrake_system::
 
@@ -724,24 +742,39 @@ class BatchJointIntegrator(LeafSystem):
     Args:
         period: T (s).
         q_initial: (B, 4).
+        latency: tau (s), 0 <= tau <= T.
     """
 
-    def __init__(self, period, q_initial):
+    def __init__(self, period, q_initial, latency=0.0):
         super().__init__()
-        self.period = float(period)
+        self.period, self.latency = check_latency(period, latency)
         self.q_initial = np.array(q_initial, dtype=float).reshape(-1, scara.NUM_JOINTS)
         B = len(self.q_initial)
         self._command = self.DeclareVectorInputPort("joint_velocity_command", scara.NUM_JOINTS * B)
         self._status = self.DeclareVectorInputPort("status", B)
         state = self.DeclareDiscreteState(from_batch(self.q_initial))
+        if self.latency > 0.0:
+            self.DeclareDiscreteState(scara.NUM_JOINTS * B)  # qdot_cmd[k-1]
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self.period, offset_sec=0.0, update=self._update
         )
         self.DeclareStateOutputPort("joint_positions", state)
 
     def _update(self, context, discrete_state):
-        q = to_batch(context.get_discrete_state_vector().CopyToVector(), scara.NUM_JOINTS)
-        qdot = to_batch(self._command.Eval(context), scara.NUM_JOINTS)
+        n = scara.NUM_JOINTS
+        q = to_batch(context.get_discrete_state(0).CopyToVector(), n)
+        command = self._command.Eval(context)
+        qdot = to_batch(command, n)
         moving = self._status.Eval(context) == 0.0
-        q[moving] = q[moving] + self.period * qdot[moving]
+        tau = self.latency
+        if tau == 0.0:
+            q[moving] = q[moving] + self.period * qdot[moving]
+        else:
+            previous = to_batch(context.get_discrete_state(1).CopyToVector(), n)
+            # The single integrator's order of operations, so the two agree to round-off.
+            moved = q[moving] + tau * previous[moving]
+            if tau < self.period:
+                moved = moved + (self.period - tau) * qdot[moving]
+            q[moving] = moved
+            discrete_state.get_mutable_vector(1).SetFromVector(command)
         discrete_state.get_mutable_vector(0).SetFromVector(from_batch(q))

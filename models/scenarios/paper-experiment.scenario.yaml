@@ -13,7 +13,11 @@ target:
   X_WO: {translation: [0.40, 0.0, -0.40], rotation: !Rpy { deg: [180, 0, 0] }}
 desired: {translation: [0.0, 0.0, 0.5], rotation: !Rpy { deg: [0, 0, 0] }}  # X_CO at the goal
 initial_error: {translation: [0.05, 0.05, 0.05], rotation: !Rpy { deg: [0, 0, 0] }}
-controller: {jacobian: stereo, gain: 1.0, period: 0.05}
+# The paper's timing budget (section 3): 16 ms to take the stereo images, about 1 ms for the
+# feature coordinates, 3 ms for the feedback command and about 16 ms to send it to the robot
+# controller (RS-232C): the command from the image at t_k reaches the velocity servo at
+# t_k + 36 ms, within the 50 ms period.
+controller: {jacobian: stereo, gain: 1.0, period: 0.05, latency: 0.036}
 robot: scara_dynamic
 scara: {law: consistent, elbow: 1, plant_time_step: 0.001, velocity_gain: 100.0}
 duration: 20.0

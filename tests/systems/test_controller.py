@@ -229,7 +229,7 @@ def test_parameters_are_keyword_only_frozen_and_default_as_the_scenario_schema()
     assert (
         p.gain == ControllerConfig().gain and p.rank_tolerance == ControllerConfig().rank_tolerance
     )
-    assert p.latency_periods == ControllerConfig().latency_periods and p.max_error_norm == np.inf
+    assert p.max_error_norm == np.inf and not hasattr(p, "latency_periods")
 
 
 @pytest.mark.parametrize(
@@ -251,16 +251,9 @@ def test_twist_selection_must_be_distinct_indices_0_to_5(selection, valid):
             make("stereo", twist_selection=selection)
 
 
-@pytest.mark.parametrize("latency", [-1, 2, 3])
-def test_latency_periods_must_be_0_or_1(latency):
-    with pytest.raises(ValueError, match="latency_periods"):
-        make("stereo", latency_periods=latency)
-
-
 @pytest.mark.parametrize("kind", [k.value for k in JacobianKind])
-@pytest.mark.parametrize("latency", [0, 1])
-def test_port_sizes(kind, latency):
-    c = make(kind, latency_periods=latency)
+def test_port_sizes(kind):
+    c = make(kind)
     nf = (4 if JacobianKind(kind).is_stereo else 2) * 4
     sizes = {
         c.get_input_port(i).get_name(): c.get_input_port(i).size()
@@ -273,25 +266,24 @@ def test_port_sizes(kind, latency):
     assert c.GetOutputPort("camera_twist").size() == 6 and c.GetOutputPort("status").size() == 1
 
 
-def test_latency_one_holds_the_laws_command_updated_every_period():
-    """latency_periods=1: the twist output is the discrete state (zero at first), which the
-    periodic event (period T, offset 0) sets to the latency-0 law's command."""
+def test_the_twist_is_direct_feedthrough_with_no_state():
+    """The law has no state and no periodic event (the latency is the robot's, tests/systems/
+    test_latency.py): the twist follows the features at once."""
     s, s_d = stereo_pair()
-    delayed = make("stereo", latency_periods=1)
-    context = fixed_context(delayed, s, s_d)
-    attribute = delayed.GetUniquePeriodicDiscreteUpdateAttribute()
-    assert attribute.period_sec() == T and attribute.offset_sec() == 0.0
-    np.testing.assert_array_equal(delayed.GetOutputPort("camera_twist").Eval(context), np.zeros(6))
-    direct = make("stereo")
-    command = direct.GetOutputPort("camera_twist").Eval(fixed_context(direct, s, s_d))
-    updated = delayed.EvalUniquePeriodicDiscreteUpdate(context)
-    np.testing.assert_array_equal(updated.get_vector(0).CopyToVector(), command)
-    context.SetDiscreteState(updated.get_vector(0).CopyToVector())
-    np.testing.assert_array_equal(delayed.GetOutputPort("camera_twist").Eval(context), command)
-    # The state is the output: the features changing does not change the twist until the update.
-    delayed.GetInputPort("features").FixValue(context, stereo_pair(depth=0.7)[0])
-    np.testing.assert_array_equal(delayed.GetOutputPort("camera_twist").Eval(context), command)
-    close_to(command, law(geometry.stereo_image_jacobian(s, F, D), s - s_d, GAIN))
+    c = make("stereo")
+    context = fixed_context(c, s, s_d)
+    assert context.num_discrete_state_groups() == 0 and context.num_total_states() == 0
+    assert c.HasDirectFeedthrough(c.GetInputPort("features").get_index(), 0)
+    close_to(
+        c.GetOutputPort("camera_twist").Eval(context),
+        law(geometry.stereo_image_jacobian(s, F, D), s - s_d, GAIN),
+    )
+    s_new = stereo_pair(depth=0.7)[0]
+    c.GetInputPort("features").FixValue(context, s_new)
+    close_to(
+        c.GetOutputPort("camera_twist").Eval(context),
+        law(geometry.stereo_image_jacobian(s_new, F, D), s_new - s_d, GAIN),
+    )
 
 
 @pytest.mark.parametrize("selection", [(0, 1, 2, 5), (2, 3), (5, 1, 0)])
@@ -311,18 +303,13 @@ def test_twist_selection_is_the_law_on_the_selected_columns_and_zero_elsewhere(s
         J_d = geometry.mono_interaction_matrix(s_d, p_d[:, 2], F)
         J_c = geometry.mono_interaction_matrix(s, p[:, 2], F)
         J = {"mono_desired": J_d, "mono_current": J_c, "mono_mean": 0.5 * (J_d + J_c)}[kind]
-    for latency in (0, 1):
-        c = make(kind, twist_selection=selection, latency_periods=latency)
-        context = fixed_context(c, s, s_d, depths=p[:, 2])
-        if latency:
-            context.SetDiscreteState(
-                c.EvalUniquePeriodicDiscreteUpdate(context).get_vector(0).CopyToVector()
-            )
-        twist = c.GetOutputPort("camera_twist").Eval(context)
-        others = [i for i in range(6) if i not in selection]
-        assert np.all(twist[others] == 0.0)
-        close_to(twist[list(selection)], law(J[:, list(selection)], s - s_d, GAIN))
-        assert c.GetOutputPort("status").Eval(context)[0] == 0.0
+    c = make(kind, twist_selection=selection)
+    context = fixed_context(c, s, s_d, depths=p[:, 2])
+    twist = c.GetOutputPort("camera_twist").Eval(context)
+    others = [i for i in range(6) if i not in selection]
+    assert np.all(twist[others] == 0.0)
+    close_to(twist[list(selection)], law(J[:, list(selection)], s - s_d, GAIN))
+    assert c.GetOutputPort("status").Eval(context)[0] == 0.0
 
 
 @pytest.mark.parametrize("kind", [k.value for k in JacobianKind])
@@ -459,16 +446,15 @@ def test_failure_reasons_state_the_numbers():
 @given(
     seed=st.integers(0, 2**32 - 1),
     kind=st.sampled_from([k.value for k in JacobianKind]),
-    latency=st.sampled_from([0, 1]),
     selection=st.sampled_from([None, (0, 1, 2, 5), (1, 3, 4)]),
     max_error_norm=st.sampled_from([np.inf, 1e-3]),
     rank_tolerance=st.sampled_from([1e-6, 0.5]),
 )
 def test_autodiff_copy_equals_the_float_system_on_random_inputs(
-    seed, kind, latency, selection, max_error_norm, rank_tolerance
+    seed, kind, selection, max_error_norm, rank_tolerance
 ):
     """The AutoDiffXd copy keeps every parameter (IbvsParameters): on random inputs its outputs
-    (twist, status, after the periodic update) equal the float system's."""
+    (twist, status) equal the float system's."""
     rng = np.random.default_rng(seed)
     stereo = JacobianKind(kind).is_stereo
     p = square_points(depth=rng.uniform(0.5, 1.0), offset=rng.uniform(-0.1, 0.1, 2))
@@ -479,7 +465,6 @@ def test_autodiff_copy_equals_the_float_system_on_random_inputs(
     )
     s, s_d = project(p), project(square_points())
     kwargs = dict(
-        latency_periods=latency,
         twist_selection=selection,
         max_error_norm=max_error_norm,
         rank_tolerance=rank_tolerance,
@@ -496,14 +481,6 @@ def test_autodiff_copy_equals_the_float_system_on_random_inputs(
         context = fixed_context(system, convert(s), convert(s_d), depths=convert(p[:, 2]))
         system.set_gain(context, gain)
         system.set_calibration(context, f)
-        if latency:
-            context.SetDiscreteState(
-                ExtractValue(
-                    system.EvalUniquePeriodicDiscreteUpdate(context).get_vector(0).CopyToVector()
-                ).ravel()
-                if system is c_ad
-                else system.EvalUniquePeriodicDiscreteUpdate(context).get_vector(0).CopyToVector()
-            )
         twist = ExtractValue(system.GetOutputPort("camera_twist").Eval(context)).ravel()
         status = ExtractValue(system.GetOutputPort("status").Eval(context)).ravel()
         outputs.append((twist.astype(float), status.astype(float)))

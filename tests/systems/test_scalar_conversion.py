@@ -90,14 +90,22 @@ CASES = {
         )
         for kind in JacobianKind
     },
-    "controller_stereo_scara_selection_latency": (
-        lambda: controller("stereo", twist_selection=SCARA_TWIST_SELECTION, latency_periods=1),
+    "controller_stereo_scara_selection": (
+        lambda: controller("stereo", twist_selection=SCARA_TWIST_SELECTION),
         lambda rng: controller_inputs("stereo", rng),
     ),
     "desired_features": (lambda: DesiredFeatures_[float](np.arange(16.0) * 1e-3), lambda rng: {}),
     "free_camera": (
         lambda: FreeCamera_[float](T, random_pose(np.random.default_rng(3))),
         lambda rng: {"camera_twist": rng.normal(0, 0.2, 6)},
+    ),
+    "free_camera_latency": (
+        lambda: FreeCamera_[float](T, random_pose(np.random.default_rng(4)), 0.3 * T),
+        lambda rng: {"camera_twist": rng.normal(0, 0.2, 6)},
+    ),
+    "latent_joint_integrator": (
+        lambda: scara.LatentJointIntegrator_[float](T, 0.72 * T),
+        lambda rng: {"joint_velocity_command": rng.normal(0, 0.3, 4)},
     ),
     "supervisor": (
         lambda: LoopSupervisor_[float](T, 2),
@@ -171,5 +179,5 @@ def test_autodiff_copy_equals_the_float_system(name, seed):
 
 
 def test_the_controller_copy_keeps_every_parameter():
-    original = controller("mono_mean", twist_selection=SCARA_TWIST_SELECTION, latency_periods=1)
+    original = controller("mono_mean", twist_selection=SCARA_TWIST_SELECTION)
     assert original.ToAutoDiffXd().parameters == original.parameters
