@@ -182,8 +182,16 @@ def test_one_sample_latency_simulation_still_converges(case1):
     scenario.controller = dataclasses.replace(case1.controller, latency_periods=1)
     result = simulate(scenario)
     assert result.status is Status.CONVERGED
-    # The twist applied over [t_k, t_k+1) is the one computed from the image at t_k-1.
-    assert np.all(result.twists[0] == 0.0)
+    # The twist computed from the image at t_k (logged at t_k) acts over [t_k+1, t_k+2): over the
+    # first period the camera holds the zero twist, then each step is the previous twist's.
+    np.testing.assert_array_equal(
+        result.x_WC[1], geometry.integrate_body_twist(result.x_WC[0], np.zeros(6), 0.05)
+    )
+    for k in (1, 2, 10):
+        np.testing.assert_array_equal(
+            result.x_WC[k + 1],
+            geometry.integrate_body_twist(result.x_WC[k], result.twists[k - 1], 0.05),
+        )
     dominant_pole = max(np.abs(np.roots([1, -1, 0.05])))
     np.testing.assert_allclose(near_goal_ratios(result), dominant_pole, atol=1e-4)
 

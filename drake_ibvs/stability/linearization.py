@@ -296,6 +296,19 @@ def with_latency(scenario: Scenario, latency: float | None) -> Scenario:
     return changed
 
 
+def max_stable_gain_closed_form(latency_ratio: float) -> float:
+    """The largest stable lambda T of an exact-Jacobian loop near the goal with latency
+    tau = ``latency_ratio`` T: each mode's poles are the roots of
+    ``z^2 - (1 - lambda (T - tau)) z + lambda tau``, inside the unit circle (Jury) for
+    ``lambda tau < 1`` and, when tau < T / 2, ``lambda (T - 2 tau) < 2``:
+    ``min(T / tau, 2 / (1 - 2 tau / T))`` (2 without latency, 1 at tau = T)."""
+    r = float(latency_ratio)
+    limits = [1.0 / r] if r > 0.0 else []
+    if r < 0.5:
+        limits.append(2.0 / (1.0 - 2.0 * r))
+    return min(limits)
+
+
 class GainStudy:
     """The spectral radius at the goal as a function of lambda T, on one built loop: each gain is
     set in the controller's parameter (the diagram is not rebuilt).

@@ -30,9 +30,13 @@ def test_dynamic_scara_step_map_autodiff_matches_finite_differences(experiment):
     A_ad = linearization.step_map_jacobian_by_simulation(loop, context, 0.05, "autodiff")
     A_fd = linearization.step_map_jacobian_by_simulation(loop, context, 0.05, "fd")
     np.testing.assert_allclose(A_ad, A_fd, atol=1e-6)
-    # Four slow modes (the pose through the servo), close to the ideal 1 - lambda T = 0.95.
+    # Four slow modes (the pose through the servo), close to the ideal servo's: with the paper's
+    # latency tau = 36 ms, the larger root of z^2 - (1 - lambda (T - tau)) z + lambda tau.
+    T, tau = experiment.controller.period, experiment.latency
+    gain_T = experiment.controller.gain * T
+    ideal = max(np.roots([1.0, -(1.0 - gain_T * (1.0 - tau / T)), gain_T * tau / T]))
     slow = np.sort(np.abs(np.linalg.eigvals(A_ad)))[-4:]
-    np.testing.assert_allclose(slow, 0.95, atol=2e-3)
+    np.testing.assert_allclose(slow, ideal, atol=2e-3)
     assert np.max(slow) < 1.0
 
 
@@ -81,19 +85,122 @@ def test_servo_poles_are_those_of_sap_implicit_joint_damping(experiment):
     assert np.all(expected > 1.0 - kv * dt) and expected[-1] - (1.0 - kv * dt) > 5e-4
 
 
-@pytest.mark.parametrize("latency, closed_form", [(0, 2.0), (1, 1.0)])
-def test_largest_stable_gain_matches_the_closed_form(case2, latency, closed_form):
-    found = linearization.max_stable_gain(case2, latency, coarse=np.linspace(0.05, 3.0, 15))
-    assert found == pytest.approx(closed_form, rel=0.01)
+LATENCY_RATIOS = [0.0, 0.25, 0.5, 0.72, 1.0]  # tau / T; 0.72: the paper's 36 ms of 50 ms
 
 
-def test_gain_sweep_follows_one_minus_lambda_T(case2):
+def jury_limit(r):
+    """The largest stable lambda T for latency tau = r T, derived here from the characteristic
+    polynomial, independently of the library's closed form.
+
+    Near the goal an exact Jacobian decouples the loop into modes e[k+1] = e[k] + tau u[k-1] +
+    (T - tau) u[k] with u[k] = -lambda e[k]; with the held command h[k] = u[k-1] the mode's matrix
+    is [[1 - lambda (T - tau), tau], [-lambda, 0]], of characteristic polynomial
+    p(z) = z^2 + a1 z + a0, a1 = -(1 - g (1 - r)), a0 = g r (g = lambda T). Jury's conditions for
+    a second-order polynomial: |a0| < 1 gives g < 1 / r; p(1) = g > 0 always; p(-1) =
+    2 - g (1 - 2 r) > 0 gives g < 2 / (1 - 2 r) when r < 1/2 (no bound otherwise). So
+    g_max = min(1 / r, 2 / (1 - 2 r) if r < 1/2): 2 at r = 0, 4 at r = 1/4 (where both bind, a
+    double pole at -1), 2 at r = 1/2, 1 at r = 1.
+    """
+    bounds = [np.inf if r == 0.0 else 1.0 / r]
+    if r < 0.5:
+        bounds.append(2.0 / (1.0 - 2.0 * r))
+    return min(bounds)
+
+
+@pytest.mark.parametrize("ratio", LATENCY_RATIOS)
+def test_largest_stable_gain_matches_the_jury_closed_form(case2, ratio):
+    expected = jury_limit(ratio)
+    assert linearization.max_stable_gain_closed_form(ratio) == pytest.approx(expected, rel=1e-15)
+    found = linearization.max_stable_gain(
+        case2,
+        latency=ratio * case2.controller.period,
+        coarse=np.linspace(0.05, 6.0, 30),
+        tolerance=1e-5,
+    )
+    assert found == pytest.approx(expected, abs=2e-5)
+
+
+@pytest.mark.parametrize("ratio", LATENCY_RATIOS)
+@pytest.mark.parametrize("gain_T", [0.05, 0.3, 0.9, 1.7])
+def test_free_camera_poles_at_the_goal_are_the_latency_polynomials_roots(case2, ratio, gain_T):
+    """Each of the six pose modes has the two roots of z^2 - (1 - lambda (T - tau)) z +
+    lambda tau (see jury_limit), the quaternion's norm one pole at 0; without latency there is
+    no held twist: 1 - lambda T six times and the 0."""
+    T = case2.controller.period
+    scenario = case2.with_overrides(
+        {"controller.latency": ratio * T, "controller.gain": gain_T / T}
+    )
+    linear = linearization.linearize(scenario)
+    if ratio == 0.0:
+        expected = [1.0 - gain_T] * 6 + [0.0]
+        assert linear.method == "Linearize"
+    else:
+        roots = np.roots([1.0, -(1.0 - gain_T * (1.0 - ratio)), gain_T * ratio])
+        # A double root (zero discriminant) is ill-conditioned: none of these parameters has one.
+        assert abs(roots[0] - roots[1]) > 1e-3
+        expected = [*roots] * 6 + [0.0]
+        assert linear.method == "step_map_autodiff"
+    eigenvalues = linear.eigenvalues
+    assert len(eigenvalues) == len(expected)
+    for root in set(np.round(expected, 12)):
+        count = int(np.sum(np.isclose(np.round(expected, 12), root)))
+        assert int(np.sum(np.abs(eigenvalues - root) < 1e-8)) == count, (root, eigenvalues)
+
+
+@pytest.mark.parametrize("ratio", [0.3, 0.72, 1.0])
+def test_kinematic_scara_poles_at_the_goal_are_the_latency_polynomials_roots(experiment, ratio):
+    """The arm's four modes (vx, vy, vz, wz through an exact arm Jacobian), each with the two
+    roots, at the experiment's lambda T = 0.05 and at 1.2."""
+    T = experiment.controller.period
+    for gain_T in (0.05, 1.2):
+        scenario = experiment.with_overrides(
+            {
+                "robot": "scara_kinematic",
+                "controller.latency": ratio * T,
+                "controller.gain": gain_T / T,
+            }
+        )
+        eigenvalues = linearization.linearize(scenario).eigenvalues
+        roots = np.roots([1.0, -(1.0 - gain_T * (1.0 - ratio)), gain_T * ratio])
+        assert len(eigenvalues) == 8
+        for root in roots:
+            assert int(np.sum(np.abs(eigenvalues - root) < 1e-8)) == 4, (root, eigenvalues)
+
+
+def test_latency_step_map_matches_finite_differences_off_the_goal(case2):
+    """The exact (AutoDiffXd) Jacobian of one step with tau = 0.72 T against central differences
+    of the float step, at a pose and a held twist away from the goal."""
+    scenario = case2.with_overrides({"controller.latency": 0.036})
+    loop = build_loop(scenario, loggers=False)
+    context = state_context(loop, "initial")
+    x = linearization.discrete_state(context)
+    x[7:] = [0.01, -0.02, 0.015, 0.05, -0.03, 0.02]  # a held twist
+    linearization.set_discrete_state(context, x)
+    A = step_map_jacobian(loop, context)
+    h = 1e-6
+    A_fd = np.column_stack(
+        [
+            (
+                linearization.step_map(loop, context, x + h * e)
+                - linearization.step_map(loop, context, x - h * e)
+            )
+            / (2 * h)
+            for e in np.eye(len(x))
+        ]
+    )
+    np.testing.assert_allclose(A, A_fd, atol=1e-6)
+
+
+def test_gain_sweep_follows_the_closed_form_spectral_radius(case2):
     gains_T = np.array([0.1, 0.5, 1.0, 1.5, 1.9, 2.1])
-    radii = linearization.gain_sweep(case2, gains_T, 0)
+    radii = linearization.gain_sweep(case2, gains_T, latency=0.0)
     np.testing.assert_allclose(radii, np.abs(1.0 - gains_T), atol=1e-9)
-    radii_latency = linearization.gain_sweep(case2, gains_T, 1)
-    expected = [max(abs(np.roots([1.0, -1.0, g]))) for g in gains_T]
-    np.testing.assert_allclose(radii_latency, expected, atol=1e-8)
+    for ratio in (0.72, 1.0):
+        radii = linearization.gain_sweep(case2, gains_T, latency=ratio * 0.05)
+        expected = [
+            max(abs(np.roots([1.0, -(1.0 - g * (1.0 - ratio)), g * ratio]))) for g in gains_T
+        ]
+        np.testing.assert_allclose(radii, expected, atol=1e-7)
 
 
 @settings(max_examples=40, deadline=None)
