@@ -260,6 +260,7 @@ class ExperimentFindings:
     rendered_pixel_size: float | None  # m
     miscalibration: dict  # focal_factor, baseline_factor, mounting (mm, deg)
     figures: list
+    latency: float = 0.0  # s: the command from the image at t_k acts from t_k + latency
 
     def run(self, label: str) -> RunFindings:
         return next(r for r in self.runs if r.label == label)
@@ -333,7 +334,7 @@ def _model(scenario: Scenario) -> dict:
         "baseline": scenario.camera.baseline,
         "period": scenario.controller.period,
         "gain": scenario.controller.gain,
-        "latency_periods": scenario.controller.latency_periods,
+        "latency": scenario.latency,  # s
         "desired_translation": X_CO.translation().tolist(),
         "desired_rpy_deg": np.degrees(RollPitchYaw(X_CO.rotation()).vector()).tolist(),
         "sensor": None if sensor is None else dataclasses.asdict(sensor),
@@ -442,6 +443,7 @@ def _run_experiment(out_dir: Path, progress, duration=None) -> ExperimentFinding
     sensor = rendered_scenario.camera.sensor
     return ExperimentFindings(
         robot=experiment.robot,
+        latency=experiment.latency,
         disc_radius=experiment.target.disc_radius,
         point_spacing=[float(min(spacing)), float(max(spacing))],
         num_points=len(p),
@@ -546,9 +548,7 @@ def _model_text(model: dict) -> str:
         if np.allclose(model["desired_rpy_deg"], 0.0)
         else f"rotation {_deg(model['desired_rpy_deg'])}"
     )
-    latency = (
-        "" if not model["latency_periods"] else f", {model['latency_periods']} sample of latency"
-    )
+    latency = "" if not model["latency"] else f", latency {model['latency'] * 1e3:g} ms"
     return (
         f"Model: free-flying stereo head (the paper's 6-DoF simulation), "
         f"f = {model['focal_length'] * 1e3:g} mm, d = {model['baseline'] * 1e3:g} mm, "
@@ -731,7 +731,8 @@ def _experiment_text(e: ExperimentFindings) -> str:
     )
     return (
         "\n## The experiment (section 3, Fig. 6)\n\n"
-        f"The SCARA (`models/scara.urdf`, robot `{e.robot}`), {e.num_points} discs of radius "
+        f"The SCARA (`models/scara.urdf`, robot `{e.robot}`; each command acts "
+        f"{e.latency * 1e3:g} ms after the images it comes from), {e.num_points} discs of radius "
         f"{e.disc_radius * 1e3:g} mm, centres {spacing}, desired object position "
         f"{_mm(e.desired_translation)} in the head frame, initial error "
         f"{_mm(e.initial_error_translation)}, {_deg(e.initial_error_rpy_deg)}. "

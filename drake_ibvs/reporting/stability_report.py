@@ -12,12 +12,16 @@ those numbers; ``render_markdown(findings)`` writes ``report.md`` from the findi
 - ``loops``: per loop (``free_camera/stereo``, ``free_camera/mono_desired``,
   ``scara_kinematic/stereo``, ``scara_dynamic/stereo``): ``method`` (``Linearize`` or
   ``step_map_simulated``), ``eigenvalues_at_goal`` (complex, as [re, im] pairs),
-  ``spectral_radius_at_goal``, ``max_stable_gain_T`` (the largest stable lambda T, keys ``"0"``
-  and ``"1"`` for ``latency_periods``; the dynamic SCARA has ``"0"`` only), ``linearization_s``
-  (wall time of one linearisation), ``gain_T`` (the loop's own lambda T), ``robot``; the dynamic
-  loop also ``servo_poles_1ms``, ``servo_velocity_gain`` (Kv, 1/s) and ``servo_time_step`` (s).
-- ``closed_forms``: ``max_stable_gain_T`` of an exact Jacobian, ``{"0": 2.0, "1": 1.0}``.
-- ``gain_sweep``: ``gains_T`` and, per loop and latency, ``spectral_radius``.
+  ``spectral_radius_at_goal``, ``max_stable_gain_T`` (the largest stable lambda T at the goal
+  per latency, keyed by tau / T as text: ``"0"``, ``"0.1"``, ..., ``"0.72"`` (the paper's 36 ms),
+  ..., ``"1"``; see ``LATENCY_RATIOS``), ``linearization_s`` (wall time of one linearisation),
+  ``gain_T`` (the loop's own lambda T), ``latency_s`` (its own tau), ``robot``; the dynamic loop
+  also ``servo_poles_1ms``, ``servo_velocity_gain`` (Kv, 1/s) and ``servo_time_step`` (s).
+- ``closed_forms``: ``max_stable_gain_T`` of an exact Jacobian per tau / T (the same keys),
+  ``min(T / tau, 2 / (1 - 2 tau / T))`` (``linearization.max_stable_gain_closed_form``), and
+  ``latency_ratios`` (the tau / T studied).
+- ``gain_sweep``: ``gains_T`` and, per loop and tau / T (``GAIN_SWEEP_RATIOS``),
+  ``spectral_radius``.
 - ``condition``: per slice and Jacobian, ``min_eigenvalue`` statistics over the grid
   (``fraction_positive``, ``minimum``, ``maximum``, ``max_deviation_from_1``: max |eig - 1|,
   ``grid``), and at the paper's case 2 start, ``case2_initial``.
@@ -84,6 +88,15 @@ EIGENVALUE_TOLERANCE = 1e-9
 POLE_TOLERANCE = 1e-6
 # The calibration claim holds when no basin shrinks by more than this fraction of the slice.
 BASIN_SHRINK_TOLERANCE = 0.05
+# The latency study: tau / T from none to a whole period, with the paper's 36 ms of 50 ms.
+LATENCY_RATIOS = (0.0, 0.1, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.72, 0.8, 0.9, 1.0)
+LATENCY_RATIOS_QUICK = (0.0, 0.25, 0.5, 0.72, 1.0)
+PAPER_LATENCY_RATIO = 0.72
+GAIN_SWEEP_RATIOS = (0.0, 0.72, 1.0)
+
+
+def _ratio_key(ratio: float) -> str:
+    return f"{ratio:g}"
 
 
 def _pairs(values):
@@ -375,6 +388,7 @@ def analyse_loops(quick: bool, progress) -> tuple:
     """(loops, gain_sweep, closed_forms) of ``AnalysisFindings``."""
     gains_T = np.linspace(0.05, 4.0, 12 if quick else 48)
     gain_sweep = {"gains_T": gains_T.tolist()}
+    ratios = LATENCY_RATIOS_QUICK if quick else LATENCY_RATIOS
     loops = {}
     for key, scenario in loop_scenarios():
         progress(f"linearisation and gain limits: {key}")
@@ -385,6 +399,7 @@ def analyse_loops(quick: bool, progress) -> tuple:
         entry = {
             "robot": scenario.robot,
             "gain_T": _gain_T(scenario),
+            "latency_s": scenario.latency,
             "method": linear.method,
             "eigenvalues_at_goal": _pairs(linear.eigenvalues),
             "spectral_radius_at_goal": linear.spectral_radius,
@@ -392,15 +407,26 @@ def analyse_loops(quick: bool, progress) -> tuple:
             "max_stable_gain_T": {},
         }
         sweep = {}
-        # The dynamic loop: one latency (the servo's own lag); it takes more gain than 2: scan
-        # further.
-        for latency in (0,) if dynamic else (0, 1):
-            upper = 6.0 if dynamic else 3.0
-            coarse = np.linspace(0.05, upper, 12 if quick or dynamic else 30)
-            entry["max_stable_gain_T"][str(latency)] = linearization.max_stable_gain(
-                scenario, latency, coarse=coarse, tolerance=1e-3 if quick else 1e-4
+        period = scenario.controller.period
+        # The closed form peaks at 4 (tau = T / 4); the dynamic loop takes more gain than the
+        # kinematic one: scan further.
+        upper = 8.0 if dynamic else 6.0
+        coarse = np.linspace(0.05, upper, 16 if quick or dynamic else 30)
+        for ratio in ratios:
+            steps = ratio * period / scenario.scara.plant_time_step if dynamic else 0.0
+            if abs(steps - round(steps)) > 1e-9:
+                continue  # the dynamic servo takes a command at its plant steps only (12.5 ms)
+            entry["max_stable_gain_T"][_ratio_key(ratio)] = linearization.max_stable_gain(
+                scenario,
+                latency=ratio * period,
+                coarse=coarse,
+                upper_T=upper,
+                tolerance=1e-3 if quick else 1e-4,
             )
-            sweep[str(latency)] = linearization.gain_sweep(scenario, gains_T, latency).tolist()
+        for ratio in GAIN_SWEEP_RATIOS:
+            sweep[_ratio_key(ratio)] = linearization.gain_sweep(
+                scenario, gains_T, latency=ratio * period
+            ).tolist()
         if dynamic:
             entry["servo_poles_1ms"] = _pairs(servo_poles(scenario))
             entry["servo_poles_predicted"] = predicted_servo_poles(scenario).tolist()
@@ -408,7 +434,13 @@ def analyse_loops(quick: bool, progress) -> tuple:
             entry["servo_time_step"] = scenario.scara.plant_time_step
         loops[key] = entry
         gain_sweep[key] = sweep
-    return loops, gain_sweep, {"max_stable_gain_T": {"0": 2.0, "1": 1.0}}
+    closed_forms = {
+        "latency_ratios": list(ratios),
+        "max_stable_gain_T": {
+            _ratio_key(r): linearization.max_stable_gain_closed_form(r) for r in ratios
+        },
+    }
+    return loops, gain_sweep, closed_forms
 
 
 def _slice_values(slice_name: str, grid: int):
@@ -655,11 +687,10 @@ def plot_poles_and_gains(findings: AnalysisFindings, out_dir) -> list:
     ax.legend(fontsize=8)
     ax = axes[1]
     gains_T = findings.gain_sweep["gains_T"]
+    styles = ["-", "--", ":", "-."]
     for key in findings.loops:
-        for latency, radii in findings.gain_sweep[key].items():
-            ax.plot(
-                gains_T, radii, "-" if latency == "0" else "--", label=f"{key}, latency {latency}"
-            )
+        for (ratio, radii), style in zip(findings.gain_sweep[key].items(), styles, strict=False):
+            ax.plot(gains_T, radii, style, label=f"{key}, tau/T = {ratio}")
     ax.axhline(1.0, color="k", lw=0.8)
     ax.set_xlabel("lambda T")
     ax.set_ylabel("spectral radius at the goal")
@@ -671,6 +702,37 @@ def plot_poles_and_gains(findings: AnalysisFindings, out_dir) -> list:
     path = Path(out_dir) / "poles_and_gains.png"
     fig.savefig(path, dpi=100)
     return [path]
+
+
+def plot_max_stable_gain_vs_latency(findings: AnalysisFindings) -> Figure:
+    """The largest stable lambda T at the goal against tau / T, per loop, over the closed form."""
+    closed = findings.closed_forms["max_stable_gain_T"]
+    fig = Figure(figsize=(7, 4.5))
+    ax = fig.subplots()
+    fine = np.linspace(0.0, 1.0, 401)
+    ax.plot(
+        fine,
+        [linearization.max_stable_gain_closed_form(r) for r in fine],
+        "k-",
+        lw=1.0,
+        label="closed form min(T/tau, 2/(1 - 2 tau/T))",
+    )
+    ax.plot([float(k) for k in closed], list(closed.values()), "k.", ms=4)
+    markers = ["o", "s", "^", "x"]
+    for (key, entry), marker in zip(findings.loops.items(), markers, strict=False):
+        limits = entry["max_stable_gain_T"]
+        ax.plot(
+            [float(k) for k in limits], list(limits.values()), marker, mfc="none", ms=7, label=key
+        )
+    ax.axvline(PAPER_LATENCY_RATIO, color="0.5", lw=0.8, ls="--", label="the paper's 36 ms / 50 ms")
+    ax.set_xlabel("latency tau / T")
+    ax.set_ylabel("largest stable lambda T at the goal")
+    ax.set_ylim(0, None)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title("gain limit against latency")
+    fig.tight_layout()
+    return fig
 
 
 def run_analysis(
@@ -717,6 +779,9 @@ def run_analysis(
         stage_s=stage_s,
     )
     files = plot_poles_and_gains(findings, out_dir)
+    path = out_dir / "max_stable_gain_vs_latency.png"
+    plot_max_stable_gain_vs_latency(findings).savefig(path, dpi=100)
+    files.append(path)
     files += condition_files + trajectory_files + sweep_files
     findings.figures = [Path(f).name for f in files]
     findings.elapsed_s = time.perf_counter() - start
@@ -759,20 +824,22 @@ def _closed_form_text(findings: AnalysisFindings) -> str:
         k: e for k, e in findings.loops.items() if e["robot"] != Robot.SCARA_DYNAMIC.value
     }
     deviations = [
-        abs(e["max_stable_gain_T"][lat] - closed[lat])
+        abs(e["max_stable_gain_T"][ratio] - closed[ratio])
         for e in exact_loops.values()
-        for lat in e["max_stable_gain_T"]
+        for ratio in e["max_stable_gain_T"]
+        if ratio in closed
     ]
     text = (
-        f"Closed forms for an exact Jacobian: lambda T < {closed['0']:g} without latency, "
-        f"lambda T < {closed['1']:g} with one sample of latency (roots of z^2 - z + lambda T)."
+        "Closed forms for an exact Jacobian with latency tau (each mode's poles: the roots of "
+        "z^2 - (1 - lambda (T - tau)) z + lambda tau; Jury): lambda T < min(T / tau, "
+        f"2 / (1 - 2 tau / T)), {closed['0']:g} without latency, {closed['1']:g} at tau = T."
     )
     if deviations:
         worst = max(deviations)
         names = ", ".join(f"`{k}`" for k in exact_loops)
         # The bisection stops within its tolerance (1e-4, or 1e-3 with --quick) of the limit.
         tolerance = 1e-3 if findings.quick else 1e-4
-        text += f" The single-rate loops ({names}) " + (
+        text += f" The single-rate loops ({names}), over {len(closed)} latencies, " + (
             f"match them to {worst:.1g} (the bisection's tolerance)."
             if worst <= tolerance
             else f"differ from them by up to {worst:.3g}."
@@ -782,10 +849,54 @@ def _closed_form_text(findings: AnalysisFindings) -> str:
             limit = e["max_stable_gain_T"]["0"]
             side = "above" if limit > closed["0"] else "below"
             text += (
-                f" The dynamic SCARA (`{key}`) is stable up to lambda T = {limit:.4g}, {side} "
-                f"the kinematic closed form {closed['0']:g}."
+                f" The dynamic SCARA (`{key}`) is stable up to lambda T = {limit:.4g} without "
+                f"latency, {side} the kinematic closed form {closed['0']:g}."
             )
     return text
+
+
+def _latency_lines(findings: AnalysisFindings) -> list:
+    """The gain limit against tau / T: a table and what it shows (computed)."""
+    closed = findings.closed_forms["max_stable_gain_T"]
+    keys = list(findings.loops)
+    lines = [
+        "## Gain limit against latency",
+        "",
+        "The command from the image at t_k acts from t_k + tau (`controller.latency`). Largest "
+        "stable lambda T at the goal:",
+        "",
+        "| tau / T | closed form | " + " | ".join(f"`{k}`" for k in keys) + " |",
+        "|---" * (len(keys) + 2) + "|",
+    ]
+    for ratio, value in closed.items():
+        cells = [
+            f"{findings.loops[k]['max_stable_gain_T'][ratio]:.4f}"
+            if ratio in findings.loops[k]["max_stable_gain_T"]
+            else "n/a"
+            for k in keys
+        ]
+        lines.append(f"| {ratio} | {value:.4f} | " + " | ".join(cells) + " |")
+    peak = max(closed, key=closed.get)
+    text = (
+        f"Latency does not only lower the limit: the closed form rises from {closed['0']:g} "
+        f"(tau = 0) to {closed[peak]:.4g} at tau / T = {peak} (where both Jury bounds bind) "
+        f"and falls to {closed['1']:g} at tau = T."
+        if closed[peak] > closed["0"]
+        else f"The closed form is largest without latency ({closed['0']:g})."
+    )
+    paper = _ratio_key(PAPER_LATENCY_RATIO)
+    if paper in closed:
+        largest = max(e["gain_T"] for e in findings.loops.values())
+        text += (
+            f" At the paper's budget (36 ms of 50 ms, tau / T = {paper}) it is "
+            f"{closed[paper]:.4g}, {closed[paper] / largest:.3g} times the largest lambda T "
+            f"analysed ({largest:g})"
+        )
+        for key, e in findings.loops.items():
+            if e["robot"] == Robot.SCARA_DYNAMIC.value and paper in e["max_stable_gain_T"]:
+                text += f"; the dynamic SCARA (`{key}`) reaches {e['max_stable_gain_T'][paper]:.4g}"
+        text += "."
+    return lines + ["", text, ""]
 
 
 def _servo_text(entry: dict) -> str:
@@ -1017,8 +1128,8 @@ def render_markdown(findings: AnalysisFindings) -> str:
         "",
         f"## Linearisation at the goal ({_gain_T_text(f)})",
         "",
-        "| loop | lambda T | method | spectral radius | eigenvalues | max stable lambda T, latency 0 | latency 1 | time (s) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| loop | lambda T | tau (ms) | method | spectral radius | eigenvalues | max stable lambda T, tau = 0 | tau = T | time (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for key, e in f.loops.items():
         eig = ", ".join(
@@ -1027,11 +1138,14 @@ def render_markdown(findings: AnalysisFindings) -> str:
         )
         g = e["max_stable_gain_T"]
         latency_1 = f"{g['1']:.4f}" if "1" in g else "n/a"
+        tau_ms = 1e3 * e.get("latency_s", 0.0)
         lines.append(
-            f"| `{key}` | {e['gain_T']:g} | {e['method']} | {e['spectral_radius_at_goal']:.6f} | "
-            f"{eig} | {g['0']:.4f} | {latency_1} | {e['linearization_s']:.3f} |"
+            f"| `{key}` | {e['gain_T']:g} | {tau_ms:g} | {e['method']} | "
+            f"{e['spectral_radius_at_goal']:.6f} | {eig} | {g['0']:.4f} | {latency_1} | "
+            f"{e['linearization_s']:.3f} |"
         )
     lines += ["", _closed_form_text(f), ""]
+    lines += _latency_lines(f)
     for e in f.loops.values():
         if "servo_poles_1ms" in e:
             lines += [_servo_text(e), ""]

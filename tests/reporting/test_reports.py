@@ -81,6 +81,7 @@ def reproduction_findings(case2_statuses=None, gain_T=0.05) -> ReproductionFindi
     mis_label = "geometric, `stereo`, miscalibrated"
     experiment = ExperimentFindings(
         robot="scara_dynamic",
+        latency=0.036,
         disc_radius=0.02,
         point_spacing=[0.087, 0.087],
         num_points=3,
@@ -107,7 +108,7 @@ def reproduction_findings(case2_statuses=None, gain_T=0.05) -> ReproductionFindi
         "baseline": 0.13,
         "period": 0.05,
         "gain": gain_T / 0.05,
-        "latency_periods": 0,
+        "latency": 0.0,
         "desired_translation": [0.1, 0.1, 0.5],
         "desired_rpy_deg": [0.0, 0.0, 0.0],
         "sensor": None,
@@ -149,6 +150,8 @@ def test_reproduce_sentences_follow_sweeps_reading_linearisation_and_experiment(
     assert "linearisations coincide" in text and "0.95 (6 of them)" in text
     assert "All 4 Jacobian choices converge" in text
     assert "**Confirmed.** With f x 1.15" in text and "**Reproduced.**" not in text
+    assert "each command acts 36 ms after the images it comes from" in text
+    assert "lambda = 1 1/s, desired" in text  # the free camera's model: no latency
 
     changed = copy.deepcopy(findings)
     changed.error_sweeps[0].statuses["mono_desired"]["3"] = "stalled"
@@ -156,7 +159,10 @@ def test_reproduce_sentences_follow_sweeps_reading_linearisation_and_experiment(
     changed.linearization.by_jacobian["mono_desired"]["eigenvalues"][1] = [0.9, 0.0]
     changed.experiment.runs[1].summary["status"] = "joint_limit"
     changed.experiment.runs[-1].summary["status"] = "diverged"
+    changed.experiment.latency = 0.0125
+    changed.model["latency"] = 0.05
     text = reproduce.render_markdown(changed)
+    assert "each command acts 12.5 ms after" in text and "lambda = 1 1/s, latency 50 ms" in text
     assert "end differently at 3 (stereo `converged`, mono_desired `stalled`)" in text
     assert "so the reading is feasible" in text and "not a feasible start" not in text
     assert "linearisations differ" in text
@@ -400,3 +406,28 @@ def test_exact_jacobian_tolerance_sits_between_the_differences_error_and_a_wrong
     low, high = stability_report.condition_extremes(wrong, values, error)
     finite = np.isfinite(low)
     assert np.max(np.abs(low[finite] - 1)) > 100 * tolerance
+
+
+def test_latency_study_sentences_and_figure_follow_the_numbers():
+    from matplotlib.figure import Figure
+
+    findings = analysis_findings()
+    closed = {"0": 2.0, "0.25": 4.0, "0.72": 1.0 / 0.72, "1": 1.0}
+    findings.closed_forms = {"latency_ratios": [0, 0.25, 0.72, 1], "max_stable_gain_T": closed}
+    for entry in findings.loops.values():
+        entry["max_stable_gain_T"] = dict(closed)
+    dynamic = findings.loops["scara_dynamic/stereo"]["max_stable_gain_T"]
+    del dynamic["0.25"]  # not a whole number of plant steps
+    dynamic["0.72"] = 1.17
+    text = "\n".join(stability_report._latency_lines(findings))
+    assert "rises from 2 (tau = 0) to 4 at tau / T = 0.25" in text
+    assert "tau / T = 0.72) it is 1.389, 27.8 times the largest lambda T analysed (0.05)" in text
+    assert "the dynamic SCARA (`scara_dynamic/stereo`) reaches 1.17." in text
+    assert "| 0.25 | 4.0000 | 4.0000 | 4.0000 | 4.0000 | n/a |" in text
+    dynamic["0.72"] = 0.9
+    assert "reaches 0.9." in "\n".join(stability_report._latency_lines(findings))
+    figure = stability_report.plot_max_stable_gain_vs_latency(findings)
+    assert isinstance(figure, Figure)
+    (ax,) = figure.axes
+    # The closed-form curve, its points, one marker series per loop, the paper's line.
+    assert len(ax.get_lines()) == 2 + len(findings.loops) + 1
