@@ -27,8 +27,8 @@ for the whole batch.
 Supported: the free camera and the kinematic SCARA (both arm laws; its plant's kinematics and
 Jacobian are evaluated sample by sample, the rest is vectorised), geometric vision, both camera
 kinds, every Jacobian choice, the finite sensor, calibration errors (the law's f, d; the head's
-mounting), any latency 0 <= tau <= T. Not batched: the dynamic SCARA (a 1 ms MultibodyPlant per sample) and
-rendered vision.
+mounting), any latency 0 <= tau <= T. Not batched: the dynamic SCARA (a 1 ms MultibodyPlant per
+sample) and rendered vision.
 
 Trajectories equal the single runs' to round-off (tests/test_batch.py), except where the loop
 itself amplifies round-off: a divergence far into the nonlinear regime, or the naive arm law's
