@@ -395,6 +395,7 @@ FIELD_ROWS = [
     ("free", "controller.gain", -1.0, "controller.gain"),
     ("free", "controller.period", 20.0, "controller.period"),
     ("free", "controller.latency_periods", 2, "controller.latency_periods"),
+    ("free", "controller.latency", 0.06, "controller.latency"),
     ("free", "controller.rank_tolerance", 1.0, "controller.rank_tolerance"),
     ("free", "calibration.focal_length", math.inf, "calibration.focal_length"),
     ("free", "calibration.baseline", 0.0, "calibration.baseline"),

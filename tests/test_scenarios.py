@@ -396,7 +396,12 @@ def test_the_plant_step_cap_is_ten_times_the_step_cap(per_period, field):
 
     assert LIMITS.plant_steps_per_step == 10
     scenario = load_scenario("paper-experiment")
-    overrides = {"duration": 5.0, "scara.plant_time_step": 0.05 / per_period}
+    # No latency: the experiment's 36 ms is not a whole number of these plant steps.
+    overrides = {
+        "duration": 5.0,
+        "scara.plant_time_step": 0.05 / per_period,
+        "controller.latency": 0.0,
+    }
     if field is None:
         scenario.with_overrides(overrides, max_steps=100)
         return

@@ -179,7 +179,8 @@ def test_kinematic_scara_linearises_to_four_eigenvalues(experiment):
             robot="scara_kinematic",
             scara=dataclasses.replace(experiment.scara, law=law),
         )
-        scenario.controller = dataclasses.replace(scenario.controller, gain=2.0)
+        # Without latency (with it: tests/stability, the roots of the latency polynomial).
+        scenario.controller = dataclasses.replace(scenario.controller, gain=2.0, latency=0.0)
         linear = linearize_at_goal(scenario)
         assert linear.method == "Linearize" and linear.A.shape == (4, 4)
         np.testing.assert_allclose(np.sort(linear.eigenvalues.real), 1.0 - 2.0 * 0.05, atol=1e-9)
@@ -227,7 +228,10 @@ def test_joint_limit_is_reported_and_respected(experiment):
     scenario = dataclasses.replace(
         experiment, robot="scara_kinematic", target=target, initial_error=error, duration=10.0
     )
-    scenario.controller = dataclasses.replace(scenario.controller, gain=32.0)
+    # Without latency: the limit guard stops a joint at the limit within one period of the
+    # command's own computation; a latency (the previous command acting for tau first) can carry
+    # the ideal servo past it (0.356 m at tau = 36 ms and this gain).
+    scenario.controller = dataclasses.replace(scenario.controller, gain=32.0, latency=0.0)
     result = simulate(scenario)
     assert result.joint_limit_hits >= 1
     assert result.joint_positions[:, 2].max() <= 0.33 + 1e-12
@@ -283,6 +287,10 @@ def test_geometry_module_pose_vector_round_trip():
 # ---- the SCARA section of the validation: a row each ---------------------------------------------
 
 
+# The experiment's 36 ms latency is a whole number of 1 ms plant steps, not of every step below.
+NO_LATENCY = {"controller.latency": 0.0}
+
+
 @pytest.mark.parametrize(
     "overrides, field",
     [
@@ -298,11 +306,11 @@ def test_geometry_module_pose_vector_round_trip():
         ({"scara.elbow": -2}, "scara.elbow"),
         # plant_time_step: in range, at most the period, dividing it into whole steps
         (
-            {"scara.plant_time_step": 0.05, "scara.velocity_gain": 10.0},
+            {"scara.plant_time_step": 0.05, "scara.velocity_gain": 10.0, **NO_LATENCY},
             None,
         ),  # one plant step per period
-        ({"scara.plant_time_step": 0.025, "scara.velocity_gain": 10.0}, None),
-        ({"scara.plant_time_step": 0.0125, "scara.velocity_gain": 10.0}, None),
+        ({"scara.plant_time_step": 0.025, "scara.velocity_gain": 10.0, **NO_LATENCY}, None),
+        ({"scara.plant_time_step": 0.0125, "scara.velocity_gain": 10.0, **NO_LATENCY}, None),
         ({"scara.plant_time_step": 0.0001, "duration": 1.0}, None),
         ({"scara.plant_time_step": 0.1}, "scara.plant_time_step"),  # above the period
         ({"scara.plant_time_step": 0.05000001}, "scara.plant_time_step"),
@@ -314,8 +322,11 @@ def test_geometry_module_pose_vector_round_trip():
         ({"scara.velocity_gain": 999.0}, None),  # 0.999
         ({"scara.velocity_gain": 1000.0}, "scara.velocity_gain"),  # exactly 1
         ({"scara.velocity_gain": 1001.0}, "scara.velocity_gain"),
-        ({"scara.plant_time_step": 0.01, "scara.velocity_gain": 99.0}, None),
-        ({"scara.plant_time_step": 0.01, "scara.velocity_gain": 100.0}, "scara.velocity_gain"),
+        ({"scara.plant_time_step": 0.01, "scara.velocity_gain": 99.0, **NO_LATENCY}, None),
+        (
+            {"scara.plant_time_step": 0.01, "scara.velocity_gain": 100.0, **NO_LATENCY},
+            "scara.velocity_gain",
+        ),
         ({"scara.velocity_gain": 0.0}, "scara.velocity_gain"),
         ({"scara.velocity_gain": -1.0}, "scara.velocity_gain"),
         # the same checks for the kinematic SCARA (they belong to the scara section)
