@@ -395,6 +395,7 @@ FIELD_ROWS = [
     ("free", "controller.gain", -1.0, "controller.gain"),
     ("free", "controller.period", 20.0, "controller.period"),
     ("free", "controller.latency_periods", 2, "controller.latency_periods"),
+    ("free", "controller.latency", 0.06, "controller.latency"),
     ("free", "controller.rank_tolerance", 1.0, "controller.rank_tolerance"),
     ("free", "controller.adaptive_gain.at_zero", 0.0, "controller.adaptive_gain.at_zero"),
     ("free", "controller.adaptive_gain.at_zero", 1e3, "controller.adaptive_gain.at_zero"),

@@ -176,10 +176,25 @@ def _gain_text(scenario) -> str:
     return rf"adaptive $\lambda$ {adaptive.at_zero:g} to {adaptive.at_infinity:g} 1/s"
 
 
+def _measurement_text(m) -> str:
+    parts = []
+    if m.noise_std:
+        parts.append(rf"$\sigma$ = {m.noise_std * 1e6:g} $\mu$m")
+    if m.pixel_noise_std:
+        parts.append(rf"$\sigma$ = {m.pixel_noise_std:g} px")
+    if m.quantize:
+        parts.append("rounded to pixels")
+    if m.dropout_probability:
+        parts.append(f"{100 * m.dropout_probability:g} % frames lost")
+    return ", ".join(parts) or "exact features"
+
+
 LABEL_SETTINGS = (
     LabelSetting("controller.adaptive_gain", _gain_text),
     LabelSetting("controller.gain", _gain_text),
-    LabelSetting("controller.latency_periods", lambda s: f"latency {s.controller.latency_periods}"),
+    LabelSetting("controller.latency", lambda s: rf"$\tau$ = {s.latency * 1e3:g} ms"),
+    LabelSetting("controller.latency_periods", lambda s: rf"$\tau$ = {s.latency * 1e3:g} ms"),
+    LabelSetting("measurement", lambda s: _measurement_text(s.measurement)),
     LabelSetting("calibration.focal_length", lambda s: f"f = {s.assumed_focal_length * MM:.4g} mm"),
     LabelSetting("calibration.baseline", lambda s: f"d = {s.assumed_baseline * MM:.4g} mm"),
     LabelSetting("scara.law", lambda s: f"{s.scara.law} arm law"),

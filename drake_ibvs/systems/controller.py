@@ -77,7 +77,6 @@ class IbvsParameters:
         focal_length: the focal length f the law assumes (m).
         baseline: the baseline d it assumes (m); stereo only.
         desired_depths: the depths Z* of the points at the goal (m); monocular only.
-        latency_periods: 0 or 1.
         rank_tolerance: the smallest allowed ``sigma_min / sigma_max`` of the Jacobian.
         max_error_norm: ``||s - s_d||`` above which the loop is declared diverged (m).
         twist_selection: the twist components the robot can make (indices into
@@ -93,7 +92,6 @@ class IbvsParameters:
     gain: float = 1.0
     baseline: float | None = None
     desired_depths: tuple | None = None
-    latency_periods: int = 0
     rank_tolerance: float = 1e-6
     max_error_norm: float = math.inf
     twist_selection: tuple | None = None
@@ -120,8 +118,6 @@ class IbvsParameters:
             raise ValueError("the stereo Jacobian needs a baseline")
         if not self.kind.is_stereo and self.desired_depths is None:
             raise ValueError(f"the {self.kind.value} Jacobian needs the desired depths")
-        if self.latency_periods not in (0, 1):
-            raise ValueError("latency_periods must be 0 or 1")
 
     @property
     def num_features(self) -> int:
@@ -147,9 +143,8 @@ def IbvsController_(T):
             - status
 
         - ``camera_twist``: ``V = (vx, vy, vz, wx, wy, wz)`` in the head frame C (m/s, rad/s).
-          With ``latency_periods = 0`` it is computed from the features at the same instant
-          (direct feedthrough: the command from the image at t_k acts over [t_k, t_k + T)). With
-          ``latency_periods = 1`` it is a discrete state updated every ``period`` (one sample late).
+          It is computed from the features at the same instant (direct feedthrough): the robot
+          applies the command from the image at t_k from t_k + latency (``loop``'s Timing).
         - ``frame_dropped`` (with ``hold_on_dropped_frames``): 1 when this sample's frame was lost;
           the twist is then the previous sample's (a discrete state, updated every ``period``)
           and the status ``RUNNING``: nothing new was measured.
@@ -231,19 +226,12 @@ def IbvsController_(T):
                 lambda context, out: out.SetAtIndex(0, self.applied_command(context)[6]),
                 prerequisites_of_calc=output_prerequisites,
             )
-            if parameters.latency_periods == 0:
-                self.DeclareVectorOutputPort(
-                    "camera_twist",
-                    6,
-                    lambda context, out: out.SetFromVector(self.applied_command(context)[:6]),
-                    prerequisites_of_calc=output_prerequisites,
-                )
-            else:
-                self._held = self.DeclareDiscreteState(6)
-                self.DeclarePeriodicDiscreteUpdateEvent(
-                    period_sec=self.period, offset_sec=0.0, update=self._hold_command
-                )
-                self.DeclareStateOutputPort("camera_twist", self._held)
+            self.DeclareVectorOutputPort(
+                "camera_twist",
+                6,
+                lambda context, out: out.SetFromVector(self.applied_command(context)[:6]),
+                prerequisites_of_calc=output_prerequisites,
+            )
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.parameters, converter=converter)
@@ -287,11 +275,6 @@ def IbvsController_(T):
 
         def _remember_twist(self, context, discrete_state):
             discrete_state.get_mutable_vector(self._previous_twist).SetFromVector(
-                self.applied_command(context)[:6]
-            )
-
-        def _hold_command(self, context, discrete_state):
-            discrete_state.get_mutable_vector(self._held).SetFromVector(
                 self.applied_command(context)[:6]
             )
 
