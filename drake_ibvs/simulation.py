@@ -55,8 +55,8 @@ class Result:
 
         true_features: (N+1, nf) the exact features at the logged poses (what a noise-free camera
             sees; equal to ``features`` without a measurement model).
-        steady_state_start: the first sample of the steady state (``steady_state()``): where the
-            run converged, else the start of the last quarter of the run.
+        steady_state_start: the first sample of the steady state (``steady_state()``): the
+            start of the last quarter of the run, or the sample it converged at if later.
 
     Derived: ``steps``, ``error_norms``, ``true_error_norms``, ``steady_state()``, ``initial_error_norm``, ``final_error_norm``,
     ``converged``, ``joint_limit_hits``, ``velocity_limit_hits``, ``p_OC``, ``rpy_OC``, ``X_OC(k)``;
@@ -114,7 +114,8 @@ class Result:
         return np.linalg.norm(truth - self.desired_features, axis=1)
 
     def steady_state(self) -> dict:
-        """Statistics of the run from ``steady_state_start`` to its end: the measured and the true
+        """Statistics of the run from ``steady_state_start`` (the last quarter of the run, or from
+        where it converged if later) to its end: the measured and the true
         image error norms (m: mean, rms, max), the camera's pose error from the goal (position in
         m, rotation angle in rad: rms, max), the number of samples and the expected noise norm."""
         from drake_ibvs.loop import noise_norm
@@ -496,9 +497,13 @@ def simulate(
         contraction_rate=outcome.contraction_rate,
         time_to_tolerance=outcome.time_to_tolerance,
         true_features=_true_features(loop, data["X_WC"]),
-        steady_state_start=outcome.end_step
-        if status is Status.CONVERGED
-        else max(0, len(times) - 1 - rate_window(num_steps)),
+        # The last quarter of the run, or from where it converged if that is later (a noisy run
+        # settles under its floor before its true error has decayed to the noise's level).
+        steady_state_start=max(
+            outcome.end_step if status is Status.CONVERGED else 0,
+            len(times) - 1 - rate_window(num_steps),
+            0,
+        ),
         **joints,
     )
 

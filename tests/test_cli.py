@@ -138,6 +138,14 @@ def test_cli_reproduce_writes_report_with_the_numbers(tmp_path):
     eig = np.array(data["linearization_at_goal"]["stereo"]["eigenvalues"])
     np.testing.assert_allclose(np.sort(eig[:, 0])[1:], 0.95, atol=1e-9)
     assert (out / "paper-case2_errors.png").exists()
+    # Noise and the paper's timing: the experiment's 36 ms, and the claim under each condition.
+    realism = data["noise_and_timing"]
+    assert realism["latency"] == pytest.approx(0.036)
+    noisy_stereo = realism["runs"]["paper-case2"][realism["conditions"][2]["label"]]["stereo"]
+    assert noisy_stereo["measurement"]["noise_std"] == realism["noise_std"]
+    assert "## Noise and the paper's timing" in report
+    held = sum(realism["case2_reproduced"].values())
+    assert f"({held} of {len(realism['conditions'])})" in report
 
 
 def test_cli_simulate_experiment_with_joint_columns_and_meshcat(tmp_path):

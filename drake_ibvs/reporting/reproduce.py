@@ -55,6 +55,12 @@ MISCALIBRATION = {
     "mounting_rpy": (0.0, 0.0, 0.05),
 }
 GOAL_POSITION_TOLERANCE = 1e-3
+# "Noise and the paper's timing": Gaussian noise of one 10 um pixel on each image coordinate (half
+# a pixel of the rendered experiment's 20 um sensor), and the experiment's latency (its scenario's
+# controller.latency: the paper's 36 ms budget), alone and together.
+REALISM_NOISE_STD = 10e-6
+REALISM_JACOBIANS = ("stereo", "mono_desired", "mono_estimated")
+REALISM_EXPERIMENT_JACOBIANS = ("stereo", "mono_desired")
 
 
 def _error(translation, rpy) -> RigidTransform:
@@ -275,6 +281,51 @@ class ExperimentFindings:
 
 
 @dataclasses.dataclass
+class RealismFindings:
+    """The paper's cases and experiment again, with measurement noise and the paper's timing."""
+
+    noise_std: float  # m per image coordinate
+    latency: float  # s
+    conditions: list  # [{"label", "latency", "noise_std"}], the first the ideal one
+    runs: dict  # scenario -> condition label -> jacobian -> RunFindings
+
+    def status(self, scenario: str, condition: str, jacobian: str) -> str:
+        return self.runs[scenario][condition][jacobian].status
+
+    def case2_reproduced(self) -> dict:
+        """condition -> whether case 2's claim holds there (mono_desired does not converge,
+        stereo does)."""
+        return {
+            c["label"]: self.status("paper-case2", c["label"], "stereo") == CONVERGED
+            and self.status("paper-case2", c["label"], "mono_desired") != CONVERGED
+            for c in self.conditions
+        }
+
+    def experiment_converges(self) -> dict:
+        """condition -> whether the stereo experiment converges there."""
+        return {
+            c["label"]: self.status("paper-experiment", c["label"], "stereo") == CONVERGED
+            for c in self.conditions
+        }
+
+    def to_dict(self) -> dict:
+        return {
+            "noise_std": self.noise_std,
+            "latency": self.latency,
+            "conditions": self.conditions,
+            "runs": {
+                name: {
+                    label: {kind: run.to_dict() for kind, run in by_kind.items()}
+                    for label, by_kind in by_condition.items()
+                }
+                for name, by_condition in self.runs.items()
+            },
+            "case2_reproduced": self.case2_reproduced(),
+            "experiment_converges": self.experiment_converges(),
+        }
+
+
+@dataclasses.dataclass
 class ReproductionFindings:
     """Everything ``report.md`` and ``reproduce.json`` say, as numbers and statuses."""
 
@@ -284,6 +335,7 @@ class ReproductionFindings:
     sign_flipped: ReadingFindings
     linearization: GoalLinearizationFindings
     experiment: ExperimentFindings
+    realism: RealismFindings | None = None
 
     def case(self, name: str) -> CaseFindings:
         return next(c for c in self.cases if c.name == name)
@@ -314,6 +366,7 @@ class ReproductionFindings:
             "experiment": experiment,
             "verdict": self.verdict(),
             "experiment_verdict": self.experiment.verdict(),
+            "noise_and_timing": None if self.realism is None else self.realism.to_dict(),
         }
 
 
@@ -460,6 +513,47 @@ def _run_experiment(out_dir: Path, progress, duration=None, figure_format="png")
     )
 
 
+def with_conditions(scenario: Scenario, latency: float, noise_std: float) -> Scenario:
+    """The scenario with this latency (s) and Gaussian image noise (m per coordinate)."""
+    controller = dataclasses.replace(scenario.controller, latency=latency, latency_periods=0)
+    measurement = dataclasses.replace(scenario.measurement, noise_std=noise_std)
+    return dataclasses.replace(scenario, controller=controller, measurement=measurement)
+
+
+def _run_realism(progress, duration=None) -> RealismFindings:
+    """Cases 1 and 2 and the experiment with noise, the paper's latency, and both."""
+    latency = _load("paper-experiment", duration).latency
+    noise = REALISM_NOISE_STD
+    conditions = [
+        {"label": "exact features, no latency", "latency": 0.0, "noise_std": 0.0},
+        {"label": f"{latency * 1e3:g} ms latency", "latency": latency, "noise_std": 0.0},
+        {"label": f"noise {noise * 1e6:g} um", "latency": 0.0, "noise_std": noise},
+        {
+            "label": f"{latency * 1e3:g} ms latency and noise {noise * 1e6:g} um",
+            "latency": latency,
+            "noise_std": noise,
+        },
+    ]
+    plan = [(name, REALISM_JACOBIANS) for name in PAPER_CASES]
+    plan.append(("paper-experiment", REALISM_EXPERIMENT_JACOBIANS))
+    runs = {}
+    for name, kinds in plan:
+        base = _load(name, duration)
+        progress(f"{name}: with noise and the paper's timing")
+        runs[name] = {
+            c["label"]: {
+                kind: RunFindings.of(
+                    simulate(
+                        with_conditions(base.with_jacobian(kind), c["latency"], c["noise_std"])
+                    )
+                )
+                for kind in kinds
+            }
+            for c in conditions
+        }
+    return RealismFindings(noise, latency, conditions, runs)
+
+
 def run_reproduction(
     out_dir: Path, progress=print, duration: float | None = None, figure_format: str = "png"
 ) -> ReproductionFindings:
@@ -482,6 +576,7 @@ def run_reproduction(
         sign_flipped=_run_sign_flipped(case2, progress),
         linearization=_linearize_at_goal(case2),
         experiment=_run_experiment(out_dir, progress, duration, figure_format),
+        realism=_run_realism(progress, duration),
     )
 
 
@@ -798,6 +893,7 @@ slices, basins and the eq. 18 condition: `drake-ibvs analyse`.
 
 {_linearization_text(findings.linearization)}
 {_experiment_text(findings.experiment)}
+{_realism_text(findings.realism)}
 ## Files
 
 `<case>-<jacobian>/summary.json` and `trajectory.csv` per run; `<case>_errors.png` (the Fig. 5
@@ -805,3 +901,69 @@ analogue: feature errors in x and y against time, every Jacobian choice, the lef
 for stereo), `<case>_image_trajectories.png` and `<case>_error_norms.png` (the log error norms of
 every run in one panel; `.svg` or `.pdf` with `--format`); `reproduce.json` (all figures above).
 """
+
+
+def _realism_text(realism: RealismFindings | None) -> str:
+    """The "noise and the paper's timing" section: a table and computed sentences."""
+    if realism is None:
+        return ""
+    rows = []
+    for name, by_condition in realism.runs.items():
+        for label, by_kind in by_condition.items():
+            for kind, run in by_kind.items():
+                steady = run.summary["steady_state"]
+                rows.append(
+                    f"| {name} | {label} | `{kind}` | **{run.status}** | "
+                    f"{_fmt(run.summary['time_to_tolerance'])} | "
+                    f"{steady['position_error']['rms'] * 1e3:.3g} | "
+                    f"{steady['true_error_norm']['rms'] * 1e6:.3g} |"
+                )
+    reproduced = realism.case2_reproduced()
+    held = [label for label, ok in reproduced.items() if ok]
+    case2 = (
+        "Case 2's claim (mono_desired diverges, stereo converges) holds under "
+        + (", ".join(held) if held else "none of these conditions")
+        + f" ({len(held)} of {len(reproduced)})."
+    )
+    converges = realism.experiment_converges()
+    failing = [label for label, ok in converges.items() if not ok]
+    experiment = (
+        "The experiment's stereo loop converges under every condition."
+        if not failing
+        else "The experiment's stereo loop does not converge with " + ", ".join(failing) + "."
+    )
+    noisy = [c["label"] for c in realism.conditions if c["noise_std"] > 0]
+    case2_runs = realism.runs["paper-case2"]
+
+    def rest(kind):
+        errors = [
+            case2_runs[label][kind].summary["steady_state"]["position_error"] for label in noisy
+        ]
+        low, high = min(e["rms"] for e in errors), max(e["rms"] for e in errors)
+        return f"`{kind}` {low * 1e3:.3g}" + ("" if high == low else f" to {high * 1e3:.3g}")
+
+    kinds = list(next(iter(case2_runs.values())))
+    noise_effect = (
+        "With noise the runs are judged at the noise floor (3 sigma sqrt(nf)); at rest, case 2's "
+        "camera stays " + ", ".join(rest(kind) for kind in kinds) + " mm (RMS) from its goal."
+    )
+    return (
+        f"""
+## Noise and the paper's timing
+
+The cases and the experiment again, with Gaussian noise of {realism.noise_std * 1e6:g} um on each
+image coordinate (one 10 um pixel), the paper's latency of {realism.latency * 1e3:g} ms (16 ms
+capture, 1 ms centroids, 3 ms command, 16 ms to the robot controller: the command from the image
+at t_k acts from t_k + {realism.latency * 1e3:g} ms), and both. `mono_estimated` estimates its
+depths from the one noisy image (no oracle). Steady state: the last quarter of the run (or from the
+sample it converged at, if later); position error of the camera from its goal, true image error
+(the noise-free features).
+
+{case2} {experiment} {noise_effect}
+
+| scenario | condition | Jacobian | status | time to tolerance (s) | steady position error RMS (mm) | steady true image error RMS (um) |
+|---|---|---|---|---|---|---|
+"""
+        + "\n".join(rows)
+        + "\n"
+    )

@@ -431,3 +431,52 @@ def test_latency_study_sentences_and_figure_follow_the_numbers():
     (ax,) = figure.axes
     # The closed-form curve, its points, one marker series per loop, the paper's line.
     assert len(ax.get_lines()) == 2 + len(findings.loops) + 1
+
+
+def _realism(case2_mono_status="converged", experiment_status="converged", rest=4e-4):
+    """RealismFindings with made-up runs (two conditions, two laws)."""
+    from drake_ibvs.reporting.reproduce import RealismFindings
+
+    conditions = [
+        {"label": "exact", "latency": 0.0, "noise_std": 0.0},
+        {"label": "noisy", "latency": 0.036, "noise_std": 1e-5},
+    ]
+
+    def run(kind, status="converged", position=rest):
+        r = _run(kind, status)
+        r.summary["time_to_tolerance"] = 5.0 if status == "converged" else None
+        r.summary["steady_state"] = {
+            "position_error": {"rms": position, "max": 2 * position},
+            "true_error_norm": {"mean": 4e-6, "rms": 4e-6, "max": 9e-6},
+        }
+        return r
+
+    runs = {
+        "paper-case2": {
+            c["label"]: {
+                "stereo": run("stereo"),
+                "mono_desired": run("mono_desired", case2_mono_status, 1.5 * rest),
+            }
+            for c in conditions
+        },
+        "paper-experiment": {
+            c["label"]: {"stereo": run("stereo", experiment_status)} for c in conditions
+        },
+    }
+    return RealismFindings(1e-5, 0.036, conditions, runs)
+
+
+def test_noise_and_timing_sentences_follow_the_statuses():
+    from drake_ibvs.reporting.reproduce import _realism_text
+
+    text = _realism_text(_realism())
+    assert "holds under none of these conditions (0 of 2)" in text
+    assert "converges under every condition" in text
+    assert "`stereo` 0.4, `mono_desired` 0.6 mm (RMS)" in text
+    changed = _realism_text(_realism("diverged", "stalled", rest=2e-4))
+    assert "holds under exact, noisy (2 of 2)" in changed
+    assert "does not converge with exact, noisy" in changed
+    assert "`stereo` 0.2, `mono_desired` 0.3 mm" in changed
+    data = _realism("diverged").to_dict()
+    assert data["case2_reproduced"] == {"exact": True, "noisy": True}
+    json.dumps(data)
