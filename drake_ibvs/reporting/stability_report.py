@@ -751,9 +751,10 @@ def plot_points_noise(study: dict) -> Figure:
                     color=colours[sigma],
                     mfc="none" if kind == MONO_DESIRED else colours[sigma],
                 )
+                predicted = [r for r in chosen if r["predicted"] is not None]
                 ax.plot(
-                    n,
-                    [r["predicted"]["position_rms"] * 1e3 for r in chosen],
+                    [r["points"] for r in predicted],
+                    [r["predicted"]["position_rms"] * 1e3 for r in predicted],
                     style,
                     color=colours[sigma],
                     lw=0.8,
@@ -1343,7 +1344,7 @@ def _points_noise_lines(study: dict) -> list:
             r["measured"][key] / r["predicted"][key]
             for r in rows
             for key in ("position_rms", "rotation_rms", "true_image_rms")
-            if r["predicted"][key] > 0
+            if r["predicted"] is not None and r["predicted"][key] > 0
         ]
     )
     lines = [

@@ -2,7 +2,7 @@
 
 The paper's conclusion leaves open "the appropriate number of feature points to reduce noise or
 quantization error". This study runs the paper's free-camera loop (case 1's geometry and gain) with
-n = 3..12 points on a circle of radius 141 mm (n = 4: the paper's 200 mm square), coplanar or alternately 5 cm in front of and behind
+n = 3..12 points on a circle of radius 100 mm (n = 4: a 141 mm square), coplanar or alternately 5 cm in front of and behind
 the plane, with Gaussian image noise (``measurement.noise_std``) or rounding to 10 um pixels, for
 the stereo and the mono_desired laws, and measures:
 
@@ -45,7 +45,11 @@ POINT_COUNTS = (3, 4, 6, 8, 12)
 NOISE_LEVELS = (1e-6, 5e-6, 2e-5)
 PIXEL_SIZE = 10e-6  # the sensor of the rounding runs
 JACOBIANS = ("stereo", "mono_desired")
-RADIUS = 0.1 * math.sqrt(2.0)  # m: at n = 4, the corners of the paper's 200 mm square
+# m. Not the paper's square's circumradius (141 mm): the goal camera of paper-case1 is 141 mm off
+# the target's axis, so it would sit on the circle's cylinder, where three points' monocular
+# interaction matrix is singular (the known singularity cylinder of three-point IBVS, Michel and
+# Rives 1993; cond = 1.2e16 measured).
+RADIUS = 0.1
 RELIEF = 0.05  # m: the non-coplanar sets' points alternately this far in front and behind
 STEADY_DURATION = 60.0  # s at the goal
 STEADY_DURATION_QUICK = 20.0
@@ -55,7 +59,8 @@ BASIN_SAMPLES_QUICK = 10
 
 def point_set(n: int, coplanar: bool) -> list:
     """n points on a circle of radius ``RADIUS`` in O's x-y plane (a regular polygon starting at
-    45 deg, so n = 4 is the paper's square), or alternately ``RELIEF`` in front of and behind it.
+    45 deg, so n = 4 is a square with the paper's orientation), or alternately ``RELIEF`` in front
+    of and behind it.
 
     Raises:
         ValueError: three points are always coplanar.
@@ -110,6 +115,8 @@ def predicted_steady_state(scenario: Scenario, sigma: float) -> dict:
     error (m) of the loop at rest at the goal under white noise sigma per coordinate."""
     lam_T = scenario.controller.gain * scenario.controller.period
     J = goal_jacobian(scenario)
+    if np.linalg.cond(J) > 1e8:  # singular at the goal: no stationary covariance
+        return None
     Sigma = lam_T / (2.0 - lam_T) * sigma**2 * np.linalg.inv(J.T @ J)
     return {
         "position_rms": float(np.sqrt(np.trace(Sigma[:3, :3]))),

@@ -40,8 +40,8 @@ def test_point_sets(n):
     centred = relief - relief.mean(axis=0)
     assert np.linalg.matrix_rank(centred, tol=1e-9) == 3
     np.testing.assert_allclose(np.abs(relief[:, 2]), pn.RELIEF)
-    if n == 4:  # the paper's 200 mm square
-        np.testing.assert_allclose(np.abs(coplanar[:, :2]), 0.1)
+    if n == 4:  # a square, axis-aligned as the paper's
+        np.testing.assert_allclose(np.abs(coplanar[:, :2]), pn.RADIUS / np.sqrt(2))
 
 
 @pytest.mark.parametrize(
@@ -61,17 +61,37 @@ def test_the_loop_at_rest_matches_the_stationary_covariance(fast_base, n, coplan
 
 def test_errors_scale_linearly_with_the_noise(fast_base):
     """The same seed draws the same standard normals: twice sigma, twice every RMS error (to the
-    loop's nonlinearity at a 20 um scale: 0.5 % measured)."""
+    second-order terms of the projection: at most 1.1 % measured at 10 um)."""
     runs = [
         pn.measured_steady_state(
             dataclasses.replace(
                 pn.study_scenario(fast_base, 4, True, "stereo", sigma, seed=3), duration=10.0
             )
         )
-        for sigma in (1e-5, 2e-5)
+        for sigma in (5e-6, 1e-5)
     ]
     for key in KEYS:
-        assert runs[1][key] / runs[0][key] == pytest.approx(2.0, rel=1e-2), key
+        assert runs[1][key] / runs[0][key] == pytest.approx(2.0, rel=2e-2), key
+
+
+def test_three_points_on_the_goal_cameras_cylinder_are_singular_for_one_camera(fast_base):
+    """The singularity cylinder of three-point IBVS: a camera on the cylinder through the points
+    (perpendicular to their plane) has a singular monocular interaction matrix. paper-case1's goal
+    camera is 141 mm off the target's axis: three points on a circle of that radius are singular
+    there (no prediction), on the study's 100 mm circle they are not."""
+    offset = np.linalg.norm(fast_base.X_CO_desired.inverse().translation()[:2])
+    assert offset == pytest.approx(0.1 * np.sqrt(2))
+    on_cylinder = dataclasses.replace(
+        fast_base.with_jacobian("mono_desired"),
+        target=dataclasses.replace(
+            fast_base.target,
+            points=(np.array(pn.point_set(3, True)) * offset / pn.RADIUS).tolist(),
+        ),
+    )
+    assert np.linalg.cond(pn.goal_jacobian(on_cylinder)) > 1e12
+    assert pn.predicted_steady_state(on_cylinder, 1e-5) is None
+    study = pn.study_scenario(fast_base, 3, True, "mono_desired")
+    assert np.linalg.cond(pn.goal_jacobian(study)) < 1e4
 
 
 def test_more_points_shrink_the_predicted_pose_error_not_the_image_error(fast_base):
