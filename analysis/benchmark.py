@@ -96,6 +96,14 @@ def variants(args):
     free = load_scenario(args.scenario)
     for kind in JacobianKind:
         yield f"free/{kind.value}", free.with_jacobian(kind)
+    # What the measurement models, the adaptive gain and a fractional latency cost (stereo).
+    for label, overrides in (
+        ("noise", {"measurement.noise_std": 1e-5}),
+        ("noise+dropout", {"measurement.noise_std": 1e-5, "measurement.dropout_probability": 0.1}),
+        ("adaptive_gain", {"controller.adaptive_gain": {}}),
+        ("latency_36ms", {"controller.latency": 0.036}),
+    ):
+        yield f"free/stereo+{label}", free.with_jacobian("stereo").with_overrides(overrides)
     experiment = load_scenario("paper-experiment")
     for robot, kinds in (
         ("scara_kinematic", ("stereo", "mono_desired", "mono_current", "mono_estimated")),
