@@ -35,6 +35,11 @@ from drake_ibvs.geometry import ImageSensor
 from drake_ibvs.systems.camera import image_point_order
 
 
+# Samples per block of measurement draws, and the last block drawn per (seed, size).
+DRAW_BLOCK = 256
+_last_block = {}
+
+
 @dataclasses.dataclass(frozen=True)
 class MeasurementModel:
     """What the geometric extractor adds to the true image points (scenario ``measurement``).
@@ -74,10 +79,17 @@ class MeasurementModel:
 
     def draws(self, k: int, size: int):
         """``(dropped, noise (size,))`` of sample k: the same for the same (seed, k), whatever
-        was asked before (a counter-based stream, not one generator advanced by the loop)."""
-        rng = np.random.default_rng([self.seed, k])
-        dropped = bool(rng.random() < self.dropout_probability) and k > 0
-        return dropped, self.noise_std * rng.standard_normal(size)
+        was asked before. The draws come in blocks of ``DRAW_BLOCK`` samples, each block from its
+        own stream seeded by (seed, block) (not one generator advanced by the loop); the last
+        block is kept, so a run pays for one generator per block."""
+        block, row = divmod(int(k), DRAW_BLOCK)
+        cached = _last_block.get((self.seed, size))
+        if cached is None or cached[0] != block:
+            rng = np.random.default_rng([self.seed, block])
+            cached = (block, rng.random(DRAW_BLOCK), rng.standard_normal((DRAW_BLOCK, size)))
+            _last_block[(self.seed, size)] = cached
+        dropped = bool(cached[1][row] < self.dropout_probability) and k > 0
+        return dropped, self.noise_std * cached[2][row]
 
     def quantized(self, image_points: np.ndarray) -> np.ndarray:
         """Each (x, y) moved to the centre of the pixel it falls in (``ImageSensor``'s convention:
