@@ -34,7 +34,6 @@ from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import ImageSensor
 from drake_ibvs.systems.camera import image_point_order
 
-
 # Samples per block of measurement draws, and the last block drawn per (seed, size).
 DRAW_BLOCK = 256
 _last_block = {}
