@@ -939,8 +939,9 @@ def _realism_text(realism: RealismFindings | None) -> str:
         errors = [
             case2_runs[label][kind].summary["steady_state"]["position_error"] for label in noisy
         ]
-        low, high = min(e["rms"] for e in errors), max(e["rms"] for e in errors)
-        return f"`{kind}` {low * 1e3:.3g}" + ("" if high == low else f" to {high * 1e3:.3g}")
+        low = f"{min(e['rms'] for e in errors) * 1e3:.3g}"
+        high = f"{max(e['rms'] for e in errors) * 1e3:.3g}"
+        return f"`{kind}` {low}" + ("" if high == low else f" to {high}")
 
     kinds = list(next(iter(case2_runs.values())))
     noise_effect = (
