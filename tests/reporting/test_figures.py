@@ -337,7 +337,8 @@ def test_the_3d_figure_and_the_replay_select_no_backend():
 
 
 def _messages(html: str) -> list:
-    msgpack = pytest.importorskip("msgpack")
+    import msgpack
+
     blobs = re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)
     return [msgpack.unpackb(base64.b64decode(b)) for b in blobs]
 
