@@ -175,3 +175,13 @@ def test_plots_return_figures_and_draw_into_a_given_one(case1):
     assert plot_run(result, fig=mine) is mine
     figures = comparison_figures([result], "case1")
     assert set(figures) == {"errors", "image_trajectories"}
+
+
+@pytest.mark.parametrize("name", ["paper-case1", "paper-experiment"])
+def test_every_summary_key_is_documented_in_the_readme(name):
+    """``summary.json``'s keys (a free camera and a SCARA run) each appear in the README's
+    description of the file."""
+    text = README.read_text()
+    described = text[text.index("- `summary.json`") : text.index("- `trajectory.csv`")]
+    summary = simulate(load_scenario(name).with_overrides({"duration": 0.1})).summary()
+    assert [key for key in summary if f"`{key}`" not in described] == []
