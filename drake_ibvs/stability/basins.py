@@ -35,6 +35,7 @@ Slices (the initial error X_err, in the goal camera frame, ``X_OC_initial = X_OC
 """
 
 import concurrent.futures
+import concurrent.futures.process
 import contextlib
 import csv
 import dataclasses
@@ -579,18 +580,65 @@ def default_workers() -> int:
     return max(1, multiprocessing.cpu_count())
 
 
+# Blocked in the parent while it starts workers (``_starting_workers``), so that a worker is never
+# interrupted before its initializer runs; the worker inherits the mask and unblocks them there.
+_STARTUP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
+@contextlib.contextmanager
+def _starting_workers():
+    """SIGINT and SIGTERM held (pending, not lost) while the pool may start worker processes: a
+    Ctrl-C to the process group would otherwise hit a worker still importing (a traceback on
+    stderr), and an interrupt inside ``Process.start`` could leave a worker the pool does not
+    know. The parent's handlers run as soon as the block ends."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, _STARTUP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 def _pool_worker_init():
-    # Ctrl-C reaches the whole process group: the parent handles it and stops the pool.
+    # Ctrl-C reaches the whole process group: the parent handles it and stops the pool. The
+    # signals the parent held while starting this worker are then discarded (SIGINT, ignored) or
+    # take their default action (SIGTERM: the parent's terminate()).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STARTUP_SIGNALS)
     from drake_ibvs.batch import tune_allocator
 
     tune_allocator()
 
 
+def local_pool(workers: int) -> concurrent.futures.ProcessPoolExecutor:
+    """The local process pool of sweeps and studies (spawned workers that ignore SIGINT: the
+    parent handles it). It remembers the children that existed before it, so that ``_stop_pool``
+    can find a worker an interrupt caught while the pool was still starting it."""
+    pool = concurrent.futures.ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_pool_worker_init,
+    )
+    pool._children_before = set(multiprocessing.active_children())
+    return pool
+
+
 def _stop_pool(pool) -> None:
     """Cancels what is queued and terminates the pool's worker processes (they may be in the
-    middle of a chunk)."""
+    middle of a chunk), with any worker started since the pool was made that the pool has not
+    registered yet (an interrupt inside ``Process.start``: Python's exit would wait for it)."""
     processes = list((getattr(pool, "_processes", None) or {}).values())
+    before = getattr(pool, "_children_before", None)
+    if before is not None:
+        processes += [
+            child
+            for child in multiprocessing.active_children()
+            if child not in before
+            and child not in processes
+            and getattr(child, "_target", None) is concurrent.futures.process._process_worker
+        ]
     pool.shutdown(wait=False, cancel_futures=True)
     for process in processes:
         with contextlib.suppress(Exception):
@@ -600,6 +648,13 @@ def _stop_pool(pool) -> None:
             process.join(timeout=5)
             if process.is_alive():
                 process.kill()
+    # Let the pool's manager thread see its dead workers and close its wake-up pipe before the
+    # interpreter exits: Python 3.11's exit hook (concurrent.futures._python_exit) otherwise races
+    # it and can print "OSError: Bad file descriptor" after our one line.
+    manager = getattr(pool, "_executor_manager_thread", None)
+    if manager is not None:
+        with contextlib.suppress(Exception):
+            manager.join(timeout=5)
 
 
 def sweep_chunks(base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH, points=None) -> list:
@@ -687,13 +742,10 @@ def run_sweep(
                     store(chunk, run_chunk(chunk[2], chunk[3]))
             else:
                 if executor is None:
-                    pool = concurrent.futures.ProcessPoolExecutor(
-                        max_workers=workers,
-                        mp_context=multiprocessing.get_context("spawn"),
-                        initializer=_pool_worker_init,
-                    )
+                    pool = local_pool(workers)
                 runner = executor if executor is not None else pool
-                futures = {runner.submit(run_chunk, c[2], c[3]): c for c in chunks}
+                with _starting_workers():  # the pool starts its workers on these submits
+                    futures = {runner.submit(run_chunk, c[2], c[3]): c for c in chunks}
                 pending = set(futures)
                 try:
                     while pending:
@@ -831,11 +883,7 @@ def basin_study_6d(
         )
     # One local pool for every group (spawning one per group costs seconds each); stopped, with
     # its workers, if anything (an interrupt) ends the study early.
-    pool = concurrent.futures.ProcessPoolExecutor(
-        max_workers=workers,
-        mp_context=multiprocessing.get_context("spawn"),
-        initializer=_pool_worker_init,
-    )
+    pool = local_pool(workers)
     try:
         study = _basin_study_6d(
             base, samples, jacobians, seed, workers, pool, batch, progress, examples

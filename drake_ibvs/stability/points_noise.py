@@ -22,10 +22,8 @@ the stereo and the mono_desired laws, and measures:
   its error settles within ``loop.NOISE_FLOOR_MULTIPLE`` times the noise's expected norm).
 """
 
-import concurrent.futures
 import dataclasses
 import math
-import multiprocessing
 
 import numpy as np
 
@@ -34,9 +32,9 @@ from drake_ibvs.scenarios import MeasurementConfig, Scenario, SensorConfig
 from drake_ibvs.simulation import simulate
 from drake_ibvs.stability.basins import (
     SweepSpec,
-    _pool_worker_init,
     _stop_pool,
     default_workers,
+    local_pool,
     run_sweep,
 )
 
@@ -179,13 +177,7 @@ def basin_study(base: Scenario, counts, noises, jacobians, samples, workers, pro
     """One row per (point set, noise): the converged fraction of random 6-D starts per law (one
     process pool for every sweep; stopped at once on an interrupt)."""
     workers = default_workers() if workers is None else workers
-    pool = None
-    if workers > 1:
-        pool = concurrent.futures.ProcessPoolExecutor(
-            max_workers=workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_pool_worker_init,
-        )
+    pool = local_pool(workers) if workers > 1 else None
     try:
         rows = _basin_rows(base, counts, noises, jacobians, samples, pool, progress)
     except BaseException:
