@@ -330,6 +330,14 @@ class GainStudy:
     """
 
     def __init__(self, scenario: Scenario, *, latency: float | None = None):
+        if scenario.controller.adaptive_gain is not None:
+            # The study sets the constant gain, which an adaptive law does not read: every gain
+            # would give the same radius (that of lambda(0)).
+            raise LinearizationError(
+                "controller.adaptive_gain: a gain study varies controller.gain, which the "
+                "adaptive law ignores; study the scenario without adaptive_gain (at the goal the "
+                "adaptive loop is the constant one at lambda = at_zero)"
+            )
         self.scenario = with_latency(scenario, latency)
         self.period = self.scenario.controller.period
         self.loop = build_loop(self.scenario, loggers=False)

@@ -173,3 +173,13 @@ def test_compare_runs_constant_and_adaptive_gain_side_by_side(tmp_path, capsys):
         assert adaptive["time_to_tolerance"] < constant["time_to_tolerance"]
     printed = capsys.readouterr().out
     assert "stereo-adaptive_gain" in printed and "tolerance at" in printed
+
+
+def test_a_gain_study_refuses_an_adaptive_scenario():
+    """The gain study sets controller.gain, which the adaptive law does not read: refused, not a
+    flat curve."""
+    from drake_ibvs.stability.linearization import LinearizationError, gain_sweep
+
+    scenario = load_scenario("paper-case2").with_overrides({"controller.adaptive_gain": VISP})
+    with pytest.raises(LinearizationError, match="controller.adaptive_gain"):
+        gain_sweep(scenario, [0.1, 0.5])
