@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pydrake.autodiffutils import AutoDiffXd
 
@@ -31,6 +31,8 @@ VISP = {"at_zero": 4.0, "at_infinity": 0.4, "slope_at_zero": 30.0}
     st.floats(0.01, 1.0),
     st.floats(0.0, 1000.0),
 )
+@example(1.0, 1.0, 1.0)  # equal ends: constant (found by hypothesis in CI)
+@example(1.0, 0.99999, 0.125)  # a close to 0: the step must follow a / slope
 def test_the_gain_has_the_stated_value_limit_and_slope(at_zero, fraction, slope):
     at_infinity = fraction * at_zero
     gain = AdaptiveGain(at_zero, at_infinity, slope)
@@ -39,7 +41,9 @@ def test_the_gain_has_the_stated_value_limit_and_slope(at_zero, fraction, slope)
     # lambda'(0) by AutoDiffXd through the same expression, and by a central difference at a
     # step well inside the exponential's scale a / slope.
     derivative = gain(AutoDiffXd(0.0, [1.0])).derivatives()[0]
-    assert derivative == pytest.approx(-slope, rel=1e-12, abs=1e-12)
+    # ViSP's rule: equal ends (a within machine epsilon of 0) make a constant gain.
+    expected = -slope if abs(a) > np.finfo(float).eps else 0.0
+    assert derivative == pytest.approx(expected, rel=1e-12, abs=1e-12)
     if a > 1e-3 * at_zero and slope > 1e-3:
         assert gain(50.0 * a / slope) == pytest.approx(at_infinity, rel=1e-9, abs=1e-12)
         h = 1e-4 * a / slope
