@@ -17,6 +17,7 @@ from drake_ibvs.loop import (
     LoopSystems,
     build_loop,
     error_floor,
+    noise_norm,
     scara_goal_reachable,
 )
 from drake_ibvs.scenarios import Scenario, validate
@@ -113,18 +114,18 @@ class Result:
         truth = self.features if self.true_features is None else self.true_features
         return np.linalg.norm(truth - self.desired_features, axis=1)
 
-    def steady_state(self) -> dict:
-        """Statistics of the run from ``steady_state_start`` (the last quarter of the run, or from
-        where it converged if later) to its end: the measured and the true
-        image error norms (m: mean, rms, max), the camera's pose error from the goal (position in
-        m, rotation angle in rad: rms, max), the number of samples and the expected noise norm."""
-        from drake_ibvs.loop import noise_norm
-
-        start = 0 if self.steady_state_start is None else self.steady_state_start
-        X_OC_goal = self.scenario.X_CO_desired.inverse()
+    def steady_state(self, start: int | None = None) -> dict:
+        """Statistics of the run from sample ``start`` (default ``steady_state_start``: the last
+        quarter of the run, or from where it converged if later) to its end: the measured and the
+        true image error norms (m: mean, rms, max), the camera's pose error from the goal
+        (position in m, rotation angle in rad: rms, max), the number of samples and the expected
+        noise norm."""
+        if start is None:
+            start = 0 if self.steady_state_start is None else self.steady_state_start
+        X_CO_goal = self.scenario.X_CO_desired
         position, angle = [], []
         for k in range(start, len(self.times)):
-            X_err = X_OC_goal.inverse() @ self.X_OC(k)
+            X_err = X_CO_goal @ self.X_OC(k)  # the camera in the goal camera frame
             position.append(np.linalg.norm(X_err.translation()))
             angle.append(abs(X_err.rotation().ToAngleAxis().angle()))
 

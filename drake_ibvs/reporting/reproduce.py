@@ -36,7 +36,7 @@ from drake_ibvs.reporting.plotting import plot_comparison
 from drake_ibvs.reporting.records import write_run
 from drake_ibvs.scenarios import Scenario, load_scenario
 from drake_ibvs.simulation import Result, simulate
-from drake_ibvs.stability.linearization import linearize
+from drake_ibvs.stability.linearization import linearize, with_latency
 
 PAPER_CASES = ("paper-case1", "paper-case2")
 CONVERGED = Status.CONVERGED.label
@@ -515,9 +515,9 @@ def _run_experiment(out_dir: Path, progress, duration=None, figure_format="png")
 
 def with_conditions(scenario: Scenario, latency: float, noise_std: float) -> Scenario:
     """The scenario with this latency (s) and Gaussian image noise (m per coordinate)."""
-    controller = dataclasses.replace(scenario.controller, latency=latency, latency_periods=0)
+    scenario = with_latency(scenario, latency)
     measurement = dataclasses.replace(scenario.measurement, noise_std=noise_std)
-    return dataclasses.replace(scenario, controller=controller, measurement=measurement)
+    return dataclasses.replace(scenario, measurement=measurement)
 
 
 def _run_realism(progress, duration=None) -> RealismFindings:

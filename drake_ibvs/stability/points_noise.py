@@ -131,21 +131,14 @@ def measured_steady_state(scenario: Scenario) -> dict:
     result = simulate(start)
     lam_T = scenario.controller.gain * scenario.controller.period
     k0 = min(int(math.ceil(3.0 / lam_T)), result.steps // 2)
-    X_CO_goal = scenario.X_CO_desired
-    position, rotation = [], []
-    for k in range(k0, len(result.times)):
-        X_err = X_CO_goal @ result.X_OC(k)  # the camera in the goal camera frame
-        position.append(X_err.translation())
-        rotation.append(X_err.rotation().ToAngleAxis().angle())
-    position, rotation = np.array(position), np.array(rotation)
-    true_error = result.true_error_norms[k0:]
+    steady = result.steady_state(start=k0)
     return {
         "status": result.status.label,
-        "samples": len(true_error),
-        "position_rms": float(np.sqrt(np.mean(np.sum(position**2, axis=1)))),
-        "rotation_rms": float(np.sqrt(np.mean(rotation**2))),
-        "true_image_rms": float(np.sqrt(np.mean(true_error**2))),
-        "measured_image_rms": float(np.sqrt(np.mean(result.error_norms[k0:] ** 2))),
+        "samples": steady["samples"],
+        "position_rms": steady["position_error"]["rms"],
+        "rotation_rms": steady["rotation_error"]["rms"],
+        "true_image_rms": steady["true_error_norm"]["rms"],
+        "measured_image_rms": steady["error_norm"]["rms"],
     }
 
 
