@@ -575,13 +575,16 @@ def _add_dynamic_servo(builder, scenario: Scenario, robot_controller):
     builder.Connect(state, minus_kv_v.get_input_port())
     builder.Connect(state, inverse_dynamics.get_input_port_estimated_state())
     command = robot_controller.GetOutputPort("joint_velocity_command")
-    if scenario.latency > 0.0:
+    # The latency in whole plant steps, as validated (within 1e-9 of a whole number): a latency
+    # that rounds to no step is none (a half-step offset would be negative).
+    latency_steps = round(scenario.latency / config.plant_time_step)
+    if latency_steps > 0:
         hold = builder.AddNamedSystem(
             "servo_command_latency",
             ZeroOrderHold(
                 scenario.controller.period,
                 n,
-                offset_sec=scenario.latency - 0.5 * config.plant_time_step,
+                offset_sec=(latency_steps - 0.5) * config.plant_time_step,
             ),
         )
         builder.Connect(command, hold.get_input_port())

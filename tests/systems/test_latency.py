@@ -273,3 +273,17 @@ def test_dynamic_scara_latency_must_be_a_whole_number_of_plant_steps(experiment)
 def test_the_experiments_use_the_papers_36_ms():
     for name in ("paper-experiment", "paper-experiment-rendered"):
         assert load_scenario(name).latency == pytest.approx(0.036, abs=1e-15)
+
+
+def test_a_latency_below_one_plant_step_is_none_on_the_dynamic_scara():
+    """Validation accepts a latency within 1e-9 of a whole number of plant steps; the dynamic loop
+    uses that whole number, so a latency that rounds to no step builds the loop without latency
+    (the fuzz found 2.3e-148 s aborting Drake with a negative hold offset)."""
+    from drake_ibvs import load_scenario
+    from drake_ibvs.loop import build_loop
+
+    base = load_scenario("paper-experiment").with_overrides({"controller.latency": 0.0})
+    tiny = base.with_overrides({"controller.latency": 2.3e-148})
+    names = {s.get_name() for s in build_loop(tiny).diagram.GetSystems()}
+    assert "servo_command_latency" not in names
+    assert names == {s.get_name() for s in build_loop(base).diagram.GetSystems()}
