@@ -115,9 +115,20 @@ def assert_exact(estimate, p_OP, X_true, rtol=1e-9):
 @settings(max_examples=60, deadline=None)
 @given(target=targets(), X_true=views(), data=st.data())
 def test_exact_pose_and_depths_from_a_nearby_seed(target, X_true, data):
+    """From a seed near the truth (a previous sample's estimate), the exact pose. Three points
+    have up to four exact poses, which can lie a few degrees apart (hypothesis found two 10 deg
+    apart, the seed 3 deg off converging to the other): their seed is ten times nearer. Near the
+    three points' singularity cylinder two of those poses merge and the pose is not determined to
+    1e-9 (their 6 x 6 interaction matrix is singular there): views where its condition number is
+    above 1e3 are left out (hypothesis found one at 8e3 whose seed converged to the pose 0.4 deg
+    away)."""
     p_OP, _ = target
     assume(np.all(depths(p_OP, X_true) > 0.2))
-    seed = nearby(X_true, data.draw)
+    R_true, p_true = X_true.rotation().matrix(), X_true.translation()
+    if len(p_OP) == 3:
+        assume(np.linalg.cond(pe.residual_jacobian(p_OP, R_true, p_true, F)) < 1e3)
+    scale = 0.1 if len(p_OP) == 3 else 1.0
+    seed = nearby(X_true, data.draw, angle=0.05 * scale, distance=0.02 * scale)
     R, p = seed.rotation().matrix(), seed.translation()
     estimate = pe.refine_pose(p_OP, features(p_OP, X_true), F, R, p)
     assert_exact(estimate, p_OP, X_true)
