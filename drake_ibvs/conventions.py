@@ -90,6 +90,15 @@ class ArmLaw(enum.Enum):
     CONSISTENT = "consistent"  # the IBVS law on (vx, vy, vz, wz), solved exactly
 
 
+class GainArgument(enum.Enum):
+    """Where the adaptive gain lambda(x) is evaluated."""
+
+    # ViSP's (``vpServo::computeControlLaw``): x = ||J^+ e||_inf, the law's twist at unit gain.
+    TWIST = "twist"
+    # x = ||s - s*||_inf / f: the image error in normalised image coordinates.
+    IMAGE_ERROR = "image_error"
+
+
 class Status(enum.IntEnum):
     RUNNING = 0
     CONVERGED = 1

@@ -38,6 +38,7 @@ tau = 0 builds exactly the loops without latency. Loggers record one row per t_k
 """
 
 import dataclasses
+from collections.abc import Sequence
 
 import numpy as np
 from pydrake.math import RigidTransform
@@ -45,7 +46,6 @@ from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
     Adder,
-    DiscreteTimeIntegrator,
     Gain,
     LogVectorOutput,
     MatrixGain,
@@ -55,6 +55,19 @@ from pydrake.systems.primitives import (
 
 from drake_ibvs import geometry
 from drake_ibvs.conventions import ArmLaw, Robot, Vision
+from drake_ibvs.laws.arm import SCARA_TWIST_SELECTION
+from drake_ibvs.outcome import (  # noqa: F401 (re-exported: the loop's floors and thresholds)
+    NOISE_FLOOR_MULTIPLE,
+    RENDERED_FLOOR_PIXELS,
+    ROUND_OFF_FLOOR,
+    convergence_threshold,
+    divergence_threshold,
+    error_floor,
+    horizon_steps,
+    measurement_model,
+    noise_norm,
+    num_features,
+)
 from drake_ibvs.scenarios import Scenario
 from drake_ibvs.systems import scara
 from drake_ibvs.systems.camera import GeometricCamera_
@@ -68,18 +81,17 @@ from drake_ibvs.systems.feature_extraction import (
     ExtractionParameters,
     FeatureExtractor,
     GeometricFeatureExtractor_,
-    MeasurementModel,
 )
 from drake_ibvs.systems.free_camera import FreeCamera_
 from drake_ibvs.systems.pose_estimator import EstimatorParameters, PoseEstimator
 from drake_ibvs.systems.rendered_head import add_rendered_head
-from drake_ibvs.systems.robot_controller import SCARA_TWIST_SELECTION, RobotController_
+from drake_ibvs.systems.robot_controller import RobotController_
 from drake_ibvs.systems.supervisor import LoopSupervisor_
 
 
 @dataclasses.dataclass
 class LoopSystems:
-    """A built closed loop and handles to its parts."""
+    """A built closed loop of B samples (B = 1: one run) and handles to its parts."""
 
     scenario: Scenario
     diagram: Diagram
@@ -93,7 +105,16 @@ class LoopSystems:
     supervisor: object = None
     robot_controller: object = None  # SCARA only
     head_kinematics: object = None  # SCARA only
-    q_initial: np.ndarray | None = None  # SCARA only
+    q_initial: np.ndarray | None = None  # SCARA only: (4,), or (B, 4) for a batch
+    x_WC_initial: np.ndarray | None = None  # (B, 7): the ideal initial camera poses
+    initial_error_norms: np.ndarray | None = None  # (B,) e_0 (m)
+    thresholds: np.ndarray | None = None  # (B,) each sample's convergence threshold (m)
+    stop_converged: bool = False
+    seeds: np.ndarray | None = None  # (B,) each sample's measurement seed (with a model)
+
+    @property
+    def batch_size(self) -> int:
+        return len(self.x_WC_initial)
 
     @property
     def robot(self) -> Robot:
@@ -118,22 +139,25 @@ class LoopSystems:
         return {name: sink.FindLog(root_context) for name, sink in self.loggers.items()}
 
     def initialize(self, root_context) -> None:
-        """Sets the initial state: the camera's pose, or the SCARA's joints (at rest)."""
-        if self.q_initial is not None:
+        """Sets the initial state: the dynamic SCARA's joints (at rest). The free camera's and
+        the ideal servo's default states are their initial poses and joints."""
+        if self.robot is Robot.SCARA_DYNAMIC:
             self.set_joint_positions(root_context, self.q_initial)
-        # The free camera's default state is its initial pose.
 
     def set_joint_positions(self, root_context, q) -> None:
-        """Puts the SCARA at joint positions q, at rest."""
+        """Puts the SCARA at joint positions q ((4,) or (B, 4)), at rest."""
         plant_context = self.plant.GetMyContextFromRoot(root_context)
         if self.robot is Robot.SCARA_KINEMATIC:
-            plant_context.get_mutable_discrete_state(0).SetFromVector(q)
+            from drake_ibvs.systems.ports import from_batch
+
+            q = np.asarray(q, dtype=float).reshape(-1, scara.NUM_JOINTS)
+            plant_context.get_mutable_discrete_state(0).SetFromVector(from_batch(q))
         else:
             self.plant.SetPositionsAndVelocities(plant_context, np.concatenate([q, np.zeros(4)]))
 
     def set_camera_pose(self, root_context, X_WC: RigidTransform) -> None:
         """Puts the camera at X_WC: the free camera's state, or the SCARA's joints by inverse
-        kinematics (the scenario's elbow sign; the arm at rest).
+        kinematics (the scenario's elbow sign; the arm at rest). One sample.
 
         Raises:
             ValueError: the SCARA cannot hold its head there.
@@ -142,9 +166,8 @@ class LoopSystems:
             plant_context = self.plant.GetMyContextFromRoot(root_context)
             plant_context.get_mutable_discrete_state(0).SetFromVector(geometry.pose_vector(X_WC))
             return
-        X_WHn = X_WC @ self.scenario.head_mounting_error.inverse()
-        q = scara.inverse_kinematics(
-            X_WHn, self.scenario.scara.elbow, scara.joint_limits(), scara.TILT_TOLERANCE
+        q = scara.head_inverse_kinematics(
+            X_WC, self.scenario.scara.elbow, self.scenario.head_mounting_error
         )
         if q is None:
             raise ValueError(
@@ -172,60 +195,6 @@ def initial_pose_vector(scenario: Scenario, X_WO: RigidTransform) -> np.ndarray:
     return geometry.pose_vector(X_WO @ scenario.X_OC_initial)
 
 
-# An image error norm this small is round-off (m on the image plane; 1e-7 pixel at 10 um).
-ROUND_OFF_FLOOR = 1e-12
-# Rendered features sit within a tenth of a pixel of the pinhole projection (measured, pinned by
-# tests/systems/test_vision.py): the floor of their error, per image coordinate.
-RENDERED_FLOOR_PIXELS = 0.1
-
-
-# With a measurement model, the error is judged against this multiple of the noise's expected norm
-# sigma sqrt(nf): the measured error of a loop at rest at the goal is about that norm, and exceeds
-# three times it with a probability below 1e-8 for nf >= 6 (chi distribution).
-NOISE_FLOOR_MULTIPLE = 3.0
-
-
-def measurement_model(scenario: Scenario) -> MeasurementModel | None:
-    """The geometric extractor's measurement model (None when ``measurement`` is all off)."""
-    m = scenario.measurement
-    if not m.is_active:
-        return None
-    sensor = scenario.image_sensor
-    pixel_noise = m.pixel_noise_std * sensor.pixel_size if m.pixel_noise_std > 0.0 else 0.0
-    return MeasurementModel(
-        noise_std=float(np.hypot(m.noise_std, pixel_noise)),
-        sensor=sensor,
-        quantize=m.quantize,
-        dropout_probability=m.dropout_probability,
-        seed=m.seed,
-        period=scenario.controller.period,
-    )
-
-
-def num_features(scenario: Scenario) -> int:
-    return (4 if scenario.jacobian_kind.is_stereo else 2) * len(scenario.p_OP)
-
-
-def noise_norm(scenario: Scenario) -> float:
-    """sigma sqrt(nf): the expected norm of the measurement error of the features (m; 0 without a
-    measurement model), sigma the per-coordinate standard deviation of noise and rounding."""
-    model = measurement_model(scenario)
-    if model is None:
-        return 0.0
-    return model.coordinate_std() * float(np.sqrt(num_features(scenario)))
-
-
-def error_floor(scenario: Scenario) -> float:
-    """The image error norm (m) below which the loop cannot resolve the error: round-off for
-    exact geometric features, ``NOISE_FLOOR_MULTIPLE`` times the noise's expected norm with a
-    measurement model, a tenth of a pixel per coordinate for rendered ones. Convergence and
-    divergence are judged against at least this (a start at the goal has a zero initial error)."""
-    if scenario.vision_kind is Vision.GEOMETRIC:
-        return max(ROUND_OFF_FLOOR, NOISE_FLOOR_MULTIPLE * noise_norm(scenario))
-    nf = num_features(scenario)
-    return RENDERED_FLOOR_PIXELS * scenario.image_sensor.pixel_size * float(np.sqrt(nf))
-
-
 def initial_features(scenario: Scenario, camera, X_WO: RigidTransform) -> np.ndarray:
     """The features at the initial pose, as ``camera`` sees them."""
     p_WP = X_WO.multiply(scenario.p_OP.T).T
@@ -238,49 +207,125 @@ def desired_features(scenario: Scenario, camera) -> np.ndarray:
     return camera.project(p_CP)
 
 
-def scara_initial_joints(scenario: Scenario, X_WO: RigidTransform) -> np.ndarray:
-    """The SCARA's joint positions at the initial head pose (inverse kinematics)."""
-    X_WHn = X_WO @ scenario.X_OC_initial @ scenario.head_mounting_error.inverse()
-    q = scara.inverse_kinematics(
-        X_WHn, scenario.scara.elbow, scara.joint_limits(), scara.TILT_TOLERANCE
-    )
-    if q is None:
-        raise ValueError("the SCARA cannot reach the initial head pose")  # validate() catches it
-    return q
+def initial_pose_vectors(scenario: Scenario, X_errs, X_WO: RigidTransform | None = None):
+    """The camera's initial X_WC (B, 7) for each initial error (RigidTransforms, or (B, 4, 4)
+    homogeneous matrices), as ``initial_pose_vector`` of ``scenario.with_initial_error``."""
+    X_WO = scenario.X_WO if X_WO is None else X_WO
+    X_WOd = X_WO @ scenario.X_CO_desired.inverse()  # X_WC at the goal
+    transforms = [X if isinstance(X, RigidTransform) else RigidTransform(X) for X in X_errs]
+    return np.array([geometry.pose_vector(X_WOd @ X) for X in transforms]).reshape(-1, 7)
+
+
+def scara_initial_joints(scenario: Scenario, X_WO: RigidTransform, x_WC=None) -> np.ndarray:
+    """The SCARA's joint positions at the initial head pose (inverse kinematics): (4,), or
+    (B, 4) at the poses x_WC (B, 7).
+
+    Raises:
+        ValueError: the arm cannot reach a sample's initial head pose (``validate`` catches a
+            scenario's own).
+    """
+    if x_WC is None:
+        poses = [X_WO @ scenario.X_OC_initial]
+    else:
+        poses = [geometry.transform_from_pose_vector(x) for x in x_WC]
+    q = []
+    for b, X_WC in enumerate(poses):
+        q_b = scara.head_inverse_kinematics(X_WC, scenario.scara.elbow, scenario.head_mounting_error)
+        if q_b is None:
+            raise ValueError(f"the SCARA cannot reach the initial head pose of sample {b}")
+        q.append(q_b)
+    return q[0] if x_WC is None else np.array(q)
 
 
 def scara_goal_reachable(scenario: Scenario, X_WO: RigidTransform) -> bool:
     """Whether the arm can hold its head at the goal (looking straight down, within its ranges)."""
-    X_WHn = X_WO @ scenario.X_CO_desired.inverse() @ scenario.head_mounting_error.inverse()
+    X_WC = X_WO @ scenario.X_CO_desired.inverse()
     return any(
-        scara.inverse_kinematics(X_WHn, elbow, scara.joint_limits(), scara.TILT_TOLERANCE)
-        is not None
+        scara.head_inverse_kinematics(X_WC, elbow, scenario.head_mounting_error) is not None
         for elbow in (1, -1)
     )
 
 
+@dataclasses.dataclass
+class _Batch:
+    """What the blocks of a loop of B samples share."""
+
+    size: int
+    x_WC_initial: np.ndarray  # (B, 7)
+    seeds: np.ndarray | None
+    stop_converged: bool
+
+
 def build_loop(
-    scenario: Scenario, *, loggers: bool = True, X_WO: RigidTransform | None = None
+    scenario: Scenario,
+    *,
+    loggers: bool = True,
+    X_WO: RigidTransform | None = None,
+    X_errs: Sequence | None = None,
+    seeds=None,
+    stop_converged: bool = False,
+    histories: bool | None = None,
 ) -> LoopSystems:
-    """The closed loop of ``scenario`` as a named Diagram (see the module's block diagram).
+    """The closed loop of ``scenario`` as a named Diagram (see the module's block diagram), for
+    one run or for B samples at once.
 
     Args:
         scenario: a validated scenario.
-        loggers: add ``VectorLogSink``s (X_WC, features, camera_twist, and the joint positions of
-            a SCARA), sampled every control period.
+        loggers: add ``VectorLogSink``s, sampled every control period: the supervisor's
+            ``status`` and, with ``histories``, the exported X_WC, features, camera_twist (and a
+            SCARA's joint positions), else each sample's ``error_norms`` (and a SCARA's
+            ``limit_flags``).
         X_WO: the object's pose in the world (default: the scenario's ``target.X_WO``).
+        X_errs: B initial errors (RigidTransforms or (B, 4, 4) matrices), each replacing the
+            scenario's ``initial_error``; None: the scenario's own (B = 1). A batch runs geometric
+            vision on the free camera or the kinematic SCARA.
+        seeds: each sample's measurement seed (B; default: the scenario's for all).
+        stop_converged: freeze a sample at the first sample its error is at the tolerance (a
+            batch's outcome is the same: ``outcome.classify`` ends a converged run there).
+        histories: log the poses, features and twists (default: for a single run only).
     """
     X_WO = scenario.X_WO if X_WO is None else X_WO
+    if X_errs is None:
+        x_WC_initial = initial_pose_vector(scenario, X_WO)[None]
+    else:
+        x_WC_initial = initial_pose_vectors(scenario, X_errs, X_WO)
+        if not len(x_WC_initial):
+            raise ValueError("a batch needs at least one initial error")
+    B = len(x_WC_initial)
+    if B > 1 and (
+        scenario.robot_kind is Robot.SCARA_DYNAMIC or scenario.vision_kind is not Vision.GEOMETRIC
+    ):
+        raise NotImplementedError(
+            "a batch runs geometric vision on the free camera or the kinematic SCARA (the dynamic "
+            "SCARA's 1 ms plant and the rendered cameras run one sample at a time)"
+        )
+    if seeds is not None:
+        seeds = np.asarray(seeds, dtype=np.int64).reshape(B)
+    elif scenario.measurement.is_active:
+        seeds = np.full(B, scenario.measurement.seed, dtype=np.int64)
+    batch = _Batch(B, x_WC_initial, seeds, bool(stop_converged))
+    histories = B == 1 if histories is None else bool(histories)
     builder = DiagramBuilder()
-    camera = _add_camera(builder, scenario, X_WO)
+    camera = _add_camera(builder, scenario, X_WO, batch)
     s_desired = desired_features(scenario, camera)
-    extractor = _add_feature_extraction(builder, scenario, camera, X_WO)
-    controller = _add_controller(builder, scenario, camera, extractor, s_desired, X_WO)
-    robot = _ROBOTS[scenario.robot_kind](builder, scenario, controller, X_WO)
+    p_WP = X_WO.multiply(scenario.p_OP.T).T
+    s_initial = camera.project(geometry.points_in_camera_batch(x_WC_initial, p_WP))
+    e_initial = np.linalg.norm(s_initial - s_desired, axis=1)
+    extractor = _add_feature_extraction(builder, scenario, camera, X_WO, batch)
+    controller = _add_controller(builder, scenario, camera, extractor, s_desired, e_initial, batch)
+    robot = _ROBOTS[scenario.robot_kind](builder, scenario, controller, X_WO, batch)
     builder.Connect(robot.X_WC, camera.GetInputPort("X_WC"))
     if extractor.head_pose is not None:
         builder.Connect(robot.X_WC, extractor.head_pose.GetInputPort("X_WC"))
-    supervisor = _add_supervisor(builder, scenario, [controller, robot.controller])
+    floor = error_floor(scenario)
+    thresholds = np.array(
+        [convergence_threshold(e0, scenario.convergence_tolerance, floor) for e0 in e_initial]
+    )
+    supervisor = _add_supervisor(
+        builder, scenario, [controller, robot.controller], extractor, s_desired, thresholds, batch
+    )
+    for stopped in robot.stopped_by_supervisor:
+        builder.Connect(supervisor.GetOutputPort("status"), stopped)
     exported = {
         **robot.exported,
         "X_WC": robot.X_WC,
@@ -290,9 +335,19 @@ def build_loop(
     }
     for name, port in exported.items():
         builder.ExportOutput(port, name)
-    sinks = _add_loggers(builder, exported, scenario.controller.period) if loggers else {}
+    sinks = {}
+    if loggers:
+        logged = {"status": supervisor.GetOutputPort("status")}
+        if histories:
+            logged.update({name: port for name, port in exported.items() if name != "status"})
+        else:
+            logged["error_norms"] = supervisor.GetOutputPort("error_norms")
+            if robot.controller is not None:
+                logged["limit_flags"] = robot.controller.GetOutputPort("limit_flags")
+        sinks = _add_loggers(builder, logged, scenario.controller.period)
     diagram = builder.Build()
-    diagram.set_name(f"ibvs_{scenario.jacobian_kind.value}_{scenario.robot_kind.value}")
+    batch_name = "" if B == 1 else "batch_"
+    diagram.set_name(f"ibvs_{batch_name}{scenario.jacobian_kind.value}_{scenario.robot_kind.value}")
     return LoopSystems(
         scenario=scenario,
         diagram=diagram,
@@ -307,13 +362,18 @@ def build_loop(
         robot_controller=robot.controller,
         head_kinematics=robot.head_kinematics,
         q_initial=robot.q_initial,
+        x_WC_initial=x_WC_initial,
+        initial_error_norms=e_initial,
+        thresholds=thresholds,
+        stop_converged=batch.stop_converged,
+        seeds=seeds,
     )
 
 
 # ---- one helper per block -------------------------------------------------------------------------
 
 
-def _add_camera(builder, scenario: Scenario, X_WO):
+def _add_camera(builder, scenario: Scenario, X_WO, batch: _Batch):
     """The geometric camera, with the true calibration (the law assumes the scenario's)."""
     cam = scenario.camera
     stereo = scenario.jacobian_kind.is_stereo
@@ -326,6 +386,7 @@ def _add_camera(builder, scenario: Scenario, X_WO):
             cam.baseline if stereo else None,
             scenario.image_sensor,
             cam.min_depth,
+            batch.size,
         ),
     )
 
@@ -336,13 +397,17 @@ class _Extraction:
     head_pose: object = None  # the rendered head's pose input (rendered vision only)
 
 
-def _add_feature_extraction(builder, scenario: Scenario, camera, X_WO) -> _Extraction:
+def _add_feature_extraction(builder, scenario: Scenario, camera, X_WO, batch) -> _Extraction:
     """Features from the camera's image points (geometric), or from rendered images."""
     if scenario.vision_kind is Vision.GEOMETRIC:
         extractor = builder.AddNamedSystem(
             "feature_extraction",
             GeometricFeatureExtractor_[float](
-                len(scenario.p_OP), camera.is_stereo, measurement_model(scenario)
+                len(scenario.p_OP),
+                camera.is_stereo,
+                measurement_model(scenario),
+                batch.size,
+                batch.seeds,
             ),
         )
         builder.Connect(
@@ -393,12 +458,6 @@ def _add_rendered_vision(builder, scenario: Scenario, camera, X_WO) -> _Extracti
     return _Extraction(extractor, head.head_pose)
 
 
-def divergence_threshold(scenario: Scenario, initial_error_norm):
-    """The error norm above which the loop stops as diverged: ``divergence_ratio`` times the
-    initial error, or times the error floor for a start at the goal (float or array)."""
-    return scenario.divergence_ratio * np.maximum(initial_error_norm, error_floor(scenario))
-
-
 def controller_parameters(scenario: Scenario, max_error_norm: float = np.inf) -> IbvsParameters:
     """The IBVS law's parameters for a scenario (shared by the single and the batched loops)."""
     kind = scenario.jacobian_kind
@@ -424,20 +483,20 @@ def controller_parameters(scenario: Scenario, max_error_norm: float = np.inf) ->
             ctl.adaptive_gain.at_zero,
             ctl.adaptive_gain.at_infinity,
             ctl.adaptive_gain.slope_at_zero,
+            ctl.adaptive_gain.argument,
         ),
     )
 
 
-def _add_controller(builder, scenario: Scenario, camera, extractor, s_desired, X_WO):
+def _add_controller(builder, scenario: Scenario, camera, extractor, s_desired, e_initial, batch):
     """The IBVS law, its desired features (a source) and, for the oracles, the true depths; for
     ``mono_estimated``, the pose estimator's depths, its status as the law's feature status."""
     kind = scenario.jacobian_kind
-    s_initial = initial_features(scenario, camera, X_WO)
-    parameters = controller_parameters(
-        scenario,
-        max_error_norm=divergence_threshold(scenario, np.linalg.norm(s_initial - s_desired)),
+    max_error_norms = divergence_threshold(scenario, e_initial)
+    parameters = controller_parameters(scenario, max_error_norm=max_error_norms[0])
+    controller = builder.AddNamedSystem(
+        "ibvs_controller", IbvsController_[float](parameters, batch.size, max_error_norms)
     )
-    controller = builder.AddNamedSystem("ibvs_controller", IbvsController_[float](parameters))
     source = builder.AddNamedSystem("desired_features", DesiredFeatures_[float](s_desired))
     features = extractor.system
     feature_status = features.GetOutputPort("feature_status")
@@ -451,6 +510,7 @@ def _add_controller(builder, scenario: Scenario, camera, extractor, s_desired, X
                 scenario.X_CO_desired,
                 scenario.controller.period,
                 EstimatorParameters(min_depth=scenario.camera.min_depth),
+                batch_size=batch.size,
             ),
         )
         builder.Connect(features.GetOutputPort("features"), estimator.GetInputPort("features"))
@@ -477,32 +537,39 @@ class _Robot:
     head_kinematics: object = None
     q_initial: np.ndarray | None = None
     exported: dict = dataclasses.field(default_factory=dict)
+    # Input ports that take the supervisor's status (a stopped sample's plant keeps its state).
+    stopped_by_supervisor: list = dataclasses.field(default_factory=list)
 
 
-def _add_free_camera(builder, scenario: Scenario, controller, X_WO) -> _Robot:
+def _add_free_camera(builder, scenario: Scenario, controller, X_WO, batch) -> _Robot:
     """The free-flying camera of the paper's simulation: the twists integrated on SE(3), each
     from the latency after the image it was computed from."""
     plant = builder.AddNamedSystem(
         "free_camera",
         FreeCamera_[float](
-            scenario.controller.period, initial_pose_vector(scenario, X_WO), scenario.latency
+            scenario.controller.period, batch.x_WC_initial, scenario.latency, stoppable=True
         ),
     )
     builder.Connect(controller.GetOutputPort("camera_twist"), plant.GetInputPort("camera_twist"))
-    return _Robot(plant, plant.GetOutputPort("X_WC"))
+    return _Robot(
+        plant, plant.GetOutputPort("X_WC"), stopped_by_supervisor=[plant.GetInputPort("status")]
+    )
 
 
-def _add_scara(builder, scenario: Scenario, controller, X_WO, add_servo) -> _Robot:
+def _add_scara(builder, scenario: Scenario, controller, X_WO, batch, add_servo) -> _Robot:
     """The SCARA: robot controller, joint servo and plant (``add_servo``), head kinematics."""
     period = scenario.controller.period
     hold = scenario.robot_kind is Robot.SCARA_DYNAMIC  # the servo runs faster: hold the command
     robot_controller = builder.AddNamedSystem(
-        "robot_controller", RobotController_[float](scenario.arm_law, period, hold=hold)
+        "robot_controller",
+        RobotController_[float](scenario.arm_law, period, hold=hold, batch_size=batch.size),
     )
     head = builder.AddNamedSystem(
-        "head_kinematics", scara.HeadKinematics_[float](scenario.head_mounting_error)
+        "head_kinematics",
+        scara.HeadKinematics_[float](scenario.head_mounting_error, batch.size),
     )
-    plant, q_port = add_servo(builder, scenario, robot_controller)
+    q_initial = scara_initial_joints(scenario, X_WO, batch.x_WC_initial)
+    plant, q_port, stopped = add_servo(builder, scenario, robot_controller, q_initial)
     builder.Connect(q_port, head.GetInputPort("joint_positions"))
     builder.Connect(q_port, robot_controller.GetInputPort("joint_positions"))
     builder.Connect(
@@ -513,28 +580,30 @@ def _add_scara(builder, scenario: Scenario, controller, X_WO, add_servo) -> _Rob
         head.GetOutputPort("X_WC"),
         robot_controller,
         head,
-        scara_initial_joints(scenario, X_WO),
+        q_initial[0] if batch.size == 1 else q_initial,
         {"joint_positions": q_port},
+        stopped,
     )
 
 
-def _add_ideal_servo(builder, scenario: Scenario, robot_controller):
+def _add_ideal_servo(builder, scenario: Scenario, robot_controller, q_initial):
     """The ideal velocity servo: q[k+1] = q[k] + T qdot_cmd[k], or with a latency tau,
-    q[k+1] = q[k] + tau qdot_cmd[k-1] + (T - tau) qdot_cmd[k]. Returns (plant, q port)."""
-    period, latency = scenario.controller.period, scenario.latency
+    q[k+1] = q[k] + tau qdot_cmd[k-1] + (T - tau) qdot_cmd[k]. Returns (plant, q port, the
+    inputs the supervisor stops)."""
     integrator = builder.AddNamedSystem(
         "joint_integrator",
-        scara.LatentJointIntegrator_[float](period, latency)
-        if latency > 0.0
-        else DiscreteTimeIntegrator(scara.NUM_JOINTS, period),
+        scara.JointIntegrator_[float](
+            scenario.controller.period, scenario.latency, q_initial, stoppable=True
+        ),
     )
     builder.Connect(
-        robot_controller.GetOutputPort("joint_velocity_command"), integrator.get_input_port()
+        robot_controller.GetOutputPort("joint_velocity_command"),
+        integrator.GetInputPort("joint_velocity_command"),
     )
-    return integrator, integrator.get_output_port()
+    return integrator, integrator.GetOutputPort("joint_positions"), [integrator.GetInputPort("status")]
 
 
-def _add_dynamic_servo(builder, scenario: Scenario, robot_controller):
+def _add_dynamic_servo(builder, scenario: Scenario, robot_controller, q_initial):
     """The SCARA's MultibodyPlant (fine time step) with its joint velocity servo (paper Fig. 3).
 
     Servo: computed-torque velocity control, ``tau = ID(q, v, a_des)`` with
@@ -549,7 +618,8 @@ def _add_dynamic_servo(builder, scenario: Scenario, robot_controller):
     reads the value from before it).
 
     Returns:
-        (plant, the output port of its joint positions).
+        (plant, the output port of its joint positions, no stopped inputs: one sample, which the
+        supervisor stops by ending the simulation).
     """
     config = scenario.scara
     plant = builder.AddNamedSystem("scara", scara.make_scara_plant(config.plant_time_step))
@@ -600,34 +670,43 @@ def _add_dynamic_servo(builder, scenario: Scenario, robot_controller):
         inverse_dynamics.get_output_port_generalized_force(), saturation.get_input_port()
     )
     builder.Connect(saturation.get_output_port(), plant.get_actuation_input_port())
-    return plant, q_of_state.get_output_port()
+    return plant, q_of_state.get_output_port(), []
 
 
 _ROBOTS = {
     Robot.FREE_CAMERA: _add_free_camera,
-    Robot.SCARA_KINEMATIC: lambda b, s, c, X: _add_scara(b, s, c, X, _add_ideal_servo),
-    Robot.SCARA_DYNAMIC: lambda b, s, c, X: _add_scara(b, s, c, X, _add_dynamic_servo),
+    Robot.SCARA_KINEMATIC: lambda b, s, c, X, n: _add_scara(b, s, c, X, n, _add_ideal_servo),
+    Robot.SCARA_DYNAMIC: lambda b, s, c, X, n: _add_scara(b, s, c, X, n, _add_dynamic_servo),
 }
 
 
-def _add_supervisor(builder, scenario: Scenario, systems):
-    """Stops the simulation at the first control sample where a status is not RUNNING."""
+def _add_supervisor(builder, scenario: Scenario, systems, extractor, s_desired, thresholds, batch):
+    """Combines the statuses (the IBVS law's, the arm's), watches each sample's error, and stops
+    the simulation when every sample has stopped."""
     statuses = [system.GetOutputPort("status") for system in systems if system is not None]
     supervisor = builder.AddNamedSystem(
-        "supervisor", LoopSupervisor_[float](scenario.controller.period, len(statuses))
+        "supervisor",
+        LoopSupervisor_[float](
+            scenario.controller.period,
+            len(statuses),
+            batch.size,
+            s_desired,
+            thresholds,
+            batch.stop_converged,
+        ),
     )
     for i, port in enumerate(statuses):
         builder.Connect(port, supervisor.get_input_port(i))
+    builder.Connect(
+        extractor.system.GetOutputPort("features"), supervisor.GetInputPort("features")
+    )
     return supervisor
 
 
-def _add_loggers(builder, exported: dict, period: float) -> dict:
-    """One ``VectorLogSink`` per exported output, sampled at the control samples. Not the status:
-    the supervisor reads it (logging it would cost a Python call per step)."""
+def _add_loggers(builder, ports: dict, period: float) -> dict:
+    """One ``VectorLogSink`` per port, sampled at the control samples."""
     sinks = {}
-    for name, port in exported.items():
-        if name == "status":
-            continue
+    for name, port in ports.items():
         sinks[name] = LogVectorOutput(port, builder, publish_period=period)
         sinks[name].set_name(f"{name}_logger")
     return sinks

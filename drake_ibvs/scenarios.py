@@ -37,12 +37,13 @@ from pydrake.common.schema import Rotation, Transform
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from drake_ibvs.conventions import ArmLaw, JacobianKind, Robot, Vision
+from drake_ibvs.conventions import ArmLaw, GainArgument, JacobianKind, Robot, Vision
 from drake_ibvs.geometry import ImageSensor, image_points, mono_project, stereo_project
 from drake_ibvs.paths import SCENARIOS_DIR
 
 ROBOTS = tuple(r.value for r in Robot)
 ARM_LAWS = tuple(law.value for law in ArmLaw)
+GAIN_ARGUMENTS = tuple(argument.value for argument in GainArgument)
 VISIONS = tuple(v.value for v in Vision)
 
 
@@ -180,12 +181,17 @@ class ScaraConfig:
 @dataclasses.dataclass
 class AdaptiveGainConfig:
     """ViSP's adaptive gain (``vpAdaptiveGain``): lambda(x) = a exp(-b x) + c, with lambda(0) =
-    at_zero, lambda(inf) = at_infinity, -lambda'(0) = slope_at_zero, x = ||s - s*||_inf / f (the
-    error in normalised image coordinates, as ViSP's features)."""
+    at_zero, lambda(inf) = at_infinity, -lambda'(0) = slope_at_zero.
+
+    ``argument`` says what x is: ``twist`` (default, ViSP's ``vpServo``): x = ||J^+ e||_inf, the
+    infinity norm of the law's twist at unit gain (m/s and rad/s per 1/s: ViSP's normalised
+    features give the same twist); ``image_error``: x = ||s - s*||_inf / f, the image error in
+    normalised image coordinates."""
 
     at_zero: float = 4.0  # 1/s: 1e-9..1e9, and at_zero * period <= 10 (as gain)
     at_infinity: float = 0.4  # 1/s: 1e-9..1e9, at most at_zero
     slope_at_zero: float = 30.0  # 1/s per unit of x: 0..1e12
+    argument: str = "twist"  # twist | image_error
 
 
 @dataclasses.dataclass
@@ -1104,6 +1110,7 @@ def validate(scenario: Scenario, *, max_steps: int | None = None) -> None:
             f"{at_infinity:g})",
         )
         _number(adaptive.slope_at_zero, f"{field}.slope_at_zero")
+        _enum(adaptive.argument, GAIN_ARGUMENTS, f"{field}.argument")
     _enum(scenario.robot, ROBOTS, "robot")
     for field in ("focal_length", "baseline"):
         value = getattr(scenario.calibration, field)

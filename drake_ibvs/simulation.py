@@ -1,10 +1,16 @@
-"""Simulating a loop: ``simulate(scenario) -> Result``, and how a run's outcome is classified."""
+"""Simulating a loop: one runner for one run and for B samples of a scenario at once.
+
+``simulate(scenario) -> Result`` runs the scenario's own start with every history;
+``simulate_batch(scenario, X_errs) -> BatchResult`` runs B starts as one Diagram (``loop.build_loop``
+with ``X_errs``), and gives each sample what its single run gives: both read the same loggers and
+classify each sample's error history by the same rule (``outcome.classify_history``).
+"""
 
 import dataclasses
 import importlib.metadata
-import math
 import platform
 import time
+from collections.abc import Sequence
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
@@ -12,14 +18,22 @@ from pydrake.systems.analysis import Simulator
 
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
-from drake_ibvs.loop import (
+from drake_ibvs.loop import LoopSystems, build_loop, scara_goal_reachable
+from drake_ibvs.outcome import (  # noqa: F401 (re-exported: the classification's public names)
+    INFEASIBLE_AT_START,
+    RATE_WINDOW_FRACTION,
     ROUND_OFF_FLOOR,
-    LoopSystems,
-    build_loop,
+    STALL_RATE,
+    Outcome,
+    classify,
+    classify_history,
+    convergence_threshold,
     error_floor,
+    horizon_steps,
     noise_norm,
-    scara_goal_reachable,
+    rate_window,
 )
+from drake_ibvs.systems.ports import to_batch
 from drake_ibvs.scenarios import Scenario, validate
 from drake_ibvs.version import __version__
 
@@ -232,178 +246,6 @@ class Result:
 CONVERGENCE_FLOOR = ROUND_OFF_FLOOR
 
 
-# The classification rule (documented in the README's status table; tests/stability/
-# test_classification.py checks it against closed forms).
-RATE_WINDOW_FRACTION = 0.25  # the contraction rate is fitted over the last quarter of the horizon
-STALL_RATE = 0.01  # 1/s: slower than this (an e-fold in 100 s) is no progress
-INFEASIBLE_AT_START = (
-    Status.POINT_BEHIND_CAMERA,
-    Status.FEATURE_OUT_OF_VIEW,
-    Status.INVALID_DISPARITY,
-)
-
-
-@dataclasses.dataclass(frozen=True)
-class Outcome:
-    """How a run ended (``classify``).
-
-    Attributes:
-        status: the run's status.
-        end_step: the sample k at which it was classified: the first sample at which it converged,
-            the one it failed at, or the horizon N.
-        final_error_ratio: e_k / e_0 at ``end_step`` (1 for a zero initial error).
-        contraction_rate: the least-squares slope of log e_k against t_k over the rate window
-            ending at ``end_step`` (1/s; negative when contracting); None before two samples.
-        time_to_tolerance: when the error reaches the tolerance (s): measured (``end_step`` T)
-            when converged, extrapolated at ``contraction_rate`` when converging, else None.
-    """
-
-    status: Status
-    end_step: int
-    final_error_ratio: float
-    contraction_rate: float | None
-    time_to_tolerance: float | None
-
-
-def rate_window(horizon_steps: int) -> int:
-    """W: the contraction rate is fitted over the samples end_step - W .. end_step (the last quarter
-    of the horizon N, at least one step)."""
-    return max(1, math.ceil(RATE_WINDOW_FRACTION * horizon_steps))
-
-
-def convergence_threshold(initial_error: float, tolerance: float, floor: float) -> float:
-    """The error norm at or below which a run has converged: ``tolerance`` of the initial error, or
-    the floor (round-off, or the rendered features' resolution)."""
-    return max(tolerance * initial_error, floor)
-
-
-def _slope(t: np.ndarray, y: np.ndarray) -> float | None:
-    if len(t) < 2:
-        return None
-    t = t - t.mean()
-    return float(np.dot(t, y - y.mean()) / np.dot(t, t))
-
-
-def classify(
-    failure: Status,
-    initial_error: float,
-    tail: np.ndarray,
-    end_step: int,
-    period: float,
-    horizon_steps: int,
-    tolerance: float,
-    goal_reachable: bool = True,
-    joint_limit_hits: int = 0,
-    floor: float = ROUND_OFF_FLOOR,
-) -> Outcome:
-    """A run's outcome from its measured behaviour (one rule for ``simulate`` and for batches).
-
-    Args:
-        failure: the failure status the loop stopped on at ``end_step``, or ``RUNNING``.
-        initial_error: e_0, the initial error norm (m).
-        tail: the error norms e_k of the samples ``end_step - len(tail) + 1 .. end_step``, at least
-            the rate window (``rate_window(horizon_steps) + 1`` samples, fewer near the start).
-        end_step: the sample at which the run is classified: the first sample whose error is at
-            most ``convergence_threshold`` (a converged run; ``simulate`` runs on, a batch stops
-            it), the sample a failure stopped it at, or the horizon N.
-        period: T (s).
-        horizon_steps: N, the scenario's duration in samples.
-        tolerance, floor: see ``convergence_threshold``.
-        goal_reachable: False when the SCARA cannot hold its head at the goal.
-        joint_limit_hits: samples at which a joint was stopped at a position limit.
-
-    The rule, in order:
-
-    1. a failure at sample 0 that concerns the start's view (a point behind the camera, a feature
-       out of a finite sensor, a non-positive disparity): ``infeasible_start``; any other failure:
-       itself;
-    2. the SCARA cannot hold its head at the goal: ``unreachable``;
-    3. e_end at most the threshold: ``converged`` (time to tolerance: end_step T, measured);
-    4. a joint stopped at a position limit on the way: ``joint_limit``;
-    5. e_end above max(e_0, floor): ``diverged``;
-    6. the rate r (least-squares slope of log e_k against t_k over the last W = ceil(N / 4)
-       samples up to end_step) and the rate over the last half of that window both at most
-       -``STALL_RATE``: ``converging``, with the time to tolerance t_end + log(threshold / e_end) / r
-       (extrapolated); otherwise ``stalled`` (no steady progress).
-    """
-    tail = np.asarray(tail, dtype=float)
-    final = float(tail[-1])
-    ratio = final / initial_error if initial_error > 0 else 1.0
-    window = rate_window(horizon_steps)
-    ks = np.arange(end_step - len(tail) + 1, end_step + 1)
-    keep = ks >= end_step - window
-    ks, logs = ks[keep], np.log(np.maximum(tail[keep], 1e-300))
-    rate = _slope(ks * period, logs)
-    threshold = convergence_threshold(initial_error, tolerance, floor)
-
-    def outcome(status, time_to_tolerance=None):
-        return Outcome(status, int(end_step), float(ratio), rate, time_to_tolerance)
-
-    if failure is not Status.RUNNING:
-        if end_step == 0 and failure in INFEASIBLE_AT_START:
-            return outcome(Status.INFEASIBLE_START)
-        return outcome(failure)
-    if not goal_reachable:
-        return outcome(Status.UNREACHABLE)
-    if final <= threshold:
-        return outcome(Status.CONVERGED, end_step * period)
-    if joint_limit_hits:
-        return outcome(Status.JOINT_LIMIT)
-    if final > max(initial_error, floor):
-        return outcome(Status.DIVERGED)
-    half = ks >= end_step - window // 2
-    recent = _slope(ks[half] * period, logs[half])
-    if rate is not None and recent is not None and max(rate, recent) <= -STALL_RATE:
-        return outcome(Status.CONVERGING, end_step * period + math.log(threshold / final) / rate)
-    return outcome(Status.STALLED)
-
-
-def classify_history(
-    failure: Status,
-    error_norms: np.ndarray,
-    period: float,
-    horizon_steps: int,
-    tolerance: float,
-    goal_reachable: bool = True,
-    joint_limit_hits: int = 0,
-    floor: float = ROUND_OFF_FLOOR,
-    settle: bool = False,
-) -> Outcome:
-    """``classify`` of a whole run's error history e_0..e_K (``simulate``'s): it ends at the first
-    sample at or below the threshold (before any failure), else at its last sample K (the failure's,
-    or the horizon).
-
-    With ``settle`` (a run with measurement noise, whose error hovers at the noise floor): it ends
-    at the first sample from which the error stays at or below the threshold to the end of the
-    run (K included), so that a noise dip below the floor on the way does not count."""
-    error_norms = np.asarray(error_norms, dtype=float)
-    threshold = convergence_threshold(error_norms[0], tolerance, floor)
-    # A failure is detected at the last sample; the same sample cannot also count as converged.
-    searched = error_norms[:-1] if failure is not Status.RUNNING else error_norms
-    if settle:
-        above = np.flatnonzero(error_norms > threshold)
-        first_settled = 0 if len(above) == 0 else int(above[-1]) + 1
-        reached = np.arange(first_settled, len(searched))[:1]
-    else:
-        reached = np.flatnonzero(searched <= threshold)
-    end_step = int(reached[0]) if len(reached) else len(error_norms) - 1
-    if len(reached):
-        failure = Status.RUNNING
-    start = max(0, end_step - rate_window(horizon_steps))
-    return classify(
-        failure,
-        float(error_norms[0]),
-        error_norms[start : end_step + 1],
-        end_step,
-        period,
-        horizon_steps,
-        tolerance,
-        goal_reachable,
-        joint_limit_hits,
-        floor,
-    )
-
-
 def versions() -> dict:
     """The versions that produced a result: drake-ibvs, Drake, Python."""
     return {
@@ -420,6 +262,114 @@ def _distribution_version(name: str) -> str | None:
         return None
 
 
+@dataclasses.dataclass
+class BatchResult:
+    """B simulated runs of one scenario; sample b is ``simulate(scenario.with_initial_error(X_b))``
+    (with its measurement seed, ``seeds[b]``).
+
+    Histories (optional) have one row per control sample k = 0..K of the batch run (K: the last
+    step any sample ran); a sample that stopped at step k keeps its pose, features and a zero twist
+    after k (its single run's rows are 0..k).
+    """
+
+    scenario: Scenario
+    status_codes: np.ndarray  # (B,) int, Status codes
+    steps: np.ndarray  # (B,) int: the step at which each run stopped (N when it ran to the end;
+    # with stop_converged, a converged run stops at the sample it converged at)
+    initial_error_norms: np.ndarray  # (B,) m
+    final_error_norms: np.ndarray  # (B,) m
+    final_x_WC: np.ndarray  # (B, 7)
+    desired_features: np.ndarray  # (nf,)
+    wall_time: float  # s, simulation only
+    times: np.ndarray | None = None  # (K+1,)
+    x_WC: np.ndarray | None = None  # (K+1, B, 7)
+    twists: np.ndarray | None = None  # (K+1, B, 6)
+    features: np.ndarray | None = None  # (K+1, B, nf)
+    # SCARA only: each sample's joint-limit hits (as Result.joint_limit_hits) and, with
+    # histories, its joint positions (K+1, B, 4).
+    joint_limit_hits: np.ndarray | None = None
+    joint_positions: np.ndarray | None = None
+    # outcome.classify's figures per sample (NaN for None): the sample it was classified at
+    # (converged: the first sample at the tolerance), e_end / e_0, the contraction rate (1/s),
+    # the time to tolerance (s).
+    end_steps: np.ndarray | None = None
+    stop_codes: np.ndarray | None = None  # (B,) the failure code each sample stopped on (0: none)
+    final_error_ratios: np.ndarray | None = None
+    contraction_rates: np.ndarray | None = None
+    times_to_tolerance: np.ndarray | None = None
+    seeds: np.ndarray | None = None  # (B,) the measurement seeds (with a measurement model)
+    error_norms: np.ndarray | None = None  # (K+1, B) each sample's ||s_k - s*|| (m)
+
+    @property
+    def batch_size(self) -> int:
+        return len(self.status_codes)
+
+    @property
+    def statuses(self) -> list[Status]:
+        return [Status(int(code)) for code in self.status_codes]
+
+    @property
+    def trajectory_steps(self) -> int:
+        """Control steps simulated, all samples together."""
+        return int(self.steps.sum())
+
+
+def _run(loop: LoopSystems):
+    """Simulates a built loop from its initial state until every sample has stopped or the
+    horizon; returns ``(root context, wall time in s)``."""
+    scenario = loop.scenario
+    simulator = Simulator(loop.diagram)
+    root = simulator.get_mutable_context()
+    loop.initialize(root)
+    supervisor_context = loop.supervisor.GetMyContextFromRoot(root)
+    status = loop.supervisor.GetOutputPort("status")
+    start = time.perf_counter()
+    simulator.Initialize()
+    # The supervisor stops AdvanceTo when every sample has stopped; Initialize does not stop, so
+    # the sample at t = 0 is checked here.
+    if np.any(status.Eval(supervisor_context) == 0.0):
+        simulator.AdvanceTo(horizon_steps(scenario) * scenario.controller.period)
+    return root, time.perf_counter() - start
+
+
+@dataclasses.dataclass
+class _Stops:
+    """Where each sample of a run stopped, read from the supervisor's status log."""
+
+    steps: np.ndarray  # (B,) the first sample with a non-zero status, else the last logged
+    codes: np.ndarray  # (B,) that status (0: none)
+
+    @classmethod
+    def of(cls, status_log: np.ndarray) -> "_Stops":
+        stopped = status_log != 0.0  # (B, K+1)
+        any_stop = stopped.any(axis=1)
+        steps = np.where(any_stop, stopped.argmax(axis=1), status_log.shape[1] - 1)
+        codes = np.where(any_stop, status_log[np.arange(len(steps)), steps], 0.0)
+        return cls(steps.astype(int), codes.astype(int))
+
+    def failure(self, b: int) -> Status:
+        """The failure sample b stopped on (``RUNNING`` for none, or a convergence stop)."""
+        code = int(self.codes[b])
+        return Status.RUNNING if code in (0, int(Status.CONVERGED)) else Status(code)
+
+
+def _classify(loop: LoopSystems, failure: Status, error_norms, joint_limit_hits) -> Outcome:
+    """One sample's outcome from its error history (the rule of every run)."""
+    scenario = loop.scenario
+    goal_reachable = scara_goal_reachable(scenario, loop.X_WO) if scenario.is_scara else True
+    return classify_history(
+        failure,
+        error_norms,
+        scenario.controller.period,
+        horizon_steps(scenario),
+        scenario.convergence_tolerance,
+        goal_reachable,
+        int(joint_limit_hits),
+        error_floor(scenario),
+        settle=scenario.measurement.is_active,
+    )
+
+
 def simulate(
     scenario: Scenario, loop: LoopSystems | None = None, *, max_steps: int | None = None
 ) -> Result:
@@ -428,60 +378,35 @@ def simulate(
     Args:
         scenario: the scenario; it is validated first (a hand-built or edited ``Scenario`` with a
             bad value raises ``ScenarioError`` naming the field).
-        loop: the scenario's loop built by ``build_loop`` (with loggers), to reuse its systems;
-            default: built here.
+        loop: the scenario's loop built by ``build_loop`` (one sample, with loggers), to reuse
+            its systems; default: built here.
         max_steps: lifts the cap on control steps (``scenarios.LIMITS.max_steps``), as
             ``validate``'s keyword does.
     """
     validate(scenario, max_steps=max_steps)
     loop = build_loop(scenario) if loop is None else loop
-    period = scenario.controller.period
-    num_steps = int(round(scenario.duration / period))
-    simulator = Simulator(loop.diagram)
-    root = simulator.get_mutable_context()
-    loop.initialize(root)
-    supervisor_context = loop.supervisor.GetMyContextFromRoot(root)
-    start = time.perf_counter()
-    simulator.Initialize()
-    # The supervisor stops AdvanceTo at the first failing sample; Initialize does not stop, so
-    # the sample at t = 0 is checked here.
-    if loop.supervisor.status_code(supervisor_context) == 0.0:
-        simulator.AdvanceTo(num_steps * period)
-    wall_time = time.perf_counter() - start
-
+    if loop.batch_size != 1:
+        raise ValueError("simulate runs one sample: use simulate_batch for a batch loop")
+    root, wall_time = _run(loop)
+    num_steps = horizon_steps(scenario)
     logs = loop.logs(root)
     times = logs["X_WC"].sample_times()
     data = {name: log.data().T for name, log in logs.items()}
-    failure = Status.from_code(loop.supervisor.status_code(supervisor_context))
+    failure = _Stops.of(logs["status"].data()).failure(0)
     error_norms = np.linalg.norm(data["features"] - loop.desired_features, axis=1)
     joints = {}
-    goal_reachable = True
     if loop.robot_controller is not None:
         q = data["joint_positions"]
         # The command computed at each t_k (the robot controller's law is a pure function of the
         # logged twist and joints; the dynamic loop latches exactly this value at t_k).
-        commands = [
-            loop.robot_controller.joint_velocities(V, qk)
-            for V, qk in zip(data["camera_twist"], q, strict=True)
-        ]
+        qdot, flags, _ = loop.robot_controller.joint_velocities_batch(data["camera_twist"], q)
         joints = {
             "joint_positions": q,
-            "joint_velocity_commands": np.array([c[0] for c in commands]),
-            "limit_flags": np.array([[c[1], c[2]] for c in commands], dtype=float),
+            "joint_velocity_commands": qdot,
+            "limit_flags": flags,
         }
-        goal_reachable = scara_goal_reachable(scenario, loop.X_WO)
     joint_limit_hits = int(np.count_nonzero(joints["limit_flags"][:, 1])) if joints else 0
-    outcome = classify_history(
-        failure,
-        error_norms,
-        period,
-        num_steps,
-        scenario.convergence_tolerance,
-        goal_reachable,
-        joint_limit_hits,
-        error_floor(scenario),
-        settle=scenario.measurement.is_active,
-    )
+    outcome = _classify(loop, failure, error_norms, joint_limit_hits)
     status = outcome.status
     reason = _failure_reason(loop, root, outcome, error_norms, scenario, joint_limit_hits)
     return Result(
@@ -507,6 +432,106 @@ def simulate(
         ),
         **joints,
     )
+
+
+def simulate_batch(
+    scenario: Scenario,
+    X_errs: Sequence,
+    histories: bool = False,
+    loop: LoopSystems | None = None,
+    stop_converged: bool = True,
+    seeds=None,
+) -> BatchResult:
+    """Runs the scenario from every initial error at once, until every sample has stopped or the
+    scenario's duration is reached; each sample's outcome is its single ``simulate`` run's.
+
+    Args:
+        scenario: a validated scenario (free camera or kinematic SCARA, geometric vision).
+        X_errs: B initial errors (see ``loop.build_loop``); ignored when ``loop`` is given.
+        histories: keep every sample's poses, twists and features at every step.
+        loop: a loop built by ``build_loop`` with ``X_errs`` (with ``histories`` if asked for).
+        stop_converged: stop a sample once it has converged (ignored when ``loop`` is given, and
+            with a measurement model, whose runs converge when their error stays at the noise
+            floor to the end): its ``steps`` are then the sample it converged at, where
+            ``simulate`` runs to the horizon.
+        seeds: each sample's measurement seed (B; default: the scenario's for all).
+    """
+    if loop is None:
+        loop = build_loop(
+            scenario,
+            X_errs=X_errs,
+            histories=histories,
+            seeds=seeds,
+            stop_converged=stop_converged and not scenario.measurement.is_active,
+        )
+    root, wall_time = _run(loop)
+    B, nf = loop.batch_size, loop.controller.num_features
+    logs = loop.logs(root)
+    stops = _Stops.of(logs["status"].data())
+    if "error_norms" in logs:
+        error_log = logs["error_norms"].data()  # (B, K+1)
+    else:
+        features = logs["features"].data().reshape(nf, B, -1)
+        error_log = np.linalg.norm(features - loop.desired_features[:, None, None], axis=0)
+    hits = np.zeros(B, dtype=int)
+    if loop.robot_controller is not None:
+        if "limit_flags" in logs:
+            stopped_joints = logs["limit_flags"].data()[B:]  # (B, K+1): row 1 of each sample
+        else:
+            V = logs["camera_twist"].data().reshape(6, B, -1).transpose(2, 1, 0)
+            q = logs["joint_positions"].data().reshape(4, B, -1).transpose(2, 1, 0)
+            flags = loop.robot_controller.joint_velocities_batch(
+                V.reshape(-1, 6), q.reshape(-1, 4)
+            )[1]
+            stopped_joints = flags[:, 1].reshape(-1, B).T
+        for b in range(B):
+            hits[b] = np.count_nonzero(stopped_joints[b, : stops.steps[b] + 1])
+    outcomes = [
+        _classify(loop, stops.failure(b), error_log[b, : stops.steps[b] + 1], hits[b])
+        for b in range(B)
+    ]
+    features_port = loop.diagram.GetOutputPort("features")
+    result = BatchResult(
+        scenario=scenario,
+        status_codes=np.array([int(o.status) for o in outcomes], dtype=int),
+        steps=stops.steps,
+        initial_error_norms=np.array(loop.initial_error_norms),
+        final_error_norms=np.linalg.norm(
+            to_batch(features_port.Eval(root), nf) - loop.desired_features, axis=1
+        ),
+        final_x_WC=np.array(to_batch(loop.diagram.GetOutputPort("X_WC").Eval(root), 7)),
+        desired_features=loop.desired_features,
+        wall_time=wall_time,
+        joint_limit_hits=hits if scenario.is_scara else None,
+        end_steps=np.array([o.end_step for o in outcomes], dtype=int),
+        stop_codes=np.array([int(stops.failure(b)) for b in range(B)], dtype=int),
+        final_error_ratios=np.array([o.final_error_ratio for o in outcomes]),
+        contraction_rates=np.array(
+            [np.nan if o.contraction_rate is None else o.contraction_rate for o in outcomes]
+        ),
+        times_to_tolerance=np.array(
+            [np.nan if o.time_to_tolerance is None else o.time_to_tolerance for o in outcomes]
+        ),
+        seeds=loop.seeds,
+        error_norms=np.ascontiguousarray(error_log.T),
+    )
+    if "X_WC" in logs:
+        result.times = logs["X_WC"].sample_times()
+        # Logged columns are component-major port vectors: (width, B, K+1) -> (K+1, B, width).
+        for name, field, width in (
+            ("X_WC", "x_WC", 7),
+            ("camera_twist", "twists", 6),
+            ("features", "features", nf),
+            *([("joint_positions", "joint_positions", 4)] if scenario.is_scara else []),
+        ):
+            data = logs[name].data().reshape(width, B, -1).transpose(2, 1, 0)
+            setattr(result, field, np.ascontiguousarray(data))
+        # A stopped sample's rows after its stop are not part of its run: its pose (and joints)
+        # stay, and its twist is zero there (the IBVS law may still command one when the arm
+        # stopped it).
+        after_stop = np.arange(len(result.times))[:, None] > stops.steps[None, :]
+        result.twists[after_stop] = 0.0
+    return result
 
 
 def _true_features(loop: LoopSystems, x_WC: np.ndarray) -> np.ndarray:

@@ -7,9 +7,8 @@ image-plane coordinates ``x = f X / Z``, ``y = f Y / Z`` of ``p_CoP_C = (X, Y, Z
 p_CoOo_C``, in the feature order ``s = (x1, y1, ..., xn, yn)``.
 
 The estimate minimises the reprojection error ``sum_i |proj(p_CP_i) - s_i|^2`` (the maximum
-likelihood estimate under independent isotropic Gaussian image noise) with scipy's
-Levenberg-Marquardt (``least_squares(method="lm")``, MINPACK) and the analytic Jacobian. The
-unknown is a correction ``xi = (delta, phi)`` at a seed pose X_CO^0::
+likelihood estimate under independent isotropic Gaussian image noise) by Levenberg-Marquardt with
+the analytic Jacobian. The unknown is a correction ``xi = (delta, phi)`` at a seed pose X_CO^0::
 
     p_CP(xi) = exp([phi]x) p_CP^0 + delta,    i.e.  X_CO(xi) = (exp([phi]x), delta) X_CO^0,
 
@@ -17,6 +16,20 @@ a chart of SE(3) centred at the seed whose differential at 0 is the twist (v, w)
 acting on the points in C; at xi = 0 the residual's Jacobian is ``-L(s, Z)``, minus the monocular
 interaction matrix (a camera twist V moves the points by ``-v - w x p``). The rotation uses the
 SE(3) exponential's coefficients of ``se3`` (exact, with their small-angle series).
+
+One solver for one image and for B images: ``refine_pose_batch`` runs the iteration on every
+sample at once (numpy over the batch axis; per-sample damping, acceptance and convergence, and a
+sample that has converged leaves the active set), and ``refine_pose`` is its B = 1 case. Every
+operation acts on each sample's rows alone, so a sample's iterates do not depend on the batch it is
+in. The iteration (Nielsen's damping schedule, Madsen, Nielsen & Tingleff, "Methods for non-linear
+least squares problems", 2004, sec. 3.2): solve ``(J^T J + mu I) h = -J^T r``, try ``xi + h``,
+keep it if the cost drops (then mu shrinks by up to 3, by the gain ratio), else grow mu. It runs
+to round-off (an exact image gives the pose to ~1e-15, which finite differences of the loop rely
+on): a sample stops when its step is below ``SOLVER_TOLERANCE`` in absolute terms (m and rad) or
+when a rejected step's predicted decrease is below ``SOLVER_TOLERANCE`` of the cost (the cost
+cannot decrease further), and gives up, not converged, at its budget of residual evaluations.
+A trial step with a non-finite residual (a point at Z = 0) is rejected like one that raises the
+cost; a seed whose residual is not finite is not refined (not converged, rms inf).
 
 Seeds. Tracking seeds each sample with the previous estimate. Without one (the first sample):
 the desired pose X_CO* (known a priori, as ``mono_desired`` assumes) and, where the points allow
@@ -40,21 +53,24 @@ test_pose_estimation.py measures both). Float only.
 import dataclasses
 
 import numpy as np
-from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RotationMatrix
-from scipy.optimize import least_squares
 
-from drake_ibvs.geometry.se3 import _screw_coefficients
+from drake_ibvs.geometry.se3 import _screw_coefficients_batch
 
 # Points are coplanar when their spread off their best-fit plane is below this fraction of their
 # largest spread (the homography then applies; round-off of a planar target is ~1e-16).
 COPLANAR_TOLERANCE = 1e-9
-# Levenberg-Marquardt's tolerances: the refinement runs to round-off (an exact image gives the
-# pose to ~1e-15), so finite differences of the loop through it stay accurate.
+# Levenberg-Marquardt's tolerance: on the step (m and rad, absolute: a seed is often exact, xi = 0
+# when the loop has converged, where a relative test never holds) and on a rejected step's
+# predicted decrease relative to the cost. The refinement runs to round-off (an exact image gives
+# the pose to ~1e-15), so finite differences of the loop through it stay accurate.
 SOLVER_TOLERANCE = 1e-15
 # The most residual evaluations of one refinement (a converging refinement from a previous
 # sample's estimate needs fewer than ten).
 MAX_EVALUATIONS = 100
+# The first damping as a fraction of the largest diagonal entry of J^T J: nearly Gauss-Newton (a
+# seed from the previous sample is close); a seed far off costs a few rejected steps.
+INITIAL_DAMPING = 1e-6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,127 +105,386 @@ class PoseEstimate:
         return np.concatenate([[q.w(), q.x(), q.y(), q.z()], self.p_CO])
 
     def failure(self, min_depth: float, max_rms_residual: float) -> str | None:
-        """Why this estimate cannot be used (a sentence), or None: the solver did not converge, a
-        point is nearer than ``min_depth`` (m), or the rms residual is above ``max_rms_residual``
-        (m on the image plane)."""
-        if not self.converged:
-            return (
-                f"the pose estimate did not converge in {self.evaluations} evaluations "
-                f"(rms reprojection residual {self.rms_residual:.3g} m)"
+        """Why this estimate cannot be used (a sentence), or None: ``PoseEstimates.failures``'s
+        rule (the solver did not converge, a point is nearer than ``min_depth`` (m), or the rms
+        residual is above ``max_rms_residual`` (m on the image plane))."""
+        return PoseEstimates.stack([self]).failures(min_depth, max_rms_residual)[1][0]
+
+
+@dataclasses.dataclass(frozen=True)
+class PoseEstimates:
+    """The poses of the target in the camera frame from B images (``PoseEstimate``'s fields with
+    a leading batch axis).
+
+    Attributes:
+        R_CO: (B, 3, 3).
+        p_CO: (B, 3) (m).
+        depths: (B, n) (m).
+        rms_residual: (B,) (m on the image plane; inf where the residual is not finite).
+        converged: (B,) bool.
+        evaluations: (B,) int.
+    """
+
+    R_CO: np.ndarray
+    p_CO: np.ndarray
+    depths: np.ndarray
+    rms_residual: np.ndarray
+    converged: np.ndarray
+    evaluations: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.rms_residual)
+
+    def __getitem__(self, b) -> PoseEstimate:
+        return PoseEstimate(
+            R_CO=self.R_CO[b].copy(),
+            p_CO=self.p_CO[b].copy(),
+            depths=self.depths[b].copy(),
+            rms_residual=float(self.rms_residual[b]),
+            converged=bool(self.converged[b]),
+            evaluations=int(self.evaluations[b]),
+        )
+
+    @staticmethod
+    def stack(estimates) -> "PoseEstimates":
+        """The batch of a sequence of ``PoseEstimate``."""
+        fields = [f.name for f in dataclasses.fields(PoseEstimate)]
+        return PoseEstimates(
+            **{name: np.array([getattr(e, name) for e in estimates]) for name in fields}
+        )
+
+    def take(self, index) -> "PoseEstimates":
+        """The estimates at ``index`` (an integer array or a mask over the batch)."""
+        return PoseEstimates(
+            **{f.name: getattr(self, f.name)[index] for f in dataclasses.fields(self)}
+        )
+
+    @property
+    def pose_vectors(self) -> np.ndarray:
+        """(B, 7) ``[qw, qx, qy, qz, px, py, pz]`` of every X_CO (``PoseEstimate.pose_vector``)."""
+        return np.concatenate([_quaternions(self.R_CO), self.p_CO], axis=1)
+
+    def failures(self, min_depth: float, max_rms_residual: float) -> tuple:
+        """Which estimates can be used, and why the others cannot.
+
+        An estimate is refused when the solver did not converge, else when a point is nearer than
+        ``min_depth`` (m), else when the rms residual is above ``max_rms_residual`` (m on the
+        image plane).
+
+        Returns:
+            ``(ok, reasons)``: ok (B,) bool, and per sample a sentence (None where ok).
+        """
+        B = len(self)
+        nearest = np.argmin(self.depths, axis=1)  # the first NaN, if any
+        nearest_depth = self.depths[np.arange(B), nearest]
+        not_converged = ~self.converged
+        too_near = self.converged & ~(nearest_depth > min_depth)
+        too_far_off = self.converged & ~too_near & ~(self.rms_residual <= max_rms_residual)
+        reasons = [None] * B
+        for b in np.flatnonzero(not_converged):
+            reasons[b] = (
+                f"the pose estimate did not converge in {self.evaluations[b]} evaluations "
+                f"(rms reprojection residual {self.rms_residual[b]:.3g} m)"
             )
-        i = int(np.argmin(self.depths))
-        if not self.depths[i] > min_depth:
-            return (
-                f"the pose estimate puts target point {i + 1} at depth Z = {self.depths[i]:.4g} m, "
-                f"nearer than camera.min_depth = {min_depth:g} m"
+        for b in np.flatnonzero(too_near):
+            reasons[b] = (
+                f"the pose estimate puts target point {nearest[b] + 1} at depth "
+                f"Z = {nearest_depth[b]:.4g} m, nearer than camera.min_depth = {min_depth:g} m"
             )
-        if not self.rms_residual <= max_rms_residual:
-            return (
-                f"the pose estimate's rms reprojection residual {self.rms_residual:.3g} m is above "
-                f"the bound {max_rms_residual:.3g} m (the image is not the target's)"
+        for b in np.flatnonzero(too_far_off):
+            reasons[b] = (
+                f"the pose estimate's rms reprojection residual {self.rms_residual[b]:.3g} m is "
+                f"above the bound {max_rms_residual:.3g} m (the image is not the target's)"
             )
-        return None
+        return ~(not_converged | too_near | too_far_off), reasons
+
+
+def _quaternions(R):
+    """(B, 4) ``[w, x, y, z]`` of rotation matrices (B, 3, 3): Drake's
+    ``RotationMatrix.ToQuaternion`` (simbody's branches on the largest of the trace and the
+    diagonal, then w >= 0 and unit norm), on the batch."""
+    M = [[R[:, i, j] for j in range(3)] for i in range(3)]
+    trace = M[0][0] + M[1][1] + M[2][2]
+    by_trace = (trace >= M[0][0]) & (trace >= M[1][1]) & (trace >= M[2][2])
+    by_x = ~by_trace & (M[0][0] >= M[1][1]) & (M[0][0] >= M[2][2])
+    by_y = ~by_trace & ~by_x & (M[1][1] >= M[2][2])
+    candidates = (
+        (1.0 + trace, M[2][1] - M[1][2], M[0][2] - M[2][0], M[1][0] - M[0][1]),
+        (M[2][1] - M[1][2], 1.0 - (trace - 2.0 * M[0][0]), M[0][1] + M[1][0], M[0][2] + M[2][0]),
+        (M[0][2] - M[2][0], M[0][1] + M[1][0], 1.0 - (trace - 2.0 * M[1][1]), M[1][2] + M[2][1]),
+        (M[1][0] - M[0][1], M[0][2] + M[2][0], M[1][2] + M[2][1], 1.0 - (trace - 2.0 * M[2][2])),
+    )
+    q = np.select([by_trace, by_x, by_y], [np.stack(c, axis=1) for c in candidates[:3]])
+    q = np.where((by_trace | by_x | by_y)[:, None], q, np.stack(candidates[3], axis=1))
+    scale = np.where(q[:, 0] < 0.0, -1.0, 1.0) / np.sqrt(np.sum(q * q, axis=1))
+    return q * scale[:, None]
+
+
+def poses_from_vectors(x) -> tuple:
+    """``(R_CO (B, 3, 3), p_CO (B, 3))`` of pose 7-vectors ``[q; p]`` (B, 7) (each quaternion is
+    normalised; Drake's quaternion-to-matrix formula)."""
+    x = np.asarray(x, dtype=float)
+    q = x[:, :4] / np.sqrt(np.sum(x[:, :4] ** 2, axis=1))[:, None]
+    w, qx, qy, qz = q.T
+    s = 2.0 / (w * w + qx * qx + qy * qy + qz * qz)
+    sx, sy, sz = s * qx, s * qy, s * qz
+    swx, swy, swz = sx * w, sy * w, sz * w
+    sxx, sxy, sxz = sx * qx, sy * qx, sz * qx
+    syy, syz, szz = sy * qy, sz * qy, sz * qz
+    R = np.stack([
+        1.0 - syy - szz, sxy - swz, sxz + swy,
+        sxy + swz, 1.0 - sxx - szz, syz - swx,
+        sxz - swy, syz + swx, 1.0 - sxx - syy,
+    ], axis=1).reshape(-1, 3, 3)  # fmt: skip
+    return R, x[:, 4:].copy()
 
 
 def pose_from_vector(x) -> tuple:
     """``(R_CO, p_CO)`` of a pose 7-vector ``[q; p]`` (the quaternion is normalised)."""
-    x = np.asarray(x, dtype=float)
-    q = x[:4] / np.linalg.norm(x[:4])
-    return RotationMatrix(Quaternion(q)).matrix(), x[4:].copy()
+    R, p = poses_from_vectors(np.asarray(x, dtype=float)[None])
+    return R[0], p[0]
+
+
+def _points_in_camera(p_OP, R_CO, p_CO) -> np.ndarray:
+    """(B, n, 3) ``p_CoP_C`` of the model points seen from B poses."""
+    return np.asarray(p_OP, dtype=float) @ R_CO.transpose(0, 2, 1) + p_CO[:, None, :]
+
+
+def _image(p_CP, f) -> np.ndarray:
+    """(B, 2n) monocular features of points in C (B, n, 3)."""
+    return (f * p_CP[..., :2] / p_CP[..., 2:]).reshape(len(p_CP), -1)
+
+
+def project_batch(p_OP, R_CO, p_CO, f) -> np.ndarray:
+    """Monocular features (B, 2n) of the model points seen from B poses (R_CO (B, 3, 3), p_CO
+    (B, 3))."""
+    return _image(_points_in_camera(p_OP, np.asarray(R_CO), np.asarray(p_CO)), f)
 
 
 def project(p_OP, R_CO, p_CO, f) -> np.ndarray:
     """Monocular features ``(x1, y1, ...)`` (2n) of the model points seen from X_CO."""
-    p_CP = np.asarray(p_OP, dtype=float) @ np.asarray(R_CO).T + p_CO
-    return (f * p_CP[:, :2] / p_CP[:, 2:]).reshape(-1)
+    return project_batch(p_OP, np.asarray(R_CO)[None], np.asarray(p_CO)[None], f)[0]
 
 
-def _exp_and_left_jacobian(phi):
-    """(exp([phi]x), SO(3)'s left Jacobian J_l(phi)), 3 x 3 each, with se3's screw coefficients
-    (Python scalars: on 3 x 3 they are several times faster than numpy's small-array calls)."""
-    wx, wy, wz = float(phi[0]), float(phi[1]), float(phi[2])
-    half_cos, half_sinc, a, b = _screw_coefficients(wx * wx + wy * wy + wz * wz)
+# The skew matrix [phi]x, row-major, as phi @ _SKEW (each entry is +-1 times one component: exact).
+_SKEW = np.zeros((3, 9))
+_SKEW[2, 1] = _SKEW[1, 6] = _SKEW[0, 5] = -1.0
+_SKEW[1, 2] = _SKEW[2, 3] = _SKEW[0, 7] = 1.0
+_IDENTITY = np.eye(3).reshape(9)
+
+
+def _exp_and_left_jacobian_batch(phi):
+    """(exp([phi]x), SO(3)'s left Jacobian J_l(phi)), (B, 3, 3) each, of rotation vectors phi
+    (B, 3), with se3's screw coefficients: ``I + c1 [phi]x + c2 [phi]x^2`` with (c1, c2) =
+    (sin theta / theta, a) and (a, b)."""
+    wx, wy, wz = phi[:, 0], phi[:, 1], phi[:, 2]
+    theta2 = wx * wx + wy * wy + wz * wz
+    half_cos, half_sinc, a, b = _screw_coefficients_batch(theta2)
     c = 2.0 * half_cos * half_sinc  # sin(theta) / theta
+    K = phi @ _SKEW
     # [phi]x^2 = phi phi^T - theta^2 I.
-    xx, yy, zz, xy, xz, yz = wx * wx, wy * wy, wz * wz, wx * wy, wx * wz, wy * wz
-    K2 = ((-yy - zz, xy, xz), (xy, -xx - zz, yz), (xz, yz, -xx - yy))
-    K = ((0.0, -wz, wy), (wz, 0.0, -wx), (-wy, wx, 0.0))
-
-    def matrix(k1, k2):
-        return np.array([
-            [(i == j) + k1 * K[i][j] + k2 * K2[i][j] for j in range(3)] for i in range(3)
-        ])  # fmt: skip
-
-    return matrix(c, a), matrix(a, b)
+    K2 = (phi[:, :, None] * phi[:, None, :]).reshape(-1, 9) - theta2[:, None] * _IDENTITY
+    k1 = np.stack([c, a], axis=1)[:, :, None]
+    k2 = np.stack([a, b], axis=1)[:, :, None]
+    both = (_IDENTITY + k1 * K[:, None, :] + k2 * K2[:, None, :]).reshape(-1, 2, 3, 3)
+    return both[:, 0], both[:, 1]
 
 
 class _Refinement:
-    """The residual and its Jacobian in the chart at one seed (``fun`` and ``jac`` of
-    ``least_squares``; the Jacobian reuses the residual's evaluation at the same point).
+    """The residuals and their Jacobians in the charts at B seeds.
 
-    The solver's coordinates are ``z = xi + 1``: MINPACK's step test is relative to ``|z|``, and a
-    seed is often exact (xi = 0 when the loop has converged), where a relative test on xi never
-    holds; offset by one it is an absolute test on the step (m and rad).
+    Args:
+        p_CP_seed: (B, n, 3) the model points seen from each seed, p_CP^0 (m).
+        s: (B, 2n) the measured features (m on the image plane).
+        f: the focal length (m).
     """
-
-    OFFSET = 1.0
 
     def __init__(self, p_CP_seed, s, f):
         self.p0 = p_CP_seed
         self.s = s
         self.f = f
-        self._z = None
 
-    def fun(self, z):
-        x = z - self.OFFSET
-        R, J_l = _exp_and_left_jacobian(x[3:])
-        q = self.p0 @ R.T  # exp([phi]x) p0
-        p = q + x[:3]
-        inv_Z = 1.0 / p[:, 2]
-        uv = p[:, :2] * inv_Z[:, None]  # (X/Z, Y/Z)
-        self._z, self._state = z.copy(), (R, J_l, q, inv_Z, uv)
-        return self.f * uv.reshape(-1) - self.s
+    def take(self, index) -> "_Refinement":
+        """The refinement of the samples at ``index``."""
+        return _Refinement(self.p0[index], self.s[index], self.f)
 
-    def jac(self, z):
-        if self._z is None or not np.array_equal(z, self._z):
-            self.fun(z)
-        _, J_l, q, inv_Z, uv = self._state
-        n = len(q)
+    def evaluate(self, xi):
+        """(residuals (B, 2n), the parts the Jacobian reuses) at the corrections xi (B, 6)."""
+        R, J_l = _exp_and_left_jacobian_batch(xi[:, 3:])
+        q = self.p0 @ R.transpose(0, 2, 1)  # exp([phi]x) p0
+        p = q + xi[:, None, :3]
+        inv_Z = 1.0 / p[..., 2]
+        uv = p[..., :2] * inv_Z[..., None]  # (X/Z, Y/Z)
+        return self.f * uv.reshape(len(xi), -1) - self.s, (J_l, q, inv_Z, uv)
+
+    def jacobian_of(self, parts) -> np.ndarray:
+        """(B, 2n, 6) the residuals' Jacobians from ``evaluate``'s parts."""
+        J_l, q, inv_Z, uv = parts
+        B, n = inv_Z.shape
         fz = self.f * inv_Z
-        u, v = uv[:, 0], uv[:, 1]
-        q1, q2, q3 = q[:, 0], q[:, 1], q[:, 2]
-        # Rows per point: d_x = (f/Z)(1, 0, -u), d_y = (f/Z)(0, 1, -v) (d proj / d p); d p / d delta
-        # = I and d p / d phi = -[q]x J_l(phi), where d^T [q]x = (d x q)^T.
-        J = np.zeros((n, 2, 6))
-        J[:, 0, 0] = J[:, 1, 1] = fz
-        J[:, 0, 2] = -fz * u
-        J[:, 1, 2] = -fz * v
-        J[:, 0, 3] = -fz * u * q2
-        J[:, 0, 4] = fz * (u * q1 + q3)
-        J[:, 0, 5] = -fz * q2
-        J[:, 1, 3] = -fz * (q3 + v * q2)
-        J[:, 1, 4] = fz * v * q1
-        J[:, 1, 5] = fz * q1
-        J = J.reshape(2 * n, 6)
-        J[:, 3:] = J[:, 3:] @ J_l
-        return J
+        # d proj / d p per point: rows (f/Z)(1, 0, -u) and (f/Z)(0, 1, -v); d p / d delta = I.
+        d = np.zeros((B, n, 2, 3))
+        d[..., 0, 0] = d[..., 1, 1] = fz
+        d[..., 2] = -fz[..., None] * uv
+        # d p / d phi = -[q]x J_l(phi), and -d^T [q]x = (q x d)^T.
+        q = q[:, :, None, :]
+        q_cross_d = q[..., [1, 2, 0]] * d[..., [2, 0, 1]] - q[..., [2, 0, 1]] * d[..., [1, 2, 0]]
+        rotation = q_cross_d.reshape(B, 2 * n, 3) @ J_l
+        return np.concatenate([d.reshape(B, 2 * n, 3), rotation], axis=2)
 
-    def pose(self, z):
-        """(exp([phi]x), delta) at the solver's z."""
-        x = z - self.OFFSET
-        return _exp_and_left_jacobian(x[3:])[0], x[:3]
+    def normal_equations(self, residual, parts):
+        """(J^T J (B, 6, 6), J^T r (B, 6)) at ``evaluate``'s point."""
+        J = self.jacobian_of(parts)
+        Jt = J.transpose(0, 2, 1)
+        return Jt @ J, (Jt @ residual[..., None])[..., 0]
+
+    def residual(self, xi) -> np.ndarray:
+        """(B, 2n) the residuals at the corrections xi (B, 6)."""
+        return self.evaluate(xi)[0]
+
+    def jacobian(self, xi) -> np.ndarray:
+        """(B, 2n, 6) the residuals' Jacobians at the corrections xi (B, 6)."""
+        return self.jacobian_of(self.evaluate(xi)[1])
 
 
 def residual_jacobian(p_OP, R_CO, p_CO, f) -> np.ndarray:
     """The reprojection residual's Jacobian (2n x 6) in the chart at X_CO, at xi = 0 (equal to
     ``-mono_interaction_matrix`` at the projected features and true depths)."""
     p_CP = np.asarray(p_OP, dtype=float) @ np.asarray(R_CO).T + p_CO
-    refinement = _Refinement(p_CP, np.zeros(2 * len(p_CP)), f)
-    return refinement.jac(np.full(6, refinement.OFFSET))
+    refinement = _Refinement(p_CP[None], np.zeros((1, 2 * len(p_CP))), f)
+    return refinement.jacobian(np.zeros((1, 6)))[0]
+
+
+def _cost(residual):
+    """Half the squared norm of each row (inf where a residual is not finite)."""
+    cost = 0.5 * np.sum(residual * residual, axis=1)
+    return np.where(np.isfinite(cost), cost, np.inf)
+
+
+def _levenberg_marquardt(refinement: _Refinement, max_evaluations: int):
+    """The corrections xi (B, 6) minimising the residuals, from xi = 0.
+
+    Returns:
+        (xi, converged (B,) bool, evaluations (B,) int).
+    """
+    B = len(refinement.s)
+    xi_out = np.zeros((B, 6))
+    converged = np.zeros(B, dtype=bool)
+    evaluations = np.ones(B, dtype=np.int64)
+    xi = np.zeros((B, 6))
+    residual, parts = refinement.evaluate(xi)
+    cost = _cost(residual)
+    index = np.flatnonzero(np.isfinite(cost))  # the active samples
+    if len(index) < B:  # a seed with a point at Z = 0: not refined (rms inf)
+        refinement, xi, residual, cost = (
+            refinement.take(index),
+            xi[index],
+            residual[index],
+            cost[index],
+        )
+        parts = tuple(part[index] for part in parts)
+    H, g = refinement.normal_equations(residual, parts)
+    mu = INITIAL_DAMPING * np.max(np.diagonal(H, axis1=1, axis2=2), axis=1)
+    nu = np.full(len(index), 2.0)
+    used = 1
+    eye = np.eye(6)
+
+    def finish(done, ok, xi_done):
+        """Records the samples ``done`` (a mask over the active ones) and drops them."""
+        nonlocal index, refinement, xi, cost, H, g, mu, nu
+        xi_out[index[done]] = xi_done
+        converged[index[done]] = ok
+        evaluations[index[done]] = used
+        keep = ~done
+        index, refinement, xi, cost = index[keep], refinement.take(keep), xi[keep], cost[keep]
+        H, g, mu, nu = H[keep], g[keep], mu[keep], nu[keep]
+        return keep
+
+    while len(index):
+        try:
+            h = -np.linalg.solve(H + mu[:, None, None] * eye, g[..., None])[..., 0]
+        except np.linalg.LinAlgError:  # a singular matrix (degenerate points): least squares
+            h = -(np.linalg.pinv(H + mu[:, None, None] * eye) @ g[..., None])[..., 0]
+        step = np.max(np.abs(h), axis=1)
+        small = step <= SOLVER_TOLERANCE  # converged: the step is at round-off; take it
+        broken = ~np.isfinite(step)
+        stop = small | broken | (used >= max_evaluations)
+        if stop.any():
+            ok = small[stop]
+            keep = finish(stop, ok, xi[stop] + np.where(ok[:, None], h[stop], 0.0))
+            h = h[keep]
+            if not len(index):
+                break
+        residual, parts = refinement.evaluate(xi + h)
+        used += 1
+        cost_trial = _cost(residual)
+        decrease = cost - cost_trial
+        predicted = 0.5 * np.sum(h * (mu[:, None] * h - g), axis=1)
+        accept = decrease > 0.0  # False for a non-finite trial
+        # Nielsen's schedule: shrink mu by the gain ratio on success, grow it faster each failure.
+        gain_ratio = decrease / predicted
+        mu = np.where(accept, mu * np.fmax(1.0 / 3.0, 1.0 - (2.0 * gain_ratio - 1.0) ** 3), mu * nu)
+        nu = np.where(accept, 2.0, 2.0 * nu)
+        stuck = ~accept & (predicted <= SOLVER_TOLERANCE * cost)  # no decrease left to find
+        if accept.any():
+            H_trial, g_trial = refinement.normal_equations(residual, parts)
+            if accept.all():
+                xi, cost, H, g = xi + h, cost_trial, H_trial, g_trial
+            else:
+                xi = np.where(accept[:, None], xi + h, xi)
+                cost = np.where(accept, cost_trial, cost)
+                H = np.where(accept[:, None, None], H_trial, H)
+                g = np.where(accept[:, None], g_trial, g)
+        if stuck.any():
+            finish(stuck, True, xi[stuck])
+    return xi_out, converged, evaluations
+
+
+def refine_pose_batch(
+    p_OP, s, f, R_seed, p_seed, max_evaluations: int = MAX_EVALUATIONS
+) -> PoseEstimates:
+    """The poses minimising the reprojection errors of B images, by Levenberg-Marquardt from one
+    seed X_CO^0 each (every sample as ``refine_pose`` alone would give it).
+
+    Args:
+        p_OP: (n, 3) the model points in O (m), n >= 3.
+        s: (B, 2n) the measured features ``(x1, y1, ...)`` of each image (m on the image plane).
+        f: the focal length (m).
+        R_seed, p_seed: the seeds' R_CO (B, 3, 3) and p_CO (B, 3).
+        max_evaluations: each sample's budget of residual evaluations.
+
+    Returns:
+        ``PoseEstimates``.
+    """
+    p_OP = np.asarray(p_OP, dtype=float)
+    s = np.asarray(s, dtype=float)
+    R_seed = np.asarray(R_seed, dtype=float)
+    p_seed = np.asarray(p_seed, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        p_CP_seed = _points_in_camera(p_OP, R_seed, p_seed)
+        xi, converged, evaluations = _levenberg_marquardt(
+            _Refinement(p_CP_seed, s, f), max_evaluations
+        )
+        R_correction, _ = _exp_and_left_jacobian_batch(xi[:, 3:])
+        R = R_correction @ R_seed  # orthonormal to round-off (a tracker stores it as a quaternion)
+        p = (R_correction @ p_seed[..., None])[..., 0] + xi[:, :3]
+        p_CP = _points_in_camera(p_OP, R, p)
+        residual = _image(p_CP, f) - s
+        finite = np.all(np.isfinite(residual), axis=1)
+        rms = np.where(finite, np.sqrt(np.mean(residual * residual, axis=1)), np.inf)
+    return PoseEstimates(
+        R_CO=R,
+        p_CO=p,
+        depths=p_CP[..., 2],
+        rms_residual=rms,
+        converged=converged & finite,
+        evaluations=evaluations,
+    )
 
 
 def refine_pose(p_OP, s, f, R_seed, p_seed, max_evaluations: int = MAX_EVALUATIONS):
-    """The pose minimising the reprojection error, by Levenberg-Marquardt from a seed X_CO^0.
+    """The pose minimising the reprojection error, by Levenberg-Marquardt from a seed X_CO^0
+    (``refine_pose_batch`` of one image).
 
     Args:
         p_OP: (n, 3) the model points in O (m), n >= 3.
@@ -221,36 +496,10 @@ def refine_pose(p_OP, s, f, R_seed, p_seed, max_evaluations: int = MAX_EVALUATIO
     Returns:
         a ``PoseEstimate``.
     """
-    p_OP = np.asarray(p_OP, dtype=float)
-    s = np.asarray(s, dtype=float)
-    R_seed = np.asarray(R_seed, dtype=float)
-    p_CP_seed = p_OP @ R_seed.T + p_seed
-    refinement = _Refinement(p_CP_seed, s, f)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        solution = least_squares(
-            refinement.fun,
-            np.full(6, refinement.OFFSET),
-            jac=refinement.jac,
-            method="lm",
-            xtol=SOLVER_TOLERANCE,
-            ftol=SOLVER_TOLERANCE,
-            gtol=SOLVER_TOLERANCE,
-            max_nfev=max_evaluations,
-        )
-    R_correction, delta = refinement.pose(solution.x)
-    R = R_correction @ R_seed  # orthonormal to round-off (a tracker stores it as a quaternion)
-    p = R_correction @ p_seed + delta
-    p_CP = p_OP @ R.T + p
-    residual = project(p_OP, R, p, f) - s
-    finite = bool(np.all(np.isfinite(residual)))
-    return PoseEstimate(
-        R_CO=R,
-        p_CO=p,
-        depths=p_CP[:, 2],
-        rms_residual=float(np.sqrt(np.mean(residual**2))) if finite else float("inf"),
-        converged=bool(solution.status > 0) and finite,
-        evaluations=int(solution.nfev),
-    )
+    s = np.asarray(s, dtype=float)[None]
+    R_seed = np.asarray(R_seed, dtype=float)[None]
+    p_seed = np.asarray(p_seed, dtype=float)[None]
+    return refine_pose_batch(p_OP, s, f, R_seed, p_seed, max_evaluations)[0]
 
 
 # ---- linear initialisation ------------------------------------------------------------------------
@@ -333,10 +582,66 @@ def linear_pose(p_OP, s, f):
     return R, P[:, 3] / scale
 
 
+def _keep_better(estimates: PoseEstimates, best, owners, candidates) -> None:
+    """Moves ``best[owners]`` to ``candidates`` (indices into ``estimates``) where the candidate
+    is better: every depth positive first, then the lower rms residual (a tie keeps the
+    incumbent, the earlier seed)."""
+    behind = ~np.all(estimates.depths > 0.0, axis=1)
+    rms = estimates.rms_residual
+    incumbents = best[owners]
+    better = (behind[candidates] < behind[incumbents]) | (
+        (behind[candidates] == behind[incumbents]) & (rms[candidates] < rms[incumbents])
+    )
+    best[owners[better]] = candidates[better]
+
+
+def estimate_pose_batch(
+    p_OP, s, f, R_seeds, p_seeds, linear=True, max_evaluations: int = MAX_EVALUATIONS
+) -> PoseEstimates:
+    """Per image, the better of the refinement from its seed and (where ``linear`` and the points
+    allow one) the refinement from ``linear_pose``: every depth positive first, then the lowest
+    rms residual; a tie keeps the seed's.
+
+    Args:
+        p_OP: (n, 3) the model points in O (m).
+        s: (B, 2n) the measured features of each image (m on the image plane).
+        f: the focal length (m).
+        R_seeds, p_seeds: one seed per image (the previous estimate, the desired pose, ...):
+            R_CO (B, 3, 3), p_CO (B, 3).
+        linear: bool, or (B,) bool: which images also refine from the closed-form pose.
+        max_evaluations: each refinement's budget of residual evaluations.
+
+    Returns:
+        ``PoseEstimates``, one per image.
+    """
+    s = np.asarray(s, dtype=float)
+    R_seeds = np.asarray(R_seeds, dtype=float)
+    p_seeds = np.asarray(p_seeds, dtype=float)
+    B = len(s)
+    owners, closed_forms = [], []
+    for b in np.flatnonzero(np.broadcast_to(np.asarray(linear, dtype=bool), (B,))):
+        closed_form = linear_pose(p_OP, s[b], f)  # per image: only a run's first sample has one
+        if closed_form is not None:
+            owners.append(b)
+            closed_forms.append(closed_form)
+    owners = np.array(owners, dtype=np.int64)
+    if len(owners):
+        s = np.concatenate([s, s[owners]])
+        R_seeds = np.concatenate([R_seeds, [R for R, _ in closed_forms]])
+        p_seeds = np.concatenate([p_seeds, [p for _, p in closed_forms]])
+    estimates = refine_pose_batch(p_OP, s, f, R_seeds, p_seeds, max_evaluations)
+    if not len(owners):
+        return estimates
+    best = np.arange(B)
+    _keep_better(estimates, best, owners, B + np.arange(len(owners)))
+    return estimates.take(best)
+
+
 def estimate_pose(p_OP, s, f, seeds, *, linear: bool = True, max_evaluations=MAX_EVALUATIONS):
     """The best of the refinements from each seed (and, with ``linear``, from ``linear_pose``).
 
     Best: every depth positive first, then the lowest rms residual; ties keep the earlier seed.
+    The refinements run as one batch (``refine_pose_batch``).
 
     Args:
         seeds: a sequence of ``(R_CO, p_CO)`` (the previous estimate, the desired pose, ...).
@@ -352,10 +657,16 @@ def estimate_pose(p_OP, s, f, seeds, *, linear: bool = True, max_evaluations=MAX
             seeds.append(closed_form)
     if not seeds:
         raise ValueError("estimate_pose needs a seed (or linear=True with enough points)")
-    best = None
-    for R, p in seeds:
-        estimate = refine_pose(p_OP, s, f, R, p, max_evaluations)
-        key = (not bool(np.all(estimate.depths > 0.0)), estimate.rms_residual)
-        if best is None or key < best[0]:
-            best = (key, estimate)
-    return best[1]
+    s = np.asarray(s, dtype=float)
+    estimates = refine_pose_batch(
+        p_OP,
+        np.tile(s, (len(seeds), 1)),
+        f,
+        np.array([R for R, _ in seeds], dtype=float),
+        np.array([p for _, p in seeds], dtype=float),
+        max_evaluations,
+    )
+    best = np.zeros(1, dtype=np.int64)
+    for k in range(1, len(seeds)):
+        _keep_better(estimates, best, np.zeros(1, dtype=np.int64), np.array([k]))
+    return estimates[best[0]]

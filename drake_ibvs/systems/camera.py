@@ -16,12 +16,15 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import ImageSensor  # noqa: F401 (re-exported: part of the camera's API)
+from drake_ibvs.laws.view import ViewRule, project
+from drake_ibvs.systems.ports import from_batch, to_batch
 
 
 @TemplateSystem.define("GeometricCamera_", T_list=[float, AutoDiffXd])
 def GeometricCamera_(T):
     class Impl(LeafSystem_[T]):
-        """Projects the target's points into a stereo head (or one camera) at the pose X_WC.
+        """Projects the target's points into a stereo head (or one camera) at the pose X_WC, for
+        B samples (B = 1: one run).
 
         .. pydrake_system::
 
@@ -35,7 +38,7 @@ def GeometricCamera_(T):
             - in_view
 
         What a camera measures; the ``GeometricFeatureExtractor`` turns it into the controller's
-        features.
+        features. Ports carry B samples component-major (``systems.ports``); per sample:
 
         - ``X_WC``: the head frame C in the world W, ``[qw, qx, qy, qz, px, py, pz]``.
         - ``image_points``: each camera's image of the points, ``(x1, y1, ..., xn, yn)`` of the
@@ -43,7 +46,8 @@ def GeometricCamera_(T):
           coordinates (m).
         - ``image_status``: ``Status.RUNNING`` (0) when every point is at least ``min_depth`` in
           front of the camera (and, with a sensor, inside both images), else
-          ``POINT_BEHIND_CAMERA`` or ``FEATURE_OUT_OF_VIEW``. The image points are still finite.
+          ``POINT_BEHIND_CAMERA`` or ``FEATURE_OUT_OF_VIEW`` (``laws.view``). The image points
+          are still finite.
         - ``point_depths``: each point's Z in C (m): what a monocular simulation's oracle uses.
         - ``in_view``: 1 for each point in front of the camera and (with a sensor) inside every
           image, else 0.
@@ -55,10 +59,18 @@ def GeometricCamera_(T):
             sensor: an ``ImageSensor``, or None for an unbounded image plane.
             min_depth: a point nearer than this along the optical axis counts as behind the camera
                 (m); it keeps the projection's 1/Z away from its pole.
+            batch_size: B.
         """
 
         def _construct(
-            self, p_WP, focal_length, baseline=None, sensor=None, min_depth=1e-3, converter=None
+            self,
+            p_WP,
+            focal_length,
+            baseline=None,
+            sensor=None,
+            min_depth=1e-3,
+            batch_size=1,
+            converter=None,
         ):
             LeafSystem_[T].__init__(self, converter)
             self.p_WP = np.array(p_WP, dtype=float).reshape(-1, 3)
@@ -66,17 +78,19 @@ def GeometricCamera_(T):
             self.baseline = None if baseline is None else float(baseline)
             self.sensor = sensor
             self.min_depth = float(min_depth)
-            n = self.p_WP.shape[0]
+            self.batch_size = B = int(batch_size)
+            self.view_rule = ViewRule(self.focal_length, self.baseline, sensor, self.min_depth)
+            n = self.num_points = self.p_WP.shape[0]
             self.is_stereo = self.baseline is not None
             self.num_features = (4 if self.is_stereo else 2) * n
-            self._X_WC = self.DeclareVectorInputPort("X_WC", 7)
-            # p_CoP_C of every point, computed once per pose for all three outputs.
+            self._X_WC = self.DeclareVectorInputPort("X_WC", 7 * B)
+            # p_CoP_C of every point (B, n, 3), computed once per pose for all the outputs.
             self._points = self.DeclareCacheEntry(
                 "p_CP",
                 ValueProducer(
-                    allocate=AbstractValue.Make(np.zeros((n, 3))).Clone,
+                    allocate=AbstractValue.Make(np.zeros((B, n, 3))).Clone,
                     calc=lambda context, value: value.set_value(
-                        geometry.points_in_camera(self._X_WC.Eval(context), self.p_WP)
+                        points_in_camera(to_batch(self._X_WC.Eval(context), 7), self.p_WP)
                     ),
                 ),
                 prerequisites_of_calc={self.input_port_ticket(self._X_WC.get_index())},
@@ -87,18 +101,31 @@ def GeometricCamera_(T):
             self._image_order = image_point_order(n, self.is_stereo)
             self.DeclareVectorOutputPort(
                 "image_points",
-                self.num_features,
-                self._calc_image_points,
+                self.num_features * B,
+                lambda context, out: out.SetFromVector(
+                    from_batch(self.image_points_of(self.points(context)))
+                ),
                 prerequisites_of_calc=after_points,
             )
             self.DeclareVectorOutputPort(
-                "image_status", 1, self._calc_image_status, prerequisites_of_calc=after_points
+                "image_status",
+                B,
+                lambda context, out: out.SetFromVector(self._as_T(self.status_codes(context))),
+                prerequisites_of_calc=after_points,
             )
             self.DeclareVectorOutputPort(
-                "point_depths", n, self._calc_point_depths, prerequisites_of_calc=after_points
+                "point_depths",
+                n * B,
+                lambda context, out: out.SetFromVector(from_batch(self.points(context)[:, :, 2])),
+                prerequisites_of_calc=after_points,
             )
             self.DeclareVectorOutputPort(
-                "in_view", n, self._calc_in_view, prerequisites_of_calc=after_points
+                "in_view",
+                n * B,
+                lambda context, out: out.SetFromVector(
+                    self._as_T(from_batch(self.view_rule.in_view(self.point_values(context))))
+                ),
+                prerequisites_of_calc=after_points,
             )
 
         def _construct_copy(self, other, converter=None):
@@ -109,52 +136,57 @@ def GeometricCamera_(T):
                 other.baseline,
                 other.sensor,
                 other.min_depth,
+                other.batch_size,
                 converter=converter,
             )
 
-        def project(self, p_CP):
-            """The features (paper eq. 2 order) of points ``p_CoP_C`` (n x 3)."""
-            if self.is_stereo:
-                return geometry.stereo_project(p_CP, self.focal_length, self.baseline)
-            return geometry.mono_project(p_CP, self.focal_length)
+        @staticmethod
+        def _as_T(codes):
+            codes = np.asarray(codes, dtype=float)
+            return codes if T is float else np.array([AutoDiffXd(c) for c in codes])
 
-        def _p_CP(self, context):
+        def project(self, p_CP):
+            """The features (paper eq. 2 order) of points ``p_CoP_C``: (n, 3) gives (nf,), a
+            batch (B, n, 3) gives (B, nf)."""
+            p_CP = np.asarray(p_CP)
+            if p_CP.ndim == 2:
+                return project(p_CP[None], self.focal_length, self.baseline)[0]
+            return project(p_CP, self.focal_length, self.baseline)
+
+        def points(self, context):
+            """``p_CoP_C`` (B, n, 3) at the input poses (cached)."""
             return self._points.Eval(context)
 
+        def point_values(self, context):
+            p_CP = self.points(context)
+            return p_CP if p_CP.dtype != object else geometry.values(p_CP)
+
         def image_points_of(self, p_CP):
-            """The image points (``image_points`` port layout) of points ``p_CoP_C``."""
-            return self.project(p_CP)[self._image_order]
+            """The image points (``image_points`` port layout per sample) of points ``p_CoP_C``
+            (B, n, 3): (B, nf)."""
+            return self.project(p_CP)[:, self._image_order]
 
-        def _calc_image_points(self, context, output):
-            output.SetFromVector(self.image_points_of(self._p_CP(context)))
-
-        def _calc_point_depths(self, context, output):
-            output.SetFromVector(self._p_CP(context)[:, 2])
-
-        def _calc_image_status(self, context, output):
-            p_CP = self._p_CP(context)
-            if p_CP.dtype == object:
-                p_CP = geometry.values(p_CP.reshape(-1)).reshape(-1, 3)
-            output.SetAtIndex(0, float(self.status_of(p_CP)))
-
-        def _calc_in_view(self, context, output):
-            p_CP = geometry.values(self._p_CP(context).reshape(-1)).reshape(-1, 3)
-            output.SetFromVector(self.in_view(p_CP).astype(float))
+        def status_codes(self, context) -> np.ndarray:
+            """Each sample's image status code (B, float)."""
+            return self.view_rule.status(self.point_values(context))
 
         def in_view(self, p_CP) -> np.ndarray:
             """Which points (n, float p_CoP_C) are in front and, with a sensor, in every image."""
-            visible = p_CP[:, 2] >= self.min_depth
-            if self.sensor is not None and np.any(visible):
-                s = self.project(np.where(visible[:, None], p_CP, [0.0, 0.0, 1.0]))
-                x, y = geometry.image_points(s, self.is_stereo)
-                visible &= np.all(self.sensor.contains(x, y), axis=0)
-            return visible
+            return self.view_rule.in_view(np.asarray(p_CP)[None])[0]
+
+        def status_of(self, p_CP) -> Status:
+            """The image status of one sample's points at ``p_CoP_C`` (n x 3, float)."""
+            return Status.from_code(self.view_rule.status(np.asarray(p_CP)[None])[0])
 
         def failure_reason(self, context) -> str | None:
-            """Why the image status at this context is not RUNNING (which point, which image), or
-            None."""
-            p_CP = geometry.values(self._p_CP(context).reshape(-1)).reshape(-1, 3)
-            status = self.status_of(p_CP)
+            """Why the first stopped sample's image status is not RUNNING (which point, which
+            image), or None."""
+            codes = self.status_codes(context)
+            stopped = np.flatnonzero(codes != 0.0)
+            if not len(stopped):
+                return None
+            p_CP = self.point_values(context)[stopped[0]]
+            status = Status.from_code(codes[stopped[0]])
             if status is Status.POINT_BEHIND_CAMERA:
                 i = int(np.argmin(p_CP[:, 2]))
                 return (
@@ -174,15 +206,15 @@ def GeometricCamera_(T):
                 )
             return None
 
-        def status_of(self, p_CP) -> Status:
-            """The image status of points at ``p_CoP_C`` (n x 3, float)."""
-            if p_CP[:, 2].min() < self.min_depth:
-                return Status.POINT_BEHIND_CAMERA
-            if self.sensor is not None and not np.all(self.in_view(p_CP)):
-                return Status.FEATURE_OUT_OF_VIEW
-            return Status.RUNNING
-
     return Impl
+
+
+def points_in_camera(x_WC, p_WP):
+    """``p_CoP_C`` (B, n, 3) of the points from the poses x_WC (B, 7): the single kernel for one
+    sample or AutoDiffXd, the batch form otherwise."""
+    if len(x_WC) == 1 or x_WC.dtype == object:
+        return np.array([geometry.points_in_camera(x, p_WP) for x in x_WC])
+    return geometry.points_in_camera_batch(x_WC, p_WP)
 
 
 GeometricCamera = GeometricCamera_[None]
@@ -199,11 +231,11 @@ def image_point_order(num_points: int, stereo: bool) -> np.ndarray:
     return np.array(left + right)
 
 
-def StereoCamera(p_WP, focal_length, baseline, sensor=None, min_depth=1e-3, T=float):
+def StereoCamera(p_WP, focal_length, baseline, sensor=None, min_depth=1e-3, T=float, batch_size=1):
     """The geometric stereo head (paper eq. 1-2): a ``GeometricCamera_[T]`` with a baseline."""
-    return GeometricCamera_[T](p_WP, focal_length, baseline, sensor, min_depth)
+    return GeometricCamera_[T](p_WP, focal_length, baseline, sensor, min_depth, batch_size)
 
 
-def MonoCamera(p_WP, focal_length, sensor=None, min_depth=1e-3, T=float):
+def MonoCamera(p_WP, focal_length, sensor=None, min_depth=1e-3, T=float, batch_size=1):
     """One geometric pinhole camera centred at the head frame's origin C."""
-    return GeometricCamera_[T](p_WP, focal_length, None, sensor, min_depth)
+    return GeometricCamera_[T](p_WP, focal_length, None, sensor, min_depth, batch_size)

@@ -33,10 +33,41 @@ from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import ImageSensor
 from drake_ibvs.systems.camera import image_point_order
+from drake_ibvs.systems.ports import from_batch, to_batch
 
-# Samples per block of measurement draws, and the last block drawn per (seed, size).
+# Samples per block of measurement draws: a sample's stream is one generator per (seed, block).
 DRAW_BLOCK = 256
-_last_block = {}
+
+
+class DrawStreams:
+    """The raw draws of B samples' measurement streams, one block of ``DRAW_BLOCK`` control
+    samples at a time: for each sample's seed and each block, one generator
+    ``default_rng([seed, block])`` draws the block's uniforms (frame drops) and standard normals
+    (noise), so the draws of sample k depend on (seed, k) only, whatever the batch, its order or
+    its chunking. The current block is kept (B x 256 x size normals)."""
+
+    def __init__(self, seeds, size: int):
+        self.seeds = [int(seed) for seed in np.atleast_1d(seeds)]
+        self.size = int(size)
+        self._block = None
+
+    def at(self, k: int):
+        """``(uniforms (B,), normals (B, size))`` of control sample k."""
+        block, row = divmod(int(k), DRAW_BLOCK)
+        if self._block != block:
+            B = len(self.seeds)
+            self._uniforms = np.empty((B, DRAW_BLOCK))
+            self._normals = np.empty((B, DRAW_BLOCK, self.size))
+            for b, seed in enumerate(self.seeds):
+                rng = np.random.default_rng([seed, block])
+                self._uniforms[b] = rng.random(DRAW_BLOCK)
+                self._normals[b] = rng.standard_normal((DRAW_BLOCK, self.size))
+            self._block = block
+        return self._uniforms[:, row], self._normals[:, row]
+
+
+# The last streams used per (seed, size), for ``MeasurementModel.draws``.
+_streams = {}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,7 +80,8 @@ class MeasurementModel:
         sensor: the ``ImageSensor`` whose pixels ``quantize`` rounds to.
         quantize: round each noisy image point to the centre of its pixel.
         dropout_probability: the probability that a sample's frame is lost (never the first).
-        seed: with the sample index k, all a sample's draws depend on.
+        seed: with the sample index k, all a sample's draws depend on (a batch may give each
+            sample its own: ``GeometricFeatureExtractor``'s ``seeds``).
         period: T (s): the sample index of a time is k = round(t / T).
     """
 
@@ -76,35 +108,37 @@ class MeasurementModel:
         rounding = self.sensor.pixel_size**2 / 12.0 if self.quantize else 0.0
         return float(np.sqrt(self.noise_std**2 + rounding))
 
+    def sample(self, streams: DrawStreams, k: int):
+        """``(dropped (B,), noise (B, size))`` of control sample k for the streams' samples."""
+        uniforms, normals = streams.at(k)
+        dropped = (uniforms < self.dropout_probability) & (k > 0)
+        return dropped, self.noise_std * normals
+
     def draws(self, k: int, size: int):
-        """``(dropped, noise (size,))`` of sample k: the same for the same (seed, k), whatever
-        was asked before. The draws come in blocks of ``DRAW_BLOCK`` samples, each block from its
-        own stream seeded by (seed, block) (not one generator advanced by the loop); the last
-        block is kept, so a run pays for one generator per block."""
-        block, row = divmod(int(k), DRAW_BLOCK)
-        cached = _last_block.get((self.seed, size))
-        if cached is None or cached[0] != block:
-            rng = np.random.default_rng([self.seed, block])
-            cached = (block, rng.random(DRAW_BLOCK), rng.standard_normal((DRAW_BLOCK, size)))
-            _last_block[(self.seed, size)] = cached
-        dropped = bool(cached[1][row] < self.dropout_probability) and k > 0
-        return dropped, self.noise_std * cached[2][row]
+        """``(dropped, noise (size,))`` of sample k of this model's own seed."""
+        streams = _streams.get((self.seed, size))
+        if streams is None:
+            streams = _streams[(self.seed, size)] = DrawStreams([self.seed], size)
+        dropped, noise = self.sample(streams, k)
+        return bool(dropped[0]), noise[0]
 
     def quantized(self, image_points: np.ndarray) -> np.ndarray:
         """Each (x, y) moved to the centre of the pixel it falls in (``ImageSensor``'s convention:
-        pixel i spans [i, i + 1) of the pinhole coordinate u = cx + x / pixel_size)."""
+        pixel i spans [i, i + 1) of the pinhole coordinate u = cx + x / pixel_size); any leading
+        batch axes are kept."""
         sensor = self.sensor
+        shape = np.shape(image_points)
         xy = np.array(image_points, dtype=float).reshape(-1, 2)
         u, v = sensor.to_pixels(xy[:, 0], xy[:, 1])
         xy[:, 0] = (np.floor(u) + 0.5 - sensor.cx) * sensor.pixel_size
         xy[:, 1] = (np.floor(v) + 0.5 - sensor.cy) * sensor.pixel_size
-        return xy.reshape(-1)
+        return xy.reshape(shape)
 
 
 @TemplateSystem.define("GeometricFeatureExtractor_", T_list=[float, AutoDiffXd])
 def GeometricFeatureExtractor_(T):
     class Impl(LeafSystem_[T]):
-        """The controller's features from the geometric camera's image points.
+        """The controller's features from the geometric camera's image points, for B samples.
 
         .. pydrake_system::
 
@@ -117,6 +151,8 @@ def GeometricFeatureExtractor_(T):
             - feature_status
             - frame_dropped (with dropped frames only)
 
+        Ports carry B samples component-major (``systems.ports``); per sample:
+
         - ``image_points``: per camera, ``(x1, y1, ..., xn, yn)`` (m; left then right for stereo).
         - ``features``: stereo ``(Lx1, Rx1, Ly1, Ry1, ...)`` (4n) or monocular ``(x1, y1, ...)``
           (2n): the stereo correspondence of an ideal extractor (point i in both images).
@@ -127,41 +163,57 @@ def GeometricFeatureExtractor_(T):
 
         Without a measurement model: direct feedthrough, no state, the features at t_k those of
         the image at t_k. With one (``MeasurementModel``): the image points plus the noise of
-        sample k = round(t / T), rounded to pixels; with dropped frames, the last delivered
-        features are discrete state (updated every T). The noise is a constant of each sample,
-        so the AutoDiffXd copy differentiates the noise-free map (rounding has no derivative).
+        sample k = round(t / T) from each sample's stream (``seeds``), rounded to pixels; with
+        dropped frames, the last delivered features are discrete state (updated every T). The
+        noise is a constant of each sample, so the AutoDiffXd copy differentiates the noise-free
+        map (rounding has no derivative).
 
         Args:
             num_points: n.
             stereo: two images or one.
             measurement: a ``MeasurementModel``, or None for exact features.
+            batch_size: B.
+            seeds: each sample's measurement seed (B; default: the model's seed for all).
         """
 
-        def _construct(self, num_points, stereo, measurement=None, converter=None):
+        def _construct(
+            self, num_points, stereo, measurement=None, batch_size=1, seeds=None, converter=None
+        ):
             LeafSystem_[T].__init__(self, converter)
             self.num_points = int(num_points)
             self.stereo = bool(stereo)
             self.measurement = measurement
+            self.batch_size = B = int(batch_size)
             size = (4 if self.stereo else 2) * self.num_points
             self.num_features = size
+            self.seeds = None
+            if measurement is not None:
+                self.seeds = np.array(
+                    [measurement.seed] * B if seeds is None else seeds, dtype=np.int64
+                )
+                if self.seeds.shape != (B,):
+                    raise ValueError(f"seeds must be one per sample ({B})")
+                self._streams = DrawStreams(self.seeds, size)
             # features[order] = image_points, so features = image_points[inverse].
             self._from_image_points = np.argsort(image_point_order(self.num_points, self.stereo))
-            self._image_points = self.DeclareVectorInputPort("image_points", size)
-            self._image_status = self.DeclareVectorInputPort("image_status", 1)
+            self._image_points = self.DeclareVectorInputPort("image_points", size * B)
+            self._image_status = self.DeclareVectorInputPort("image_status", B)
             points_ticket = self.input_port_ticket(self._image_points.get_index())
             status_ticket = self.input_port_ticket(self._image_status.get_index())
             if measurement is None:
                 self.DeclareVectorOutputPort(
                     "features",
-                    size,
+                    size * B,
                     lambda context, out: out.SetFromVector(
-                        self._image_points.Eval(context)[self._from_image_points]
+                        self._image_points.Eval(context).reshape(size, B)[
+                            self._from_image_points
+                        ].reshape(-1)
                     ),
                     prerequisites_of_calc={points_ticket},
                 )
                 self.DeclareVectorOutputPort(
                     "feature_status",
-                    1,
+                    B,
                     lambda context, out: out.SetFromVector(self._image_status.Eval(context)),
                     prerequisites_of_calc={status_ticket},
                 )
@@ -169,7 +221,7 @@ def GeometricFeatureExtractor_(T):
             prerequisites = {points_ticket, status_ticket, self.time_ticket()}
             self._delivered = None
             if measurement.drops_frames:
-                self._delivered = self.DeclareDiscreteState(size)
+                self._delivered = self.DeclareDiscreteState(size * B)
                 self.DeclarePeriodicDiscreteUpdateEvent(
                     period_sec=measurement.period, offset_sec=0.0, update=self._deliver
                 )
@@ -184,49 +236,59 @@ def GeometricFeatureExtractor_(T):
             after = {self._measured.ticket()}
             self.DeclareVectorOutputPort(
                 "features",
-                size,
+                size * B,
                 lambda context, out: out.SetFromVector(self._measured.Eval(context)[0]),
                 prerequisites_of_calc=after,
             )
             self.DeclareVectorOutputPort(
                 "feature_status",
-                1,
-                lambda context, out: out.SetAtIndex(0, self._measured.Eval(context)[1]),
+                B,
+                lambda context, out: out.SetFromVector(self._measured.Eval(context)[1]),
                 prerequisites_of_calc=after,
             )
             if measurement.drops_frames:
                 self.DeclareVectorOutputPort(
                     "frame_dropped",
-                    1,
-                    lambda context, out: out.SetAtIndex(0, self._measured.Eval(context)[2]),
+                    B,
+                    lambda context, out: out.SetFromVector(self._measured.Eval(context)[2]),
                     prerequisites_of_calc=after,
                 )
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(
-                self, other.num_points, other.stereo, other.measurement, converter=converter
+                self,
+                other.num_points,
+                other.stereo,
+                other.measurement,
+                other.batch_size,
+                other.seeds,
+                converter=converter,
             )
 
         def sample_index(self, context) -> int:
             return int(round(geometry.scalar_value(context.get_time()) / self.measurement.period))
 
         def _measure(self, context, value):
-            """(features, feature status, dropped) of this sample."""
+            """(features, feature statuses, dropped flags) of this sample, as port vectors."""
             m = self.measurement
-            dropped, noise = m.draws(self.sample_index(context), self.num_features)
-            if dropped:
-                delivered = context.get_discrete_state(self._delivered).CopyToVector()
-                value.set_value((delivered, 0.0, 1.0))
-                return
-            points = self._image_points.Eval(context) + noise
+            size, B = self.num_features, self.batch_size
+            dropped, noise = m.sample(self._streams, self.sample_index(context))
+            points = to_batch(self._image_points.Eval(context), size) + noise
             if m.quantize and points.dtype != object:
                 points = m.quantized(points)
             elif m.quantize:
                 # Rounding is not differentiable: the AutoDiffXd copy keeps the derivatives of
                 # the unrounded points (a zero-mean error of at most half a pixel).
-                points = points + (m.quantized(geometry.values(points)) - geometry.values(points))
-            status = self._image_status.Eval(context)[0]
-            value.set_value((points[self._from_image_points], status, 0.0))
+                values = geometry.values(points)
+                points = points + (m.quantized(values) - values)
+            features = points[:, self._from_image_points]
+            status = np.array(self._image_status.Eval(context))
+            if np.any(dropped):
+                delivered = to_batch(context.get_discrete_state(self._delivered).CopyToVector(), size)
+                features = np.where(dropped[:, None], delivered, features)
+                status = np.where(dropped, 0.0 * status, status)
+            zero = 0.0 * status
+            value.set_value((from_batch(features), status, zero + dropped.astype(float)))
 
         def _deliver(self, context, discrete_state):
             discrete_state.get_mutable_vector(self._delivered).SetFromVector(

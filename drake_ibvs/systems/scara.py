@@ -16,7 +16,9 @@ from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from drake_ibvs.laws.holds import check_latency, joint_step
 from drake_ibvs.paths import MODELS_DIR, make_parser
+from drake_ibvs.systems.ports import from_batch, to_batch
 
 SCARA_URDF = MODELS_DIR / "scara.urdf"
 HEAD_FRAME = "stereo_head"
@@ -156,10 +158,19 @@ def _wrap(angle):
     return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
+def head_inverse_kinematics(X_WC: RigidTransform, elbow: int, mounting_error=None):
+    """The joints (4,) that put the true head frame at X_WC, or None: the one inverse kinematics
+    of the loops (the head is mounted at ``mounting_error`` X_HnHt from the URDF's frame; the
+    URDF's joint limits; ``TILT_TOLERANCE``)."""
+    X_WHn = X_WC if mounting_error is None else X_WC @ mounting_error.inverse()
+    return inverse_kinematics(X_WHn, elbow, joint_limits(), TILT_TOLERANCE)
+
+
 @TemplateSystem.define("HeadKinematics_", T_list=[float, AutoDiffXd])
 def HeadKinematics_(T):
     class Impl(LeafSystem_[T]):
-        """Forward kinematics of the SCARA's stereo head, with the plant's own kinematics.
+        """Forward kinematics of the SCARA's stereo head, with the plant's own kinematics, for B
+        samples (one plant call each).
 
         .. pydrake_system::
 
@@ -169,17 +180,20 @@ def HeadKinematics_(T):
             output_ports:
             - X_WC
 
-        ``X_WC`` is the true head frame, ``[qw, qx, qy, qz, px, py, pz]``: the URDF's head frame
-        moved by ``mounting_error`` (X_HnHt, the true head frame in the nominal one), so that a
-        mounting the robot controller does not know about can be simulated.
+        ``joint_positions`` (4 per sample) to the true head frames ``X_WC``,
+        ``[qw, qx, qy, qz, px, py, pz]`` (component-major, ``systems.ports``): the URDF's head
+        frame moved by ``mounting_error`` (X_HnHt, the true head frame in the nominal one), so
+        that a mounting the robot controller does not know about can be simulated.
 
         Args:
             mounting_error: a float RigidTransform (identity: the head is where the URDF says).
+            batch_size: B.
         """
 
-        def _construct(self, mounting_error=None, converter=None):
+        def _construct(self, mounting_error=None, batch_size=1, converter=None):
             LeafSystem_[T].__init__(self, converter)
             self.mounting_error = RigidTransform() if mounting_error is None else mounting_error
+            self.batch_size = B = int(batch_size)
             self._plant = plant_of_scalar(T)
             self._plant_context = self._plant.CreateDefaultContext()
             self._head = self._plant.GetFrameByName(HEAD_FRAME)
@@ -192,27 +206,31 @@ def HeadKinematics_(T):
                 if T is float
                 else self.mounting_error.cast[AutoDiffXd]()
             )
-            self._q = self.DeclareVectorInputPort("joint_positions", NUM_JOINTS)
+            self._q = self.DeclareVectorInputPort("joint_positions", NUM_JOINTS * B)
             # A function of q alone: without this, Drake assumes the output depends on time too, and
             # recomputes it (and all it feeds) at every plant step.
             self.DeclareVectorOutputPort(
                 "X_WC",
-                7,
-                self._calc_X_WC,
+                7 * B,
+                lambda context, out: out.SetFromVector(
+                    from_batch(self.head_poses(to_batch(self._q.Eval(context), NUM_JOINTS)))
+                ),
                 prerequisites_of_calc={self.input_port_ticket(self._q.get_index())},
             )
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other.mounting_error, converter=converter)
+            Impl._construct(self, other.mounting_error, other.batch_size, converter=converter)
 
-        def _calc_X_WC(self, context, output):
-            self._plant.SetPositions(self._plant_context, self._q.Eval(context))
-            X = self._plant.CalcRelativeTransform(self._plant_context, self._world, self._head)
-            if self._mount is not None:
-                X = X @ self._mount
-            output.SetFromVector(
-                np.concatenate([X.rotation().ToQuaternion().wxyz(), X.translation()])
-            )
+        def head_poses(self, q):
+            """X_WC (B, 7) at joint positions q (B, 4)."""
+            poses = []
+            for q_b in q:
+                self._plant.SetPositions(self._plant_context, q_b)
+                X = self._plant.CalcRelativeTransform(self._plant_context, self._world, self._head)
+                if self._mount is not None:
+                    X = X @ self._mount
+                poses.append(np.concatenate([X.rotation().ToQuaternion().wxyz(), X.translation()]))
+            return np.array(poses)
 
     return Impl
 
@@ -220,60 +238,77 @@ def HeadKinematics_(T):
 HeadKinematics = HeadKinematics_[None]
 
 
-@TemplateSystem.define("LatentJointIntegrator_", T_list=[float, AutoDiffXd])
-def LatentJointIntegrator_(T):
+@TemplateSystem.define("JointIntegrator_", T_list=[float, AutoDiffXd])
+def JointIntegrator_(T):
     class Impl(LeafSystem_[T]):
-        """The ideal joint velocity servo with a command latency tau (``scara_kinematic``).
+        """The ideal joint velocity servo (``scara_kinematic``), with a command latency tau, for
+        B samples.
 
         .. pydrake_system::
 
-            name: LatentJointIntegrator
+            name: JointIntegrator
             input_ports:
             - joint_velocity_command
+            - status (with stoppable)
             output_ports:
             - joint_positions
 
-        The command ``qdot_k`` computed at t_k acts from t_k + tau, the previous one before that:
+        The command ``qdot_k`` computed at t_k acts from t_k + tau, the previous one before that
+        (``laws.holds.joint_step``):
 
             q[k+1] = q[k] + tau qdot[k-1] + (T - tau) qdot[k]
 
-        Discrete state: group 0, q (4); group 1, ``qdot[k-1]`` (zero at the start). Both update
-        every ``period``. With tau = 0 the loop uses Drake's ``DiscreteTimeIntegrator`` instead
-        (the same update, no held command).
+        Discrete state: group 0, q (4 per sample, component-major); with tau > 0, group 1,
+        ``qdot[k-1]`` (zero at the start). Both update every ``period``. With ``stoppable``, a
+        sample whose ``status`` input is not 0 keeps its joints (its loop has stopped).
 
         Args:
             period: T (s).
-            latency: tau (s), 0 < tau <= T.
+            latency: tau (s), 0 <= tau <= T.
+            q_initial: the initial joints, (4,) or (B, 4) (default: one sample at zero).
+            stoppable: add the ``status`` input.
         """
 
-        def _construct(self, period, latency, converter=None):
+        def _construct(self, period, latency=0.0, q_initial=None, stoppable=False,
+                       converter=None):  # fmt: skip
             LeafSystem_[T].__init__(self, converter)
-            self.period, self.latency = float(period), float(latency)
-            if not 0.0 < self.latency <= self.period:
-                raise ValueError(
-                    f"latency must be in (0, period = {self.period:g}] s (got {self.latency:g})"
-                )
-            self._command = self.DeclareVectorInputPort("joint_velocity_command", NUM_JOINTS)
-            q = self.DeclareDiscreteState(NUM_JOINTS)
-            self.DeclareDiscreteState(NUM_JOINTS)  # qdot[k-1]
+            self.period, self.latency = check_latency(period, latency)
+            self.q_initial = (
+                np.zeros((1, NUM_JOINTS))
+                if q_initial is None
+                else np.array(q_initial, dtype=float).reshape(-1, NUM_JOINTS)
+            )
+            self.batch_size = B = len(self.q_initial)
+            self.stoppable = bool(stoppable)
+            self._command = self.DeclareVectorInputPort("joint_velocity_command", NUM_JOINTS * B)
+            self._status = self.DeclareVectorInputPort("status", B) if stoppable else None
+            q = self.DeclareDiscreteState(from_batch(self.q_initial))
+            if self.latency > 0.0:
+                self.DeclareDiscreteState(NUM_JOINTS * B)  # qdot[k-1]
             self.DeclarePeriodicDiscreteUpdateEvent(
                 period_sec=self.period, offset_sec=0.0, update=self._update
             )
             self.DeclareStateOutputPort("joint_positions", q)
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other.period, other.latency, converter=converter)
+            Impl._construct(
+                self, other.period, other.latency, other.q_initial, other.stoppable,
+                converter=converter,
+            )  # fmt: skip
 
         def _update(self, context, discrete_state):
-            q = context.get_discrete_state(0).CopyToVector()
-            qdot = self._command.Eval(context)
-            q = q + self.latency * context.get_discrete_state(1).CopyToVector()
-            if self.latency < self.period:
-                q = q + (self.period - self.latency) * qdot
-            discrete_state.get_mutable_vector(0).SetFromVector(q)
-            discrete_state.get_mutable_vector(1).SetFromVector(qdot)
+            n = NUM_JOINTS
+            q = to_batch(context.get_discrete_state(0).CopyToVector(), n)
+            command = self._command.Eval(context)
+            previous = None
+            if self.latency > 0.0:
+                previous = to_batch(context.get_discrete_state(1).CopyToVector(), n)
+                discrete_state.get_mutable_vector(1).SetFromVector(command)
+            moving = None if self._status is None else np.asarray(self._status.Eval(context)) == 0
+            q = joint_step(q, previous, to_batch(command, n), self.period, self.latency, moving)
+            discrete_state.get_mutable_vector(0).SetFromVector(from_batch(q))
 
     return Impl
 
 
-LatentJointIntegrator = LatentJointIntegrator_[None]
+JointIntegrator = JointIntegrator_[None]
