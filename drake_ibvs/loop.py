@@ -230,7 +230,9 @@ def scara_initial_joints(scenario: Scenario, X_WO: RigidTransform, x_WC=None) ->
         poses = [geometry.transform_from_pose_vector(x) for x in x_WC]
     q = []
     for b, X_WC in enumerate(poses):
-        q_b = scara.head_inverse_kinematics(X_WC, scenario.scara.elbow, scenario.head_mounting_error)
+        q_b = scara.head_inverse_kinematics(
+            X_WC, scenario.scara.elbow, scenario.head_mounting_error
+        )
         if q_b is None:
             raise ValueError(f"the SCARA cannot reach the initial head pose of sample {b}")
         q.append(q_b)
@@ -243,6 +245,15 @@ def scara_goal_reachable(scenario: Scenario, X_WO: RigidTransform) -> bool:
     return any(
         scara.head_inverse_kinematics(X_WC, elbow, scenario.head_mounting_error) is not None
         for elbow in (1, -1)
+    )
+
+
+def batches(scenario: Scenario) -> bool:
+    """Whether the scenario's loop runs B samples at once: every geometric loop on the free camera
+    or the kinematic SCARA (not the dynamic SCARA's 1 ms MultibodyPlant, nor Drake's rendered
+    cameras, which render one head)."""
+    return (
+        scenario.robot_kind is not Robot.SCARA_DYNAMIC and scenario.vision_kind is Vision.GEOMETRIC
     )
 
 
@@ -292,9 +303,7 @@ def build_loop(
         if not len(x_WC_initial):
             raise ValueError("a batch needs at least one initial error")
     B = len(x_WC_initial)
-    if B > 1 and (
-        scenario.robot_kind is Robot.SCARA_DYNAMIC or scenario.vision_kind is not Vision.GEOMETRIC
-    ):
+    if B > 1 and not batches(scenario):
         raise NotImplementedError(
             "a batch runs geometric vision on the free camera or the kinematic SCARA (the dynamic "
             "SCARA's 1 ms plant and the rendered cameras run one sample at a time)"
@@ -321,8 +330,17 @@ def build_loop(
     thresholds = np.array(
         [convergence_threshold(e0, scenario.convergence_tolerance, floor) for e0 in e_initial]
     )
+    # The supervisor watches the errors where it stops converged samples or their errors are
+    # logged by it (a batch without histories); a single run logs its features.
+    watch = batch.stop_converged or (loggers and not histories)
     supervisor = _add_supervisor(
-        builder, scenario, [controller, robot.controller], extractor, s_desired, thresholds, batch
+        builder,
+        scenario,
+        [controller, robot.controller],
+        extractor if watch else None,
+        s_desired,
+        thresholds,
+        batch,
     )
     for stopped in robot.stopped_by_supervisor:
         builder.Connect(supervisor.GetOutputPort("status"), stopped)
@@ -600,7 +618,11 @@ def _add_ideal_servo(builder, scenario: Scenario, robot_controller, q_initial):
         robot_controller.GetOutputPort("joint_velocity_command"),
         integrator.GetInputPort("joint_velocity_command"),
     )
-    return integrator, integrator.GetOutputPort("joint_positions"), [integrator.GetInputPort("status")]
+    return (
+        integrator,
+        integrator.GetOutputPort("joint_positions"),
+        [integrator.GetInputPort("status")],
+    )
 
 
 def _add_dynamic_servo(builder, scenario: Scenario, robot_controller, q_initial):
@@ -690,16 +712,17 @@ def _add_supervisor(builder, scenario: Scenario, systems, extractor, s_desired, 
             scenario.controller.period,
             len(statuses),
             batch.size,
-            s_desired,
+            None if extractor is None else s_desired,
             thresholds,
             batch.stop_converged,
         ),
     )
     for i, port in enumerate(statuses):
         builder.Connect(port, supervisor.get_input_port(i))
-    builder.Connect(
-        extractor.system.GetOutputPort("features"), supervisor.GetInputPort("features")
-    )
+    if extractor is not None:
+        builder.Connect(
+            extractor.system.GetOutputPort("features"), supervisor.GetInputPort("features")
+        )
     return supervisor
 
 

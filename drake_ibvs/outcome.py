@@ -75,7 +75,6 @@ def divergence_threshold(scenario: Scenario, initial_error_norm):
     return scenario.divergence_ratio * np.maximum(initial_error_norm, error_floor(scenario))
 
 
-
 # The classification rule (documented in the README's status table; tests/stability/
 # test_classification.py checks it against closed forms).
 RATE_WINDOW_FRACTION = 0.25  # the contraction rate is fitted over the last quarter of the horizon
@@ -246,8 +245,6 @@ def classify_history(
         joint_limit_hits,
         floor,
     )
-
-
 
 
 def horizon_steps(scenario: Scenario) -> int:

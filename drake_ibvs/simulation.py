@@ -33,8 +33,8 @@ from drake_ibvs.outcome import (  # noqa: F401 (re-exported: the classification'
     noise_norm,
     rate_window,
 )
-from drake_ibvs.systems.ports import to_batch
 from drake_ibvs.scenarios import Scenario, validate
+from drake_ibvs.systems.ports import to_batch
 from drake_ibvs.version import __version__
 
 
@@ -490,15 +490,13 @@ def simulate_batch(
         _classify(loop, stops.failure(b), error_log[b, : stops.steps[b] + 1], hits[b])
         for b in range(B)
     ]
-    features_port = loop.diagram.GetOutputPort("features")
     result = BatchResult(
         scenario=scenario,
         status_codes=np.array([int(o.status) for o in outcomes], dtype=int),
         steps=stops.steps,
-        initial_error_norms=np.array(loop.initial_error_norms),
-        final_error_norms=np.linalg.norm(
-            to_batch(features_port.Eval(root), nf) - loop.desired_features, axis=1
-        ),
+        initial_error_norms=np.array(error_log[:, 0]),  # measured, as Result's
+        # At each sample's stop (a stopped sample's measured features still change with noise).
+        final_error_norms=error_log[np.arange(B), stops.steps],
         final_x_WC=np.array(to_batch(loop.diagram.GetOutputPort("X_WC").Eval(root), 7)),
         desired_features=loop.desired_features,
         wall_time=wall_time,

@@ -4,8 +4,12 @@ Each configuration runs one batch of initial errors (seeded random ones and star
 a point behind the camera, a rank refusal, a feature leaving a finite sensor, divergence with a
 large gain, a rotation about the optical axis that drives a point behind a monocular camera) and
 compares every sample with ``simulate(scenario.with_initial_error(X_err))``: poses, twists and
-features at every step to 1e-9, the status, the step at which it stopped; after that step the
-sample stays where it stopped with a zero twist.
+features at every step to 1e-9 (mono_estimated, whose pose estimates converge to round-off: 1e-8),
+the status, the step at which it stopped; after that step the sample stays where it stopped with a
+zero twist. The batch is the single loop's own Diagram built for B samples (``loop.build_loop``
+with ``X_errs``), so these tests check that the laws' batched evaluation (vectorised kernels, the
+batched solve) equals their one-sample evaluation, and that each sample's measurement draws are
+its own.
 """
 
 import dataclasses
@@ -16,13 +20,20 @@ from pydrake.common.schema import Rotation, Transform
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from drake_ibvs import geometry
-from drake_ibvs.batch import build_batch_loop, simulate_batch
 from drake_ibvs.conventions import JacobianKind, Status
-from drake_ibvs.scenarios import CalibrationConfig, SensorConfig, load_scenario
-from drake_ibvs.simulation import simulate
+from drake_ibvs.loop import build_loop
+from drake_ibvs.scenarios import (
+    AdaptiveGainConfig,
+    CalibrationConfig,
+    MeasurementConfig,
+    SensorConfig,
+    load_scenario,
+)
+from drake_ibvs.simulation import simulate, simulate_batch
 
 TOLERANCE = 1e-9
-KINDS = [k for k in JacobianKind if not k.estimates_depths]  # no pose estimator in a batch
+ESTIMATED_TOLERANCE = 1e-8  # mono_estimated: the pose estimates converge to round-off
+KINDS = list(JacobianKind)
 
 
 def random_errors(seed, count, translation=0.15, rotation_deg=25.0):
@@ -56,6 +67,8 @@ def scenario_variant(
     gain=None,
     rank_tolerance=None,
     duration=8.0,
+    measurement=None,
+    adaptive_gain=None,
 ):
     """paper-case2 with these changes; ``latency`` as a fraction of the period T."""
     scenario = load_scenario("paper-case2").with_jacobian(kind)
@@ -66,11 +79,14 @@ def scenario_variant(
         controller.gain = gain
     if rank_tolerance is not None:
         controller.rank_tolerance = rank_tolerance
+    controller.adaptive_gain = adaptive_gain
     scenario = dataclasses.replace(scenario, controller=controller, duration=duration)
     if sensor is not None:
         scenario.camera = dataclasses.replace(scenario.camera, sensor=sensor)
     if calibration is not None:
         scenario.calibration = calibration
+    if measurement is not None:
+        scenario.measurement = measurement
     return scenario
 
 
@@ -96,21 +112,30 @@ def assert_same_outcome(batch, b, single, label):
             np.testing.assert_allclose(batched, expected, rtol=1e-7, atol=1e-9, err_msg=label)
 
 
-def assert_batch_equals_single(scenario, X_errs, label):
+def with_seed(scenario, seed):
+    measurement = dataclasses.replace(scenario.measurement, seed=int(seed))
+    return dataclasses.replace(scenario, measurement=measurement)
+
+
+def assert_batch_equals_single(scenario, X_errs, label, seeds=None):
+    """Each sample b of the batch equals ``simulate`` from ``X_errs[b]`` (with ``seeds[b]`` as
+    its measurement seed)."""
+    tolerance = ESTIMATED_TOLERANCE if scenario.jacobian_kind.estimates_depths else TOLERANCE
     # The whole trajectories: a batch that runs converged samples on, as simulate does.
-    batch = simulate_batch(scenario, X_errs, histories=True, stop_converged=False)
+    batch = simulate_batch(scenario, X_errs, histories=True, stop_converged=False, seeds=seeds)
     # A sweep's batch stops each sample once it has converged: the same outcomes.
-    stopping = simulate_batch(scenario, X_errs)
+    stopping = simulate_batch(scenario, X_errs, seeds=seeds)
     worst = 0.0
     for b, X_err in enumerate(X_errs):
-        single = simulate(scenario.with_initial_error(X_err))
+        sample = scenario if seeds is None else with_seed(scenario, seeds[b])
+        single = simulate(sample.with_initial_error(X_err))
         k = single.steps
         assert_same_outcome(batch, b, single, label)
         assert_same_outcome(stopping, b, single, label)
         assert batch.steps[b] == k, (label, b)
-        if single.status is Status.CONVERGED:
+        if single.status is Status.CONVERGED and not scenario.measurement.is_active:
             assert stopping.steps[b] * scenario.controller.period == single.time_to_tolerance
-        else:
+        else:  # a noisy run converges when it stays at the floor to the end: never stopped early
             assert stopping.steps[b] == k, (label, b)
         for name, batched, expected in (
             ("x_WC", batch.x_WC[: k + 1, b], single.x_WC),
@@ -118,13 +143,13 @@ def assert_batch_equals_single(scenario, X_errs, label):
             ("features", batch.features[: k + 1, b], single.features),
         ):
             difference = float(np.max(np.abs(batched - expected)))
-            assert difference <= TOLERANCE, (label, b, name, difference)
+            assert difference <= tolerance, (label, b, name, difference)
             worst = max(worst, difference)
         if single.joint_positions is not None:
             difference = float(
                 np.max(np.abs(batch.joint_positions[: k + 1, b] - single.joint_positions))
             )
-            assert difference <= TOLERANCE, (label, b, "joint_positions", difference)
+            assert difference <= tolerance, (label, b, "joint_positions", difference)
             worst = max(worst, difference)
             assert batch.joint_limit_hits[b] == single.joint_limit_hits, (label, b)
         # Stopped samples stay where they stopped, with a zero twist.
@@ -132,7 +157,7 @@ def assert_batch_equals_single(scenario, X_errs, label):
             batch.x_WC[k + 1 :, b], np.broadcast_to(batch.x_WC[k, b], batch.x_WC[k + 1 :, b].shape)
         )
         np.testing.assert_array_equal(batch.twists[k + 1 :, b], 0.0)
-        np.testing.assert_allclose(batch.final_x_WC[b], single.x_WC[-1], rtol=0, atol=TOLERANCE)
+        np.testing.assert_allclose(batch.final_x_WC[b], single.x_WC[-1], rtol=0, atol=tolerance)
         np.testing.assert_allclose(
             [batch.initial_error_norms[b], batch.final_error_norms[b]],
             [single.initial_error_norm, single.final_error_norm],
@@ -255,10 +280,11 @@ def test_batch_result_without_histories_matches_with():
 
 
 def test_batch_loop_refuses_the_dynamic_scara_and_rendered_vision():
-    with pytest.raises(NotImplementedError):
-        build_batch_loop(load_scenario("paper-experiment"), [RigidTransform()])
-    with pytest.raises(NotImplementedError):
-        build_batch_loop(load_scenario("paper-experiment-rendered"), [RigidTransform()])
+    for name in ("paper-experiment", "paper-experiment-rendered"):
+        with pytest.raises(NotImplementedError):
+            build_loop(load_scenario(name), X_errs=[RigidTransform(), RigidTransform()])
+        # One sample is the single loop itself.
+        assert build_loop(load_scenario(name), X_errs=[RigidTransform()]).batch_size == 1
 
 
 def test_initial_errors_as_homogeneous_matrices():
@@ -267,6 +293,71 @@ def test_initial_errors_as_homogeneous_matrices():
     from_transforms = simulate_batch(scenario, X_errs)
     from_matrices = simulate_batch(scenario, np.array([X.GetAsMatrix4() for X in X_errs]))
     np.testing.assert_array_equal(from_matrices.final_x_WC, from_transforms.final_x_WC)
+
+
+# ---- measurement models and the adaptive gain --------------------------------------------------------
+
+NOISE = MeasurementConfig(noise_std=5e-6, seed=11)
+QUANTIZED = MeasurementConfig(noise_std=2e-6, quantize=True, seed=12)
+DROPPED = MeasurementConfig(noise_std=1e-6, dropout_probability=0.2, seed=13)
+ADAPTIVE = AdaptiveGainConfig(at_zero=4.0, at_infinity=0.4, slope_at_zero=30.0)
+ADAPTIVE_IMAGE = AdaptiveGainConfig(
+    at_zero=4.0, at_infinity=0.4, slope_at_zero=30.0, argument="image_error"
+)
+
+
+@pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
+def test_batch_equals_single_runs_with_measurement_noise(kind):
+    X_errs = [PAPER_ERROR, SPIN, AT_GOAL, *random_errors(13, 4)]
+    assert_batch_equals_single(
+        scenario_variant(kind, measurement=NOISE), X_errs, f"{kind.value}-noise"
+    )
+
+
+@pytest.mark.parametrize("kind", [JacobianKind.STEREO, JacobianKind.MONO_ESTIMATED], ids=str)
+def test_batch_equals_single_runs_with_quantisation_and_dropped_frames(kind):
+    X_errs = [PAPER_ERROR, *random_errors(14, 4, translation=0.1, rotation_deg=15)]
+    assert_batch_equals_single(
+        scenario_variant(kind, sensor=SENSOR, measurement=QUANTIZED),
+        X_errs,
+        f"{kind.value}-quantized",
+    )
+    assert_batch_equals_single(
+        scenario_variant(kind, latency=0.72, measurement=DROPPED),
+        X_errs,
+        f"{kind.value}-dropped-latency",
+    )
+
+
+@pytest.mark.parametrize("adaptive", [ADAPTIVE, ADAPTIVE_IMAGE], ids=["twist", "image_error"])
+@pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
+def test_batch_equals_single_runs_with_an_adaptive_gain(kind, adaptive):
+    X_errs = [PAPER_ERROR, AT_GOAL, *random_errors(15, 4)]
+    assert_batch_equals_single(
+        scenario_variant(kind, adaptive_gain=adaptive, latency=0.3),
+        X_errs,
+        f"{kind.value}-adaptive-{adaptive.argument}",
+    )
+
+
+def test_each_sample_draws_from_its_own_seed_whatever_the_batch():
+    """Sample b with seed s_b equals its single run with measurement.seed = s_b, and the same
+    sample in another batch (another size, order, chunk) draws the same noise."""
+    scenario = scenario_variant(JacobianKind.STEREO, measurement=DROPPED, duration=3.0)
+    X_errs = random_errors(16, 5)
+    seeds = [7, 123456789, 2**32 - 1, 0, 42]
+    whole = assert_batch_equals_single(scenario, X_errs, "seeds", seeds=seeds)
+    reordered = simulate_batch(
+        scenario, X_errs[::-1][:3], histories=True, stop_converged=False, seeds=seeds[::-1][:3]
+    )
+    for j, b in enumerate((4, 3, 2)):
+        np.testing.assert_array_equal(reordered.features[:, j], whole.features[:, b])
+    # Distinct seeds give distinct noise (the samples are not copies of one draw).
+    same_start = simulate_batch(
+        scenario, [PAPER_ERROR] * 3, histories=True, stop_converged=False, seeds=[1, 2, 1]
+    )
+    assert np.array_equal(same_start.features[:, 0], same_start.features[:, 2])
+    assert not np.array_equal(same_start.features[:, 0], same_start.features[:, 1])
 
 
 # ---- the kinematic SCARA ----------------------------------------------------------------------------
@@ -342,6 +433,17 @@ def test_kinematic_scara_batch_with_calibration_and_mounting_errors(kind):
         scara_variant(kind, calibration=SCARA_CALIBRATION),
         [*SCARA_STARTS[1:], *scara_errors(11, 4)],
         f"scara-{kind.value}-calibration",
+    )
+
+
+@pytest.mark.parametrize("kind", [JacobianKind.STEREO, JacobianKind.MONO_ESTIMATED], ids=str)
+def test_kinematic_scara_batch_with_noise_and_an_adaptive_gain(kind):
+    scenario = dataclasses.replace(
+        scara_variant(kind, latency=0.72), measurement=dataclasses.replace(NOISE)
+    )
+    scenario.controller = dataclasses.replace(scenario.controller, adaptive_gain=ADAPTIVE)
+    assert_batch_equals_single(
+        scenario, [*SCARA_STARTS[1:], *scara_errors(17, 3)], f"scara-{kind.value}-noise-adaptive"
     )
 
 
@@ -424,8 +526,6 @@ def test_a_batch_start_at_the_goal_converges_as_the_single_run_does(case1):
     """Both loops take the divergence threshold from ``loop.divergence_threshold`` (a start at
     the goal has a zero initial error: the floor keeps the threshold above zero)."""
     from pydrake.common.schema import Transform
-
-    from drake_ibvs.batch import simulate_batch
 
     scenario = dataclasses.replace(case1, initial_error=Transform(), duration=1.0)
     single = simulate(scenario)

@@ -70,7 +70,8 @@ SOLVER_TOLERANCE = 1e-15
 MAX_EVALUATIONS = 100
 # The first damping as a fraction of the largest diagonal entry of J^T J: nearly Gauss-Newton (a
 # seed from the previous sample is close); a seed far off costs a few rejected steps.
-INITIAL_DAMPING = 1e-6
+INITIAL_DAMPING = 1e-12
+_EPS = np.finfo(float).eps
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,30 +204,43 @@ def _quaternions(R):
     """(B, 4) ``[w, x, y, z]`` of rotation matrices (B, 3, 3): Drake's
     ``RotationMatrix.ToQuaternion`` (simbody's branches on the largest of the trace and the
     diagonal, then w >= 0 and unit norm), on the batch."""
-    M = [[R[:, i, j] for j in range(3)] for i in range(3)]
-    trace = M[0][0] + M[1][1] + M[2][2]
-    by_trace = (trace >= M[0][0]) & (trace >= M[1][1]) & (trace >= M[2][2])
-    by_x = ~by_trace & (M[0][0] >= M[1][1]) & (M[0][0] >= M[2][2])
-    by_y = ~by_trace & ~by_x & (M[1][1] >= M[2][2])
-    candidates = (
-        (1.0 + trace, M[2][1] - M[1][2], M[0][2] - M[2][0], M[1][0] - M[0][1]),
-        (M[2][1] - M[1][2], 1.0 - (trace - 2.0 * M[0][0]), M[0][1] + M[1][0], M[0][2] + M[2][0]),
-        (M[0][2] - M[2][0], M[0][1] + M[1][0], 1.0 - (trace - 2.0 * M[1][1]), M[1][2] + M[2][1]),
-        (M[1][0] - M[0][1], M[0][2] + M[2][0], M[1][2] + M[2][1], 1.0 - (trace - 2.0 * M[2][2])),
+    # The entries: M21 - M12, M02 - M20, M10 - M01 | M01 + M10, M02 + M20, M12 + M21 | M00, M11,
+    # M22.
+    M = R.reshape(-1, 9)[:, _QUATERNION_GATHER]
+    diagonal = M[:, 12:]
+    trace = diagonal[:, 0] + diagonal[:, 1] + diagonal[:, 2]
+    entries = np.concatenate(
+        [(1.0 + trace)[:, None], M[:, :3] - M[:, 3:6], 1.0 - (trace[:, None] - 2.0 * diagonal)]
+        + [M[:, 6:9] + M[:, 9:12]],
+        axis=1,
     )
-    q = np.select([by_trace, by_x, by_y], [np.stack(c, axis=1) for c in candidates[:3]])
-    q = np.where((by_trace | by_x | by_y)[:, None], q, np.stack(candidates[3], axis=1))
-    scale = np.where(q[:, 0] < 0.0, -1.0, 1.0) / np.sqrt(np.sum(q * q, axis=1))
-    return q * scale[:, None]
+    # The branch: 0 where the trace is the largest, else 1 + the index of the largest diagonal
+    # (the first of equals, as Drake's comparisons pick).
+    branch = np.argmax(np.concatenate([trace[:, None], diagonal], axis=1), axis=1)
+    q = entries[np.arange(len(R))[:, None], _QUATERNION_ENTRIES[branch]]
+    return q * (np.where(q[:, 0] < 0.0, -1.0, 1.0) / np.sqrt(_squared_norms(q)))[:, None]
+
+
+_QUATERNION_GATHER = np.array([7, 2, 3, 5, 6, 1, 1, 2, 5, 3, 6, 7, 0, 4, 8])
+# Per branch, the entries (1 + trace, the three differences, the three 1 - (trace - 2 Mii), the
+# three sums) that are (w, x, y, z).
+_QUATERNION_ENTRIES = np.array([[0, 1, 2, 3], [1, 4, 7, 8], [2, 7, 5, 9], [3, 8, 9, 6]])
+
+
+def _squared_norms(q):
+    """(B,) squared norms of quaternions (B, 4) ``[w, x, y, z]``, summed as Eigen's packets do
+    (``(x^2 + z^2) + (y^2 + w^2)``: Drake's results to the last bit, mostly)."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return (x * x + z * z) + (y * y + w * w)
 
 
 def poses_from_vectors(x) -> tuple:
     """``(R_CO (B, 3, 3), p_CO (B, 3))`` of pose 7-vectors ``[q; p]`` (B, 7) (each quaternion is
     normalised; Drake's quaternion-to-matrix formula)."""
     x = np.asarray(x, dtype=float)
-    q = x[:, :4] / np.sqrt(np.sum(x[:, :4] ** 2, axis=1))[:, None]
+    q = x[:, :4] / np.sqrt(_squared_norms(x[:, :4]))[:, None]
     w, qx, qy, qz = q.T
-    s = 2.0 / (w * w + qx * qx + qy * qy + qz * qz)
+    s = 2.0 / _squared_norms(q)
     sx, sy, sz = s * qx, s * qy, s * qz
     swx, swy, swz = sx * w, sy * w, sz * w
     sxx, sxy, sxz = sx * qx, sy * qx, sz * qx
@@ -273,21 +287,36 @@ _SKEW[1, 2] = _SKEW[2, 3] = _SKEW[0, 7] = 1.0
 _IDENTITY = np.eye(3).reshape(9)
 
 
-def _exp_and_left_jacobian_batch(phi):
-    """(exp([phi]x), SO(3)'s left Jacobian J_l(phi)), (B, 3, 3) each, of rotation vectors phi
-    (B, 3), with se3's screw coefficients: ``I + c1 [phi]x + c2 [phi]x^2`` with (c1, c2) =
-    (sin theta / theta, a) and (a, b)."""
+def _so3_terms(phi):
+    """The terms of exp([phi]x) and J_l(phi) for rotation vectors phi (B, 3): ``[phi]x`` and
+    ``[phi]x^2`` row-major (B, 9), and se3's screw coefficients c = sin(theta) / theta, a, b
+    (B, 1)."""
     wx, wy, wz = phi[:, 0], phi[:, 1], phi[:, 2]
     theta2 = wx * wx + wy * wy + wz * wz
     half_cos, half_sinc, a, b = _screw_coefficients_batch(theta2)
-    c = 2.0 * half_cos * half_sinc  # sin(theta) / theta
     K = phi @ _SKEW
     # [phi]x^2 = phi phi^T - theta^2 I.
     K2 = (phi[:, :, None] * phi[:, None, :]).reshape(-1, 9) - theta2[:, None] * _IDENTITY
-    k1 = np.stack([c, a], axis=1)[:, :, None]
-    k2 = np.stack([a, b], axis=1)[:, :, None]
-    both = (_IDENTITY + k1 * K[:, None, :] + k2 * K2[:, None, :]).reshape(-1, 2, 3, 3)
-    return both[:, 0], both[:, 1]
+    return K, K2, (2.0 * half_cos * half_sinc)[:, None], a[:, None], b[:, None]
+
+
+def _exp_of(terms):
+    """(B, 3, 3) ``exp([phi]x) = I + c [phi]x + a [phi]x^2``."""
+    K, K2, c, a, _ = terms
+    return (_IDENTITY + c * K + a * K2).reshape(-1, 3, 3)
+
+
+def _left_jacobian_of(terms):
+    """(B, 3, 3) SO(3)'s left Jacobian ``J_l(phi) = I + a [phi]x + b [phi]x^2``."""
+    K, K2, _, a, b = terms
+    return (_IDENTITY + a * K + b * K2).reshape(-1, 3, 3)
+
+
+def _exp_and_left_jacobian_batch(phi):
+    """(exp([phi]x), SO(3)'s left Jacobian J_l(phi)), (B, 3, 3) each, of rotation vectors phi
+    (B, 3), with se3's screw coefficients (exact, with their small-angle series)."""
+    terms = _so3_terms(phi)
+    return _exp_of(terms), _left_jacobian_of(terms)
 
 
 class _Refinement:
@@ -309,28 +338,40 @@ class _Refinement:
         return _Refinement(self.p0[index], self.s[index], self.f)
 
     def evaluate(self, xi):
-        """(residuals (B, 2n), the parts the Jacobian reuses) at the corrections xi (B, 6)."""
-        R, J_l = _exp_and_left_jacobian_batch(xi[:, 3:])
+        """(residuals (B, 2n), the parts the Jacobian reuses, exp([phi]x) (B, 3, 3)) at the
+        corrections xi (B, 6)."""
+        terms = _so3_terms(xi[:, 3:])
+        R = _exp_of(terms)
         q = self.p0 @ R.transpose(0, 2, 1)  # exp([phi]x) p0
         p = q + xi[:, None, :3]
         inv_Z = 1.0 / p[..., 2]
         uv = p[..., :2] * inv_Z[..., None]  # (X/Z, Y/Z)
-        return self.f * uv.reshape(len(xi), -1) - self.s, (J_l, q, inv_Z, uv)
+        return self.f * uv.reshape(len(xi), -1) - self.s, (terms, q, inv_Z, uv), R
 
     def jacobian_of(self, parts) -> np.ndarray:
         """(B, 2n, 6) the residuals' Jacobians from ``evaluate``'s parts."""
-        J_l, q, inv_Z, uv = parts
+        terms, q, inv_Z, uv = parts
         B, n = inv_Z.shape
         fz = self.f * inv_Z
-        # d proj / d p per point: rows (f/Z)(1, 0, -u) and (f/Z)(0, 1, -v); d p / d delta = I.
-        d = np.zeros((B, n, 2, 3))
-        d[..., 0, 0] = d[..., 1, 1] = fz
-        d[..., 2] = -fz[..., None] * uv
-        # d p / d phi = -[q]x J_l(phi), and -d^T [q]x = (q x d)^T.
-        q = q[:, :, None, :]
-        q_cross_d = q[..., [1, 2, 0]] * d[..., [2, 0, 1]] - q[..., [2, 0, 1]] * d[..., [1, 2, 0]]
-        rotation = q_cross_d.reshape(B, 2 * n, 3) @ J_l
-        return np.concatenate([d.reshape(B, 2 * n, 3), rotation], axis=2)
+        minus_fz = -fz
+        u, v = uv[..., 0], uv[..., 1]
+        X, Y, Z = q[..., 0], q[..., 1], q[..., 2]
+        # Rows per point: d_x = (f/Z)(1, 0, -u), d_y = (f/Z)(0, 1, -v) (d proj / d p); d p / d delta
+        # = I and d p / d phi = -[q]x J_l(phi), where -d^T [q]x = (q x d)^T.
+        J = np.zeros((B, n, 2, 6))
+        J[..., 0, 0] = fz
+        J[..., 1, 1] = fz
+        J[..., 0, 2] = fz_u = minus_fz * u
+        J[..., 1, 2] = fz_v = minus_fz * v
+        J[..., 0, 3] = fz_u * Y
+        J[..., 0, 4] = fz * (u * X + Z)
+        J[..., 0, 5] = minus_fz * Y
+        J[..., 1, 3] = minus_fz * (Z + v * Y)
+        J[..., 1, 4] = -fz_v * X
+        J[..., 1, 5] = fz * X
+        J = J.reshape(B, 2 * n, 6)
+        J[:, :, 3:] = J[:, :, 3:] @ _left_jacobian_of(terms)
+        return J
 
     def normal_equations(self, residual, parts):
         """(J^T J (B, 6, 6), J^T r (B, 6)) at ``evaluate``'s point."""
@@ -356,88 +397,109 @@ def residual_jacobian(p_OP, R_CO, p_CO, f) -> np.ndarray:
 
 
 def _cost(residual):
-    """Half the squared norm of each row (inf where a residual is not finite)."""
-    cost = 0.5 * np.sum(residual * residual, axis=1)
-    return np.where(np.isfinite(cost), cost, np.inf)
+    """Half the squared norm of each row (inf or NaN where a residual is not finite)."""
+    return 0.5 * np.add.reduce(residual * residual, axis=1)
 
 
 def _levenberg_marquardt(refinement: _Refinement, max_evaluations: int):
     """The corrections xi (B, 6) minimising the residuals, from xi = 0.
 
     Returns:
-        (xi, converged (B,) bool, evaluations (B,) int).
+        (xi (B, 6), exp([phi]x) (B, 3, 3), cost (B,) (inf where the seed's is not finite),
+        converged (B,) bool, evaluations (B,) int).
     """
     B = len(refinement.s)
     xi_out = np.zeros((B, 6))
+    R_out = np.tile(np.eye(3), (B, 1, 1))
+    cost_out = np.full(B, np.inf)
     converged = np.zeros(B, dtype=bool)
     evaluations = np.ones(B, dtype=np.int64)
     xi = np.zeros((B, 6))
-    residual, parts = refinement.evaluate(xi)
+    residual, parts, R = refinement.evaluate(xi)
     cost = _cost(residual)
-    index = np.flatnonzero(np.isfinite(cost))  # the active samples
-    if len(index) < B:  # a seed with a point at Z = 0: not refined (rms inf)
-        refinement, xi, residual, cost = (
-            refinement.take(index),
-            xi[index],
-            residual[index],
-            cost[index],
+    index = np.arange(B)  # the active samples
+    finite = np.isfinite(cost)
+    if not finite.all():  # a seed with a point at Z = 0: not refined (rms inf)
+        index, refinement, xi, cost, R = (
+            index[finite],
+            refinement.take(finite),
+            xi[finite],
+            cost[finite],
+            R[finite],
         )
-        parts = tuple(part[index] for part in parts)
+        residual = residual[finite]
+        parts = (tuple(term[finite] for term in parts[0]), *(part[finite] for part in parts[1:]))
+    # The cost of a residual at round-off: eps (f + |s|) per coordinate (the features' scale).
+    floor = 0.5 * np.add.reduce((_EPS * (refinement.f + np.abs(refinement.s))) ** 2, axis=1)
     H, g = refinement.normal_equations(residual, parts)
-    mu = INITIAL_DAMPING * np.max(np.diagonal(H, axis1=1, axis2=2), axis=1)
+    mu = INITIAL_DAMPING * H.diagonal(axis1=1, axis2=2).max(axis=1)
     nu = np.full(len(index), 2.0)
     used = 1
     eye = np.eye(6)
 
-    def finish(done, ok, xi_done):
+    def finish(done, ok):
         """Records the samples ``done`` (a mask over the active ones) and drops them."""
-        nonlocal index, refinement, xi, cost, H, g, mu, nu
-        xi_out[index[done]] = xi_done
-        converged[index[done]] = ok
-        evaluations[index[done]] = used
+        nonlocal index, refinement, xi, R, cost, floor, H, g, mu, nu
+        done_index = index[done]
+        xi_out[done_index] = xi[done]
+        R_out[done_index] = R[done]
+        cost_out[done_index] = cost[done]
+        converged[done_index] = ok
+        evaluations[done_index] = used
         keep = ~done
-        index, refinement, xi, cost = index[keep], refinement.take(keep), xi[keep], cost[keep]
-        H, g, mu, nu = H[keep], g[keep], mu[keep], nu[keep]
+        index, refinement, xi, R, cost = (
+            index[keep],
+            refinement.take(keep),
+            xi[keep],
+            R[keep],
+            cost[keep],
+        )
+        floor, H, g, mu, nu = floor[keep], H[keep], g[keep], mu[keep], nu[keep]
         return keep
 
     while len(index):
         try:
-            h = -np.linalg.solve(H + mu[:, None, None] * eye, g[..., None])[..., 0]
+            h = np.linalg.solve(H + mu[:, None, None] * eye, -g[..., None])[..., 0]
         except np.linalg.LinAlgError:  # a singular matrix (degenerate points): least squares
-            h = -(np.linalg.pinv(H + mu[:, None, None] * eye) @ g[..., None])[..., 0]
-        step = np.max(np.abs(h), axis=1)
-        small = step <= SOLVER_TOLERANCE  # converged: the step is at round-off; take it
-        broken = ~np.isfinite(step)
-        stop = small | broken | (used >= max_evaluations)
-        if stop.any():
-            ok = small[stop]
-            keep = finish(stop, ok, xi[stop] + np.where(ok[:, None], h[stop], 0.0))
-            h = h[keep]
+            h = (np.linalg.pinv(H + mu[:, None, None] * eye) @ -g[..., None])[..., 0]
+        step = np.abs(h).max(axis=1)
+        # Converged: the step is at round-off (the pose is within it; it is not taken). A NaN
+        # step has failed, and so has every sample at the end of the budget.
+        stop = ~(step > SOLVER_TOLERANCE)
+        if used >= max_evaluations:
+            stop[:] = True
+        if np.count_nonzero(stop):
+            keep = finish(stop, step[stop] <= SOLVER_TOLERANCE)
             if not len(index):
                 break
-        residual, parts = refinement.evaluate(xi + h)
+            h = h[keep]
+        residual, parts, R_trial = refinement.evaluate(xi + h)
         used += 1
         cost_trial = _cost(residual)
         decrease = cost - cost_trial
-        predicted = 0.5 * np.sum(h * (mu[:, None] * h - g), axis=1)
+        predicted = 0.5 * np.add.reduce(h * (mu[:, None] * h - g), axis=1)
         accept = decrease > 0.0  # False for a non-finite trial
         # Nielsen's schedule: shrink mu by the gain ratio on success, grow it faster each failure.
-        gain_ratio = decrease / predicted
-        mu = np.where(accept, mu * np.fmax(1.0 / 3.0, 1.0 - (2.0 * gain_ratio - 1.0) ** 3), mu * nu)
+        shrink = np.fmax(1.0 / 3.0, 1.0 - (2.0 * (decrease / predicted) - 1.0) ** 3)
+        mu = np.where(accept, mu * shrink, mu * nu)
         nu = np.where(accept, 2.0, 2.0 * nu)
-        stuck = ~accept & (predicted <= SOLVER_TOLERANCE * cost)  # no decrease left to find
-        if accept.any():
+        # A rejected step ends a sample whose cost cannot decrease further: the model's predicted
+        # decrease is negligible, or the residual is already at round-off.
+        stuck = ~accept & ((predicted <= SOLVER_TOLERANCE * cost) | (cost <= floor))
+        accepted = np.count_nonzero(accept)
+        if accepted == len(index):
+            xi, R, cost = xi + h, R_trial, cost_trial
+            H, g = refinement.normal_equations(residual, parts)
+        elif accepted:
             H_trial, g_trial = refinement.normal_equations(residual, parts)
-            if accept.all():
-                xi, cost, H, g = xi + h, cost_trial, H_trial, g_trial
-            else:
-                xi = np.where(accept[:, None], xi + h, xi)
-                cost = np.where(accept, cost_trial, cost)
-                H = np.where(accept[:, None, None], H_trial, H)
-                g = np.where(accept[:, None], g_trial, g)
-        if stuck.any():
-            finish(stuck, True, xi[stuck])
-    return xi_out, converged, evaluations
+            xi = np.where(accept[:, None], xi + h, xi)
+            R = np.where(accept[:, None, None], R_trial, R)
+            cost = np.where(accept, cost_trial, cost)
+            H = np.where(accept[:, None, None], H_trial, H)
+            g = np.where(accept[:, None], g_trial, g)
+        if np.count_nonzero(stuck):
+            finish(stuck, True)
+    return xi_out, R_out, cost_out, converged, evaluations
 
 
 def refine_pose_batch(
@@ -461,23 +523,17 @@ def refine_pose_batch(
     R_seed = np.asarray(R_seed, dtype=float)
     p_seed = np.asarray(p_seed, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        p_CP_seed = _points_in_camera(p_OP, R_seed, p_seed)
-        xi, converged, evaluations = _levenberg_marquardt(
-            _Refinement(p_CP_seed, s, f), max_evaluations
+        xi, R_correction, cost, converged, evaluations = _levenberg_marquardt(
+            _Refinement(_points_in_camera(p_OP, R_seed, p_seed), s, f), max_evaluations
         )
-        R_correction, _ = _exp_and_left_jacobian_batch(xi[:, 3:])
         R = R_correction @ R_seed  # orthonormal to round-off (a tracker stores it as a quaternion)
         p = (R_correction @ p_seed[..., None])[..., 0] + xi[:, :3]
-        p_CP = _points_in_camera(p_OP, R, p)
-        residual = _image(p_CP, f) - s
-        finite = np.all(np.isfinite(residual), axis=1)
-        rms = np.where(finite, np.sqrt(np.mean(residual * residual, axis=1)), np.inf)
     return PoseEstimates(
         R_CO=R,
         p_CO=p,
-        depths=p_CP[..., 2],
-        rms_residual=rms,
-        converged=converged & finite,
+        depths=_points_in_camera(p_OP, R, p)[..., 2],
+        rms_residual=np.sqrt(cost / len(p_OP)),  # cost = sum(r^2) / 2 over 2n coordinates
+        converged=converged,
         evaluations=evaluations,
     )
 

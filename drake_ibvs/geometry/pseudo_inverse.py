@@ -6,12 +6,14 @@ from scipy.linalg import lapack
 
 from drake_ibvs.geometry.scalars import batch_rows, is_float_array, values
 
+_EPS = float(np.finfo(float).eps)
+
 
 def numerical_rank_floor(J) -> float:
     """The smallest ``sigma_min / sigma_max`` that round-off can tell from zero for a matrix of
     J's shape: ``max(m, n) eps`` (numpy's ``matrix_rank`` tolerance). Below it J is rank-deficient
     whatever ``rank_tolerance`` says (even 0)."""
-    return max(np.shape(J)[-2:]) * np.finfo(float).eps
+    return max(np.shape(J)[-2:]) * _EPS
 
 
 def singular_value_ratio(J):
@@ -32,10 +34,12 @@ def pseudo_inverse_apply(J, e, rank_tolerance):
         # LAPACK's divide-and-conquer SVD called directly: numpy's wrapper costs as much again.
         U, sigma, Vt, info = lapack.dgesdd(J, compute_uv=1, full_matrices=0)
         # Above the numerical-rank floor too: with rank_tolerance 0 a singular J is still refused.
+        # (Python floats: numpy scalar comparisons cost more than the test.)
+        smallest, largest = float(sigma[-1]), float(sigma[0])
         if (
             info != 0
-            or not sigma[-1] >= rank_tolerance * sigma[0]
-            or not sigma[-1] > numerical_rank_floor(J) * sigma[0]
+            or not smallest >= rank_tolerance * largest
+            or not smallest > max(J.shape) * _EPS * largest
         ):
             return None
         return Vt.T @ ((U.T @ e) / sigma)

@@ -29,15 +29,19 @@ def check_latency(period: float, latency: float) -> tuple:
 def _integrate(x, V, dt):
     """``geometry.integrate_body_twist`` of each sample (B, 7), (B, 6): the single kernel for one
     sample or AutoDiffXd, the batch form otherwise (the same equations)."""
-    if len(x) == 1 or x.dtype == object or V.dtype == object:
-        return np.array([geometry.integrate_body_twist(x_b, V_b, dt) for x_b, V_b in zip(x, V)])
+    if len(x) == 1:
+        return geometry.integrate_body_twist(x[0], V[0], dt)[None]
+    if x.dtype == object or V.dtype == object:
+        return np.array(
+            [geometry.integrate_body_twist(x_b, V_b, dt) for x_b, V_b in zip(x, V, strict=True)]
+        )
     return geometry.integrate_body_twist_batch(x, V, dt)
 
 
 def pose_step(x, V_previous, V, period, latency, moving=None):
     """X_WC[k+1] (B, 7) of the poses x (B, 7) under the held twist ``V_previous`` (B, 6; None
     when tau = 0) and the new twist V (B, 6)."""
-    index = None if moving is None or np.all(moving) else np.flatnonzero(moving)
+    index = None if moving is None or moving.all() else np.flatnonzero(moving)
     if index is not None:
         if not len(index):
             return x

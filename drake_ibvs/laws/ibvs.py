@@ -156,7 +156,9 @@ class IbvsLaw:
         """The image Jacobians (B, nf, 6) this law uses at features s (B, nf), with the assumed
         f and d; ``point_depths`` (B, n) for the current-depth choices."""
         if self.kind is JacobianKind.STEREO:
-            if len(s) == 1 or s.dtype == object:
+            if len(s) == 1:
+                return geometry.stereo_image_jacobian(s[0], f, d)[None]
+            if s.dtype == object:
                 return np.array([geometry.stereo_image_jacobian(s_b, f, d) for s_b in s])
             return geometry.stereo_image_jacobian_batch(s, f, d)
         J_desired = self.desired_interaction_matrix(s_desired, f)
@@ -197,39 +199,48 @@ class IbvsLaw:
             max_error_norms: (B,) each sample's divergence bound on ``||e||`` (m).
         """
         p = self.parameters
-        status = np.array(geometry.values(feature_status), dtype=float).reshape(len(s))
-        zero = 0.0 * s[:, :1]  # of s's scalar type
-        V = np.repeat(zero, 6, axis=1)
+        B = len(s)
+        is_float = s.dtype != object
+        status = np.array(feature_status if is_float else geometry.values(feature_status), float)
+        V = np.zeros((B, 6)) if is_float else np.repeat(0.0 * s[:, :1], 6, axis=1)
         e = s - s_desired
-        e_values = geometry.values(e)
-        pending = status == 0.0
-        squared = np.einsum("bi,bi->b", e_values, e_values)
-        diverged = pending & (squared > np.square(max_error_norms))
-        status[diverged] = float(Status.DIVERGED)
-        pending &= ~diverged
+        e_values = e if is_float else geometry.values(e)
+        diverged = np.einsum("bi,bi->b", e_values, e_values) > np.square(max_error_norms)
+        refused = (status != 0.0) | diverged
         if self.kind.is_stereo:
-            invalid = pending & (geometry.disparities(geometry.values(s)).min(axis=-1) <= 0.0)
-            status[invalid] = float(Status.INVALID_DISPARITY)
-            pending &= ~invalid
-        index = np.flatnonzero(pending)
-        if not len(index):
-            return V, status
-        if len(index) < len(s):
+            s_values = s if is_float else geometry.values(s)
+            invalid = geometry.disparities(s_values).min(axis=-1) <= 0.0
+            refused |= invalid
+        if refused.any():
+            # The first reason in the pipeline's order: the upstream status, divergence, then
+            # the disparity.
+            pending = status == 0.0
+            status[pending & diverged] = float(Status.DIVERGED)
+            if self.kind.is_stereo:
+                status[pending & ~diverged & invalid] = float(Status.INVALID_DISPARITY)
+            index = np.flatnonzero(~refused)
+            if not len(index):
+                return V, status
             s, e = s[index], e[index]
             point_depths = None if point_depths is None else point_depths[index]
+        else:
+            index = np.arange(B)
         J = self.selected_jacobian(s, s_desired, point_depths, f, d)
         E, ok = pseudo_inverse_apply(J, e, p.rank_tolerance)
-        status[index[~ok]] = float(Status.SINGULAR_JACOBIAN)
+        if not ok.all():
+            status[index[~ok]] = float(Status.SINGULAR_JACOBIAN)
+            index, E, e = index[ok], E[ok], e[ok]
+        if not len(index):
+            return V, status
         if p.adaptive_gain is not None:  # one lambda per sample, at its own argument
-            gain = self._adaptive_gains(E[ok], e[ok], f)
+            gain = self._adaptive_gains(E, e, f)
         columns = slice(None) if self._selection is None else self._selection
-        rows = index[ok]
-        if len(rows) == 1 and V.dtype != object:  # a single run: a row, no fancy indexing
-            V[rows[0], columns] = -gain * E[ok][0]
+        if len(index) == 1:  # one row, no fancy indexing (a single run)
+            V[index[0], columns] = -gain * E[0]
         elif self._selection is None:
-            V[rows] = -gain * E[ok]
+            V[index] = -gain * E
         else:
-            V[np.ix_(rows, self._selection)] = -gain * E[ok]
+            V[np.ix_(index, self._selection)] = -gain * E
         return V, status
 
     def _adaptive_gains(self, E, e, f):
@@ -268,17 +279,28 @@ class IbvsLaw:
         return None
 
 
+_ONE_OK = np.ones(1, dtype=bool)
+_ONE_OK.flags.writeable = False
+
+
 def pseudo_inverse_apply(J, e, rank_tolerance):
-    """``(E (B, k), ok (B,))``: ``J^+ e`` of each sample where J passes the rank test. One sample
-    or AutoDiffXd: the single solve sample by sample; a float batch: the batched solve (the same
-    rank test, ``geometry.pseudo_inverse_apply_batch``)."""
+    """``(E (B, k), ok (B,))``: ``J^+ e`` of each sample where J passes the rank test (zero where
+    it does not). One sample or AutoDiffXd: the single solve sample by sample; a float batch: the
+    batched solve (the same rank test, ``geometry.pseudo_inverse_apply_batch``)."""
     if len(J) > 1 and J.dtype != object and e.dtype != object:
         return geometry.pseudo_inverse_apply_batch(J, e, rank_tolerance)
-    solutions = [geometry.pseudo_inverse_apply(J_b, e_b, rank_tolerance) for J_b, e_b in zip(J, e)]
+    if len(J) == 1:  # a single run
+        x = geometry.pseudo_inverse_apply(J[0], e[0], rank_tolerance)
+        if x is not None:
+            return x[None], _ONE_OK
+    solutions = [
+        geometry.pseudo_inverse_apply(J_b, e_b, rank_tolerance)
+        for J_b, e_b in zip(J, e, strict=True)
+    ]
     ok = np.array([x is not None for x in solutions], dtype=bool)
-    k = J.shape[-1]
-    zero = 0.0 * e[:, :1]
-    E = np.repeat(zero, k, axis=1)
+    if len(solutions) == 1 and ok[0]:
+        return solutions[0][None], ok
+    E = np.repeat(0.0 * e[:, :1], J.shape[-1], axis=1)
     for b, x in enumerate(solutions):
         if x is not None:
             E[b] = x

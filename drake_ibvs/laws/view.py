@@ -19,7 +19,9 @@ def project(p_CP, f, d):
     baseline d, one camera at C when d is None. One sample or AutoDiffXd: the single kernel."""
     if d is None:
         return geometry.mono_project(p_CP, f)
-    if len(p_CP) == 1 or p_CP.dtype == object:
+    if len(p_CP) == 1:
+        return geometry.stereo_project(p_CP[0], f, d)[None]
+    if p_CP.dtype == object:
         return np.array([geometry.stereo_project(p, f, d) for p in p_CP])
     return geometry.stereo_project_batch(p_CP, f, d)
 
@@ -58,10 +60,9 @@ class ViewRule:
 
     def status(self, p_CP) -> np.ndarray:
         """Each sample's status code (B, float) for points at ``p_CoP_C`` (B, n, 3, float)."""
-        status = np.zeros(len(p_CP))
         behind = p_CP[:, :, 2].min(axis=1) < self.min_depth
-        status[behind] = float(Status.POINT_BEHIND_CAMERA)
-        if self.sensor is not None and not np.all(behind):
+        status = np.where(behind, float(Status.POINT_BEHIND_CAMERA), 0.0)
+        if self.sensor is not None and not behind.all():
             in_front = np.flatnonzero(~behind)
             s = self.project(p_CP[in_front])
             x, y = geometry.image_points(s, self.is_stereo)

@@ -10,8 +10,9 @@ over each Jacobian choice's feasible starts, with a 95 % Wilson interval and the
 Execution: the samples of one (Jacobian choice, sensor) pair are cut into chunks of at most
 ``batch`` samples; each chunk travels as plain data (the sample scenario's YAML text,
 ``yaml_dump_typed``, and an array of initial errors as 4 x 4 matrices) to ``run_chunk``, which runs
-it as one batch (``batch.simulate_batch``; samples the batch cannot run, the dynamic SCARA or
-rendered vision, fall back to one ``simulate`` each). Chunks run on any
+it as one batch (``simulation.simulate_batch``; samples the batch cannot run, the dynamic SCARA or
+rendered vision, run one ``simulate`` each; each sample draws its measurement noise from its
+own seed, ``sample_seed``). Chunks run on any
 ``concurrent.futures.Executor``: by default a local process pool (spawn), or a Dask cluster's
 (``dask.distributed.Client(address).get_executor()``); the chunking does not depend on the
 executor, so every executor gives the same sweep. Only per-sample outcomes are kept. On SIGINT or
@@ -54,7 +55,8 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_ibvs import geometry
-from drake_ibvs.conventions import Robot, Status, Vision
+from drake_ibvs.conventions import Status
+from drake_ibvs.loop import batches
 from drake_ibvs.scenarios import Scenario, ScenarioError, SensorConfig, parse_scenario, validate
 from drake_ibvs.simulation import simulate
 from drake_ibvs.systems import scara
@@ -214,36 +216,47 @@ def group_scenario(base: Scenario, spec: SweepSpec, kind: str, sensor: bool) -> 
     return dataclasses.replace(scenario, **changes)
 
 
-def sample_scenario(base: Scenario, spec: SweepSpec, point, kind: str, sensor: bool) -> Scenario:
-    """The scenario of one sample (a user can re-run it: ``yaml_dump_typed``)."""
-    return group_scenario(base, spec, kind, sensor).with_initial_error(spec.error(point))
+def sample_seed(seed: int, index: int) -> int:
+    """The measurement seed of sample ``index`` of a sweep whose scenario has
+    ``measurement.seed = seed``: each sample draws its own noise and frame drops, the same
+    whatever the chunking (0..2^32 - 1)."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
+
+
+def with_sample_seed(scenario: Scenario, index: int | None) -> Scenario:
+    """The scenario with sample ``index``'s measurement seed (unchanged without a measurement
+    model, or for ``index`` None)."""
+    if index is None or not scenario.measurement.is_active:
+        return scenario
+    seed = sample_seed(scenario.measurement.seed, index)
+    return dataclasses.replace(
+        scenario, measurement=dataclasses.replace(scenario.measurement, seed=seed)
+    )
+
+
+def sample_scenario(
+    base: Scenario, spec: SweepSpec, point, kind: str, sensor: bool, index: int | None = None
+) -> Scenario:
+    """The scenario of one sample (a user can re-run it: ``yaml_dump_typed``), with sample
+    ``index``'s measurement seed."""
+    group = group_scenario(base, spec, kind, sensor)
+    return with_sample_seed(group, index).with_initial_error(spec.error(point))
 
 
 def arm_reaches(scenario: Scenario, X_err: RigidTransform) -> bool:
     """Whether the SCARA can place its head at the start ``X_err`` (the scenario validation's
     check)."""
-    X_OC = scenario.X_CO_desired.inverse() @ X_err
-    X_WHn = scenario.X_WO @ X_OC @ scenario.head_mounting_error.inverse()
-    q0 = scara.inverse_kinematics(
-        X_WHn, scenario.scara.elbow, scara.joint_limits(), scara.TILT_TOLERANCE
-    )
-    return q0 is not None
-
-
-def batchable(scenario: Scenario) -> bool:
-    """Whether ``batch.simulate_batch`` runs this scenario (else one ``simulate`` per sample; the
-    batch loop has no pose estimator, so ``mono_estimated`` runs one sample at a time)."""
+    X_WC = scenario.X_WO @ scenario.X_CO_desired.inverse() @ X_err
     return (
-        scenario.robot_kind is not Robot.SCARA_DYNAMIC
-        and scenario.vision_kind is Vision.GEOMETRIC
-        and not scenario.measurement.is_active  # the batched extractor is exact
-        and not scenario.jacobian_kind.estimates_depths
+        scara.head_inverse_kinematics(X_WC, scenario.scara.elbow, scenario.head_mounting_error)
+        is not None
     )
 
 
-def run_chunk(scenario_yaml: str, X_errs) -> dict:
+def run_chunk(scenario_yaml: str, X_errs, seeds=None) -> dict:
     """Runs one chunk of a sweep: the samples of one scenario at the initial errors ``X_errs``
-    ((k, 4, 4) homogeneous matrices), as one batch where the batch loop supports the scenario.
+    ((k, 4, 4) homogeneous matrices), with their measurement ``seeds`` (k; None: the scenario's),
+    as one batch where the loop batches (``loop.batches``), else one ``simulate`` each.
 
     Everything in and out is plain data (it may run in another process or on a Dask worker).
 
@@ -253,7 +266,7 @@ def run_chunk(scenario_yaml: str, X_errs) -> dict:
         ``contraction_rate`` (1/s), ``time_to_tolerance`` (s; NaN for None), ``infeasible_reason``
         (``REASON_CODES``, 0: feasible); and ``trajectory_steps``, the control steps simulated.
     """
-    from drake_ibvs.batch import simulate_batch  # the batch module imports simulation
+    from drake_ibvs.simulation import simulate_batch
 
     scenario = parse_scenario(scenario_yaml)
     X_errs = np.asarray(X_errs, dtype=float).reshape(-1, 4, 4)
@@ -268,6 +281,7 @@ def run_chunk(scenario_yaml: str, X_errs) -> dict:
         "trajectory_steps": 0,
     }
     transforms = [RigidTransform(X) for X in X_errs]
+    seeds = None if seeds is None else np.asarray(seeds, dtype=np.int64).reshape(k)
     feasible = np.ones(k, dtype=bool)
     if scenario.is_scara:
         feasible = np.array([arm_reaches(scenario, X) for X in transforms], dtype=bool)
@@ -275,8 +289,10 @@ def run_chunk(scenario_yaml: str, X_errs) -> dict:
     index = np.flatnonzero(feasible)
     if not len(index):
         return out
-    if batchable(scenario):
-        result = simulate_batch(scenario, [transforms[i] for i in index])
+    if batches(scenario):
+        result = simulate_batch(
+            scenario, [transforms[i] for i in index], seeds=None if seeds is None else seeds[index]
+        )
         out["status"][index] = result.status_codes
         out["steps"][index] = result.end_steps
         out["final_error_ratio"][index] = result.final_error_ratios
@@ -288,7 +304,11 @@ def run_chunk(scenario_yaml: str, X_errs) -> dict:
         failures = np.zeros(len(index), dtype=int)
         period = scenario.controller.period
         for j, i in enumerate(index):
-            run = simulate(scenario.with_initial_error(transforms[i]))
+            sample = scenario
+            if seeds is not None:
+                measurement = dataclasses.replace(scenario.measurement, seed=int(seeds[i]))
+                sample = dataclasses.replace(scenario, measurement=measurement)
+            run = simulate(sample.with_initial_error(transforms[i]))
             out["status"][i] = int(run.status)
             ttt = run.time_to_tolerance
             converged = run.status is Status.CONVERGED
@@ -322,13 +342,16 @@ def _stop_code(run) -> Status:
     return Status.FEATURE_OUT_OF_VIEW
 
 
-def run_sample(base: Scenario, spec: SweepSpec, point, kind: str, sensor: bool) -> dict:
-    """One sample run by itself (``simulate``): what ``run_chunk`` gives it.
+def run_sample(
+    base: Scenario, spec: SweepSpec, point, kind: str, sensor: bool, index: int | None = None
+) -> dict:
+    """One sample run by itself (``simulate``; ``index``: the sample's place in its sweep, which
+    sets its measurement seed): what ``run_chunk`` gives it.
 
     A start the robot cannot take (a SCARA asked to tilt its head) is not run: it is recorded as
     ``infeasible_start`` with no step.
     """
-    scenario = sample_scenario(base, spec, point, kind, sensor)
+    scenario = sample_scenario(base, spec, point, kind, sensor, index)
     try:
         validate(scenario)
     except ScenarioError as e:
@@ -345,6 +368,7 @@ def run_sample(base: Scenario, spec: SweepSpec, point, kind: str, sensor: bool) 
     chunk = run_chunk(
         yaml_dump_typed(group_scenario(base, spec, kind, sensor)),
         [spec.error(point).GetAsMatrix4()],
+        None if not scenario.measurement.is_active else [scenario.measurement.seed],
     )
     return _row_values(chunk, 0)
 
@@ -658,17 +682,22 @@ def _stop_pool(pool) -> None:
 
 
 def sweep_chunks(base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH, points=None) -> list:
-    """The sweep's work as plain data: ``(key, indices, scenario_yaml, X_errs)`` per chunk, with
-    ``key`` = (jacobian, sensor), at most ``batch`` samples each (independent of the executor)."""
+    """The sweep's work as plain data: ``(key, indices, scenario_yaml, X_errs, seeds)`` per chunk,
+    with ``key`` = (jacobian, sensor), at most ``batch`` samples each (independent of the
+    executor), and each sample's measurement seed (``sample_seed``; None without a model)."""
     points = spec.points() if points is None else points
     errors = np.array([spec.error(p).GetAsMatrix4() for p in points]).reshape(-1, 4, 4)
+    seeds = None
+    if base.measurement.is_active:
+        seeds = np.array([sample_seed(base.measurement.seed, i) for i in range(len(points))])
     chunks = []
     for kind in spec.jacobians:
         for sensor in spec.sensors:
             text = yaml_dump_typed(group_scenario(base, spec, kind, sensor))
             for start in range(0, len(points), batch):
                 indices = np.arange(start, min(start + batch, len(points)))
-                chunks.append(((kind, sensor), indices, text, errors[indices]))
+                chunk_seeds = None if seeds is None else seeds[indices]
+                chunks.append(((kind, sensor), indices, text, errors[indices], chunk_seeds))
     return chunks
 
 
@@ -739,13 +768,13 @@ def run_sweep(
         try:
             if executor is None and workers == 1:
                 for chunk in chunks:
-                    store(chunk, run_chunk(chunk[2], chunk[3]))
+                    store(chunk, run_chunk(chunk[2], chunk[3], chunk[4]))
             else:
                 if executor is None:
                     pool = local_pool(workers)
                 runner = executor if executor is not None else pool
                 with _starting_workers():  # the pool starts its workers on these submits
-                    futures = {runner.submit(run_chunk, c[2], c[3]): c for c in chunks}
+                    futures = {runner.submit(run_chunk, c[2], c[3], c[4]): c for c in chunks}
                 pending = set(futures)
                 try:
                     while pending:
@@ -802,24 +831,22 @@ ROTATION_BINS = (0.0, 30.0, 60.0, 90.0, 120.0, 150.0, 180.0)
 
 def start_statuses(scenario: Scenario, X_errs) -> np.ndarray:
     """Each start's status before any step (B codes): ``POINT_BEHIND_CAMERA``,
-    ``FEATURE_OUT_OF_VIEW`` (the loop's own camera rule, ``BatchCamera.status_of``),
-    ``UNREACHABLE`` (a SCARA that cannot place its head there), or 0 (feasible)."""
-    from drake_ibvs.batch import initial_pose_vectors
-    from drake_ibvs.systems.batch import BatchCamera
+    ``FEATURE_OUT_OF_VIEW`` (the loop's own camera rule, ``laws.view``), ``UNREACHABLE`` (a SCARA
+    that cannot place its head there), or 0 (feasible)."""
+    from drake_ibvs.laws.view import ViewRule
+    from drake_ibvs.loop import initial_pose_vectors
 
     X_errs = np.asarray(X_errs, dtype=float).reshape(-1, 4, 4)
     x_WC = initial_pose_vectors(scenario, X_errs)
     p_WP = scenario.X_WO.multiply(scenario.p_OP.T).T
     cam = scenario.camera
-    camera = BatchCamera(
-        p_WP,
+    rule = ViewRule(
         cam.focal_length,
         cam.baseline if scenario.jacobian_kind.is_stereo else None,
         scenario.image_sensor,
         cam.min_depth,
-        len(X_errs),
     )
-    codes = camera.status_of(geometry.points_in_camera_batch(x_WC, p_WP)).astype(int)
+    codes = rule.status(geometry.points_in_camera_batch(x_WC, p_WP)).astype(int)
     if scenario.is_scara:
         for b, X in enumerate(X_errs):
             if codes[b] == 0 and not arm_reaches(scenario, RigidTransform(X)):

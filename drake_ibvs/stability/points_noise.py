@@ -194,10 +194,8 @@ def _basin_rows(base, counts, noises, jacobians, samples, pool, progress) -> lis
                 jacobians=tuple(jacobians),
                 sensors=(False,),
             )
-            # Noisy runs are single simulations (the batched extractor is exact): small chunks.
-            sweep = run_sweep(
-                scenario, spec, workers=1, executor=pool, batch=2000 if sigma == 0 else 5
-            )
+            # Noisy runs batch too: each sample draws from its own seed (basins.sample_seed).
+            sweep = run_sweep(scenario, spec, workers=1, executor=pool)
             fractions = sweep.fractions()
             rows.append({
                 "points": n,

@@ -212,7 +212,9 @@ def GeometricCamera_(T):
 def points_in_camera(x_WC, p_WP):
     """``p_CoP_C`` (B, n, 3) of the points from the poses x_WC (B, 7): the single kernel for one
     sample or AutoDiffXd, the batch form otherwise."""
-    if len(x_WC) == 1 or x_WC.dtype == object:
+    if len(x_WC) == 1:
+        return geometry.points_in_camera(x_WC[0], p_WP)[None]
+    if x_WC.dtype == object:
         return np.array([geometry.points_in_camera(x, p_WP) for x in x_WC])
     return geometry.points_in_camera_batch(x_WC, p_WP)
 

@@ -205,9 +205,9 @@ def GeometricFeatureExtractor_(T):
                     "features",
                     size * B,
                     lambda context, out: out.SetFromVector(
-                        self._image_points.Eval(context).reshape(size, B)[
-                            self._from_image_points
-                        ].reshape(-1)
+                        self._image_points.Eval(context)
+                        .reshape(size, B)[self._from_image_points]
+                        .reshape(-1)
                     ),
                     prerequisites_of_calc={points_ticket},
                 )
@@ -271,7 +271,7 @@ def GeometricFeatureExtractor_(T):
         def _measure(self, context, value):
             """(features, feature statuses, dropped flags) of this sample, as port vectors."""
             m = self.measurement
-            size, B = self.num_features, self.batch_size
+            size = self.num_features
             dropped, noise = m.sample(self._streams, self.sample_index(context))
             points = to_batch(self._image_points.Eval(context), size) + noise
             if m.quantize and points.dtype != object:
@@ -284,7 +284,9 @@ def GeometricFeatureExtractor_(T):
             features = points[:, self._from_image_points]
             status = np.array(self._image_status.Eval(context))
             if np.any(dropped):
-                delivered = to_batch(context.get_discrete_state(self._delivered).CopyToVector(), size)
+                delivered = to_batch(
+                    context.get_discrete_state(self._delivered).CopyToVector(), size
+                )
                 features = np.where(dropped[:, None], delivered, features)
                 status = np.where(dropped, 0.0 * status, status)
             zero = 0.0 * status

@@ -21,6 +21,8 @@ def from_batch(a) -> np.ndarray:
     """The component-major port vector of a batch (B, ...) (a view when ``a`` is laid out so);
     object (AutoDiffXd) arrays keep their type."""
     a = np.asarray(a)
+    if len(a) == 1:  # one sample: its own vector
+        return a.reshape(-1)
     if a.dtype == object:
         return np.ascontiguousarray(a.transpose((*range(1, a.ndim), 0))).reshape(-1)
     return batch_rows(a).reshape(-1)

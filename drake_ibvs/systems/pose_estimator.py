@@ -19,6 +19,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import pose_estimation, pose_vector
+from drake_ibvs.systems.ports import from_batch, to_batch
 
 # An rms reprojection residual above this fraction of f (10 mrad: 16 px for f = 16 mm and 10 um
 # pixels) means the image is not the target's model (a lost or swapped point): geometric features
@@ -45,14 +46,35 @@ class EstimatorParameters:
 
 @dataclasses.dataclass(frozen=True)
 class _Estimate:
+    """One sample's outputs."""
+
     status: Status
     depths: np.ndarray
     pose: np.ndarray  # X_CO as [q; p]
     reason: str | None = None
 
 
+@dataclasses.dataclass(frozen=True)
+class _Estimates:
+    """The outputs of B samples: ``status`` (B,) codes, ``depths`` (B, n), ``poses`` (B, 7) (X_CO
+    as [q; p]) and per sample the reason of a refusal (or None)."""
+
+    status: np.ndarray
+    depths: np.ndarray
+    poses: np.ndarray
+    reasons: tuple
+
+    def __len__(self) -> int:
+        return len(self.status)
+
+    def __getitem__(self, b) -> _Estimate:
+        return _Estimate(
+            Status(int(self.status[b])), self.depths[b], self.poses[b], self.reasons[b]
+        )
+
+
 class PoseEstimator(LeafSystem):
-    """The target's pose in the camera frame, and its points' depths, from one image.
+    """The target's pose in the camera frame, and its points' depths, from each of B images.
 
     .. pydrake_system::
 
@@ -65,32 +87,43 @@ class PoseEstimator(LeafSystem):
         - X_CO_estimate
         - status
 
-    - ``features``: monocular ``(x1, y1, ..., xn, yn)`` (m on the image plane).
+    Per sample (B of them, ``batch_size``; every port carries the B samples component-major,
+    ``systems.ports``; for B = 1, the single vectors):
+
+    - ``features``: monocular ``(x1, y1, ..., xn, yn)`` (m on the image plane), 2n per sample.
+    - ``feature_status``: the upstream status, 1 per sample.
     - ``point_depths``: (n) the depths Z of the estimated pose (m).
     - ``X_CO_estimate``: the estimated pose of O in C, ``[qw, qx, qy, qz, px, py, pz]``.
     - ``status``: ``feature_status`` passed on when it is a failure; else ``RUNNING``, or
       ``POSE_ESTIMATION_FAILED`` when the estimate did not converge, puts a point nearer than
       ``min_depth``, or leaves an rms residual above ``max_rms_residual_angle`` f (see
       ``failure_reason``). The controller reads it as its ``feature_status``: a failure stops the
-      loop with a zero twist. The depths are then the last good estimate's (finite).
+      loop with a zero twist. The depths and pose are then those of the sample's seed (its last
+      good estimate, or the prior: finite).
 
-    Timing: the previous estimate is discrete state, updated every ``period`` at t_k = k T; the
-    outputs at t_k are the estimate from the image at t_k, refined from that state (a cache entry
-    of the inputs and the state: one solve per sample), so no latency is added. The first sample
-    (no previous estimate) refines from the prior X_CO* and, where the points allow it, from a
+    Timing: each sample's previous estimate is discrete state, updated every ``period`` at t_k =
+    k T; the outputs at t_k are the estimates from the images at t_k, refined from that state (a
+    cache entry of the inputs and the state: one batched solve per sample time,
+    ``pose_estimation.estimate_pose_batch``), so no latency is added. A sample's first estimate
+    (no previous one) refines from the prior X_CO* and, where the points allow it, from a
     closed-form pose (``pose_estimation.linear_pose``), and keeps the lower residual. Tracking
     picks the P3P solution nearest the previous one (three points; see
-    ``geometry.pose_estimation``).
+    ``geometry.pose_estimation``). The update stores accepted estimates only.
 
-    Numeric parameter (index 0): the focal length f the estimator assumes (m), set with
-    ``set_focal_length``. Float only (scipy's solver): a loop with it is not scalar-convertible.
+    State: one discrete group of 8 B values, component-major: per sample ``[X_CO as q; p (7),
+    whether it is an estimate (1; 0: the prior, before the first accepted estimate)]``.
+
+    Numeric parameter (index 0): the focal length f the estimator assumes (m), one for all
+    samples, set with ``set_focal_length``. Float only (numpy's solver): a loop with it is not
+    scalar-convertible.
 
     Args:
         p_OP: (n, 3) the target's model points in O (m), known exactly.
         focal_length: the f it assumes (m).
-        X_CO_prior: the prior pose (the goal's X_CO*, known a priori).
+        X_CO_prior: the prior pose (the goal's X_CO*, known a priori), every sample's.
         period: T (s).
         parameters: ``EstimatorParameters``.
+        batch_size: B, the number of samples.
     """
 
     def __init__(
@@ -100,31 +133,30 @@ class PoseEstimator(LeafSystem):
         X_CO_prior: RigidTransform,
         period: float,
         parameters: EstimatorParameters | None = None,
+        *,
+        batch_size: int = 1,
     ):
         super().__init__()
         self.p_OP = np.array(p_OP, dtype=float)
         self.num_points = len(self.p_OP)
         self.period = float(period)
         self.parameters = parameters or EstimatorParameters()
-        n = self.num_points
-        self._features = self.DeclareVectorInputPort("features", 2 * n)
-        self._feature_status = self.DeclareVectorInputPort("feature_status", 1)
+        self.batch_size = int(batch_size)
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be at least 1, not {batch_size}")
+        n, B = self.num_points, self.batch_size
+        self._features = self.DeclareVectorInputPort("features", 2 * n * B)
+        self._feature_status = self.DeclareVectorInputPort("feature_status", B)
         self._focal_length_index = self.DeclareNumericParameter(BasicVector([focal_length]))
-        # [X_CO as q; p (7), whether it is an estimate (1; 0: the prior, at the first sample)].
-        self._state_index = self.DeclareDiscreteState(
-            np.concatenate([pose_vector(X_CO_prior), [0.0]])
-        )
+        prior = np.concatenate([pose_vector(X_CO_prior), [0.0]])
+        self._state_index = self.DeclareDiscreteState(from_batch(np.tile(prior, (B, 1))))
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self.period, offset_sec=0.0, update=self._update
         )
+        empty = _Estimates(np.zeros(B), np.zeros((B, n)), np.zeros((B, 7)), (None,) * B)
         self._estimate = self.DeclareCacheEntry(
             "estimate",
-            ValueProducer(
-                allocate=AbstractValue.Make(
-                    _Estimate(Status.RUNNING, np.zeros(n), np.zeros(7))
-                ).Clone,
-                calc=self._calc_estimate,
-            ),
+            ValueProducer(allocate=AbstractValue.Make(empty).Clone, calc=self._calc_estimate),
             prerequisites_of_calc={
                 self.all_input_ports_ticket(),
                 self.discrete_state_ticket(self._state_index),
@@ -134,20 +166,20 @@ class PoseEstimator(LeafSystem):
         after = {self._estimate.ticket()}
         self.DeclareVectorOutputPort(
             "point_depths",
-            n,
-            lambda context, out: out.SetFromVector(self.evaluate(context).depths),
+            n * B,
+            lambda context, out: out.SetFromVector(from_batch(self.evaluate(context).depths)),
             prerequisites_of_calc=after,
         )
         self.DeclareVectorOutputPort(
             "X_CO_estimate",
-            7,
-            lambda context, out: out.SetFromVector(self.evaluate(context).pose),
+            7 * B,
+            lambda context, out: out.SetFromVector(from_batch(self.evaluate(context).poses)),
             prerequisites_of_calc=after,
         )
         self.DeclareVectorOutputPort(
             "status",
-            1,
-            lambda context, out: out.SetAtIndex(0, float(self.evaluate(context).status)),
+            B,
+            lambda context, out: out.SetFromVector(self.evaluate(context).status),
             prerequisites_of_calc=after,
         )
 
@@ -158,44 +190,51 @@ class PoseEstimator(LeafSystem):
     def focal_length(self, context) -> float:
         return context.get_numeric_parameter(self._focal_length_index).GetAtIndex(0)
 
-    def evaluate(self, context) -> _Estimate:
-        """The estimate at this context (cached): ``status``, ``depths``, ``pose``, ``reason``."""
+    def evaluate(self, context) -> _Estimates:
+        """The estimates at this context (cached): per sample ``status`` (codes), ``depths``,
+        ``poses`` and ``reasons``; ``evaluate(context)[b]`` is sample b's ``_Estimate``."""
         return self._estimate.Eval(context)
 
     def failure_reason(self, context) -> str | None:
-        """Why the estimate at this context is refused (a sentence), or None. Failures of the
-        features themselves are explained by the camera and the extractor."""
-        return self.evaluate(context).reason
+        """Why the estimate at this context is refused (a sentence), or None: the first sample's
+        with a reason. Failures of the features themselves are explained by the camera and the
+        extractor."""
+        return next((reason for reason in self.evaluate(context).reasons if reason), None)
 
     def _calc_estimate(self, context, value):
-        state = context.get_discrete_state(self._state_index).CopyToVector()
-        R_seed, p_seed = pose_estimation.pose_from_vector(state[:7])
-        seed_depths = (self.p_OP @ R_seed.T + p_seed)[:, 2]
-        upstream = Status.from_code(self._feature_status.Eval(context)[0])
-        if upstream is not Status.RUNNING:
-            value.set_value(_Estimate(upstream, seed_depths, state[:7].copy()))
-            return
-        f = self.focal_length(context)
-        p = self.parameters
-        estimate = pose_estimation.estimate_pose(
-            self.p_OP,
-            self._features.Eval(context),
-            f,
-            [(R_seed, p_seed)],
-            linear=state[7] < 0.5,
-            max_evaluations=p.max_evaluations,
-        )
-        reason = estimate.failure(p.min_depth, p.max_rms_residual_angle * f)
-        if reason is not None:
-            value.set_value(
-                _Estimate(Status.POSE_ESTIMATION_FAILED, seed_depths, state[:7].copy(), reason)
+        state = to_batch(context.get_discrete_state(self._state_index).value(), 8)
+        poses = state[:, :7].copy()
+        R_seed, p_seed = pose_estimation.poses_from_vectors(poses)
+        depths = (self.p_OP @ R_seed.transpose(0, 2, 1))[..., 2] + p_seed[:, None, 2]
+        status = np.round(self._feature_status.Eval(context)).astype(float)
+        reasons = [None] * self.batch_size
+        # Samples whose features failed pass that status on and keep their seed's outputs.
+        running = np.flatnonzero(status == float(Status.RUNNING))
+        if len(running):
+            f = self.focal_length(context)
+            p = self.parameters
+            estimates = pose_estimation.estimate_pose_batch(
+                self.p_OP,
+                to_batch(self._features.Eval(context), 2 * self.num_points)[running],
+                f,
+                R_seed[running],
+                p_seed[running],
+                linear=state[running, 7] < 0.5,
+                max_evaluations=p.max_evaluations,
             )
-            return
-        value.set_value(_Estimate(Status.RUNNING, estimate.depths, estimate.pose_vector))
+            ok, refusals = estimates.failures(p.min_depth, p.max_rms_residual_angle * f)
+            good = running[ok]
+            depths[good] = estimates.depths[ok]
+            poses[good] = estimates.pose_vectors[ok]
+            status[running[~ok]] = float(Status.POSE_ESTIMATION_FAILED)
+            for b, reason in zip(running, refusals, strict=True):
+                reasons[b] = reason
+        value.set_value(_Estimates(status, depths, poses, tuple(reasons)))
 
     def _update(self, context, discrete_state):
-        estimate = self.evaluate(context)
-        if estimate.status is Status.RUNNING:
-            discrete_state.get_mutable_vector(self._state_index).SetFromVector(
-                np.concatenate([estimate.pose, [1.0]])
-            )
+        estimates = self.evaluate(context)
+        state = to_batch(context.get_discrete_state(self._state_index).value(), 8).copy()
+        accepted = estimates.status == float(Status.RUNNING)
+        state[accepted, :7] = estimates.poses[accepted]
+        state[accepted, 7] = 1.0
+        discrete_state.get_mutable_vector(self._state_index).SetFromVector(from_batch(state))

@@ -119,8 +119,10 @@ def LoopSupervisor_(T):
 
         def status_code(self, context) -> float:
             """The first sample's status (a single run's)."""
-            return float(self._status.Eval(context)[0]) if T is float else float(
-                self.status(context)[0]
+            return (
+                float(self._status.Eval(context)[0])
+                if T is float
+                else float(self.status(context)[0])
             )
 
         def _check(self, context):
