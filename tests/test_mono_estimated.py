@@ -14,11 +14,10 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
 import drake_ibvs.loop as loop_module
-from drake_ibvs.batch import build_batch_loop
 from drake_ibvs.conventions import JacobianKind, Status
 from drake_ibvs.loop import build_loop
 from drake_ibvs.simulation import simulate
-from drake_ibvs.stability.basins import batchable, run_chunk
+from drake_ibvs.stability.basins import run_chunk
 from drake_ibvs.stability.linearization import linearize
 from drake_ibvs.systems.pose_estimator import EstimatorParameters
 
@@ -124,21 +123,21 @@ def test_at_the_goal_the_linearisation_is_mono_currents(case1):
     assert estimated.spectral_radius == pytest.approx(1.0 - gain_T, abs=1e-7)
 
 
-def test_sweeps_run_mono_estimated_one_sample_at_a_time(case1):
-    """Not batchable: ``run_chunk`` falls back to ``simulate`` per sample (equal to it), and the
-    batch loop refuses it rather than read the true depths."""
+def test_sweeps_run_mono_estimated_as_one_batch(case1):
+    """A sweep's chunk runs mono_estimated as one batch (``loop.batches``), with the batched pose
+    estimator, not the true depths: its outcomes are the single runs'."""
     scenario = case1.with_jacobian("mono_estimated").with_overrides({"duration": 5.0})
-    assert not batchable(scenario) and batchable(scenario.with_jacobian("mono_current"))
+    assert loop_module.batches(scenario)
     X_errs = [
         RigidTransform(RollPitchYaw(0.1, 0.0, 0.3), [0.02, -0.03, 0.05]),
         RigidTransform(RollPitchYaw(0.0, 0.0, 3.0), [0.0, 0.0, 0.0]),
     ]
     chunk = run_chunk(yaml_dump_typed(scenario), [X.GetAsMatrix4() for X in X_errs])
+    batch = build_loop(scenario, X_errs=X_errs)
+    assert batch.pose_estimator.batch_size == 2 and not scenario.jacobian_kind.reads_true_depths
     for i, X in enumerate(X_errs):
         run = simulate(scenario.with_initial_error(X))
         assert chunk["status"][i] == int(run.status)
-    with pytest.raises(NotImplementedError, match="pose estimator"):
-        build_batch_loop(scenario, X_errs)
 
 
 def test_mono_estimated_is_a_jacobian_choice_everywhere_it_is_listed():

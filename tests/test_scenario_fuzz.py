@@ -406,6 +406,7 @@ FIELD_ROWS = [
         math.nan,
         "controller.adaptive_gain.slope_at_zero",
     ),
+    ("free", "controller.adaptive_gain.argument", "error", "controller.adaptive_gain.argument"),
     ("free", "measurement.noise_std", math.inf, "measurement.noise_std"),
     ("free", "measurement.pixel_noise_std", 1.0, "measurement.pixel_noise_std"),  # no sensor
     ("free", "measurement.quantize", 1, "measurement.quantize"),

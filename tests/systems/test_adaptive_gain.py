@@ -1,9 +1,11 @@
 """ViSP's adaptive gain (``controller.adaptive_gain``) against its closed form and the loop.
 
 Oracles: lambda(0), lambda(inf) and lambda'(0) of ``AdaptiveGain`` (limits and a central
-difference), the law's twist equal to the constant-gain law's at lambda(||e||_inf / f), the
-linearisation at the goal (eigenvalue 1 - lambda(0) T), the per-sample contraction of an exact
-Jacobian loop (e_{k+1} = (1 - lambda_k T) e_k near the goal), and the batched law equal to the
+difference); an independent transcription of ViSP's ``vpServo::computeControlLaw`` (lambda at
+||J^+ e||_inf) for one step of every Jacobian choice and for whole runs of the free camera; the
+``image_error`` argument's twist equal to the constant-gain law's at lambda(||e||_inf / f); the
+linearisation at the goal (eigenvalue 1 - lambda(0) T); the per-sample contraction of an exact
+Jacobian loop (e_{k+1} = (1 - lambda_k T) e_k near the goal); and the batched law equal to the
 single one.
 """
 
@@ -15,7 +17,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pydrake.autodiffutils import AutoDiffXd
 
-from drake_ibvs import linearize, load_scenario, simulate
+from drake_ibvs import geometry, linearize, load_scenario, simulate
 from drake_ibvs.batch import simulate_batch
 from drake_ibvs.conventions import Status
 from drake_ibvs.loop import controller_parameters
@@ -65,26 +67,168 @@ def test_visp_example_values():
     assert gain(0.1) == pytest.approx(3.6 * math.exp(-30.0 / 3.6 * 0.1) + 0.4, rel=1e-14)
 
 
-@pytest.mark.parametrize("kind", ["stereo", "mono_desired", "mono_current", "mono_mean"])
-def test_the_law_is_the_constant_law_at_the_adaptive_value(kind):
-    scenario = load_scenario("paper-case2").with_jacobian(kind)
-    adaptive = scenario.with_overrides({"controller.adaptive_gain": VISP})
-    law = IbvsController_[float](controller_parameters(adaptive))
-    constant = IbvsController_[float](controller_parameters(scenario))
-    rng = np.random.default_rng(4)
-    nf = law.num_features
+# ---- an independent transcription of ViSP's vpServo::computeControlLaw --------------------------
+#
+# ViSP (modules/vs/src/vpServo.cpp, eye-in-hand, no joint-limit avoidance): with the interaction
+# matrix L of the chosen kind (CURRENT, DESIRED, MEAN = (L + L*) / 2) of normalised point
+# features x = X / Z, ``J1p = L^+`` (SVD), ``e1 = J1p (s - s*)``, and ``v = -lambda(e1) e1`` where
+# ``vpAdaptiveGain::operator()(vpColVector x)`` is ``value(x.infinityNorm())`` and
+# ``value(x) = a exp(-b x) + c`` (``initStandard``: a = at_zero - at_infinity, b = slope / a, or 0
+# when |a| is below machine epsilon, c = at_infinity). Written here from that description, with
+# numpy's pinv and the textbook point interaction matrix, not with the package's law.
+
+
+def visp_point_interaction_matrix(x, y, Z):
+    """vpFeaturePoint::interaction: one normalised point's 2 x 6 rows."""
+    return np.array([
+        [-1.0 / Z, 0.0, x / Z, x * y, -(1.0 + x * x), y],
+        [0.0, -1.0 / Z, y / Z, 1.0 + y * y, -x * y, -x],
+    ])  # fmt: skip
+
+
+def visp_interaction_matrix(s, Z, f):
+    """L (2n x 6) of metric monocular features s = (x1, y1, ...) (m) at depths Z, in ViSP's
+    normalised coordinates s / f."""
+    xy = np.asarray(s).reshape(-1, 2) / f
+    return np.vstack(
+        [visp_point_interaction_matrix(x, y, z) for (x, y), z in zip(xy, Z, strict=True)]
+    )
+
+
+def visp_value(x, at_zero, at_infinity, slope_at_zero):
+    a = at_zero - at_infinity
+    b = 0.0 if abs(a) < np.finfo(float).eps else slope_at_zero / a
+    return a * math.exp(-b * x) + at_infinity
+
+
+def visp_control_law(kind, s, s_desired, Z, Z_desired, f, d=None, gain=VISP):
+    """v = -lambda(e1) e1 for features s (stereo: the exact stereo Jacobian over f, the one image
+    Jacobian ViSP has no class for, in the same normalised units)."""
+    if kind == "stereo":
+        L = geometry.stereo_image_jacobian(np.asarray(s), f, d) / f
+    else:
+        L_current = visp_interaction_matrix(s, Z, f)
+        L_desired = visp_interaction_matrix(s_desired, Z_desired, f)
+        L = {
+            "mono_current": L_current,
+            "mono_estimated": L_current,
+            "mono_desired": L_desired,
+            "mono_mean": 0.5 * (L_current + L_desired),
+        }[kind]
+    error = (np.asarray(s) - s_desired) / f  # ViSP's features are normalised
+    e1 = np.linalg.pinv(L) @ error
+    return -visp_value(np.max(np.abs(e1)), **gain) * e1
+
+
+def random_state(kind, rng, nf, n, scale):
     s_desired = rng.normal(0, 2e-3, nf)
     if kind == "stereo":  # positive disparities Lx - Rx (order Lx, Rx, Ly, Ry per point)
         s_desired[1::4] = s_desired[0::4] - 1e-2
-    depths = rng.uniform(0.4, 0.6, law.num_points)
+        s_desired[3::4] = s_desired[2::4]
+    return s_desired, s_desired + rng.normal(0, scale, nf), rng.uniform(0.4, 0.6, n)
+
+
+@pytest.mark.parametrize("kind", ["stereo", "mono_desired", "mono_current", "mono_mean"])
+def test_the_law_is_visps_control_law(kind):
+    """One step of the law: the twist ViSP computes, with lambda at ||J^+ e||_inf (the default
+    ``argument: twist``), for errors from round-off to the exponential's scale."""
+    scenario = load_scenario("paper-case2").with_jacobian(kind)
+    adaptive = scenario.with_overrides({"controller.adaptive_gain": VISP})
+    law = IbvsController_[float](controller_parameters(adaptive))
+    rng = np.random.default_rng(4)
+    f, d = scenario.assumed_focal_length, scenario.assumed_baseline
+    desired_depths = np.array(law.parameters.desired_depths or [0.5] * law.num_points)
+    for scale in (1e-7, 1e-5, 3e-4, 1e-3, 3e-3):
+        s_desired, s, depths = random_state(kind, rng, law.num_features, law.num_points, scale)
+        V, status = law.compute_twist(s, s_desired, 0.0, depths, 1.0)
+        expected = visp_control_law(kind, s, s_desired, depths, desired_depths, f, d)
+        assert status is Status.RUNNING
+        np.testing.assert_allclose(V, expected, rtol=1e-9, atol=1e-15 * np.max(np.abs(expected)))
+
+
+@pytest.mark.parametrize("kind", ["stereo", "mono_desired", "mono_current", "mono_mean"])
+def test_the_image_error_argument_is_the_constant_law_at_lambda_of_the_image_error(kind):
+    """``argument: image_error``: lambda at ||s - s*||_inf / f (the documented alternative)."""
+    scenario = load_scenario("paper-case2").with_jacobian(kind)
+    adaptive = scenario.with_overrides(
+        {"controller.adaptive_gain": {**VISP, "argument": "image_error"}}
+    )
+    law = IbvsController_[float](controller_parameters(adaptive))
+    constant = IbvsController_[float](controller_parameters(scenario))
+    rng = np.random.default_rng(5)
     f = scenario.assumed_focal_length
     for scale in (1e-5, 3e-4, 1e-3):
-        s = s_desired + rng.normal(0, scale, nf)
+        s_desired, s, depths = random_state(kind, rng, law.num_features, law.num_points, scale)
         V, status = law.compute_twist(s, s_desired, 0.0, depths, 1.0)
         lam = AdaptiveGain(**VISP)(np.max(np.abs(s - s_desired)) / f)
         V_constant, _ = constant.compute_twist(s, s_desired, 0.0, depths, lam)
         assert status is Status.RUNNING
         np.testing.assert_allclose(V, V_constant, rtol=1e-13, atol=1e-16)
+
+
+def visp_free_camera_run(scenario, steps):
+    """The paper's free-camera loop with ViSP's law, written independently of the package: the
+    camera's pose X_WC (4 x 4), the points projected by hand, v from ``visp_control_law``, and
+    X_WC <- X_WC expm(T [v]) (scipy's matrix exponential). Returns the camera positions (K+1, 3)
+    and the image error norms (K+1,)."""
+    from scipy.linalg import expm
+
+    kind = scenario.controller.jacobian
+    f, d = scenario.camera.focal_length, scenario.camera.baseline
+    p_OP = scenario.p_OP
+    X_WC = (scenario.X_WO @ scenario.X_OC_initial).GetAsMatrix4()
+    X_CO_desired = scenario.X_CO_desired.GetAsMatrix4()
+    p_CP_desired = (X_CO_desired[:3, :3] @ p_OP.T).T + X_CO_desired[:3, 3]
+    X_WO = scenario.X_WO.GetAsMatrix4()
+
+    def features(p_CP):
+        X, Y, Z = p_CP.T
+        if kind == "stereo":  # (Lx, Rx, Ly, Ry) per point, paper eq. 1
+            return np.column_stack(
+                [f * (X + d / 2) / Z, f * (X - d / 2) / Z, f * Y / Z, f * Y / Z]
+            ).reshape(-1)
+        return np.column_stack([f * X / Z, f * Y / Z]).reshape(-1)
+
+    s_desired = features(p_CP_desired)
+    positions, norms = [], []
+    T = scenario.controller.period
+    for _ in range(steps + 1):
+        X_CW = np.linalg.inv(X_WC)
+        p_WP = (X_WO[:3, :3] @ p_OP.T).T + X_WO[:3, 3]
+        p_CP = (X_CW[:3, :3] @ p_WP.T).T + X_CW[:3, 3]
+        s = features(p_CP)
+        positions.append(X_WC[:3, 3].copy())
+        norms.append(np.linalg.norm(s - s_desired))
+        v = visp_control_law(kind, s, s_desired, p_CP[:, 2], p_CP_desired[:, 2], f, d)
+        twist = np.zeros((4, 4))
+        w = v[3:]
+        twist[:3, :3] = [[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]
+        twist[:3, 3] = v[:3]
+        X_WC = X_WC @ expm(T * twist)
+    return np.array(positions), np.array(norms)
+
+
+@pytest.mark.parametrize("kind", ["stereo", "mono_desired", "mono_current", "mono_mean"])
+def test_a_whole_run_is_visps(kind):
+    """A case-2-like start (the issue's): the camera path and the time to 1e-6 of the initial
+    error from the ViSP transcription, and the package's run on them (to 1e-9 m)."""
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    scenario = (
+        load_scenario("paper-case2")
+        .with_jacobian(kind)
+        .with_overrides({"controller.adaptive_gain": VISP, "duration": 8.0})
+        .with_initial_error(
+            RigidTransform(RollPitchYaw(np.radians([10.0, 10.0, 15.0])), [-0.1, -0.1, -0.3])
+        )
+    )
+    steps = 160
+    positions, norms = visp_free_camera_run(scenario, steps)
+    run = simulate(scenario)
+    np.testing.assert_allclose(run.x_WC[: steps + 1, 4:], positions, rtol=0, atol=1e-9)
+    reached = np.flatnonzero(norms <= 1e-6 * norms[0])
+    ours = np.flatnonzero(run.error_norms <= 1e-6 * run.error_norms[0])
+    assert len(reached) and reached[0] == ours[0]
 
 
 def test_linearisation_at_the_goal_uses_the_gain_at_zero():
@@ -97,7 +241,8 @@ def test_linearisation_at_the_goal_uses_the_gain_at_zero():
 
 def test_the_exact_jacobian_loop_contracts_at_one_minus_lambda_k_t_near_the_goal():
     """Stereo, free camera, a small start: the error's one-step ratio is 1 - lambda(x_k) T, with
-    x_k = ||e_k||_inf / f, to second order in the error."""
+    x_k = ||J^+ e_k||_inf (J the stereo Jacobian at s_k, by numpy's pinv), to second order in the
+    error."""
     scenario = load_scenario("paper-case1").with_overrides({
         "controller.adaptive_gain": VISP,
         "initial_error.translation": [0.002, -0.001, 0.003],
@@ -106,7 +251,11 @@ def test_the_exact_jacobian_loop_contracts_at_one_minus_lambda_k_t_near_the_goal
     result = simulate(scenario)
     e = result.features - result.desired_features
     norms = np.linalg.norm(e, axis=1)
-    x = np.max(np.abs(e), axis=1) / scenario.assumed_focal_length
+    f, d = scenario.assumed_focal_length, scenario.assumed_baseline
+    x = np.array([
+        np.max(np.abs(np.linalg.pinv(geometry.stereo_image_jacobian(s, f, d)) @ e_k))
+        for s, e_k in zip(result.features, e, strict=True)
+    ])  # fmt: skip
     predicted = 1.0 - AdaptiveGain(**VISP)(x[:-1]) * scenario.controller.period
     valid = norms[:-1] > 1e-10
     np.testing.assert_allclose(norms[1:][valid] / norms[:-1][valid], predicted[valid], atol=2e-3)

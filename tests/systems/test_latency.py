@@ -136,7 +136,7 @@ def test_free_camera_run_replays_with_the_logged_twists(case2, ratio):
 )
 def test_latent_joint_integrator_is_the_two_piece_recursion(q, previous, qdot, ratio):
     tau = ratio * T
-    integrator = scara.LatentJointIntegrator_[float](T, tau)
+    integrator = scara.JointIntegrator_[float](T, tau)
     context = integrator.CreateDefaultContext()
     context.get_mutable_discrete_state(0).SetFromVector(q)
     context.get_mutable_discrete_state(1).SetFromVector(previous)
@@ -152,10 +152,26 @@ def test_latent_joint_integrator_is_the_two_piece_recursion(q, previous, qdot, r
     np.testing.assert_array_equal(updated.get_vector(1).CopyToVector(), qdot)
 
 
-def test_latent_joint_integrator_refuses_no_latency_or_more_than_a_period():
-    for latency in (0.0, 0.06):
+def test_joint_integrator_refuses_a_latency_outside_zero_to_a_period():
+    for latency in (-0.01, 0.06):
         with pytest.raises(ValueError, match="latency"):
-            scara.LatentJointIntegrator_[float](T, latency)
+            scara.JointIntegrator_[float](T, latency)
+
+
+def test_joint_integrator_without_latency_is_drakes_discrete_time_integrator():
+    """tau = 0: q[k+1] = q[k] + T qdot[k], no held command (what DiscreteTimeIntegrator does)."""
+    from pydrake.systems.primitives import DiscreteTimeIntegrator
+
+    q, qdot = np.array([0.1, -0.2, 0.05, 1.0]), np.array([0.3, 0.2, -0.1, 0.7])
+    ours = scara.JointIntegrator_[float](T, 0.0, q)
+    drake = DiscreteTimeIntegrator(4, T)
+    for system in (ours, drake):
+        context = system.CreateDefaultContext()
+        context.get_mutable_discrete_state(0).SetFromVector(q)
+        system.get_input_port(0).FixValue(context, qdot)
+        updated = system.EvalUniquePeriodicDiscreteUpdate(context)
+        np.testing.assert_array_equal(updated.get_vector(0).CopyToVector(), q + T * qdot)
+    assert ours.num_discrete_state_groups() == 1
 
 
 @pytest.mark.parametrize("ratio", [0.0, 0.72, 1.0])

@@ -123,7 +123,7 @@ CASES = {
         lambda rng: {"camera_twist": rng.normal(0, 0.2, 6)},
     ),
     "latent_joint_integrator": (
-        lambda: scara.LatentJointIntegrator_[float](T, 0.72 * T),
+        lambda: scara.JointIntegrator_[float](T, 0.72 * T),
         lambda rng: {"joint_velocity_command": rng.normal(0, 0.3, 4)},
     ),
     "supervisor": (
