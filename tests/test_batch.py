@@ -436,7 +436,11 @@ def test_kinematic_scara_batch_with_calibration_and_mounting_errors(kind):
     )
 
 
-@pytest.mark.parametrize("kind", [JacobianKind.STEREO, JacobianKind.MONO_ESTIMATED], ids=str)
+# Not mono_estimated here: the experiment's three points fit any noisy image exactly (P3P), and the
+# estimate's sensitivity to its input amplifies the batched solve's round-off (a 4e-11 m/s twist
+# difference at the first step grows to 3e-4 m within 25 steps, measured); its noise-free SCARA
+# runs and its noisy four-point runs are compared above.
+@pytest.mark.parametrize("kind", [JacobianKind.STEREO, JacobianKind.MONO_CURRENT], ids=str)
 def test_kinematic_scara_batch_with_noise_and_an_adaptive_gain(kind):
     scenario = dataclasses.replace(
         scara_variant(kind, latency=0.72), measurement=dataclasses.replace(NOISE)

@@ -25,11 +25,12 @@ in. The iteration (Nielsen's damping schedule, Madsen, Nielsen & Tingleff, "Meth
 least squares problems", 2004, sec. 3.2): solve ``(J^T J + mu I) h = -J^T r``, try ``xi + h``,
 keep it if the cost drops (then mu shrinks by up to 3, by the gain ratio), else grow mu. It runs
 to round-off (an exact image gives the pose to ~1e-15, which finite differences of the loop rely
-on): a sample stops when its step is below ``SOLVER_TOLERANCE`` in absolute terms (m and rad) or
-when a rejected step's predicted decrease is below ``SOLVER_TOLERANCE`` of the cost (the cost
-cannot decrease further), and gives up, not converged, at its budget of residual evaluations.
-A trial step with a non-finite residual (a point at Z = 0) is rejected like one that raises the
-cost; a seed whose residual is not finite is not refined (not converged, rms inf).
+on): a sample has converged when its next step is below ``SOLVER_TOLERANCE`` in absolute terms (m
+and rad; the step is not taken), or when a step is rejected and the cost cannot decrease further
+(the predicted decrease is below ``SOLVER_TOLERANCE`` of the cost, or the residual is at
+round-off, eps (f + |s|) per coordinate); it gives up, not converged, at its budget of residual
+evaluations. A trial step with a non-finite residual (a point at Z = 0) is rejected like one that
+raises the cost; a seed whose residual is not finite is not refined (not converged, rms inf).
 
 Seeds. Tracking seeds each sample with the previous estimate. Without one (the first sample):
 the desired pose X_CO* (known a priori, as ``mono_desired`` assumes) and, where the points allow
@@ -69,9 +70,11 @@ SOLVER_TOLERANCE = 1e-15
 # sample's estimate needs fewer than ten).
 MAX_EVALUATIONS = 100
 # The first damping as a fraction of the largest diagonal entry of J^T J: nearly Gauss-Newton (a
-# seed from the previous sample is close); a seed far off costs a few rejected steps.
+# seed from the previous sample is close, and the three points' J^T J can have a condition number
+# of 1e10); a seed far off costs about ten rejected steps (mu grows by 2, 4, 8, ... on each).
 INITIAL_DAMPING = 1e-12
 _EPS = np.finfo(float).eps
+_IDENTITY = np.eye(3).reshape(9)  # row-major
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,13 +178,15 @@ class PoseEstimates:
         Returns:
             ``(ok, reasons)``: ok (B,) bool, and per sample a sentence (None where ok).
         """
-        B = len(self)
-        nearest = np.argmin(self.depths, axis=1)  # the first NaN, if any
-        nearest_depth = self.depths[np.arange(B), nearest]
+        nearest_depth = self.depths.min(axis=1)  # NaN if any is
         not_converged = ~self.converged
         too_near = self.converged & ~(nearest_depth > min_depth)
         too_far_off = self.converged & ~too_near & ~(self.rms_residual <= max_rms_residual)
-        reasons = [None] * B
+        ok = ~(not_converged | too_near | too_far_off)
+        reasons = [None] * len(self)
+        if ok.all():
+            return ok, reasons
+        nearest = np.argmin(self.depths, axis=1)  # the first NaN, if any
         for b in np.flatnonzero(not_converged):
             reasons[b] = (
                 f"the pose estimate did not converge in {self.evaluations[b]} evaluations "
@@ -190,14 +195,15 @@ class PoseEstimates:
         for b in np.flatnonzero(too_near):
             reasons[b] = (
                 f"the pose estimate puts target point {nearest[b] + 1} at depth "
-                f"Z = {nearest_depth[b]:.4g} m, nearer than camera.min_depth = {min_depth:g} m"
+                f"Z = {self.depths[b, nearest[b]]:.4g} m, nearer than camera.min_depth = "
+                f"{min_depth:g} m"
             )
         for b in np.flatnonzero(too_far_off):
             reasons[b] = (
                 f"the pose estimate's rms reprojection residual {self.rms_residual[b]:.3g} m is "
                 f"above the bound {max_rms_residual:.3g} m (the image is not the target's)"
             )
-        return ~(not_converged | too_near | too_far_off), reasons
+        return ok, reasons
 
 
 def _quaternions(R):
@@ -209,11 +215,13 @@ def _quaternions(R):
     M = R.reshape(-1, 9)[:, _QUATERNION_GATHER]
     diagonal = M[:, 12:]
     trace = diagonal[:, 0] + diagonal[:, 1] + diagonal[:, 2]
-    entries = np.concatenate(
-        [(1.0 + trace)[:, None], M[:, :3] - M[:, 3:6], 1.0 - (trace[:, None] - 2.0 * diagonal)]
-        + [M[:, 6:9] + M[:, 9:12]],
-        axis=1,
-    )
+    entries = [
+        (1.0 + trace)[:, None],
+        M[:, :3] - M[:, 3:6],
+        1.0 - (trace[:, None] - 2.0 * diagonal),
+        M[:, 6:9] + M[:, 9:12],
+    ]
+    entries = np.concatenate(entries, axis=1)
     # The branch: 0 where the trace is the largest, else 1 + the index of the largest diagonal
     # (the first of equals, as Drake's comparisons pick).
     branch = np.argmax(np.concatenate([trace[:, None], diagonal], axis=1), axis=1)
@@ -239,18 +247,21 @@ def poses_from_vectors(x) -> tuple:
     normalised; Drake's quaternion-to-matrix formula)."""
     x = np.asarray(x, dtype=float)
     q = x[:, :4] / np.sqrt(_squared_norms(x[:, :4]))[:, None]
-    w, qx, qy, qz = q.T
-    s = 2.0 / _squared_norms(q)
-    sx, sy, sz = s * qx, s * qy, s * qz
-    swx, swy, swz = sx * w, sy * w, sz * w
-    sxx, sxy, sxz = sx * qx, sy * qx, sz * qx
-    syy, syz, szz = sy * qy, sz * qy, sz * qz
-    R = np.stack([
-        1.0 - syy - szz, sxy - swz, sxz + swy,
-        sxy + swz, 1.0 - sxx - szz, syz - swx,
-        sxz - swy, syz + swx, 1.0 - sxx - syy,
-    ], axis=1).reshape(-1, 3, 3)  # fmt: skip
-    return R, x[:, 4:].copy()
+    # Q[i, j] = (2 q_i / |q|^2) q_j; R's entries are (I + S1 Q[first]) + S2 Q[second].
+    Q = ((2.0 / _squared_norms(q))[:, None] * q)[:, :, None] * q[:, None, :]
+    Q = Q.reshape(-1, 16)
+    R = (_IDENTITY + _ROTATION_S1 * Q[:, _ROTATION_FIRST]) + _ROTATION_S2 * Q[:, _ROTATION_SECOND]
+    return R.reshape(-1, 3, 3), x[:, 4:].copy()
+
+
+# Drake's QuaternionToRotationMatrix, row-major, with s = 2 / |q|^2 and q = (w, x, y, z) at flat
+# indices Q[4 i + j] = (s q_i) q_j: m00 = 1 - syy - szz, m01 = sxy - swz, m02 = sxz + swy, m10 =
+# sxy + swz, m11 = 1 - sxx - szz, m12 = syz - swx, m20 = sxz - swy, m21 = syz + swx, m22 = 1 - sxx
+# - syy (the signs S1, S2 and the entries' indices of each term).
+_ROTATION_S1 = np.array([-1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0])
+_ROTATION_S2 = np.array([-1.0, -1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 1.0, -1.0])
+_ROTATION_FIRST = np.array([10, 9, 13, 9, 5, 14, 13, 14, 5])
+_ROTATION_SECOND = np.array([15, 12, 8, 12, 15, 4, 8, 4, 10])
 
 
 def pose_from_vector(x) -> tuple:
@@ -284,7 +295,6 @@ def project(p_OP, R_CO, p_CO, f) -> np.ndarray:
 _SKEW = np.zeros((3, 9))
 _SKEW[2, 1] = _SKEW[1, 6] = _SKEW[0, 5] = -1.0
 _SKEW[1, 2] = _SKEW[2, 3] = _SKEW[0, 7] = 1.0
-_IDENTITY = np.eye(3).reshape(9)
 
 
 def _so3_terms(phi):
@@ -343,14 +353,22 @@ class _Refinement:
         terms = _so3_terms(xi[:, 3:])
         R = _exp_of(terms)
         q = self.p0 @ R.transpose(0, 2, 1)  # exp([phi]x) p0
-        p = q + xi[:, None, :3]
+        return (*self._project(q, q + xi[:, None, :3], _left_jacobian_of(terms)), R)
+
+    def evaluate_at_seeds(self):
+        """``evaluate`` at xi = 0, where exp([phi]x) and J_l are the identity."""
+        identity = np.broadcast_to(np.eye(3), (len(self.s), 3, 3))
+        return (*self._project(self.p0, self.p0, identity), identity)
+
+    def _project(self, q, p, J_l):
+        """(residuals, the Jacobian's parts) of the points p = q + delta in C, q = exp([phi]x) p0."""
         inv_Z = 1.0 / p[..., 2]
         uv = p[..., :2] * inv_Z[..., None]  # (X/Z, Y/Z)
-        return self.f * uv.reshape(len(xi), -1) - self.s, (terms, q, inv_Z, uv), R
+        return self.f * uv.reshape(len(p), -1) - self.s, (J_l, q, inv_Z, uv)
 
     def jacobian_of(self, parts) -> np.ndarray:
         """(B, 2n, 6) the residuals' Jacobians from ``evaluate``'s parts."""
-        terms, q, inv_Z, uv = parts
+        J_l, q, inv_Z, uv = parts
         B, n = inv_Z.shape
         fz = self.f * inv_Z
         minus_fz = -fz
@@ -370,7 +388,7 @@ class _Refinement:
         J[..., 1, 4] = -fz_v * X
         J[..., 1, 5] = fz * X
         J = J.reshape(B, 2 * n, 6)
-        J[:, :, 3:] = J[:, :, 3:] @ _left_jacobian_of(terms)
+        J[:, :, 3:] = J[:, :, 3:] @ J_l
         return J
 
     def normal_equations(self, residual, parts):
@@ -401,6 +419,22 @@ def _cost(residual):
     return 0.5 * np.add.reduce(residual * residual, axis=1)
 
 
+def _solve(A, b):
+    """(B, 6) the solutions of A x = b (A (B, 6, 6), b (B, 6)); where a matrix is singular
+    (degenerate points), the least-squares solution (the others' arithmetic unchanged)."""
+    try:
+        return np.linalg.solve(A, b[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        pass
+    x = np.empty_like(b)
+    for k in range(len(b)):
+        try:
+            x[k] = np.linalg.solve(A[k : k + 1], b[k : k + 1, :, None])[0, :, 0]
+        except np.linalg.LinAlgError:
+            x[k] = np.linalg.pinv(A[k]) @ b[k]
+    return x
+
+
 def _levenberg_marquardt(refinement: _Refinement, max_evaluations: int):
     """The corrections xi (B, 6) minimising the residuals, from xi = 0.
 
@@ -415,7 +449,7 @@ def _levenberg_marquardt(refinement: _Refinement, max_evaluations: int):
     converged = np.zeros(B, dtype=bool)
     evaluations = np.ones(B, dtype=np.int64)
     xi = np.zeros((B, 6))
-    residual, parts, R = refinement.evaluate(xi)
+    residual, parts, R = refinement.evaluate_at_seeds()
     cost = _cost(residual)
     index = np.arange(B)  # the active samples
     finite = np.isfinite(cost)
@@ -428,7 +462,7 @@ def _levenberg_marquardt(refinement: _Refinement, max_evaluations: int):
             R[finite],
         )
         residual = residual[finite]
-        parts = (tuple(term[finite] for term in parts[0]), *(part[finite] for part in parts[1:]))
+        parts = tuple(part[finite] for part in parts)
     # The cost of a residual at round-off: eps (f + |s|) per coordinate (the features' scale).
     floor = 0.5 * np.add.reduce((_EPS * (refinement.f + np.abs(refinement.s))) ** 2, axis=1)
     H, g = refinement.normal_equations(residual, parts)
@@ -458,10 +492,7 @@ def _levenberg_marquardt(refinement: _Refinement, max_evaluations: int):
         return keep
 
     while len(index):
-        try:
-            h = np.linalg.solve(H + mu[:, None, None] * eye, -g[..., None])[..., 0]
-        except np.linalg.LinAlgError:  # a singular matrix (degenerate points): least squares
-            h = (np.linalg.pinv(H + mu[:, None, None] * eye) @ -g[..., None])[..., 0]
+        h = _solve(H + mu[:, None, None] * eye, -g)
         step = np.abs(h).max(axis=1)
         # Converged: the step is at round-off (the pose is within it; it is not taken). A NaN
         # step has failed, and so has every sample at the end of the budget.
@@ -473,26 +504,30 @@ def _levenberg_marquardt(refinement: _Refinement, max_evaluations: int):
             if not len(index):
                 break
             h = h[keep]
-        residual, parts, R_trial = refinement.evaluate(xi + h)
+        xi_trial = xi + h
+        residual, parts, R_trial = refinement.evaluate(xi_trial)
         used += 1
         cost_trial = _cost(residual)
         decrease = cost - cost_trial
         predicted = 0.5 * np.add.reduce(h * (mu[:, None] * h - g), axis=1)
         accept = decrease > 0.0  # False for a non-finite trial
+        accepted = np.count_nonzero(accept)
         # Nielsen's schedule: shrink mu by the gain ratio on success, grow it faster each failure.
         shrink = np.fmax(1.0 / 3.0, 1.0 - (2.0 * (decrease / predicted) - 1.0) ** 3)
+        if accepted == len(index):
+            mu = mu * shrink
+            nu = np.full_like(nu, 2.0)
+            xi, R, cost = xi_trial, R_trial, cost_trial
+            H, g = refinement.normal_equations(residual, parts)
+            continue
         mu = np.where(accept, mu * shrink, mu * nu)
         nu = np.where(accept, 2.0, 2.0 * nu)
         # A rejected step ends a sample whose cost cannot decrease further: the model's predicted
         # decrease is negligible, or the residual is already at round-off.
         stuck = ~accept & ((predicted <= SOLVER_TOLERANCE * cost) | (cost <= floor))
-        accepted = np.count_nonzero(accept)
-        if accepted == len(index):
-            xi, R, cost = xi + h, R_trial, cost_trial
-            H, g = refinement.normal_equations(residual, parts)
-        elif accepted:
+        if accepted:
             H_trial, g_trial = refinement.normal_equations(residual, parts)
-            xi = np.where(accept[:, None], xi + h, xi)
+            xi = np.where(accept[:, None], xi_trial, xi)
             R = np.where(accept[:, None, None], R_trial, R)
             cost = np.where(accept, cost_trial, cost)
             H = np.where(accept[:, None, None], H_trial, H)

@@ -202,7 +202,7 @@ class PoseEstimator(LeafSystem):
         return next((reason for reason in self.evaluate(context).reasons if reason), None)
 
     def _calc_estimate(self, context, value):
-        state = to_batch(context.get_discrete_state(self._state_index).value(), 8)
+        state = to_batch(context.get_discrete_state(self._state_index).CopyToVector(), 8)
         poses = state[:, :7].copy()
         R_seed, p_seed = pose_estimation.poses_from_vectors(poses)
         depths = (self.p_OP @ R_seed.transpose(0, 2, 1))[..., 2] + p_seed[:, None, 2]
@@ -233,7 +233,7 @@ class PoseEstimator(LeafSystem):
 
     def _update(self, context, discrete_state):
         estimates = self.evaluate(context)
-        state = to_batch(context.get_discrete_state(self._state_index).value(), 8).copy()
+        state = to_batch(context.get_discrete_state(self._state_index).CopyToVector(), 8).copy()
         accepted = estimates.status == float(Status.RUNNING)
         state[accepted, :7] = estimates.poses[accepted]
         state[accepted, 7] = 1.0

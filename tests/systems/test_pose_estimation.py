@@ -3,7 +3,9 @@
 Oracles: the package's own projection (``geometry.mono_project`` of ``points_in_camera``-style
 transforms, written independently of the estimator's residual) for exact features; the
 monocular interaction matrix (MODEL_NOTES) for the residual's Jacobian at the seed, and central
-differences elsewhere; the Gauss-Newton covariance ``sigma^2 (J^T J)^-1`` for noisy images.
+differences elsewhere; the Gauss-Newton covariance ``sigma^2 (J^T J)^-1`` for noisy images;
+scipy's rotation vectors for the batched exponential. Batches: each sample refined alone (the
+batch must not change its arithmetic), and B estimators of one sample each for the batched system.
 """
 
 import numpy as np
@@ -16,6 +18,7 @@ from scipy.spatial.transform import Rotation
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import pose_estimation as pe
+from drake_ibvs.systems.ports import from_batch, to_batch
 from drake_ibvs.systems.pose_estimator import EstimatorParameters, PoseEstimator
 
 F = 0.016
@@ -176,11 +179,36 @@ def test_the_residual_jacobian_is_minus_the_interaction_matrix_at_the_seed(targe
     s = features(p_OP, X_true)
     L = geometry.mono_interaction_matrix(s, depths(p_OP, X_true), F)
     np.testing.assert_allclose(pe.residual_jacobian(p_OP, R, p, F), -L, rtol=1e-12, atol=1e-15)
-    refinement = pe._Refinement(X_true.multiply(p_OP.T).T, s, F)
-    z = refinement.OFFSET + 0.05 * np.array(data.draw(st.tuples(*[unit] * 6)))
+    refinement = pe._Refinement(X_true.multiply(p_OP.T).T[None], s[None], F)
+    xi = 0.05 * np.array(data.draw(st.tuples(*[unit] * 6)))
+
+    def residual(x):
+        return refinement.residual(x[None])[0]
+
     h = 1e-6
-    columns = [(refinement.fun(z + h * e) - refinement.fun(z - h * e)) / (2 * h) for e in np.eye(6)]
-    np.testing.assert_allclose(refinement.jac(z), np.column_stack(columns), rtol=0, atol=1e-8)
+    columns = [(residual(xi + h * e) - residual(xi - h * e)) / (2 * h) for e in np.eye(6)]
+    np.testing.assert_allclose(
+        refinement.jacobian(xi[None])[0], np.column_stack(columns), rtol=0, atol=1e-8
+    )
+
+
+def test_the_batched_exponential_and_left_jacobian_per_sample():
+    """exp([phi]x) is scipy's rotation of phi, and J_l(phi) the left Jacobian (exp([phi + d]x) =
+    exp([J_l d]x) exp([phi]x) to first order, by central differences), for angles from 0 and the
+    small-angle series to 3 rad in one batch."""
+    rng = np.random.default_rng(7)
+    directions = rng.standard_normal((8, 3))
+    directions /= np.linalg.norm(directions, axis=1)[:, None]
+    phi = directions * np.array([0.0, 1e-9, 1e-5, 1e-4, 0.1, 1.0, 2.5, 3.0])[:, None]
+    R, J_l = pe._exp_and_left_jacobian_batch(phi)
+    np.testing.assert_allclose(R, Rotation.from_rotvec(phi).as_matrix(), rtol=0, atol=1e-15)
+    h = 1e-6
+    for k, e in enumerate(np.eye(3)):
+        plus, _ = pe._exp_and_left_jacobian_batch(phi + h * e)
+        minus, _ = pe._exp_and_left_jacobian_batch(phi - h * e)
+        d = (plus - minus) @ R.transpose(0, 2, 1) / (2 * h)  # [J_l e_k]x
+        column = np.stack([d[:, 2, 1], d[:, 0, 2], d[:, 1, 0]], axis=1)
+        np.testing.assert_allclose(J_l[:, :, k], column, rtol=0, atol=1e-9)
 
 
 def test_three_points_have_several_exact_poses_and_tracking_keeps_the_nearest():
@@ -372,3 +400,212 @@ def test_the_estimator_uses_the_focal_length_of_its_parameter():
     np.testing.assert_allclose(
         system.GetOutputPort("point_depths").Eval(context), depths(SQUARE, X_true), rtol=1e-9
     )
+
+
+# ---- batches -------------------------------------------------------------------------------------
+
+SEED_KINDS = ("nearby", "nearby", "far", "behind", "point_at_z_zero")  # tracking twice as often
+
+
+@st.composite
+def batches(draw):
+    """(p_OP, images (B, 2n), seeds R (B, 3, 3), p (B, 3), max_evaluations): 1..6 views of one
+    target, each seeded near its pose, far from it, behind the camera or with a point at Z = 0
+    (refused at once), with image noise of 0, 1e-6 or 1e-4 m, and a budget that some runs
+    exhaust."""
+    p_OP, _ = draw(targets())
+    B = draw(st.integers(1, 6))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    images, Rs, ps = [], [], []
+    for _ in range(B):
+        X_true = draw(views())
+        kind = draw(st.sampled_from(SEED_KINDS))
+        if kind == "nearby":
+            seed = nearby(X_true, draw)
+        elif kind == "far":
+            seed = X_true @ pose(rng.uniform(-1.2, 1.2, 3), rng.uniform(-0.1, 0.1, 3))
+        elif kind == "behind":
+            seed = pose([0.0, np.pi, 0.0], [0.0, 0.0, -0.6])
+        else:  # R = I: point 1's depth is p_OP[0, 2] + p_z = 0 exactly
+            seed = RigidTransform([0.05, 0.02, -p_OP[0, 2]])
+        sigma = draw(st.sampled_from([0.0, 1e-6, 1e-4]))
+        images.append(features(p_OP, X_true) + sigma * rng.standard_normal(2 * len(p_OP)))
+        Rs.append(seed.rotation().matrix())
+        ps.append(seed.translation())
+    budget = draw(st.sampled_from([4, pe.MAX_EVALUATIONS, pe.MAX_EVALUATIONS]))
+    return p_OP, np.array(images), np.array(Rs), np.array(ps), budget
+
+
+def assert_same_estimate(batch_sample, single, atol=1e-12):
+    np.testing.assert_allclose(batch_sample.R_CO, single.R_CO, rtol=0, atol=atol)
+    np.testing.assert_allclose(batch_sample.p_CO, single.p_CO, rtol=0, atol=atol)
+    np.testing.assert_allclose(batch_sample.depths, single.depths, rtol=0, atol=atol)
+    assert batch_sample.rms_residual == pytest.approx(single.rms_residual, rel=0, abs=atol * F)
+    assert batch_sample.converged == single.converged
+    assert batch_sample.evaluations == single.evaluations
+
+
+@settings(max_examples=60, deadline=None)
+@given(batch=batches())
+def test_a_batch_refines_every_sample_as_it_would_be_alone(batch):
+    """refine_pose_batch's sample b is refine_pose of that sample (the active set and the other
+    samples do not change its iterates), converging or not; its pose vector is the single
+    estimate's, its refusal the single rule's sentence. No estimate is NaN; a seed with a point
+    at Z = 0 is not refined (not converged, rms inf)."""
+    p_OP, images, Rs, ps, budget = batch
+    estimates = pe.refine_pose_batch(p_OP, images, F, Rs, ps, budget)
+    assert len(estimates) == len(images)
+    ok, reasons = estimates.failures(1e-3, 1e-2 * F)
+    for b in range(len(images)):
+        single = pe.refine_pose(p_OP, images[b], F, Rs[b], ps[b], budget)
+        assert_same_estimate(estimates[b], single)
+        assert np.all(np.isfinite(estimates.R_CO[b])) and np.all(np.isfinite(estimates.p_CO[b]))
+        np.testing.assert_allclose(estimates.pose_vectors[b], single.pose_vector, atol=1e-15)
+        assert reasons[b] == single.failure(1e-3, 1e-2 * F)
+        assert ok[b] == (reasons[b] is None)
+        if not np.isfinite(single.rms_residual):
+            assert not single.converged
+            np.testing.assert_array_equal(single.R_CO, Rs[b])
+            np.testing.assert_array_equal(single.p_CO, ps[b])
+
+
+@settings(max_examples=30, deadline=None)
+@given(batch=batches(), data=st.data())
+def test_estimate_pose_batch_is_estimate_pose_per_sample(batch, data):
+    """With the closed form where ``linear`` says so (a mask), the batch's sample b is the single
+    estimate from that sample's seed: the same choice of seed, the same pose."""
+    p_OP, images, Rs, ps, budget = batch
+    linear = np.array(
+        data.draw(st.lists(st.booleans(), min_size=len(images), max_size=len(images)))
+    )
+    estimates = pe.estimate_pose_batch(p_OP, images, F, Rs, ps, linear, budget)
+    for b in range(len(images)):
+        single = pe.estimate_pose(
+            p_OP, images[b], F, [(Rs[b], ps[b])], linear=bool(linear[b]), max_evaluations=budget
+        )
+        assert_same_estimate(estimates[b], single)
+
+
+def test_a_seed_with_a_point_at_zero_depth_is_refused_without_nan():
+    """The residual at the seed is not finite: no refinement (rms inf, not converged, the seed
+    returned), and the batch's other samples are refined as usual."""
+    s = features(SQUARE, X_PRIOR)
+    R = np.array([np.eye(3), X_PRIOR.rotation().matrix()])
+    p = np.array([[0.0, 0.0, 0.0], X_PRIOR.translation() + [0.01, 0.0, 0.02]])  # Z = 0: p_OP z
+    estimates = pe.refine_pose_batch(SQUARE, np.array([s, s]), F, R, p)
+    assert not estimates.converged[0] and estimates.rms_residual[0] == np.inf
+    np.testing.assert_array_equal(estimates.R_CO[0], np.eye(3))
+    np.testing.assert_array_equal(estimates.p_CO[0], 0.0)
+    assert estimates.evaluations[0] == 1
+    assert_exact(estimates[1], SQUARE, X_PRIOR)
+    ok, reasons = estimates.failures(1e-3, 1e-2 * F)
+    assert ok.tolist() == [False, True] and "did not converge in 1 evaluations" in reasons[0]
+
+
+def test_a_singular_system_in_a_batch_leaves_the_others_solved_as_alone():
+    """The damped normal equations of a degenerate sample (a singular matrix) get the
+    least-squares solution; the other samples' solutions are those of their matrices alone."""
+    rng = np.random.default_rng(3)
+    M = rng.standard_normal((3, 6, 6))
+    A = M @ M.transpose(0, 2, 1) + np.eye(6)
+    A[1] = 0.0
+    b = rng.standard_normal((3, 6))
+    x = pe._solve(A, b)
+    for k in (0, 2):
+        np.testing.assert_array_equal(x[k], pe._solve(A[k : k + 1], b[k : k + 1])[0])
+        np.testing.assert_allclose(A[k] @ x[k], b[k], atol=1e-12)
+    np.testing.assert_array_equal(x[1], 0.0)
+
+
+# ---- the batched system --------------------------------------------------------------------------
+
+
+def fix_batch(system, context, images, statuses):
+    """Fixes B samples' features (B, 2n) and statuses (B) on the component-major ports."""
+    system.GetInputPort("features").FixValue(context, from_batch(np.asarray(images)))
+    system.GetInputPort("feature_status").FixValue(context, np.asarray(statuses, dtype=float))
+
+
+def estimator_runs():
+    """Three samples' images and statuses over four sample times: a smooth path each; sample 1's
+    features fail at t_1 (out of view), sample 2's image has two points swapped at t_2."""
+    starts = [
+        pose([0.3, -0.2, 0.25], [0.04, -0.03, 0.7]),
+        pose([-0.1, 0.2, 0.0], [0.0, 0.05, 0.6]),
+        pose([0.0, 0.1, -0.3], [-0.05, 0.0, 0.55]),
+    ]
+    step = pose([0.01, -0.005, 0.01], [0.002, 0.001, -0.003])
+    images = np.zeros((4, 3, 8))
+    statuses = np.zeros((4, 3))
+    for b, X in enumerate(starts):
+        for k in range(4):
+            images[k, b] = features(SQUARE, X)
+            X = X @ step
+    statuses[1, 1] = float(Status.FEATURE_OUT_OF_VIEW)
+    images[2, 2] = images[2, 2].reshape(4, 2)[[1, 0, 2, 3]].reshape(-1)
+    return images, statuses
+
+
+def test_a_batched_estimator_is_b_single_estimators():
+    """B = 3 over four updates: every output and the state, per sample, are those of a B = 1
+    estimator fed that sample alone (the first estimate from the prior and the closed form, then
+    tracking; a feature failure passed on; a refusal keeping the last good estimate)."""
+    images, statuses = estimator_runs()
+    batched = PoseEstimator(SQUARE, F, X_PRIOR, T, batch_size=3)
+    batched_context = batched.CreateDefaultContext()
+    singles = [estimator_context() for _ in range(3)]
+    for k in range(4):
+        fix_batch(batched, batched_context, images[k], statuses[k])
+        for b, (system, context) in enumerate(singles):
+            fix(system, context, images[k, b], Status(int(statuses[k, b])))
+        for name, width in (("point_depths", 4), ("X_CO_estimate", 7), ("status", 1)):
+            out = to_batch(batched.GetOutputPort(name).Eval(batched_context), width)
+            for b, (system, context) in enumerate(singles):
+                np.testing.assert_allclose(
+                    out[b], system.GetOutputPort(name).Eval(context), rtol=0, atol=1e-12
+                )
+        reasons = [system.failure_reason(context) for system, context in singles]
+        assert batched.failure_reason(batched_context) == next(filter(None, reasons), None)
+        state = to_batch(
+            batched.EvalUniquePeriodicDiscreteUpdate(batched_context).get_vector(0).CopyToVector(),
+            8,
+        )
+        for b, (system, context) in enumerate(singles):
+            updated = system.EvalUniquePeriodicDiscreteUpdate(context).get_vector(0)
+            np.testing.assert_allclose(state[b], updated.CopyToVector(), rtol=0, atol=1e-12)
+            context.SetDiscreteState(updated.CopyToVector())
+        batched_context.SetDiscreteState(from_batch(state))
+    flags = to_batch(batched_context.get_discrete_state(0).CopyToVector(), 8)[:, 7]
+    np.testing.assert_array_equal(flags, 1.0)  # every sample has had an accepted estimate
+
+
+def test_a_batched_estimator_refuses_per_sample():
+    """One sample tracked, one with swapped points (refused: POSE_ESTIMATION_FAILED, its seed's
+    depths), one whose features failed (their status passed on): the update stores the first
+    only, and ``failure_reason`` is the refused sample's."""
+    system = PoseEstimator(SQUARE, F, X_PRIOR, T, batch_size=3)
+    context = system.CreateDefaultContext()
+    tracking = np.concatenate([geometry.pose_vector(X_PRIOR), [1.0]])
+    context.SetDiscreteState(from_batch(np.tile(tracking, (3, 1))))
+    X_true = pose([0.3, -0.2, 0.25], [0.04, -0.03, 0.7])
+    s = features(SQUARE, X_true)
+    swapped = s.reshape(4, 2)[[1, 0, 2, 3]].reshape(-1)
+    fix_batch(system, context, [s, swapped, s], [0, 0, float(Status.FEATURE_OUT_OF_VIEW)])
+    status = system.GetOutputPort("status").Eval(context)
+    assert [Status.from_code(c) for c in status] == [
+        Status.RUNNING,
+        Status.POSE_ESTIMATION_FAILED,
+        Status.FEATURE_OUT_OF_VIEW,
+    ]
+    out = to_batch(system.GetOutputPort("point_depths").Eval(context), 4)
+    np.testing.assert_allclose(out[0], depths(SQUARE, X_true), rtol=1e-9)
+    np.testing.assert_allclose(out[1:], np.tile(depths(SQUARE, X_PRIOR), (2, 1)))
+    assert "rms reprojection residual" in system.failure_reason(context)
+    assert system.evaluate(context)[1].reason == system.failure_reason(context)
+    assert system.evaluate(context)[0].reason is None and system.evaluate(context)[2].reason is None
+    state = to_batch(
+        system.EvalUniquePeriodicDiscreteUpdate(context).get_vector(0).CopyToVector(), 8
+    )
+    x = to_batch(system.GetOutputPort("X_CO_estimate").Eval(context), 7)
+    np.testing.assert_array_equal(state[0], np.concatenate([x[0], [1.0]]))
+    np.testing.assert_array_equal(state[1:], np.tile(tracking, (2, 1)))
