@@ -80,13 +80,13 @@ def time_single(scenario: Scenario, repeats: int) -> float:
     return 1e6 * min(figures)
 
 
-def run_chunk(scenario_yaml: str, X_errs: np.ndarray) -> tuple:
+def run_chunk(scenario_yaml: str, X_errs: np.ndarray, stop_converged: bool = True) -> tuple:
     """One batch: ``(simulation wall time, trajectory_steps, build time, CPU time)`` (s; the CPU
     time of this process for the whole call, build included: beside the wall time it shows how
     much of a core the process had)."""
     scenario = parse_scenario(scenario_yaml)
     start, cpu_start = time.perf_counter(), time.process_time()
-    result = simulate_batch(scenario, X_errs)
+    result = simulate_batch(scenario, X_errs, stop_converged=stop_converged)
     total, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     return (
         result.wall_time,
@@ -149,6 +149,58 @@ def _cpu_seconds() -> float:
     own = resource.getrusage(resource.RUSAGE_SELF)
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+# The batched loop's variants: (label, scenario overrides, stop converged samples).
+VARIANTS = [
+    ("stereo", {}, True),
+    ("stereo, converged samples run on", {}, False),
+    ("stereo, noise 10 um", {"measurement.noise_std": 1e-5}, True),
+    (
+        "mono_desired, noise 10 um",
+        {"controller.jacobian": "mono_desired", "measurement.noise_std": 1e-5},
+        True,
+    ),
+    ("mono_estimated", {"controller.jacobian": "mono_estimated"}, True),
+    ("mono_estimated, converged samples run on", {"controller.jacobian": "mono_estimated"}, False),
+    (
+        "mono_estimated, noise 10 um",
+        {"controller.jacobian": "mono_estimated", "measurement.noise_std": 1e-5},
+        True,
+    ),
+    (
+        "stereo, dropped frames 10 %, noise 10 um",
+        {"measurement.dropout_probability": 0.1, "measurement.noise_std": 1e-5},
+        True,
+    ),
+    (
+        "stereo, adaptive gain (4, 0.4, 30)",
+        {"controller.adaptive_gain": {"at_zero": 4.0, "at_infinity": 0.4, "slope_at_zero": 30.0}},
+        True,
+    ),
+    ("stereo, latency 36 ms", {"controller.latency": 0.036}, True),
+]
+
+
+def variants(scenario: Scenario, size: int) -> None:
+    """Microseconds per trajectory-step of the batched loop's variants at batch size ``size``, in
+    this process. A run with a measurement model converges when its error stays at the noise
+    floor to the end of the run, so its samples run to the horizon (compare with "converged
+    samples run on")."""
+    print()
+    print(f"batched variants ({SCENARIO}, B = {size}, this process):")
+    print("| variant | us per trajectory-step | trajectory-steps | build s |")
+    print("|---|---:|---:|---:|")
+    X_errs = initial_errors(scenario, size, seed=1)
+    for label, overrides, stop_converged in VARIANTS:
+        variant = scenario.with_overrides(overrides)
+        wall_time, trajectory_steps, build, _, _ = run_chunk(
+            yaml_dump_typed(variant), X_errs, stop_converged
+        )
+        print(
+            f"| {label} | {1e6 * wall_time / trajectory_steps:.2f} | {trajectory_steps}"
+            f" | {build:.2f} |"
+        )
 
 
 def sweeps(scenario: Scenario, quick: bool) -> None:
@@ -217,11 +269,17 @@ def main(argv=None):
         help="leave glibc's allocator at its defaults (see drake_ibvs.batch.tune_allocator)",
     )
     parser.add_argument("--sweeps-only", action="store_true", help="only the whole-sweep figures")
+    parser.add_argument(
+        "--variants-only", action="store_true", help="only the batched variants' figures"
+    )
     args = parser.parse_args(argv)
     tuning = not args.no_allocator_tuning
     if tuning:
         tune_allocator()
     scenario = load_scenario(SCENARIO)
+    if args.variants_only:
+        variants(scenario, 200 if args.quick else 2000)
+        return
     if args.sweeps_only:
         print(f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
         sweeps(scenario, args.quick)
@@ -277,6 +335,7 @@ def main(argv=None):
             f"  batch {size}: {1e6 * wall_time / trajectory_steps:.2f} us per trajectory-step"
             f" (CPU {1e6 * cpu / trajectory_steps:.2f}, build {build:.2f} s)"
         )
+    variants(scenario, 200 if args.quick else 2000)
     sweeps(scenario, args.quick)
     print(f"load average at the end: {os.getloadavg()[0]:.1f}")
 

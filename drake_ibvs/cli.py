@@ -402,6 +402,7 @@ def cmd_analyse(args, console):
         ("--samples", args.samples, 1, 10_000_000),
         ("--workers", args.workers, 1, MAX_WORKERS),
         ("--samples-6d", args.samples_6d, 1, 10_000_000),
+        ("--samples-6d-noisy", args.samples_6d_noisy, 1, 10_000_000),
     )
     out = _output_folder(args.out or "out/analysis")
 
@@ -428,6 +429,7 @@ def cmd_analyse(args, console):
                 progress=console.progress,
                 samples_6d=args.samples_6d,
                 figure_format=args.format,
+                samples_6d_noisy=args.samples_6d_noisy,
             )
     except SweepInterrupted as e:
         raise save_interrupted(e.signum, e.result) from None
@@ -591,6 +593,13 @@ def make_parser():
         default=None,
         help="feasible random starts per Jacobian choice and image of the 6-D basin study "
         "(default 100000; 1000 with --quick)",
+    )
+    p.add_argument(
+        "--samples-6d-noisy",
+        type=int,
+        default=None,
+        help="feasible random starts per law (stereo, mono_desired, mono_estimated) of the 6-D "
+        "basin study with the paper's 10 um image noise (default 10000; 200 with --quick)",
     )
     _add_format_argument(p)
     p.set_defaults(func=cmd_analyse)

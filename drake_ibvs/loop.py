@@ -266,6 +266,12 @@ class _Batch:
     seeds: np.ndarray | None
     stop_converged: bool
 
+    @property
+    def stoppable(self) -> bool:
+        """Whether the plants take the supervisor's status, to freeze stopped samples (a single
+        run stops by ending the simulation)."""
+        return self.size > 1 or self.stop_converged
+
 
 def build_loop(
     scenario: Scenario,
@@ -355,7 +361,9 @@ def build_loop(
         builder.ExportOutput(port, name)
     sinks = {}
     if loggers:
-        logged = {"status": supervisor.GetOutputPort("status")}
+        # A single run ends at its stop (the supervisor's status at the end says why); a batch
+        # logs where each sample stopped.
+        logged = {} if B == 1 else {"status": supervisor.GetOutputPort("status")}
         if histories:
             logged.update({name: port for name, port in exported.items() if name != "status"})
         else:
@@ -565,13 +573,12 @@ def _add_free_camera(builder, scenario: Scenario, controller, X_WO, batch) -> _R
     plant = builder.AddNamedSystem(
         "free_camera",
         FreeCamera_[float](
-            scenario.controller.period, batch.x_WC_initial, scenario.latency, stoppable=True
+            scenario.controller.period, batch.x_WC_initial, scenario.latency, batch.stoppable
         ),
     )
     builder.Connect(controller.GetOutputPort("camera_twist"), plant.GetInputPort("camera_twist"))
-    return _Robot(
-        plant, plant.GetOutputPort("X_WC"), stopped_by_supervisor=[plant.GetInputPort("status")]
-    )
+    stopped = [plant.GetInputPort("status")] if batch.stoppable else []
+    return _Robot(plant, plant.GetOutputPort("X_WC"), stopped_by_supervisor=stopped)
 
 
 def _add_scara(builder, scenario: Scenario, controller, X_WO, batch, add_servo) -> _Robot:
@@ -587,7 +594,7 @@ def _add_scara(builder, scenario: Scenario, controller, X_WO, batch, add_servo) 
         scara.HeadKinematics_[float](scenario.head_mounting_error, batch.size),
     )
     q_initial = scara_initial_joints(scenario, X_WO, batch.x_WC_initial)
-    plant, q_port, stopped = add_servo(builder, scenario, robot_controller, q_initial)
+    plant, q_port, stopped = add_servo(builder, scenario, robot_controller, q_initial, batch)
     builder.Connect(q_port, head.GetInputPort("joint_positions"))
     builder.Connect(q_port, robot_controller.GetInputPort("joint_positions"))
     builder.Connect(
@@ -604,28 +611,25 @@ def _add_scara(builder, scenario: Scenario, controller, X_WO, batch, add_servo) 
     )
 
 
-def _add_ideal_servo(builder, scenario: Scenario, robot_controller, q_initial):
+def _add_ideal_servo(builder, scenario: Scenario, robot_controller, q_initial, batch):
     """The ideal velocity servo: q[k+1] = q[k] + T qdot_cmd[k], or with a latency tau,
     q[k+1] = q[k] + tau qdot_cmd[k-1] + (T - tau) qdot_cmd[k]. Returns (plant, q port, the
     inputs the supervisor stops)."""
     integrator = builder.AddNamedSystem(
         "joint_integrator",
         scara.JointIntegrator_[float](
-            scenario.controller.period, scenario.latency, q_initial, stoppable=True
+            scenario.controller.period, scenario.latency, q_initial, batch.stoppable
         ),
     )
     builder.Connect(
         robot_controller.GetOutputPort("joint_velocity_command"),
         integrator.GetInputPort("joint_velocity_command"),
     )
-    return (
-        integrator,
-        integrator.GetOutputPort("joint_positions"),
-        [integrator.GetInputPort("status")],
-    )
+    stopped = [integrator.GetInputPort("status")] if batch.stoppable else []
+    return integrator, integrator.GetOutputPort("joint_positions"), stopped
 
 
-def _add_dynamic_servo(builder, scenario: Scenario, robot_controller, q_initial):
+def _add_dynamic_servo(builder, scenario: Scenario, robot_controller, q_initial, batch):
     """The SCARA's MultibodyPlant (fine time step) with its joint velocity servo (paper Fig. 3).
 
     Servo: computed-torque velocity control, ``tau = ID(q, v, a_des)`` with

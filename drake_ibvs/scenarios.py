@@ -1240,8 +1240,9 @@ def _validate_scara(scenario: Scenario) -> None:
         "scara.velocity_gain",
         f"times scara.plant_time_step must be < 1 for a stable discrete servo (got {kv * dt:g})",
     )
-    X_WHn = scenario.X_WO @ scenario.X_OC_initial @ scenario.head_mounting_error.inverse()
-    q0 = scara.inverse_kinematics(X_WHn, config.elbow, scara.joint_limits(), scara.TILT_TOLERANCE)
+    X_WC = scenario.X_WO @ scenario.X_OC_initial
+    q0 = scara.head_inverse_kinematics(X_WC, config.elbow, scenario.head_mounting_error)
+    X_WHn = X_WC @ scenario.head_mounting_error.inverse()
     _require(
         q0 is not None,
         "initial_error",

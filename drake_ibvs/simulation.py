@@ -340,6 +340,11 @@ class _Stops:
     codes: np.ndarray  # (B,) that status (0: none)
 
     @classmethod
+    def at_end(cls, status: np.ndarray, last_step: int) -> "_Stops":
+        """A single run's: it ends at its first non-zero status (or the horizon)."""
+        return cls(np.array([last_step]), np.asarray(status, dtype=float).astype(int))
+
+    @classmethod
     def of(cls, status_log: np.ndarray) -> "_Stops":
         stopped = status_log != 0.0  # (B, K+1)
         any_stop = stopped.any(axis=1)
@@ -392,7 +397,8 @@ def simulate(
     logs = loop.logs(root)
     times = logs["X_WC"].sample_times()
     data = {name: log.data().T for name, log in logs.items()}
-    failure = _Stops.of(logs["status"].data()).failure(0)
+    supervisor_context = loop.supervisor.GetMyContextFromRoot(root)
+    failure = _Stops.at_end(loop.supervisor.status(supervisor_context), len(times) - 1).failure(0)
     error_norms = np.linalg.norm(data["features"] - loop.desired_features, axis=1)
     joints = {}
     if loop.robot_controller is not None:
@@ -467,7 +473,11 @@ def simulate_batch(
     root, wall_time = _run(loop)
     B, nf = loop.batch_size, loop.controller.num_features
     logs = loop.logs(root)
-    stops = _Stops.of(logs["status"].data())
+    if "status" in logs:
+        stops = _Stops.of(logs["status"].data())
+    else:  # one sample
+        status = loop.supervisor.status(loop.supervisor.GetMyContextFromRoot(root))
+        stops = _Stops.at_end(status, int(round(root.get_time() / scenario.controller.period)))
     if "error_norms" in logs:
         error_log = logs["error_norms"].data()  # (B, K+1)
     else:

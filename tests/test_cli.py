@@ -216,6 +216,8 @@ def test_cli_analyse_writes_the_documented_keys(tmp_path):
                 "4",
                 "--samples-6d",
                 "50",
+                "--samples-6d-noisy",
+                "30",
                 "--quick",
                 "--workers",
                 "2",
@@ -255,6 +257,23 @@ def test_cli_analyse_writes_the_documented_keys(tmp_path):
             lo, hi = group["fraction"]["interval_95"]
             assert lo <= group["fraction"]["converged"] <= hi
     assert "Basins of attraction in 6-D" in (out / "report.md").read_text()
+    # The noisy 6-D study: stereo, mono_desired and mono_estimated, with and without noise, the
+    # same 30 starts, each converged fraction inside its interval; the at-rest errors of the
+    # noisy converged runs, beside the linearised prediction.
+    noisy = data["basins_6d_noisy"]
+    assert set(noisy["laws"]) == {"stereo", "mono_desired", "mono_estimated"}
+    assert json.loads((out / "basins_6d_noisy.json").read_text()) == noisy
+    for entry in noisy["laws"].values():
+        for label in ("exact", "noisy"):
+            fraction = entry[label]["fraction"]
+            assert fraction["feasible"] == 30
+            lo, hi = fraction["interval_95"]
+            assert lo <= fraction["converged"] <= hi
+        assert entry["exact"]["at_rest"] is None
+    rest = noisy["laws"]["stereo"]["noisy"]["at_rest"]
+    assert rest["predicted_rms"]["position_rms"] > 0.0
+    assert 0.0 < rest["position_error_m"]["median"] <= rest["position_error_m"]["max"]
+    assert "image noise" in (out / "report.md").read_text()
 
 
 def test_cli_version_module_entry_point_and_help_with_defaults():

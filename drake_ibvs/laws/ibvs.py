@@ -140,6 +140,7 @@ class IbvsLaw:
     def __init__(self, parameters: IbvsParameters):
         self.parameters = parameters
         self.kind = parameters.kind
+        self._is_stereo = parameters.kind.is_stereo
         self._selection = (
             None if parameters.twist_selection is None else list(parameters.twist_selection)
         )
@@ -205,42 +206,41 @@ class IbvsLaw:
         V = np.zeros((B, 6)) if is_float else np.repeat(0.0 * s[:, :1], 6, axis=1)
         e = s - s_desired
         e_values = e if is_float else geometry.values(e)
-        diverged = np.einsum("bi,bi->b", e_values, e_values) > np.square(max_error_norms)
+        diverged = (e_values * e_values).sum(axis=1) > np.square(max_error_norms)
         refused = (status != 0.0) | diverged
-        if self.kind.is_stereo:
+        if self._is_stereo:  # a disparity Lx - Rx <= 0: Lx <= Rx
             s_values = s if is_float else geometry.values(s)
-            invalid = geometry.disparities(s_values).min(axis=-1) <= 0.0
+            invalid = (s_values[:, 0::4] <= s_values[:, 1::4]).any(axis=1)
             refused |= invalid
+        rows = slice(None)  # the samples the law solves for: all, or ``index``
         if refused.any():
             # The first reason in the pipeline's order: the upstream status, divergence, then
             # the disparity.
             pending = status == 0.0
             status[pending & diverged] = float(Status.DIVERGED)
-            if self.kind.is_stereo:
+            if self._is_stereo:
                 status[pending & ~diverged & invalid] = float(Status.INVALID_DISPARITY)
-            index = np.flatnonzero(~refused)
-            if not len(index):
+            rows = np.flatnonzero(~refused)
+            if not len(rows):
                 return V, status
-            s, e = s[index], e[index]
-            point_depths = None if point_depths is None else point_depths[index]
-        else:
-            index = np.arange(B)
+            s, e = s[rows], e[rows]
+            point_depths = None if point_depths is None else point_depths[rows]
         J = self.selected_jacobian(s, s_desired, point_depths, f, d)
         E, ok = pseudo_inverse_apply(J, e, p.rank_tolerance)
-        if not ok.all():
-            status[index[~ok]] = float(Status.SINGULAR_JACOBIAN)
-            index, E, e = index[ok], E[ok], e[ok]
-        if not len(index):
-            return V, status
+        if ok is not _ONE_OK and not ok.all():
+            rows = np.arange(B)[rows]
+            status[rows[~ok]] = float(Status.SINGULAR_JACOBIAN)
+            rows, E, e = rows[ok], E[ok], e[ok]
+            if not len(rows):
+                return V, status
         if p.adaptive_gain is not None:  # one lambda per sample, at its own argument
             gain = self._adaptive_gains(E, e, f)
-        columns = slice(None) if self._selection is None else self._selection
-        if len(index) == 1:  # one row, no fancy indexing (a single run)
-            V[index[0], columns] = -gain * E[0]
-        elif self._selection is None:
-            V[index] = -gain * E
+        if self._selection is None:
+            V[rows] = -gain * E
+        elif isinstance(rows, slice):
+            V[:, self._selection] = -gain * E
         else:
-            V[np.ix_(index, self._selection)] = -gain * E
+            V[np.ix_(rows, self._selection)] = -gain * E
         return V, status
 
     def _adaptive_gains(self, E, e, f):

@@ -2,15 +2,16 @@
 
 import numpy as np
 
+from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 
 
 def first_failure(statuses) -> np.ndarray:
     """Each sample's first non-zero status code among ``statuses`` (a sequence of (B,) code
     arrays, in the loop's order: the IBVS law's, then the arm's), or 0 (B, float)."""
-    status = np.array(statuses[0], dtype=float)
+    status = np.array(geometry.values(statuses[0]), dtype=float)
     for codes in statuses[1:]:
-        status = np.where(status != 0.0, status, codes)
+        status = np.where(status != 0.0, status, geometry.values(codes))
     return status
 
 

@@ -60,7 +60,7 @@ class ViewRule:
 
     def status(self, p_CP) -> np.ndarray:
         """Each sample's status code (B, float) for points at ``p_CoP_C`` (B, n, 3, float)."""
-        behind = p_CP[:, :, 2].min(axis=1) < self.min_depth
+        behind = p_CP[..., 2].min(axis=1) < self.min_depth
         status = np.where(behind, float(Status.POINT_BEHIND_CAMERA), 0.0)
         if self.sensor is not None and not behind.all():
             in_front = np.flatnonzero(~behind)

@@ -71,6 +71,7 @@ from drake_ibvs.stability.basins import (
     save_basin_study,
     save_sweep,
 )
+from drake_ibvs.stability.noisy_basins import noisy_basin_study_6d
 
 CONDITION_KINDS = ("stereo", "mono_desired", "mono_mean")
 CALIBRATION_FACTORS = ((0.7, 1.0), (1.3, 1.0), (1.0, 0.7), (1.0, 1.3), (0.7, 1.3), (1.3, 0.7))
@@ -134,6 +135,7 @@ class AnalysisFindings:
     sweeps: dict
     calibration: dict
     basins_6d: dict = dataclasses.field(default_factory=dict)  # basins.basin_study_6d, saved
+    basins_6d_noisy: dict = dataclasses.field(default_factory=dict)  # noisy_basin_study_6d
     points_noise: dict = dataclasses.field(default_factory=dict)  # points_noise_study
     figures: list = dataclasses.field(default_factory=list)  # file names
     elapsed_s: float = 0.0
@@ -622,6 +624,8 @@ def analyse_sweeps(out_dir, grid, samples, workers, progress, figure_format="png
 
 SAMPLES_6D = 100_000  # feasible starts per Jacobian choice and image (issue 10)
 SAMPLES_6D_QUICK = 1000
+SAMPLES_6D_NOISY = 10_000  # feasible starts per law of the noisy 6-D study (10^5 available)
+SAMPLES_6D_NOISY_QUICK = 200
 
 
 def analyse_basins_6d(out_dir, samples, workers, progress) -> dict:
@@ -632,6 +636,17 @@ def analyse_basins_6d(out_dir, samples, workers, progress) -> dict:
     )
     json_path = save_basin_study(study, out_dir)[0]
     return json.loads(Path(json_path).read_text())
+
+
+def analyse_basins_6d_noisy(out_dir, samples, workers, progress) -> dict:
+    """The noisy 6-D basin study of paper-case2 at the paper's 10 um
+    (``noisy_basins.noisy_basin_study_6d``), saved as ``basins_6d_noisy.json``."""
+    study = noisy_basin_study_6d(
+        load_scenario("paper-case2"), samples, workers=workers, progress=progress
+    )
+    path = Path(out_dir) / "basins_6d_noisy.json"
+    path.write_text(json.dumps(study, indent=2) + "\n")
+    return study
 
 
 def analyse_calibration(grid, workers, progress) -> dict:
@@ -839,6 +854,7 @@ def run_analysis(
     progress=print,
     samples_6d: int | None = None,
     figure_format: str = "png",
+    samples_6d_noisy: int | None = None,
 ) -> AnalysisFindings:
     """Runs the whole analysis and draws its figures in ``out_dir``; returns the findings."""
     out_dir = Path(out_dir)
@@ -866,6 +882,11 @@ def run_analysis(
     if samples_6d is None:
         samples_6d = SAMPLES_6D_QUICK if quick else SAMPLES_6D
     basins_6d = timed("basins_6d", analyse_basins_6d, out_dir, samples_6d, workers, progress)
+    if samples_6d_noisy is None:
+        samples_6d_noisy = SAMPLES_6D_NOISY_QUICK if quick else SAMPLES_6D_NOISY
+    basins_6d_noisy = timed(
+        "basins_6d_noisy", analyse_basins_6d_noisy, out_dir, samples_6d_noisy, workers, progress
+    )
     points_noise, points_noise_files = timed(
         "points_noise", analyse_points_noise, out_dir, quick, workers, progress, figure_format
     )
@@ -881,6 +902,7 @@ def run_analysis(
         sweeps=sweeps,
         calibration=calibration,
         basins_6d=basins_6d,
+        basins_6d_noisy=basins_6d_noisy,
         points_noise=points_noise,
         stage_s=stage_s,
     )
@@ -906,13 +928,24 @@ def analyse(
     progress=print,
     samples_6d: int | None = None,
     figure_format: str = "png",
+    samples_6d_noisy: int | None = None,
 ) -> dict:
     """Runs the whole analysis; writes figures, ``report.md`` and ``analysis.json``; returns
     ``analysis.json``'s content. ``samples_6d``: feasible starts per Jacobian and image of the
-    6-D basin study (default 10^5; 10^3 with ``quick``); ``figure_format``: png, svg or pdf."""
+    6-D basin study (default 10^5; 10^3 with ``quick``); ``samples_6d_noisy``: feasible starts
+    per law of the noisy 6-D study (default 10^4; 200 with ``quick``); ``figure_format``: png,
+    svg or pdf."""
     out_dir = Path(out_dir)
     findings = run_analysis(
-        out_dir, grid, samples, workers, quick, progress, samples_6d, figure_format
+        out_dir,
+        grid,
+        samples,
+        workers,
+        quick,
+        progress,
+        samples_6d,
+        figure_format,
+        samples_6d_noisy,
     )
     data = findings.to_dict()
     (out_dir / "analysis.json").write_text(json.dumps(data, indent=2) + "\n")
@@ -1219,6 +1252,65 @@ def _basins_6d_lines(study: dict) -> list:
     return lines
 
 
+def _noisy_basins_lines(study: dict) -> list:
+    """The noisy 6-D study's section: one table row per law and measurement, then sentences
+    computed from the numbers."""
+    if not study:
+        return []
+    sigma_um = study["noise_std"] * 1e6
+    lines = [
+        "",
+        f"## Basins of attraction in 6-D with {sigma_um:g} um image noise ({study['base']})",
+        "",
+        f"The first {study['samples']} starts of one stream of X_err uniform in the 6-D box "
+        f"(seed {study['seed']}) feasible for every law, run without noise and with Gaussian "
+        f"noise of {sigma_um:g} um per image coordinate (each start its own draws); a noisy run "
+        "converges when its error falls to, and stays within, the noise floor to the end. At "
+        "rest: the camera's final position and rotation error from the goal over the converged "
+        "noisy runs, beside the linearised loop's RMS prediction at the goal. File: "
+        "`basins_6d_noisy.json`.",
+        "",
+        "| law | noise | converged [95 %] | other outcomes | position at rest: median / p99 "
+        "(predicted RMS) | rotation at rest: median / p99 (predicted RMS) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for kind, entry in study["laws"].items():
+        for label in ("exact", "noisy"):
+            g = entry[label]
+            others = ", ".join(
+                f"`{s}` {n}" for s, n in g["counts"].items() if s not in ("converged",)
+            )
+            rest = g["at_rest"]
+            if rest and rest["position_error_m"]:
+                predicted = rest["predicted_rms"] or {}
+                position = (
+                    f"{rest['position_error_m']['median'] * 1e3:.3g} / "
+                    f"{rest['position_error_m']['p99'] * 1e3:.3g} mm "
+                    f"({predicted.get('position_rms', float('nan')) * 1e3:.3g} mm)"
+                )
+                rotation = (
+                    f"{np.degrees(rest['rotation_error_rad']['median']):.3g} / "
+                    f"{np.degrees(rest['rotation_error_rad']['p99']):.3g} deg "
+                    f"({np.degrees(predicted.get('rotation_rms', float('nan'))):.3g} deg)"
+                )
+            else:
+                position = rotation = "n/a"
+            noise = "none" if label == "exact" else f"{sigma_um:g} um"
+            lines.append(
+                f"| `{kind}` | {noise} | {_percent(g['fraction'])} | {others or 'none'} | "
+                f"{position} | {rotation} |"
+            )
+    lines.append("")
+    for kind, by_label in study["stereo_vs_mono"].items():
+        for label, d in by_label.items():
+            lines.append(
+                f"- {'Without noise' if label == 'exact' else f'With {sigma_um:g} um noise'}: "
+                f"stereo converges where `{kind}` does not from {d['stereo_only']} starts, and "
+                f"the reverse from {d['mono_only']}."
+            )
+    return lines
+
+
 def render_markdown(findings: AnalysisFindings) -> str:
     """``report.md``: computed from the findings alone (no run, no file)."""
     f = findings
@@ -1316,6 +1408,7 @@ def render_markdown(findings: AnalysisFindings) -> str:
         for image, d in sweep["stereo_vs_mono_desired"].items():
             lines.append(f"| {name} | {image} | {d['stereo_only']} | {d['mono_desired_only']} |")
     lines += _basins_6d_lines(f.basins_6d)
+    lines += _noisy_basins_lines(f.basins_6d_noisy)
     lines += _points_noise_lines(f.points_noise)
     lines += [
         "",

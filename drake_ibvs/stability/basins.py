@@ -134,7 +134,10 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> list:
     denominator = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / denominator
     half = z * math.sqrt(p * (1.0 - p) / n + z * z / (4 * n * n)) / denominator
-    return [max(0.0, centre - half), min(1.0, centre + half)]
+    # Exactly 0 (1) when every trial fails (succeeds): round-off leaves centre -+ half 1 ulp off.
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return [lo, hi]
 
 
 def fitted_sensor(scenario: Scenario, margin=1.25, pixel_size=10e-6) -> SensorConfig:
@@ -278,6 +281,8 @@ def run_chunk(scenario_yaml: str, X_errs, seeds=None) -> dict:
         "contraction_rate": np.full(k, np.nan),
         "time_to_tolerance": np.full(k, np.nan),
         "infeasible_reason": np.zeros(k, dtype=int),
+        "final_position_error": np.full(k, np.nan),
+        "final_rotation_error": np.full(k, np.nan),
         "trajectory_steps": 0,
     }
     transforms = [RigidTransform(X) for X in X_errs]
@@ -299,6 +304,8 @@ def run_chunk(scenario_yaml: str, X_errs, seeds=None) -> dict:
         out["contraction_rate"][index] = result.contraction_rates
         out["time_to_tolerance"][index] = result.times_to_tolerance
         out["trajectory_steps"] = int(result.trajectory_steps)
+        errors = pose_errors(scenario, result.final_x_WC)
+        out["final_position_error"][index], out["final_rotation_error"][index] = errors
         failures = result.stop_codes
     else:
         failures = np.zeros(len(index), dtype=int)
@@ -322,12 +329,26 @@ def run_chunk(scenario_yaml: str, X_errs, seeds=None) -> dict:
             )
             out["time_to_tolerance"][i] = np.nan if ttt is None else ttt
             out["trajectory_steps"] += run.steps
+            (position,), (rotation,) = pose_errors(scenario, run.x_WC[-1:])
+            out["final_position_error"][i], out["final_rotation_error"][i] = position, rotation
             failures[j] = int(_stop_code(run))
     infeasible = out["status"][index] == int(Status.INFEASIBLE_START)
     for j in np.flatnonzero(infeasible):
         reason = INFEASIBLE_REASONS.get(Status(int(failures[j])))
         out["infeasible_reason"][index[j]] = REASON_CODES.get(reason, 0)
     return out
+
+
+def pose_errors(scenario: Scenario, x_WC) -> tuple:
+    """``(position (B,) m, rotation angle (B,) rad)`` of the camera poses x_WC (B, 7) from the
+    goal: the translation and angle of X_err = X_CO* X_OC, the camera in the goal camera frame."""
+    X_CO_goal = scenario.X_CO_desired @ scenario.X_WO.inverse()
+    position, rotation = [], []
+    for x in np.asarray(x_WC, dtype=float).reshape(-1, 7):
+        X_err = X_CO_goal @ geometry.transform_from_pose_vector(x)
+        position.append(np.linalg.norm(X_err.translation()))
+        rotation.append(abs(X_err.rotation().ToAngleAxis().angle()))
+    return np.array(position), np.array(rotation)
 
 
 def _stop_code(run) -> Status:
@@ -363,6 +384,8 @@ def run_sample(
             "final_error_ratio": 1.0,
             "contraction_rate": None,
             "time_to_tolerance": None,
+            "final_position_error": None,
+            "final_rotation_error": None,
             "infeasible_reason": "unreachable_by_the_arm",
         }
     chunk = run_chunk(
@@ -387,11 +410,21 @@ def _row_values(arrays: dict, i: int) -> dict:
         "final_error_ratio": float(arrays["final_error_ratio"][i]),
         "contraction_rate": _optional(arrays["contraction_rate"][i]),
         "time_to_tolerance": _optional(arrays["time_to_tolerance"][i]),
+        "final_position_error": _optional(arrays["final_position_error"][i]),
+        "final_rotation_error": _optional(arrays["final_rotation_error"][i]),
         "infeasible_reason": REASON_NAMES.get(int(arrays["infeasible_reason"][i])),
     }
 
 
-FIELDS = ("status", "steps", "final_error_ratio", "contraction_rate", "time_to_tolerance")
+FIELDS = (
+    "status",
+    "steps",
+    "final_error_ratio",
+    "contraction_rate",
+    "time_to_tolerance",
+    "final_position_error",
+    "final_rotation_error",
+)
 
 
 @dataclasses.dataclass
@@ -738,6 +771,8 @@ def run_sweep(
             "final_error_ratio": np.full(len(points), np.nan),
             "contraction_rate": np.full(len(points), np.nan),
             "time_to_tolerance": np.full(len(points), np.nan),
+            "final_position_error": np.full(len(points), np.nan),
+            "final_rotation_error": np.full(len(points), np.nan),
             "infeasible_reason": np.zeros(len(points), dtype=int),
         }
         for kind in spec.jacobians
@@ -1062,6 +1097,8 @@ def save_sweep(result: SweepResult, out_dir: Path, name: str = "sweep") -> list:
                 repr(r["final_error_ratio"]),
                 text(r["contraction_rate"]),
                 text(r["time_to_tolerance"]),
+                text(r["final_position_error"]),
+                text(r["final_rotation_error"]),
                 r["infeasible_reason"] or "",
             ])  # fmt: skip
     arrays = {"points": result.points}

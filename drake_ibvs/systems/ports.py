@@ -14,13 +14,16 @@ from drake_ibvs.geometry.scalars import batch_rows
 
 def to_batch(vector, width: int) -> np.ndarray:
     """The (B, width) view of a component-major port vector (width x B values)."""
-    return np.asarray(vector).reshape(width, -1).T
+    if not isinstance(vector, np.ndarray):
+        vector = np.asarray(vector)
+    return vector.reshape(width, -1).T
 
 
 def from_batch(a) -> np.ndarray:
     """The component-major port vector of a batch (B, ...) (a view when ``a`` is laid out so);
     object (AutoDiffXd) arrays keep their type."""
-    a = np.asarray(a)
+    if not isinstance(a, np.ndarray):
+        a = np.asarray(a)
     if len(a) == 1:  # one sample: its own vector
         return a.reshape(-1)
     if a.dtype == object:

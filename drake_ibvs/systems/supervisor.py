@@ -102,7 +102,7 @@ def LoopSupervisor_(T):
 
         def failure_status(self, context) -> np.ndarray:
             """Each sample's first non-zero status code among the inputs, or 0 (B)."""
-            return first_failure([geometry.values(port.Eval(context)) for port in self._inputs])
+            return first_failure([port.Eval(context) for port in self._inputs])
 
         def error_norms(self, context) -> np.ndarray:
             """Each sample's error norm ||s - s*|| (B)."""
@@ -126,8 +126,9 @@ def LoopSupervisor_(T):
             )
 
         def _check(self, context):
-            status = self._status.Eval(context)
-            if np.all(geometry.values(status) != 0.0):
+            # The rule itself, not the status port: a single run's plant does not read the port,
+            # and computing it here costs less than the port's evaluation.
+            if (self.status(context) != 0.0).all():
                 return EventStatus.ReachedTermination(self, "every sample stopped")
             return EventStatus.Succeeded()
 

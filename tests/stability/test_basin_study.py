@@ -38,6 +38,10 @@ def test_wilson_interval_matches_tabulated_values():
                 abs(p_hat - p), 1.959964 * np.sqrt(p * (1 - p) / n), atol=1e-7
             )
     assert wilson_interval(0, 0) == [0.0, 1.0]
+    # All successes (failures) contain the observed proportion exactly, whatever the round-off
+    # of centre +- half (30 of 30 gave hi = 1 - 1e-16 before).
+    for n in range(1, 200):
+        assert wilson_interval(n, n)[1] == 1.0 and wilson_interval(0, n)[0] == 0.0
 
 
 def test_the_start_check_is_the_loops_own_rule(case2):
