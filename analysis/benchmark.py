@@ -242,7 +242,7 @@ def main(argv=None):
             f"{first * 1e6:>10.1f}"
         )
     print(
-        "track us: one estimate refined from the previous sample's pose (scipy least_squares,"
+        "track us: one estimate refined from the previous sample's pose (Levenberg-Marquardt,"
         " Levenberg-Marquardt; evals: residual evaluations); first us: from the prior X_CO* and"
         " the closed-form pose where the points allow one."
     )

@@ -15,15 +15,22 @@ Every loop has the paper's chain, camera -> feature extraction -> controller -> 
   geometric camera then only gives the true depths the monocular oracles read).
 - robot: the ``FreeCamera`` (X_WC is its state), or the SCARA: ``RobotController`` (twist to joint
   velocities), an ideal velocity servo (``scara_kinematic``: q[k+1] = q[k] + T qdot_cmd[k] without
-  latency) or the
-  1 ms ``MultibodyPlant`` with its computed-torque velocity servo (``scara_dynamic``), and
-  ``HeadKinematics`` (q to X_WC).
+  latency) or the 1 ms ``MultibodyPlant`` with its computed-torque velocity servo
+  (``scara_dynamic``), and ``HeadKinematics`` (q to X_WC).
+- ``mono_estimated``: a ``PoseEstimator`` between the extraction and the controller (its depths,
+  its status as the law's feature status).
 - a ``LoopSupervisor`` stops the simulation at the first control sample with a failure status.
+
+One builder for one run and for B samples of a scenario (``X_errs``: B initial errors): every block
+is the same system built for B samples (its ports B samples wide, component-major:
+``systems.ports``), over the same law (``drake_ibvs.laws``). A batch's plants take the supervisor's
+status and freeze a stopped sample; the simulation ends when every sample has stopped. Every
+geometric loop batches (``batches``); the dynamic SCARA and rendered vision build one sample.
 
 Exported outputs: ``X_WC``, ``features``, ``camera_twist``, ``status`` (and ``joint_positions`` for
 a SCARA). Everything in a geometric loop (``vision: geometric``) is scalar-convertible, so
 ``diagram.ToAutoDiffXd()`` and ``Linearize`` work on it, except ``mono_estimated``'s pose estimator
-(scipy's solver); the rendered loops are simulated only.
+(an iterative solver, float only); the rendered loops are simulated only.
 
 Timing: the plant updates every period T at t_k = k T. The twist V_k is computed from the image
 at t_k (direct feedthrough through the extractor and the IBVS law) and acts from t_k + tau, the

@@ -62,7 +62,7 @@ def test_the_loop_feeds_the_estimators_depths_and_status_to_the_law(case1):
         estimator.GetOutputPort("point_depths").get_index(),
     )
     assert sources["feature_status"] == (estimator, estimator.GetOutputPort("status").get_index())
-    # Float only (scipy's solver): linearize differentiates the simulated step instead.
+    # Float only (an iterative solver): linearize differentiates the simulated step instead.
     with pytest.raises(RuntimeError):
         loop.diagram.ToAutoDiffXd()
     # The law's assumed f is the estimator's too.

@@ -18,7 +18,8 @@ those numbers; ``render_markdown(findings)`` writes ``report.md`` from the findi
   ``gain_T`` (the loop's own lambda T), ``latency_s`` (its own tau), ``robot``; the dynamic loop
   also ``servo_poles_1ms``, ``servo_velocity_gain`` (Kv, 1/s) and ``servo_time_step`` (s).
 - ``closed_forms``: ``max_stable_gain_T`` of an exact Jacobian per tau / T (the same keys),
-  ``min(T / tau, 2 / (1 - 2 tau / T))`` (``linearization.max_stable_gain_closed_form``), and
+  ``T / tau``, and ``min(T / tau, 2 / (1 - 2 tau / T))`` for tau < T / 2
+  (``linearization.max_stable_gain_closed_form``), and
   ``latency_ratios`` (the tau / T studied).
 - ``gain_sweep``: ``gains_T`` and, per loop and tau / T (``GAIN_SWEEP_RATIOS``),
   ``spectral_radius``.
@@ -826,7 +827,7 @@ def plot_max_stable_gain_vs_latency(findings: AnalysisFindings) -> Figure:
         [linearization.max_stable_gain_closed_form(r) for r in fine],
         "k-",
         lw=1.0,
-        label="closed form min(T/tau, 2/(1 - 2 tau/T))",
+        label="closed form: T/tau, and 2/(1 - 2 tau/T) if smaller (tau < T/2)",
     )
     ax.plot([float(k) for k in closed], list(closed.values()), "k.", ms=4)
     markers = ["o", "s", "^", "x"]
@@ -976,8 +977,9 @@ def _closed_form_text(findings: AnalysisFindings) -> str:
     ]
     text = (
         "Closed forms for an exact Jacobian with latency tau (each mode's poles: the roots of "
-        "z^2 - (1 - lambda (T - tau)) z + lambda tau; Jury): lambda T < min(T / tau, "
-        f"2 / (1 - 2 tau / T)), {closed['0']:g} without latency, {closed['1']:g} at tau = T."
+        "z^2 - (1 - lambda (T - tau)) z + lambda tau; Jury): lambda T < T / tau, and also "
+        "lambda T < 2 / (1 - 2 tau / T) when tau < T / 2; "
+        f"{closed['0']:g} without latency, {closed['1']:g} at tau = T."
     )
     if deviations:
         worst = max(deviations)

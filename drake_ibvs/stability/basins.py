@@ -682,6 +682,25 @@ def local_pool(workers: int) -> concurrent.futures.ProcessPoolExecutor:
     return pool
 
 
+@contextlib.contextmanager
+def study_executor(workers: int | None, executor=None):
+    """The executor of a study's sweeps: ``executor`` if given, else one local pool for all of
+    them (spawning one per sweep costs seconds each), or None (this process) for one worker. The
+    pool is shut down at the end, or stopped with its workers if anything (an interrupt) ends the
+    study early."""
+    workers = default_workers() if workers is None else workers
+    if executor is not None or workers == 1:
+        yield executor
+        return
+    pool = local_pool(workers)
+    try:
+        yield pool
+    except BaseException:
+        _stop_pool(pool)
+        raise
+    pool.shutdown(wait=True)
+
+
 def _stop_pool(pool) -> None:
     """Cancels what is queued and terminates the pool's worker processes (they may be in the
     middle of a chunk), with any worker started since the pool was made that the pool has not
@@ -939,22 +958,10 @@ def basin_study_6d(
         and the sample's scenario as YAML text, ``yaml_dump_typed``, to re-run).
     """
     workers = default_workers() if workers is None else workers
-    if executor is not None or workers == 1:
+    with study_executor(workers, executor) as runner:
         return _basin_study_6d(
-            base, samples, jacobians, seed, workers, executor, batch, progress, examples
+            base, samples, jacobians, seed, workers, runner, batch, progress, examples
         )
-    # One local pool for every group (spawning one per group costs seconds each); stopped, with
-    # its workers, if anything (an interrupt) ends the study early.
-    pool = local_pool(workers)
-    try:
-        study = _basin_study_6d(
-            base, samples, jacobians, seed, workers, pool, batch, progress, examples
-        )
-    except BaseException:
-        _stop_pool(pool)
-        raise
-    pool.shutdown(wait=True)
-    return study
 
 
 def _basin_study_6d(base, samples, jacobians, seed, workers, executor, batch, progress, examples):

@@ -14,7 +14,7 @@ the control-period step map, with its eigenvalues, spectral radius and the metho
   controller), which ``Linearize`` refuses: the exact Jacobian of ``x(t_k) -> x(t_k + T)`` through
   ``Simulator_[AutoDiffXd]`` (or central finite differences, ``method="fd"``).
 - ``step_map_finite_differences``: a loop that is not scalar-convertible (``mono_estimated``, whose
-  pose estimator runs scipy's solver): central differences of the float simulator's step.
+  pose estimator's iterative solver is float only): central differences of the float simulator's step.
 
 State order is the Diagram's: each subsystem's discrete state groups in the order the builder added
 them. The free camera's state is ``[q_WC; p_WC]`` (7; its quaternion's norm, renormalised every
@@ -312,7 +312,8 @@ def max_stable_gain_closed_form(latency_ratio: float) -> float:
     tau = ``latency_ratio`` T: each mode's poles are the roots of
     ``z^2 - (1 - lambda (T - tau)) z + lambda tau``, inside the unit circle (Jury) for
     ``lambda tau < 1`` and, when tau < T / 2, ``lambda (T - 2 tau) < 2``:
-    ``min(T / tau, 2 / (1 - 2 tau / T))`` (2 without latency, 1 at tau = T)."""
+    ``lambda T < T / tau``, and also ``lambda T < 2 / (1 - 2 tau / T)`` when tau < T / 2 (the
+    second bound is negative, and not a condition, beyond): 2 without latency, 1 at tau = T."""
     r = float(latency_ratio)
     limits = [1.0 / r] if r > 0.0 else []
     if r < 0.5:

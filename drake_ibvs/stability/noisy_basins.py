@@ -27,12 +27,11 @@ from drake_ibvs.stability.basins import (
     DEFAULT_BATCH,
     STUDY_BOX,
     SweepSpec,
-    _stop_pool,
     default_workers,
     error_from_point,
-    local_pool,
     run_sweep,
     start_statuses,
+    study_executor,
     wilson_interval,
 )
 from drake_ibvs.stability.points_noise import predicted_steady_state
@@ -107,20 +106,8 @@ def noisy_basin_study_6d(
     ``trajectory_steps``, ``elapsed_s``; ``stereo_vs_mono``: per monocular law and measurement,
     how many starts converge with stereo only and with the monocular law only."""
     workers = default_workers() if workers is None else workers
-    pool = None
-    if executor is None and workers > 1:
-        pool = executor = local_pool(workers)
-    try:
-        study = _study(
-            base, samples, noise_std, jacobians, seed, workers, executor, batch, progress
-        )
-    except BaseException:
-        if pool is not None:
-            _stop_pool(pool)
-        raise
-    if pool is not None:
-        pool.shutdown(wait=True)
-    return study
+    with study_executor(workers, executor) as runner:
+        return _study(base, samples, noise_std, jacobians, seed, workers, runner, batch, progress)
 
 
 def _study(base, samples, noise_std, jacobians, seed, workers, executor, batch, progress):

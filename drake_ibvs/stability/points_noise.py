@@ -30,13 +30,7 @@ import numpy as np
 from drake_ibvs import geometry
 from drake_ibvs.scenarios import MeasurementConfig, Scenario, SensorConfig
 from drake_ibvs.simulation import simulate
-from drake_ibvs.stability.basins import (
-    SweepSpec,
-    _stop_pool,
-    default_workers,
-    local_pool,
-    run_sweep,
-)
+from drake_ibvs.stability.basins import SweepSpec, run_sweep, study_executor
 
 POINT_COUNTS = (3, 4, 6, 8, 12)
 # m per image coordinate: 0.1, 0.5 and 2 pixels of 10 um.
@@ -169,17 +163,8 @@ def steady_state_study(base: Scenario, counts, noises, jacobians, duration, prog
 def basin_study(base: Scenario, counts, noises, jacobians, samples, workers, progress) -> list:
     """One row per (point set, noise): the converged fraction of random 6-D starts per law (one
     process pool for every sweep; stopped at once on an interrupt)."""
-    workers = default_workers() if workers is None else workers
-    pool = local_pool(workers) if workers > 1 else None
-    try:
-        rows = _basin_rows(base, counts, noises, jacobians, samples, pool, progress)
-    except BaseException:
-        if pool is not None:
-            _stop_pool(pool)
-        raise
-    if pool is not None:
-        pool.shutdown(wait=True)
-    return rows
+    with study_executor(workers) as pool:
+        return _basin_rows(base, counts, noises, jacobians, samples, pool, progress)
 
 
 def _basin_rows(base, counts, noises, jacobians, samples, pool, progress) -> list:
