@@ -47,6 +47,14 @@ class ViewRule:
         return self.baseline is not None
 
     def project(self, p_CP):
+        """The features (B, nf) of points (B, n, 3). A point nearer than ``min_depth`` (behind
+        the camera: ``status`` says so) is projected as if it were at Z = ``min_depth``, so the
+        features stay finite (a point at Z = 0 has no image; its sample stops anyway)."""
+        depths = p_CP[..., 2] if p_CP.dtype != object else geometry.values(p_CP[..., 2])
+        if depths.min() < self.min_depth:
+            near = depths < self.min_depth
+            p_CP = np.array(p_CP)
+            p_CP[..., 2] = np.where(near, self.min_depth, p_CP[..., 2])
         return project(p_CP, self.focal_length, self.baseline)
 
     def in_view(self, p_CP) -> np.ndarray:

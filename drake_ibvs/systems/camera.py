@@ -16,7 +16,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import ImageSensor  # noqa: F401 (re-exported: part of the camera's API)
-from drake_ibvs.laws.view import ViewRule, project
+from drake_ibvs.laws.view import ViewRule
 from drake_ibvs.systems.ports import from_batch, to_batch
 
 
@@ -150,8 +150,8 @@ def GeometricCamera_(T):
             batch (B, n, 3) gives (B, nf)."""
             p_CP = np.asarray(p_CP)
             if p_CP.ndim == 2:
-                return project(p_CP[None], self.focal_length, self.baseline)[0]
-            return project(p_CP, self.focal_length, self.baseline)
+                return self.view_rule.project(p_CP[None])[0]
+            return self.view_rule.project(p_CP)
 
         def points(self, context):
             """``p_CoP_C`` (B, n, 3) at the input poses (cached)."""

@@ -11,6 +11,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector_, LeafSystem_, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.laws.ibvs import AdaptiveGain, IbvsLaw, IbvsParameters, infinity_norm
 from drake_ibvs.systems.ports import from_batch, to_batch
@@ -52,7 +53,8 @@ def IbvsController_(T):
           applies the command from the image at t_k from t_k + latency (``laws.holds``).
         - ``frame_dropped`` (with ``hold_on_dropped_frames``): 1 when this sample's frame was lost;
           the twist is then the previous sample's (a discrete state, updated every ``period``)
-          and the status ``RUNNING``: nothing new was measured.
+          and the status ``RUNNING``: nothing new was measured; but a failing ``feature_status``
+          (the camera's, of the true state) stops the sample as on any frame.
         - ``status``: ``Status.RUNNING`` (0) or the reason the law cannot be applied to the current
           features (``laws.ibvs``): the extractor's ``feature_status``, ``DIVERGED``,
           ``INVALID_DISPARITY``, ``SINGULAR_JACOBIAN``. The twist is zero then; it is never
@@ -182,8 +184,12 @@ def IbvsController_(T):
             dropped = np.asarray(self._frame_dropped.Eval(context)) != 0.0
             if not np.any(dropped):
                 return V, status
+            # A dropped frame holds the previous twist, unless the camera's status (of the true
+            # state, passed on by the extractor) is a failure: the sample stops with it.
+            upstream = np.asarray(geometry.values(self._feature_status.Eval(context))) != 0.0
+            hold = dropped & ~upstream
             held = to_batch(context.get_discrete_state(self._previous_twist).CopyToVector(), 6)
-            return np.where(dropped[:, None], held, V), np.where(dropped, 0.0 * status, status)
+            return np.where(hold[:, None], held, V), np.where(hold, 0.0 * status, status)
 
         def _remember_twist(self, context, discrete_state):
             discrete_state.get_mutable_vector(self._previous_twist).SetFromVector(

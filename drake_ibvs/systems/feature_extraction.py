@@ -156,8 +156,8 @@ def GeometricFeatureExtractor_(T):
         - ``image_points``: per camera, ``(x1, y1, ..., xn, yn)`` (m; left then right for stereo).
         - ``features``: stereo ``(Lx1, Rx1, Ly1, Ry1, ...)`` (4n) or monocular ``(x1, y1, ...)``
           (2n): the stereo correspondence of an ideal extractor (point i in both images).
-        - ``feature_status``: the camera's ``image_status`` passed on (``RUNNING`` on a dropped
-          frame: nothing was measured).
+        - ``feature_status``: the camera's ``image_status`` passed on, on a dropped frame too (the
+          true state's failure stops the loop whatever the measurement shows).
         - ``frame_dropped``: 1 when the frame of this sample was lost (the features are then the
           last delivered ones, and the controller holds its previous command), else 0.
 
@@ -282,13 +282,14 @@ def GeometricFeatureExtractor_(T):
                 values = geometry.values(points)
                 points = points + (m.quantized(values) - values)
             features = points[:, self._from_image_points]
+            # The camera's status whatever was measured: a dropped frame hides no failure of the
+            # true state (a point behind the camera stops the loop at that step).
             status = np.array(self._image_status.Eval(context))
             if np.any(dropped):
                 delivered = to_batch(
                     context.get_discrete_state(self._delivered).CopyToVector(), size
                 )
                 features = np.where(dropped[:, None], delivered, features)
-                status = np.where(dropped, 0.0 * status, status)
             zero = 0.0 * status
             value.set_value((from_batch(features), status, zero + dropped.astype(float)))
 
