@@ -60,7 +60,7 @@ class JacobianKind(enum.Enum):
     @property
     def estimates_depths(self) -> bool:
         """Whether the depths come from a pose estimator (float only: the loop is not
-        scalar-convertible, and the batch loop does not run it)."""
+        scalar-convertible; the batched estimator runs it in batches)."""
         return self is JacobianKind.MONO_ESTIMATED
 
 

@@ -875,8 +875,9 @@ def run_sweep(
 # these half-widths (RANDOM_BOX: the goal camera frame; yaw covers every rotation about the optical
 # axis).
 STUDY_BOX = RANDOM_BOX
-# Not mono_estimated: it runs one sample at a time (no batch loop), and each step solves a pose
-# (analysis/benchmark.py); pass it in ``jacobians`` with fewer samples.
+# Not mono_estimated by default: it batches too, but each step refines a pose per sample (several
+# times the other laws' cost per trajectory-step, analysis/benchmark_batch.py); pass it in
+# ``jacobians``. The noisy study (``noisy_basins``) includes it.
 STUDY_JACOBIANS = ("stereo", "mono_desired", "mono_current", "mono_mean")
 # Bins of the initial error's size: |t| (m) and the rotation angle of R_err (deg).
 TRANSLATION_BINS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.6)
