@@ -117,14 +117,6 @@ def LoopSupervisor_(T):
                 return failure
             return stop_status(failure, self.error_norms(context), self.thresholds)
 
-        def status_code(self, context) -> float:
-            """The first sample's status (a single run's)."""
-            return (
-                float(self._status.Eval(context)[0])
-                if T is float
-                else float(self.status(context)[0])
-            )
-
         def _check(self, context):
             # The rule itself, not the status port: a single run's plant does not read the port,
             # and computing it here costs less than the port's evaluation.
