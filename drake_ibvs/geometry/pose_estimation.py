@@ -8,29 +8,47 @@ p_CoOo_C``, in the feature order ``s = (x1, y1, ..., xn, yn)``.
 
 The estimate minimises the reprojection error ``sum_i |proj(p_CP_i) - s_i|^2`` (the maximum
 likelihood estimate under independent isotropic Gaussian image noise) by Levenberg-Marquardt with
-the analytic Jacobian. The unknown is a correction ``xi = (delta, phi)`` at a seed pose X_CO^0::
+the analytic derivatives, on SE(3): the unknown is a correction ``h = (delta, phi)`` at the
+current pose X_CO::
 
-    p_CP(xi) = exp([phi]x) p_CP^0 + delta,    i.e.  X_CO(xi) = (exp([phi]x), delta) X_CO^0,
+    p_CP(h) = exp([phi]x) p_CP + delta,    i.e.  X_CO(h) = (exp([phi]x), delta) X_CO,
 
-a chart of SE(3) centred at the seed whose differential at 0 is the twist (v, w) = (delta, phi)
-acting on the points in C; at xi = 0 the residual's Jacobian is ``-L(s, Z)``, minus the monocular
-interaction matrix (a camera twist V moves the points by ``-v - w x p``). The rotation uses the
-SE(3) exponential's coefficients of ``se3`` (exact, with their small-angle series).
+a chart of SE(3) centred at X_CO whose differential at 0 is the twist (v, w) = (delta, phi)
+acting on the points in C. The chart moves to every accepted pose (the correction is composed
+into it), so the models are always taken at a chart's centre, where the residual's Jacobian is
+``-L(s, Z)``, minus the monocular interaction matrix (a camera twist V moves the points by ``-v -
+w x p``). The rotation uses the SE(3) exponential's coefficients of ``se3`` (exact, with their
+small-angle series).
 
 One solver for one image and for B images: ``refine_pose_batch`` runs the iteration on every
-sample at once (numpy over the batch axis; per-sample damping, acceptance and convergence, and a
-sample that has converged leaves the active set), and ``refine_pose`` is its B = 1 case. Every
-operation acts on each sample's rows alone, so a sample's iterates do not depend on the batch it is
-in. The iteration (Nielsen's damping schedule, Madsen, Nielsen & Tingleff, "Methods for non-linear
-least squares problems", 2004, sec. 3.2): solve ``(J^T J + mu I) h = -J^T r``, try ``xi + h``,
-keep it if the cost drops (then mu shrinks by up to 3, by the gain ratio), else grow mu. It runs
-to round-off (an exact image gives the pose to ~1e-15, which finite differences of the loop rely
-on): a sample has converged when its next step is below ``SOLVER_TOLERANCE`` in absolute terms (m
-and rad; the step is not taken), or when a step is rejected and the cost cannot decrease further
-(the predicted decrease is below ``SOLVER_TOLERANCE`` of the cost, or the residual is at
-round-off, eps (f + |s|) per coordinate); it gives up, not converged, at its budget of residual
-evaluations. A trial step with a non-finite residual (a point at Z = 0) is rejected like one that
-raises the cost; a seed whose residual is not finite is not refined (not converged, rms inf).
+sample at once (numpy over the batch axis; per-sample damping, model, acceptance and convergence,
+and a sample that has converged leaves the active set), and ``refine_pose`` is its B = 1 case.
+Every operation acts on each sample's rows alone, so a sample's iterates do not depend on the
+batch it is in. The iteration (Nielsen's damping schedule, Madsen, Nielsen & Tingleff, "Methods
+for non-linear least squares problems", 2004, sec. 3.2): solve ``(H + mu I) h = -J^T r``, try
+X_CO(h), keep it if the cost drops (then mu shrinks by up to 3, by the gain ratio), else grow mu.
+H is Gauss-Newton's J^T J while the residual can still go to zero. Where it cannot (a noisy image:
+2n > 6 coordinates, six parameters), Gauss-Newton converges only linearly, by the ratio of the
+residuals' curvature to J^T J (about 1e-2 per step for 10 um of noise), and once an accepted,
+barely damped step removes at most ``NEWTON_SWITCH`` of the cost, H is Newton's ``J^T J + S``,
+``S = sum_k r_k Hess(r_k)`` (analytic), which converges quadratically: the book's hybrid of
+Levenberg-Marquardt and quasi-Newton (sec. 3.4), with the exact S for the quasi-Newton update. A
+Newton step that the cost rejects returns the sample to Gauss-Newton for good.
+
+Convergence. An exact image gives the pose to round-off (~1e-15, which finite differences of the
+loop rely on), a noisy one its least-squares minimiser to ~1e-11 of the noise's effect. A sample
+has converged when its next step is below ``SOLVER_TOLERANCE`` in absolute terms (m and rad), or
+would change the residual by at most ``ORTHOGONALITY_TOLERANCE`` of it (a nonzero residual
+orthogonal to the Jacobian's range: the minimum of a noisy image; either step is not taken); when
+an accepted step's successor, extrapolated from the last two steps' contraction, would meet the
+latter; when a step is rejected and the cost cannot decrease further (the predicted decrease is
+below ``SOLVER_TOLERANCE`` of the cost, or the residual is at round-off, eps (f + |s|) per
+coordinate); or when a step is too small for the cost to judge (its predicted decrease, and its
+actual change, below the cost's round-off, ``sum |r| eps (f + |s|)``) and not below a quarter of
+the last one's (such steps are taken while they contract: they still converge). It gives up, not
+converged, at its budget of residual evaluations. A trial step with a non-finite residual (a point
+at Z = 0) is rejected like one that raises the cost; a seed whose residual is not finite is not
+refined (not converged, rms inf).
 
 Seeds. Tracking seeds each sample with the previous estimate. Without one (the first sample):
 the desired pose X_CO* (known a priori, as ``mono_desired`` assumes) and, where the points allow
@@ -61,11 +79,26 @@ from drake_ibvs.geometry.se3 import _screw_coefficients_batch
 # Points are coplanar when their spread off their best-fit plane is below this fraction of their
 # largest spread (the homography then applies; round-off of a planar target is ~1e-16).
 COPLANAR_TOLERANCE = 1e-9
-# Levenberg-Marquardt's tolerance: on the step (m and rad, absolute: a seed is often exact, xi = 0
+# Levenberg-Marquardt's tolerance: on the step (m and rad, absolute: a seed is often exact, h = 0
 # when the loop has converged, where a relative test never holds) and on a rejected step's
 # predicted decrease relative to the cost. The refinement runs to round-off (an exact image gives
 # the pose to ~1e-15), so finite differences of the loop through it stay accurate.
 SOLVER_TOLERANCE = 1e-15
+# The stopping rule of a nonzero residual r (a noisy image, where steps of ~1e-10 m are already
+# below what the cost's round-off can judge): converged when the step's model decrease is at most
+# tol^2 of the cost, |J h|^2 + 2 mu |h|^2 <= tol^2 |r|^2, i.e. the step would change the residual
+# by at most tol of it, and r is orthogonal to the Jacobian's range to within tol. This is
+# MINPACK's gtol (the cosine of r with each column of J) measured against the range instead: with
+# J^T J's condition up to 1e10 a small cosine with every column does not bound the step. With the
+# noise estimated from the residual, sigma^2 ~ |r|^2 / (2n - 6), the step left is at most
+# tol sqrt(2n - 6) standard errors of the estimate: the estimate is the minimiser to ~tol of the
+# noise's effect, above the step's round-off (|J h| ~ eps |s|, ~1e-14 |r| for 10 um of noise).
+ORTHOGONALITY_TOLERANCE = 1e-11
+# Newton's model replaces Gauss-Newton's after an accepted step, damped by at most half its
+# Gauss-Newton decrease (mu |h|^2 <= |J h|^2 / 2), that removes at most this fraction of the cost:
+# the iterate is near a minimum whose residual is not zero (a step far from one, or towards a
+# zero residual, removes more). Tracking a noisy image switches after its second step.
+NEWTON_SWITCH = 1e-2
 # The most residual evaluations of one refinement (a converging refinement from a previous
 # sample's estimate needs fewer than ten).
 MAX_EVALUATIONS = 100
@@ -297,126 +330,176 @@ _SKEW[2, 1] = _SKEW[1, 6] = _SKEW[0, 5] = -1.0
 _SKEW[1, 2] = _SKEW[2, 3] = _SKEW[0, 7] = 1.0
 
 
-def _so3_terms(phi):
-    """The terms of exp([phi]x) and J_l(phi) for rotation vectors phi (B, 3): ``[phi]x`` and
-    ``[phi]x^2`` row-major (B, 9), and se3's screw coefficients c = sin(theta) / theta, a, b
-    (B, 1)."""
+def _exp_batch(phi) -> np.ndarray:
+    """(B, 3, 3) ``exp([phi]x) = I + c [phi]x + a [phi]x^2`` of rotation vectors phi (B, 3), with
+    se3's screw coefficients c = sin(theta) / theta and a = (1 - cos theta) / theta^2 (exact,
+    with their small-angle series)."""
     wx, wy, wz = phi[:, 0], phi[:, 1], phi[:, 2]
     theta2 = wx * wx + wy * wy + wz * wz
-    half_cos, half_sinc, a, b = _screw_coefficients_batch(theta2)
+    half_cos, half_sinc, a, _ = _screw_coefficients_batch(theta2)
     K = phi @ _SKEW
     # [phi]x^2 = phi phi^T - theta^2 I.
     K2 = (phi[:, :, None] * phi[:, None, :]).reshape(-1, 9) - theta2[:, None] * _IDENTITY
-    return K, K2, (2.0 * half_cos * half_sinc)[:, None], a[:, None], b[:, None]
-
-
-def _exp_of(terms):
-    """(B, 3, 3) ``exp([phi]x) = I + c [phi]x + a [phi]x^2``."""
-    K, K2, c, a, _ = terms
-    return (_IDENTITY + c * K + a * K2).reshape(-1, 3, 3)
-
-
-def _left_jacobian_of(terms):
-    """(B, 3, 3) SO(3)'s left Jacobian ``J_l(phi) = I + a [phi]x + b [phi]x^2``."""
-    K, K2, _, a, b = terms
-    return (_IDENTITY + a * K + b * K2).reshape(-1, 3, 3)
-
-
-def _exp_and_left_jacobian_batch(phi):
-    """(exp([phi]x), SO(3)'s left Jacobian J_l(phi)), (B, 3, 3) each, of rotation vectors phi
-    (B, 3), with se3's screw coefficients (exact, with their small-angle series)."""
-    terms = _so3_terms(phi)
-    return _exp_of(terms), _left_jacobian_of(terms)
+    c = (2.0 * half_cos * half_sinc)[:, None]
+    return (_IDENTITY + c * K + a[:, None] * K2).reshape(-1, 3, 3)
 
 
 class _Refinement:
-    """The residuals and their Jacobians in the charts at B seeds.
+    """The residuals of B images and their quadratic models in the charts at B poses.
+
+    The chart at a pose with the model points at p_CP (in C): the correction h = (delta, phi)
+    moves them to ``exp([phi]x) p_CP + delta``, i.e. ``X_CO(h) = (exp([phi]x), delta) X_CO``. The
+    solver moves each chart to the pose it accepts (``p``), so the models are always taken at a
+    chart's centre, h = 0, where the differential of the chart is the twist (v, w) = (delta, phi)
+    acting on the points and the Jacobian is ``-L(s, Z)``.
 
     Args:
-        p_CP_seed: (B, n, 3) the model points seen from each seed, p_CP^0 (m).
+        p_CP: (B, n, 3) the model points seen from the charts' centres, ``p`` (m).
         s: (B, 2n) the measured features (m on the image plane).
         f: the focal length (m).
     """
 
-    def __init__(self, p_CP_seed, s, f):
-        self.p0 = p_CP_seed
+    def __init__(self, p_CP, s, f):
+        self.p = p_CP
         self.s = s
         self.f = f
 
     def take(self, index) -> "_Refinement":
         """The refinement of the samples at ``index``."""
-        return _Refinement(self.p0[index], self.s[index], self.f)
+        return _Refinement(self.p[index], self.s[index], self.f)
 
-    def evaluate(self, xi):
-        """(residuals (B, 2n), the parts the Jacobian reuses, exp([phi]x) (B, 3, 3)) at the
-        corrections xi (B, 6)."""
-        terms = _so3_terms(xi[:, 3:])
-        R = _exp_of(terms)
-        q = self.p0 @ R.transpose(0, 2, 1)  # exp([phi]x) p0
-        return (*self._project(q, q + xi[:, None, :3], _left_jacobian_of(terms)), R)
+    def evaluate(self, h):
+        """(residuals (B, 2n), the parts the models reuse, exp([phi]x) (B, 3, 3)) at the
+        corrections h (B, 6); the parts are those of the chart centred at the corrected pose."""
+        R = _exp_batch(h[:, 3:])
+        return (*self._project(self.p @ R.transpose(0, 2, 1) + h[:, None, :3]), R)
 
-    def evaluate_at_seeds(self):
-        """``evaluate`` at xi = 0, where exp([phi]x) and J_l are the identity."""
-        identity = np.broadcast_to(np.eye(3), (len(self.s), 3, 3))
-        return (*self._project(self.p0, self.p0, identity), identity)
+    def evaluate_at_centres(self):
+        """(residuals, parts) at h = 0."""
+        return self._project(self.p)
 
-    def _project(self, q, p, J_l):
-        """(residuals, the Jacobian's parts) of the points p = q + delta in C, q = exp([phi]x) p0."""
+    def residual(self, h) -> np.ndarray:
+        """(B, 2n) the residuals at the corrections h (B, 6)."""
+        return self.evaluate(h)[0]
+
+    def _project(self, p):
+        """(residuals, the models' parts) of the points p in C."""
         inv_Z = 1.0 / p[..., 2]
         uv = p[..., :2] * inv_Z[..., None]  # (X/Z, Y/Z)
-        return self.f * uv.reshape(len(p), -1) - self.s, (J_l, q, inv_Z, uv)
+        return self.f * uv.reshape(len(p), -1) - self.s, (p, inv_Z, uv)
 
     def jacobian_of(self, parts) -> np.ndarray:
-        """(B, 2n, 6) the residuals' Jacobians from ``evaluate``'s parts."""
-        J_l, q, inv_Z, uv = parts
+        """(B, 2n, 6) the residuals' Jacobians at the centres of the charts of ``parts``."""
+        p, inv_Z, uv = parts
         B, n = inv_Z.shape
-        fz = self.f * inv_Z
-        minus_fz = -fz
+        f = self.f
+        fz = f * inv_Z
         u, v = uv[..., 0], uv[..., 1]
-        X, Y, Z = q[..., 0], q[..., 1], q[..., 2]
-        # Rows per point: d_x = (f/Z)(1, 0, -u), d_y = (f/Z)(0, 1, -v) (d proj / d p); d p / d delta
-        # = I and d p / d phi = -[q]x J_l(phi), where -d^T [q]x = (q x d)^T.
-        J = np.zeros((B, n, 2, 6))
+        fu, fv = f * u, f * v
+        # Rows per point: d_x = (f/Z)(1, 0, -u), d_y = (f/Z)(0, 1, -v) (d proj / d p) times
+        # d p / d delta = I and d p / d phi = -[p]x, where -d^T [p]x = (p x d)^T: with X = uZ,
+        # Y = vZ, f (-uv, 1 + u^2, -v) and f (-(1 + v^2), uv, u).
+        J = np.empty((B, n, 2, 6))
         J[..., 0, 0] = fz
+        J[..., 0, 1] = 0.0
+        J[..., 0, 2] = -fz * u
+        J[..., 0, 3] = -fu * v
+        J[..., 0, 4] = f + fu * u
+        J[..., 0, 5] = -fv
+        J[..., 1, 0] = 0.0
         J[..., 1, 1] = fz
-        J[..., 0, 2] = fz_u = minus_fz * u
-        J[..., 1, 2] = fz_v = minus_fz * v
-        J[..., 0, 3] = fz_u * Y
-        J[..., 0, 4] = fz * (u * X + Z)
-        J[..., 0, 5] = minus_fz * Y
-        J[..., 1, 3] = minus_fz * (Z + v * Y)
-        J[..., 1, 4] = -fz_v * X
-        J[..., 1, 5] = fz * X
-        J = J.reshape(B, 2 * n, 6)
-        J[:, :, 3:] = J[:, :, 3:] @ J_l
-        return J
+        J[..., 1, 2] = -fz * v
+        J[..., 1, 3] = -(f + fv * v)
+        J[..., 1, 4] = fu * v
+        J[..., 1, 5] = fu
+        return J.reshape(B, 2 * n, 6)
 
-    def normal_equations(self, residual, parts):
-        """(J^T J (B, 6, 6), J^T r (B, 6)) at ``evaluate``'s point."""
+    def normal_equations(self, residual, parts, second_order=None):
+        """The quadratic model of the cost at the charts' centres.
+
+        Args:
+            residual, parts: ``evaluate``'s (or ``evaluate_at_centres``').
+            second_order: (B,) bool, the samples that also need the residuals' curvature S, or
+                None.
+
+        Returns:
+            (J^T J (B, 6, 6), J^T r (B, 6), S (B, 6, 6) or None): S is ``residual_curvature``
+            where ``second_order`` holds and 0 elsewhere; None when no sample needs it.
+        """
         J = self.jacobian_of(parts)
-        Jt = J.transpose(0, 2, 1)
-        return Jt @ J, (Jt @ residual[..., None])[..., 0]
+        # A copy: numpy's J^T J of a view (syrk, then a copy of its triangle) takes twice as long.
+        Jt = np.ascontiguousarray(J.transpose(0, 2, 1))
+        H, g = Jt @ J, (Jt @ residual[..., None])[..., 0]
+        if second_order is None or not second_order.any():
+            return H, g, None
+        S = np.zeros_like(H)
+        if second_order.all():
+            S[:] = self.residual_curvature(residual, parts, J)
+        else:  # the samples' own rows (a subset does not change a sample's arithmetic)
+            parts = tuple(part[second_order] for part in parts)
+            S[second_order] = self.residual_curvature(
+                residual[second_order], parts, J[second_order]
+            )
+        return H, g, S
 
-    def residual(self, xi) -> np.ndarray:
-        """(B, 2n) the residuals at the corrections xi (B, 6)."""
-        return self.evaluate(xi)[0]
+    def residual_curvature(self, residual, parts, J) -> np.ndarray:
+        """(B, 6, 6) ``S = sum_k r_k Hess(r_k)``, the cost's Hessian minus J^T J, at the charts'
+        centres (from ``evaluate``'s residual and parts and their Jacobian J).
 
-    def jacobian(self, xi) -> np.ndarray:
-        """(B, 2n, 6) the residuals' Jacobians at the corrections xi (B, 6)."""
-        return self.jacobian_of(self.evaluate(xi)[1])
+        Per point, the projection's Hessian in p is ``(f / Z^2) [[0, 0, -1], [0, 0, 0], [-1, 0,
+        2u]]`` for x (y alike). Contracted with the point's residuals and pulled back by dp = dv -
+        [p]x dw, it is ``-(d g^T + g d^T)``, with g the point's J^T r and d = (0, 0, 1/Z, v, -u,
+        0) the gradient of log Z; the rotation's own second order, ``1/2 w x (w x p)``, adds
+        ``sym(G p^T) - (G . p) I`` to the w block, G the residual-weighted gradient of the
+        projection in p, where G . p = 0 (moving a point along its ray leaves its image) and
+        ``G p^T = f (r_x, r_y, -(u r_x + v r_y)) (u, v, 1)^T``.
+        """
+        _, inv_Z, uv = parts
+        B, n = inv_Z.shape
+        u, v = uv[..., 0], uv[..., 1]
+        r = residual.reshape(B, n, 2)
+        rx, ry = r[..., 0], r[..., 1]
+        # Rows 2, 3, 4 of sum_points d g^T: each residual weighted by its point's d, then @ J.
+        d = np.stack([inv_Z, v, -u], axis=1)  # (B, 3, n)
+        A = np.zeros((B, 6, 6))
+        A[:, 2:5] = (np.repeat(d, 2, axis=2) * residual[:, None, :]) @ J
+        S = -(A + A.transpose(0, 2, 1))
+        G = np.stack([rx, ry, -(u * rx + v * ry)], axis=1)  # (B, 3, n), over f
+        M = G @ np.stack([u, v, np.ones_like(u)], axis=-1)
+        S[:, 3:, 3:] += (0.5 * self.f) * (M + M.transpose(0, 2, 1))
+        return S
 
 
 def residual_jacobian(p_OP, R_CO, p_CO, f) -> np.ndarray:
-    """The reprojection residual's Jacobian (2n x 6) in the chart at X_CO, at xi = 0 (equal to
-    ``-mono_interaction_matrix`` at the projected features and true depths)."""
+    """The reprojection residual's Jacobian (2n x 6) in the chart at X_CO, at its centre (equal
+    to ``-mono_interaction_matrix`` at the projected features and true depths)."""
     p_CP = np.asarray(p_OP, dtype=float) @ np.asarray(R_CO).T + p_CO
     refinement = _Refinement(p_CP[None], np.zeros((1, 2 * len(p_CP))), f)
-    return refinement.jacobian(np.zeros((1, 6)))[0]
+    return refinement.jacobian_of(refinement.evaluate_at_centres()[1])[0]
+
+
+def _row_dots(x, y):
+    """(B,) the dot products of the rows of x and y (B, k) (numpy's reduction over a short last
+    axis is several times slower; a row's sum does not depend on the others)."""
+    return np.einsum("ij,ij->i", x, y)
+
+
+def _row_max_abs(x):
+    """(B,) the largest |entry| of each row of x (B, k) (NaN where one is NaN); by columns for a
+    large batch, where numpy's reduction over a short last axis is slow (a maximum is exact: the
+    order does not matter)."""
+    a = np.abs(x)
+    if len(a) < 64:
+        return a.max(axis=1)
+    m = np.maximum(a[:, 0], a[:, 1])
+    for k in range(2, a.shape[1]):
+        m = np.maximum(m, a[:, k])
+    return m
 
 
 def _cost(residual):
     """Half the squared norm of each row (inf or NaN where a residual is not finite)."""
-    return 0.5 * np.add.reduce(residual * residual, axis=1)
+    return 0.5 * _row_dots(residual, residual)
 
 
 def _solve(A, b):
@@ -435,106 +518,177 @@ def _solve(A, b):
     return x
 
 
-def _levenberg_marquardt(refinement: _Refinement, max_evaluations: int):
-    """The corrections xi (B, 6) minimising the residuals, from xi = 0.
+def _levenberg_marquardt(refinement: _Refinement, X, max_evaluations: int):
+    """The poses minimising the residuals, from the refinement's charts' centres, the poses X =
+    ``[R | t]`` (B, 3, 4) (the module's iteration and stopping rules; every array below is over
+    the active samples, one row each).
 
     Returns:
-        (xi (B, 6), exp([phi]x) (B, 3, 3), cost (B,) (inf where the seed's is not finite),
-        converged (B,) bool, evaluations (B,) int).
+        (X (B, 3, 4), cost (B,) (inf where the seed's is not finite), converged (B,) bool,
+        evaluations (B,) int).
     """
     B = len(refinement.s)
-    xi_out = np.zeros((B, 6))
-    R_out = np.tile(np.eye(3), (B, 1, 1))
+    X_out = X.copy()
     cost_out = np.full(B, np.inf)
     converged = np.zeros(B, dtype=bool)
     evaluations = np.ones(B, dtype=np.int64)
-    xi = np.zeros((B, 6))
-    residual, parts, R = refinement.evaluate_at_seeds()
+    residual, parts = refinement.evaluate_at_centres()
     cost = _cost(residual)
     index = np.arange(B)  # the active samples
     finite = np.isfinite(cost)
     if not finite.all():  # a seed with a point at Z = 0: not refined (rms inf)
-        index, refinement, xi, cost, R = (
-            index[finite],
-            refinement.take(finite),
-            xi[finite],
-            cost[finite],
-            R[finite],
-        )
-        residual = residual[finite]
-        parts = tuple(part[finite] for part in parts)
-    # The cost of a residual at round-off: eps (f + |s|) per coordinate (the features' scale).
-    floor = 0.5 * np.add.reduce((_EPS * (refinement.f + np.abs(refinement.s))) ** 2, axis=1)
-    H, g = refinement.normal_equations(residual, parts)
+        rows = np.flatnonzero(finite)
+        index, refinement, X, cost = rows, refinement.take(rows), X[rows], cost[rows]
+        residual = residual[rows]
+        parts = tuple(part[rows] for part in parts)
+    # A residual's round-off: eps (f + |s|) per coordinate (the features' scale); the cost of a
+    # residual at round-off, and (below) the round-off of the cost of a residual r, sum |r| delta.
+    delta = _EPS * (refinement.f + np.abs(refinement.s))
+    floor = 0.5 * _row_dots(delta, delta)
+    H, g, S = refinement.normal_equations(residual, parts)  # S: None while every sample is GN
     mu = INITIAL_DAMPING * H.diagonal(axis1=1, axis2=2).max(axis=1)
     nu = np.full(len(index), 2.0)
+    newton = np.zeros(len(index), dtype=bool)  # the model includes S
+    settled = np.zeros(len(index), dtype=bool)  # a Newton step failed: Gauss-Newton to the end
+    last = np.full(len(index), np.inf)  # the predicted decrease of the last accepted step
     used = 1
-    eye = np.eye(6)
 
     def finish(done, ok):
-        """Records the samples ``done`` (a mask over the active ones) and drops them."""
-        nonlocal index, refinement, xi, R, cost, floor, H, g, mu, nu
-        done_index = index[done]
-        xi_out[done_index] = xi[done]
-        R_out[done_index] = R[done]
-        cost_out[done_index] = cost[done]
-        converged[done_index] = ok
-        evaluations[done_index] = used
-        keep = ~done
-        index, refinement, xi, R, cost = (
-            index[keep],
-            refinement.take(keep),
-            xi[keep],
-            R[keep],
-            cost[keep],
-        )
-        floor, H, g, mu, nu = floor[keep], H[keep], g[keep], mu[keep], nu[keep]
-        return keep
+        """Records the samples ``done`` (a mask over the active ones) and drops them; returns the
+        rows kept."""
+        nonlocal index, refinement, X, cost, delta, floor, H, g, S, mu, nu, newton, settled, last
+        gone, rows = np.flatnonzero(done), np.flatnonzero(~done)
+        X_out[index[gone]] = X[gone]
+        cost_out[index[gone]] = cost[gone]
+        converged[index[gone]] = ok
+        evaluations[index[gone]] = used
+        index, refinement, X, cost = index[rows], refinement.take(rows), X[rows], cost[rows]
+        delta, floor, H, g = delta[rows], floor[rows], H[rows], g[rows]
+        mu, nu, newton, settled, last = mu[rows], nu[rows], newton[rows], settled[rows], last[rows]
+        S = S[rows] if S is not None and newton.any() else None
+        return rows
 
     while len(index):
-        h = _solve(H + mu[:, None, None] * eye, -g)
-        step = np.abs(h).max(axis=1)
-        # Converged: the step is at round-off (the pose is within it; it is not taken). A NaN
-        # step has failed, and so has every sample at the end of the budget.
-        stop = ~(step > SOLVER_TOLERANCE)
-        if used >= max_evaluations:
-            stop[:] = True
+        A = H.copy() if S is None else H + S
+        A.reshape(-1, 36)[:, ::7] += mu[:, None]  # + mu I
+        h = _solve(A, -g)
+        step = _row_max_abs(h)
+        # The model's decrease, 1/2 h^T (mu h - g) = 1/2 h^T (H + S) h + mu |h|^2 (>= 0 for GN).
+        predicted = 0.5 * _row_dots(h, mu[:, None] * h - g)
+        # Converged: the step is at round-off (the pose is within it), or the residual is
+        # orthogonal to the Jacobian's range to within ORTHOGONALITY_TOLERANCE (the step is not
+        # taken). A NaN step has failed, and so has every sample at the end of the budget.
+        done = ~(step > SOLVER_TOLERANCE) | (
+            (predicted > 0.0) & (predicted <= ORTHOGONALITY_TOLERANCE**2 * cost)
+        )
+        stop = np.ones_like(done) if used >= max_evaluations else done
         if np.count_nonzero(stop):
-            keep = finish(stop, step[stop] <= SOLVER_TOLERANCE)
+            rows = finish(stop, done[stop])
             if not len(index):
                 break
-            h = h[keep]
-        xi_trial = xi + h
-        residual, parts, R_trial = refinement.evaluate(xi_trial)
+            h, predicted = h[rows], predicted[rows]
+        residual, parts, R_h = refinement.evaluate(h)
         used += 1
         cost_trial = _cost(residual)
         decrease = cost - cost_trial
-        predicted = 0.5 * np.add.reduce(h * (mu[:, None] * h - g), axis=1)
         accept = decrease > 0.0  # False for a non-finite trial
-        accepted = np.count_nonzero(accept)
+        if newton.any():  # a Newton model that is not convex along h is not trusted
+            accept &= ~newton | (predicted > 0.0)
         # Nielsen's schedule: shrink mu by the gain ratio on success, grow it faster each failure.
         shrink = np.fmax(1.0 / 3.0, 1.0 - (2.0 * (decrease / predicted) - 1.0) ** 3)
+        rejected = ~accept
+        finished = revert = None  # the samples that have converged, those back to Gauss-Newton
+        if np.count_nonzero(rejected):
+            # A step the cost cannot judge (its predicted decrease is below the cost's round-off,
+            # and so is its change): kept while such steps contract (the iteration still
+            # converges; the gain ratio is taken as 1), else the pose is at round-off and the
+            # sample has converged.
+            roundoff = _row_dots(np.abs(residual), delta)
+            blind = (
+                rejected
+                & (cost > floor)
+                & (predicted > 0.0)
+                & (predicted < roundoff)
+                & (cost_trial <= cost + roundoff)
+            )
+            at_roundoff = blind & ~(predicted <= 0.25 * last)
+            if np.count_nonzero(blind):
+                blind &= ~at_roundoff
+                accept = accept | blind
+                rejected = ~accept
+                shrink = np.where(blind, 1.0 / 3.0, shrink)
+            # A Newton step the cost rejects returns the sample to Gauss-Newton for good; a
+            # rejected Gauss-Newton step ends a sample whose cost cannot decrease further (the
+            # predicted decrease is negligible, or the residual is already at round-off).
+            revert = rejected & ~at_roundoff & newton
+            stuck = (
+                rejected
+                & ~at_roundoff
+                & ~newton
+                & ((predicted <= SOLVER_TOLERANCE * cost) | (cost <= floor))
+            )
+            finished = stuck | at_roundoff
+        # Newton from here: after an accepted Gauss-Newton step, damped by at most half its
+        # decrease (mu |h|^2 <= |J h|^2 / 2, where -g.h = |J h|^2 + mu |h|^2 and predicted =
+        # |J h|^2 / 2 + mu |h|^2), that removes at most NEWTON_SWITCH of the cost.
+        candidates = accept & ~(newton | settled) & (predicted <= NEWTON_SWITCH * cost)
+        if np.count_nonzero(candidates):
+            gh = _row_dots(g, h)
+            newton = newton | (candidates & (2.0 * predicted + gh <= -gh - predicted))
+        if revert is not None and np.count_nonzero(revert):
+            newton = newton & ~revert
+            settled = settled | revert
+        else:
+            revert = None
+        # Converged on arrival: an accepted step of a quarter or less of the last one's model
+        # decrease d_{k-1} whose successor, extrapolated with the same contraction (d_k^2 /
+        # d_{k-1}; Newton's contracts faster), would meet the orthogonality rule, the tail of such
+        # steps (at most 4 times the first, in |J h|^2) included: the next solve would stop there.
+        landed = accept & (4.0 * predicted <= last) & (last < np.inf)  # after a previous step
+        if np.count_nonzero(landed):
+            landed &= (predicted > 0.0) & (
+                4.0 * predicted * predicted <= ORTHOGONALITY_TOLERANCE**2 * cost * last
+            )
+            finished = landed if finished is None else finished | landed
+        # The accepted poses: the charts move to them.
+        X_trial = R_h @ X
+        X_trial[:, :, 3] += h[:, :3]
+        accepted = np.count_nonzero(accept)
         if accepted == len(index):
             mu = mu * shrink
             nu = np.full_like(nu, 2.0)
-            xi, R, cost = xi_trial, R_trial, cost_trial
-            H, g = refinement.normal_equations(residual, parts)
-            continue
-        mu = np.where(accept, mu * shrink, mu * nu)
-        nu = np.where(accept, 2.0, 2.0 * nu)
-        # A rejected step ends a sample whose cost cannot decrease further: the model's predicted
-        # decrease is negligible, or the residual is already at round-off.
-        stuck = ~accept & ((predicted <= SOLVER_TOLERANCE * cost) | (cost <= floor))
-        if accepted:
-            H_trial, g_trial = refinement.normal_equations(residual, parts)
-            xi = np.where(accept[:, None], xi_trial, xi)
-            R = np.where(accept[:, None, None], R_trial, R)
-            cost = np.where(accept, cost_trial, cost)
+            refinement.p, X, cost, last = parts[0], X_trial, cost_trial, predicted
+        else:
+            mu = np.where(accept, mu * shrink, mu * nu)
+            nu = np.where(accept, 2.0, 2.0 * nu)
+            if S is not None and revert is not None:
+                S = np.where(revert[:, None, None], 0.0, S)
+            if accepted:
+                refinement.p = np.where(accept[:, None, None], parts[0], refinement.p)
+                X = np.where(accept[:, None, None], X_trial, X)
+                cost = np.where(accept, cost_trial, cost)
+                last = np.where(accept, predicted, last)
+        # The samples that have finished leave before their next model is computed.
+        if finished is not None and np.count_nonzero(finished):
+            rows = finish(finished, True)
+            if not len(index):
+                break
+            residual, accept = residual[rows], accept[rows]
+            parts = tuple(part[rows] for part in parts)
+            accepted = np.count_nonzero(accept)
+        if accepted == len(index):
+            H, g, S = refinement.normal_equations(residual, parts, newton)
+        elif accepted:
+            H_trial, g_trial, S_trial = refinement.normal_equations(
+                residual, parts, newton & accept
+            )
             H = np.where(accept[:, None, None], H_trial, H)
             g = np.where(accept[:, None], g_trial, g)
-        if np.count_nonzero(stuck):
-            finish(stuck, True)
-    return xi_out, R_out, cost_out, converged, evaluations
+            if S_trial is not None:
+                S = S_trial if S is None else np.where(accept[:, None, None], S_trial, S)
+        if S is not None and not newton.any():
+            S = None
+    return X_out, cost_out, converged, evaluations
 
 
 def refine_pose_batch(
@@ -558,11 +712,14 @@ def refine_pose_batch(
     R_seed = np.asarray(R_seed, dtype=float)
     p_seed = np.asarray(p_seed, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        xi, R_correction, cost, converged, evaluations = _levenberg_marquardt(
-            _Refinement(_points_in_camera(p_OP, R_seed, p_seed), s, f), max_evaluations
+        X, cost, converged, evaluations = _levenberg_marquardt(
+            _Refinement(_points_in_camera(p_OP, R_seed, p_seed), s, f),
+            np.concatenate([R_seed, p_seed[..., None]], axis=2),
+            max_evaluations,
         )
-        R = R_correction @ R_seed  # orthonormal to round-off (a tracker stores it as a quaternion)
-        p = (R_correction @ p_seed[..., None])[..., 0] + xi[:, :3]
+    # R: orthonormal to round-off (a product of exponentials; a tracker stores it as a
+    # quaternion).
+    R, p = X[:, :, :3].copy(), X[:, :, 3].copy()
     return PoseEstimates(
         R_CO=R,
         p_CO=p,
@@ -603,51 +760,54 @@ def is_coplanar(p_OP) -> bool:
     return len(sigma) < 3 or sigma[2] <= COPLANAR_TOLERANCE * sigma[0]
 
 
-def _normalising_transform(points):
-    """Hartley's similarity (k+1 x k+1) taking points (n, k) to zero mean and mean norm sqrt(k)."""
-    k = points.shape[1]
-    centre = points.mean(axis=0)
-    scale = np.sqrt(k) / np.mean(np.linalg.norm(points - centre, axis=1))
-    T = np.eye(k + 1)
-    T[:k, :k] *= scale
-    T[:k, k] = -scale * centre
+def _normalising_transforms(points):
+    """Hartley's similarities (B, k+1, k+1) taking each of B point sets (B, n, k) to zero mean and
+    mean norm sqrt(k)."""
+    B, _, k = points.shape
+    centre = points.mean(axis=1)
+    scale = np.sqrt(k) / np.linalg.norm(points - centre[:, None], axis=2).mean(axis=1)
+    T = np.zeros((B, k + 1, k + 1))
+    T[:, :k, :k] = scale[:, None, None] * np.eye(k)
+    T[:, :k, k] = -scale[:, None] * centre
+    T[:, k, k] = 1.0
     return T
 
 
-def _dlt(model, image):
-    """The (3 x k+1) projective map ``image ~ M model`` (homogeneous) by normalised DLT."""
-    n, k = model.shape
-    T_model, T_image = _normalising_transform(model), _normalising_transform(image)
-    X = np.hstack([model, np.ones((n, 1))]) @ T_model.T
-    u = np.hstack([image, np.ones((n, 1))]) @ T_image.T
+def _dlt(model, images):
+    """The (B, 3, k+1) projective maps ``image ~ M model`` (homogeneous) of one model (n, k) and B
+    images (B, n, 2), by normalised DLT."""
+    B, n, _ = images.shape
+    k = model.shape[1]
+    T_model, T_image = _normalising_transforms(model[None])[0], _normalising_transforms(images)
+    X = np.broadcast_to(np.hstack([model, np.ones((n, 1))]) @ T_model.T, (B, n, k + 1))
+    u = np.concatenate([images, np.ones((B, n, 1))], axis=2) @ T_image.transpose(0, 2, 1)
     zeros = np.zeros_like(X)
-    A = np.vstack([
-        np.hstack([X, zeros, -u[:, :1] * X]),
-        np.hstack([zeros, X, -u[:, 1:2] * X]),
-    ])  # fmt: skip
-    M = np.linalg.svd(A)[2][-1].reshape(3, k + 1)
+    A = np.concatenate([
+        np.concatenate([X, zeros, -u[..., :1] * X], axis=2),
+        np.concatenate([zeros, X, -u[..., 1:2] * X], axis=2),
+    ], axis=1)  # fmt: skip
+    M = np.linalg.svd(A)[2][:, -1].reshape(B, 3, k + 1)
     return np.linalg.solve(T_image, M @ T_model)
 
 
-def _nearest_rotation(M):
+def _nearest_rotations(M):
+    """(B, 3, 3) the rotations nearest the matrices M (B, 3, 3) (Frobenius norm)."""
     U, _, Vt = np.linalg.svd(M)
     R = U @ Vt
-    if np.linalg.det(R) < 0:
-        R = U @ np.diag([1.0, 1.0, -1.0]) @ Vt
+    flip = np.linalg.det(R) < 0
+    if flip.any():
+        R[flip] = U[flip] @ np.diag([1.0, 1.0, -1.0]) @ Vt[flip]
     return R
 
 
-def linear_pose(p_OP, s, f):
-    """A closed-form pose ``(R_CO, p_CO)`` from exact or near-exact features, or None.
-
-    A homography for >= 4 coplanar points (``H ~ [r1 r2 t]`` in the plane's frame), the camera
-    matrix's DLT for >= 6 non-coplanar points (``P ~ [R | t]``); None for fewer points, where a
-    seed is needed. The result is exact for exact features, and a seed for ``refine_pose``
-    otherwise.
-    """
+def linear_poses(p_OP, s, f):
+    """Closed-form poses ``(R_CO (B, 3, 3), p_CO (B, 3))`` of B images ``s`` (B, 2n) of exact or
+    near-exact features, or None where the points allow none (``linear_pose`` of each image, at
+    once: the DLT's and the rotations' SVDs are stacked)."""
     p_OP = np.asarray(p_OP, dtype=float)
+    s = np.asarray(s, dtype=float)
     n = len(p_OP)
-    image = np.asarray(s, dtype=float).reshape(n, 2) / f  # normalised image coordinates
+    images = s.reshape(len(s), n, 2) / f  # normalised image coordinates
     if is_coplanar(p_OP):
         if n < 4:
             return None
@@ -656,21 +816,36 @@ def linear_pose(p_OP, s, f):
         if np.linalg.det(axes) < 0:
             axes[2] = -axes[2]
         plane = (p_OP - centre) @ axes[:2].T
-        H = _dlt(plane, image)
-        H /= 0.5 * (np.linalg.norm(H[:, 0]) + np.linalg.norm(H[:, 1]))
-        if H[2, 2] < 0:  # the plane's centre in front of the camera
-            H = -H
-        R_CPi = _nearest_rotation(np.column_stack([H[:, 0], H[:, 1], np.cross(H[:, 0], H[:, 1])]))
-        R = R_CPi @ axes
-        return R, H[:, 2] - R @ centre
+        H = _dlt(plane, images)
+        H /= (
+            0.5
+            * (np.linalg.norm(H[:, :, 0], axis=1) + np.linalg.norm(H[:, :, 1], axis=1))[
+                :, None, None
+            ]
+        )
+        H = np.where(H[:, 2:, 2:] < 0, -H, H)  # the plane's centre in front of the camera
+        h1, h2 = H[:, :, 0], H[:, :, 1]
+        R = _nearest_rotations(np.stack([h1, h2, np.cross(h1, h2)], axis=2)) @ axes
+        return R, H[:, :, 2] - R @ centre
     if n < 6:
         return None
-    P = _dlt(p_OP, image)
-    if np.linalg.det(P[:, :3]) < 0:
-        P = -P
-    R = _nearest_rotation(P[:, :3])
-    scale = np.mean(np.linalg.svd(P[:, :3], compute_uv=False))
-    return R, P[:, 3] / scale
+    P = _dlt(p_OP, images)
+    P = np.where((np.linalg.det(P[:, :, :3]) < 0)[:, None, None], -P, P)
+    R = _nearest_rotations(P[:, :, :3])
+    scale = np.mean(np.linalg.svd(P[:, :, :3], compute_uv=False), axis=1)
+    return R, P[:, :, 3] / scale[:, None]
+
+
+def linear_pose(p_OP, s, f):
+    """A closed-form pose ``(R_CO, p_CO)`` from exact or near-exact features, or None.
+
+    A homography for >= 4 coplanar points (``H ~ [r1 r2 t]`` in the plane's frame), the camera
+    matrix's DLT for >= 6 non-coplanar points (``P ~ [R | t]``); None for fewer points, where a
+    seed is needed. The result is exact for exact features, and a seed for ``refine_pose``
+    otherwise (``linear_poses`` of one image).
+    """
+    poses = linear_poses(p_OP, np.asarray(s, dtype=float)[None], f)
+    return None if poses is None else (poses[0][0], poses[1][0])
 
 
 def _keep_better(estimates: PoseEstimates, best, owners, candidates) -> None:
@@ -709,17 +884,14 @@ def estimate_pose_batch(
     R_seeds = np.asarray(R_seeds, dtype=float)
     p_seeds = np.asarray(p_seeds, dtype=float)
     B = len(s)
-    owners, closed_forms = [], []
-    for b in np.flatnonzero(np.broadcast_to(np.asarray(linear, dtype=bool), (B,))):
-        closed_form = linear_pose(p_OP, s[b], f)  # per image: only a run's first sample has one
-        if closed_form is not None:
-            owners.append(b)
-            closed_forms.append(closed_form)
-    owners = np.array(owners, dtype=np.int64)
-    if len(owners):
+    owners = np.flatnonzero(np.broadcast_to(np.asarray(linear, dtype=bool), (B,)))
+    closed_forms = linear_poses(p_OP, s[owners], f) if len(owners) else None
+    if closed_forms is None:
+        owners = owners[:0]
+    else:
         s = np.concatenate([s, s[owners]])
-        R_seeds = np.concatenate([R_seeds, [R for R, _ in closed_forms]])
-        p_seeds = np.concatenate([p_seeds, [p for _, p in closed_forms]])
+        R_seeds = np.concatenate([R_seeds, closed_forms[0]])
+        p_seeds = np.concatenate([p_seeds, closed_forms[1]])
     estimates = refine_pose_batch(p_OP, s, f, R_seeds, p_seeds, max_evaluations)
     if not len(owners):
         return estimates

@@ -3,9 +3,12 @@
 Oracles: the package's own projection (``geometry.mono_project`` of ``points_in_camera``-style
 transforms, written independently of the estimator's residual) for exact features; the
 monocular interaction matrix (MODEL_NOTES) for the residual's Jacobian at the seed, and central
-differences elsewhere; the Gauss-Newton covariance ``sigma^2 (J^T J)^-1`` for noisy images;
-scipy's rotation vectors for the batched exponential. Batches: each sample refined alone (the
-batch must not change its arithmetic), and B estimators of one sample each for the batched system.
+differences elsewhere; central second differences of the cost for Newton's model; the
+Gauss-Newton covariance ``sigma^2 (J^T J)^-1`` for noisy images, and for a noisy image's
+minimiser a refinement run to round-off whose Gauss-Newton correction with the interaction
+matrix is at round-off; scipy's rotation vectors for the batched exponential. Batches: each
+sample refined alone (the batch must not change its arithmetic), and B estimators of one sample
+each for the batched system.
 """
 
 import numpy as np
@@ -171,44 +174,39 @@ def test_estimate_pose_keeps_the_lowest_residual_seed():
 @settings(max_examples=40, deadline=None)
 @given(target=targets(), X_true=views(), data=st.data())
 def test_the_residual_jacobian_is_minus_the_interaction_matrix_at_the_seed(target, X_true, data):
-    """At xi = 0, d r / d xi = -L(s, Z) (MODEL_NOTES' matrix: a camera twist V moves the points by
-    -v - w x p); at xi != 0 the analytic Jacobian matches central differences of the residual."""
+    """At the centre of the chart at X_CO, d r / d xi = -L(s, Z) (MODEL_NOTES' matrix: a camera
+    twist V moves the points by -v - w x p); in the chart at a corrected pose (where the solver
+    moves its chart) the analytic Jacobian matches central differences of the residual."""
     p_OP, _ = target
     assume(np.all(depths(p_OP, X_true) > 0.2))
     R, p = X_true.rotation().matrix(), X_true.translation()
     s = features(p_OP, X_true)
     L = geometry.mono_interaction_matrix(s, depths(p_OP, X_true), F)
     np.testing.assert_allclose(pe.residual_jacobian(p_OP, R, p, F), -L, rtol=1e-12, atol=1e-15)
-    refinement = pe._Refinement(X_true.multiply(p_OP.T).T[None], s[None], F)
     xi = 0.05 * np.array(data.draw(st.tuples(*[unit] * 6)))
+    at_truth = pe._Refinement(X_true.multiply(p_OP.T).T[None], s[None], F)
+    _, (p_moved, *_), _ = at_truth.evaluate(xi[None])
+    refinement = pe._Refinement(p_moved, s[None], F)
 
     def residual(x):
         return refinement.residual(x[None])[0]
 
     h = 1e-6
-    columns = [(residual(xi + h * e) - residual(xi - h * e)) / (2 * h) for e in np.eye(6)]
-    np.testing.assert_allclose(
-        refinement.jacobian(xi[None])[0], np.column_stack(columns), rtol=0, atol=1e-8
-    )
+    columns = [(residual(h * e) - residual(-h * e)) / (2 * h) for e in np.eye(6)]
+    J = refinement.jacobian_of(refinement.evaluate_at_centres()[1])[0]
+    np.testing.assert_allclose(J, np.column_stack(columns), rtol=0, atol=1e-8)
 
 
-def test_the_batched_exponential_and_left_jacobian_per_sample():
-    """exp([phi]x) is scipy's rotation of phi, and J_l(phi) the left Jacobian (exp([phi + d]x) =
-    exp([J_l d]x) exp([phi]x) to first order, by central differences), for angles from 0 and the
-    small-angle series to 3 rad in one batch."""
+def test_the_batched_exponential_per_sample():
+    """exp([phi]x) is scipy's rotation of phi, for angles from 0 and the small-angle series to
+    3 rad in one batch."""
     rng = np.random.default_rng(7)
     directions = rng.standard_normal((8, 3))
     directions /= np.linalg.norm(directions, axis=1)[:, None]
     phi = directions * np.array([0.0, 1e-9, 1e-5, 1e-4, 0.1, 1.0, 2.5, 3.0])[:, None]
-    R, J_l = pe._exp_and_left_jacobian_batch(phi)
-    np.testing.assert_allclose(R, Rotation.from_rotvec(phi).as_matrix(), rtol=0, atol=1e-15)
-    h = 1e-6
-    for k, e in enumerate(np.eye(3)):
-        plus, _ = pe._exp_and_left_jacobian_batch(phi + h * e)
-        minus, _ = pe._exp_and_left_jacobian_batch(phi - h * e)
-        d = (plus - minus) @ R.transpose(0, 2, 1) / (2 * h)  # [J_l e_k]x
-        column = np.stack([d[:, 2, 1], d[:, 0, 2], d[:, 1, 0]], axis=1)
-        np.testing.assert_allclose(J_l[:, :, k], column, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        pe._exp_batch(phi), Rotation.from_rotvec(phi).as_matrix(), rtol=0, atol=1e-15
+    )
 
 
 def test_three_points_have_several_exact_poses_and_tracking_keeps_the_nearest():
@@ -243,6 +241,50 @@ TRIANGLE = 0.087 * np.array(
     [[0.0, 1 / np.sqrt(3), 0.0], [-0.5, -0.5 / np.sqrt(3), 0.0], [0.5, -0.5 / np.sqrt(3), 0.0]]
 )
 SIGMA = 1e-6  # m on the image plane: a tenth of a 10 um pixel
+# Six points off one plane (the camera-matrix DLT's case).
+SIX = np.array(
+    [
+        [-0.12, -0.1, 0.0],
+        [0.1, -0.13, 0.05],
+        [0.14, 0.1, -0.04],
+        [-0.1, 0.12, 0.06],
+        [0.0, 0.02, -0.1],
+        [0.05, -0.02, 0.12],
+    ]
+)
+
+
+@pytest.mark.parametrize("p_OP", [SQUARE, SIX], ids=["square", "six points"])
+def test_newtons_model_is_the_costs_hessian(p_OP):
+    """J^T J + S (the residuals' curvature) is the Hessian of the cost 1/2 |r|^2 at the chart's
+    centre, by central second differences (Richardson-extrapolated), for an image with 1 mm of
+    noise (where S is a few percent of J^T J: the Gauss-Newton model alone is off by it)."""
+    X_true = pose([0.2, -0.15, 0.1], [0.05, 0.08, 0.55])
+    noise = np.random.default_rng(4).standard_normal(2 * len(p_OP))
+    s = features(p_OP, X_true) + 1e-3 * noise
+    refinement = pe._Refinement(X_true.multiply(p_OP.T).T[None], s[None], F)
+    residual, parts = refinement.evaluate_at_centres()
+    H, g, S = refinement.normal_equations(residual, parts, np.array([True]))
+
+    def cost(x):
+        return 0.5 * np.sum(refinement.residual(x[None])[0] ** 2)
+
+    def second_differences(h):
+        E = h * np.eye(6)
+        return np.array(
+            [
+                [
+                    cost(E[i] + E[j]) - cost(E[i] - E[j]) - cost(E[j] - E[i]) + cost(-E[i] - E[j])
+                    for j in range(6)
+                ]
+                for i in range(6)
+            ]
+        ) / (4 * h * h)
+
+    hessian = (4 * second_differences(5e-5) - second_differences(1e-4)) / 3  # Richardson: O(h^4)
+    np.testing.assert_allclose(H[0] + S[0], hessian, rtol=0, atol=1e-6 * np.abs(S).max())
+    assert np.abs(H[0] - hessian).max() > 1e-2 * np.abs(S).max()
+    np.testing.assert_allclose(S[0], S[0].T, rtol=0, atol=1e-20)
 
 
 def noisy_errors(p_OP, X_true, sigma, noise):
@@ -272,6 +314,40 @@ def test_the_pose_error_covariance_is_the_gauss_newton_prediction(p_OP):
     assert abs(mahalanobis - 6.0) < 5 * np.sqrt(12.0 / N)
     np.testing.assert_allclose(np.cov(whitened.T), np.eye(6), atol=5 * np.sqrt(2.0 / N))
     np.testing.assert_allclose(whitened.mean(axis=0), 0.0, atol=5 / np.sqrt(N))
+
+
+@pytest.mark.parametrize("sigma", [1e-6, 1e-5, 1e-4])
+@pytest.mark.parametrize("p_OP", [SQUARE, SIX], ids=["square", "six points"])
+def test_a_noisy_image_is_refined_to_its_least_squares_minimiser(p_OP, sigma, monkeypatch):
+    """With noise the residual at the minimum is not zero and the refinement stops by its
+    orthogonality rule: tracked from a previous sample's estimate (the truth moved by up to 1 cm
+    and 0.02 rad), its chart distance from a refinement of the same image run to round-off
+    (ORTHOGONALITY_TOLERANCE = 0, seeded at the estimate) is below 1e-10 of the noise-induced
+    error (the latter's distance from the truth), plus round-off; that tight refinement is the
+    minimiser (the oracle's Gauss-Newton correction, with the interaction matrix at its
+    features and depths, is at round-off). A tracking refinement takes at most 8 evaluations
+    (Newton's model from the third step; Gauss-Newton alone, linear here, took up to 16)."""
+    X_true = pose([0.2, -0.15, 0.1], [0.05, 0.08, 0.55])
+    rng = np.random.default_rng(21)
+    tight_tolerance = []
+    for _ in range(20):
+        s = features(p_OP, X_true) + sigma * rng.standard_normal(2 * len(p_OP))
+        seed = X_true @ pose(rng.uniform(-0.02, 0.02, 3), rng.uniform(-0.01, 0.01, 3))
+        estimate = pe.refine_pose(p_OP, s, F, seed.rotation().matrix(), seed.translation())
+        assert estimate.converged and estimate.evaluations <= 8
+        with monkeypatch.context() as patch:
+            patch.setattr(pe, "ORTHOGONALITY_TOLERANCE", 0.0)
+            tight = pe.refine_pose(p_OP, s, F, estimate.R_CO, estimate.p_CO)
+        assert tight.converged
+        noise_error = np.abs(chart_error(tight, X_true)).max()
+        r = features(p_OP, tight.X_CO) - s
+        L = geometry.mono_interaction_matrix(features(p_OP, tight.X_CO), tight.depths, F)
+        correction = np.linalg.lstsq(L, r, rcond=None)[0]  # -(J^T J)^-1 J^T r, J = -L
+        assert np.abs(correction).max() < 1e-12 * noise_error + 1e-15
+        distance = np.abs(chart_error(estimate, tight.X_CO)).max()
+        tight_tolerance.append(distance / noise_error)
+        assert distance < 1e-10 * noise_error + 1e-14
+    assert max(tight_tolerance) > 0.0  # the estimate is not the tight one: the rule stopped it
 
 
 @pytest.mark.parametrize("p_OP", [SQUARE, TRIANGLE], ids=["square", "triangle"])
