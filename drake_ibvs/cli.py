@@ -12,24 +12,45 @@ SCENARIO is a built-in name (drake-ibvs scenarios lists them) or a YAML file; --
 changes one value of it (dotted name, YAML value), e.g. --set controller.gain=2.0.
 
 Results go to stdout, progress and errors to stderr. Exit status: 0 when the command ran (a
-simulation that diverged ran: read summary.json's status), 1 for an internal error (one line;
---debug shows the traceback), 2 for invalid input (one line naming the field).
+simulation that diverged ran: read summary.json's status), 1 for an internal error or a failed
+write (one line naming the file; --debug shows the traceback), 2 for invalid input (one line
+naming the option or field), 130 / 143 / 129 when interrupted by SIGINT / SIGTERM / SIGHUP (one
+line; no temporary file left, every worker stopped).
+
+Every output folder is claimed before the work (drake_ibvs.files.OutputFolder): locked, refused if
+it holds anything drake-ibvs did not write (named in one line), emptied of the previous command's
+files (those its manifest, .drake-ibvs.json, lists); the command writes into a private temporary
+folder inside it and renames each file into place at the end.
 """
 
 import argparse
+import contextlib
 import dataclasses
-import fcntl
+import errno
 import json
+import os
+import re
+import socket
+import stat
 import sys
 from pathlib import Path
 
+from drake_ibvs import arguments, files, interrupts
+from drake_ibvs.arguments import ArgumentError
 from drake_ibvs.conventions import JacobianKind
+from drake_ibvs.files import FolderError
 from drake_ibvs.scenarios import ScenarioError, builtin_scenarios, load_scenario
 from drake_ibvs.version import __version__
 
 EXIT_OK = 0
 EXIT_INTERNAL_ERROR = 1
 EXIT_USAGE = 2
+# The one-line errors of a user's mistake (exit 2), each naming its option or field.
+USER_ERRORS = (ScenarioError, FolderError, ArgumentError)
+
+LOCK_FILE = files.LOCK_FILE
+# The most worker processes a command starts (a typo like --workers 1000 must not fork-bomb).
+MAX_WORKERS = arguments.RANGES["workers"][1]
 
 
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
@@ -72,83 +93,208 @@ class _Console:
 
     def result(self, text: str) -> None:
         if not self.quiet:
-            print(text, flush=True)
+            print(_encodable(text, sys.stdout), flush=True)
 
     def progress(self, text: str) -> None:
         if not self.quiet:
-            print(text, file=sys.stderr, flush=True)
+            print(_encodable(text, sys.stderr), file=sys.stderr, flush=True)
+
+
+def _encodable(text: str, stream) -> str:
+    """``text`` as ``stream`` can print it (a path that is not UTF-8 never ends the command)."""
+    encoding = getattr(stream, "encoding", None) or "utf-8"
+    return text.encode(encoding, "backslashreplace").decode(encoding, "replace")
+
+
+def _one_line(text: str) -> str:
+    """``text`` on one line: control characters (a newline in a path) shown escaped."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
+
+
+def _shown(value, limit: int = 80) -> str:
+    """A value the user typed, as a message shows it (quoted, short, on one line)."""
+    text = repr(value[: limit + 1] if isinstance(value, str) else value)
+    return _one_line(text if len(text) <= limit else text[: limit - 3] + "...")
+
+
+class _Stopped(BaseException):
+    """An interrupted command that saved what finished: ``signum``, and ``saved`` (the message's
+    end, ``saved ... (complete: false)``)."""
+
+    def __init__(self, signum: int, saved: str):
+        super().__init__(saved)
+        self.signum = int(signum)
+        self.saved = saved
+
+
+def _is_interrupt(error: BaseException) -> bool:
+    """A signal's exception: ``KeyboardInterrupt``, ``interrupts.Interrupted``, ``_Stopped`` or
+    the sweeps' ``Terminated``."""
+    if isinstance(error, (KeyboardInterrupt, interrupts.Interrupted, _Stopped)):
+        return True
+    basins = sys.modules.get("drake_ibvs.stability.basins")
+    return basins is not None and isinstance(error, basins.Terminated)
+
+
+class _Session:
+    """The output folders one command claimed: released (and their temporary files removed, if
+    not committed) when it ends, however it ends."""
+
+    def __init__(self):
+        self.folders = []
+
+    def claim(self, path, option: str = "--out", command: str = "") -> files.OutputFolder:
+        held = {f.lock_identity for f in self.folders if f.lock_identity is not None}
+        folder = files.OutputFolder.claim(path, option, command=command, held=held)
+        self.folders.append(folder)
+        return folder
+
+    def real_name(self, filename) -> str | None:
+        for folder in self.folders:
+            name = folder.real_name(filename)
+            if name is not None:
+                return name
+        return None
+
+    def newest_file(self) -> str | None:
+        for folder in reversed(self.folders):
+            name = folder.newest_file()
+            if name is not None:
+                return name
+        return None
+
+    def saved(self) -> str:
+        """What an interrupted command leaves: the folders it committed, or nothing."""
+        done = [str(f.path) for f in self.folders if f.committed]
+        return f"after saving {', '.join(done)}" if done else "nothing saved"
+
+    def close(self) -> None:
+        with interrupts.deferred():
+            while self.folders:
+                self.folders.pop().close()
+
+
+# A line break of any kind (YAML's and Python's): a --set value is one line.
+_LINE_BREAK = re.compile("[\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029]")
 
 
 def _overrides(settings) -> dict:
-    """{dotted key: YAML text} from ``--set KEY=VALUE`` arguments."""
+    """{dotted key: YAML text} from ``--set KEY=VALUE`` arguments: one key, one value, each on
+    one line, each key once."""
     overrides = {}
     for setting in settings or ():
         key, sep, value = setting.partition("=")
-        if not sep or not key.strip():
-            raise ScenarioError("--set", f"must be KEY=VALUE (got {setting!r})")
-        overrides[key.strip()] = value.strip()
+        key = key.strip()
+        if not sep or not key:
+            raise ScenarioError("--set", f"must be KEY=VALUE (got {_shown(setting)})")
+        if _LINE_BREAK.search(setting):
+            raise ScenarioError(
+                "--set",
+                f"{_shown(key)} must be one line, KEY=VALUE (a line break would start another "
+                f"key; got {_shown(setting)})",
+            )
+        if key in overrides:
+            raise ScenarioError("--set", f"{_shown(key)} is set twice (set each key once)")
+        overrides[key] = value.strip()
     return overrides
 
 
 def _load(args):
-    max_steps = getattr(args, "max_steps", None)
-    scenario = load_scenario(args.scenario, max_steps=max_steps)
+    max_steps = arguments.check("max_steps", getattr(args, "max_steps", None))
+    try:
+        scenario = load_scenario(args.scenario, max_steps=max_steps)
+    except ScenarioError:
+        raise
+    except (OSError, ValueError) as e:  # a name the file system refuses (too long, a NUL)
+        reason = getattr(e, "strerror", None) or " ".join(str(e).split())
+        raise ScenarioError("scenario", f"cannot read {_shown(args.scenario)}: {reason}") from None
     overrides = _overrides(getattr(args, "set", None))
     if getattr(args, "jacobian", None):
         overrides["controller.jacobian"] = args.jacobian
     return scenario.with_overrides(overrides, max_steps=max_steps) if overrides else scenario
 
 
-# The most worker processes a command starts (a typo like --workers 1000 must not fork-bomb).
-MAX_WORKERS = 64
-LOCK_FILE = ".drake-ibvs.lock"
-
-
-def _output_folder(path, console=None) -> Path:
-    """The output folder, claimed for this command before any work: created, checked writable,
-    locked (a second command into it fails at once), and emptied of the previous run's files
-    (those its ``summary.json`` lists, the summary first: the folder never looks complete while a
-    new run writes into it)."""
-    out = Path(path)
+def _path(value, option: str) -> Path | None:
+    """A path option's value, refused (exit 2) if no file system could take it."""
+    if value is None:
+        return None
+    if value == "":
+        raise ScenarioError(option, "must not be empty")
+    if "\x00" in value:
+        raise ScenarioError(option, f"must not contain a NUL character (got {_shown(value)})")
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        lock = open(out / LOCK_FILE, "w")  # noqa: SIM115 (held until the process ends)
+        os.lstat(value)
     except OSError as e:
-        raise ScenarioError("--out", f"cannot write to {out}: {e.strerror or e}") from None
-    try:
-        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        lock.close()
+        if e.errno in (errno.ENAMETOOLONG, errno.ELOOP, errno.EILSEQ):
+            raise ScenarioError(option, f"{_shown(value)}: {e.strerror or e}") from None
+    return Path(value)
+
+
+def _where(path: Path, folder: Path) -> str | None:
+    """Where ``path`` is relative to ``folder``: ``same``, ``direct`` (a direct child),
+    ``deep`` (further inside), ``contains`` (folder is inside path), or None (apart)."""
+    p, f = os.path.realpath(path), os.path.realpath(folder)
+    if p == f:
+        return "same"
+    if os.path.dirname(p) == f:
+        return "direct"
+    if p.startswith(f + os.sep):
+        return "deep"
+    if f.startswith(p + os.sep):
+        return "contains"
+    return None
+
+
+def _check_replay(html: Path, out: Path) -> str | None:
+    """Where ``--meshcat-html`` goes: ``direct`` (a file of the output folder, named NAME.html)
+    or None (a file elsewhere: absent, or a regular file it replaces, in a writable folder)."""
+    where = _where(html, out)
+    if where == "direct":
+        if not (html.name.endswith(".html") and files.is_known_file_name(html.name)):
+            raise ScenarioError(
+                "--meshcat-html",
+                f"inside --out the replay must be named NAME.html (letters, digits, . _ -; got "
+                f"{_shown(html.name)})",
+            )
+        return where
+    if where is not None:
         raise ScenarioError(
-            "--out", f"{out} is in use by another drake-ibvs command (wait for it, or pick --out)"
-        ) from None
-    _HELD_LOCKS.append(lock)
-    _remove_previous_run(out)
-    return out
+            "--meshcat-html", f"must be a file directly in --out ({out}), or outside it"
+        )
+    with contextlib.suppress(FileNotFoundError):
+        mode = os.lstat(html).st_mode
+        if not stat.S_ISREG(mode):
+            raise ScenarioError(
+                "--meshcat-html",
+                f"{html} is {files.kind_of(mode)}: give a regular file's path (it is replaced)",
+            )
+    existing = Path(os.path.abspath(html)).parent
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
+        raise ScenarioError("--meshcat-html", f"cannot write in {existing}")
+    return None
 
 
-_HELD_LOCKS = []  # the lock files of this command's output folders, released when it ends
+def _check_frames(frames: Path, out: Path) -> str | None:
+    """Where ``--save-frames`` goes: ``direct`` (a subfolder of the output folder) or None (a
+    folder of its own, claimed as the output folder is)."""
+    where = _where(frames, out)
+    if where == "direct" and not files.is_known_folder_name(frames.name):
+        raise ScenarioError(
+            "--save-frames",
+            f"inside --out the folder must be named with letters, digits, . _ - (got "
+            f"{_shown(frames.name)})",
+        )
+    if where in ("same", "deep", "contains"):
+        raise ScenarioError(
+            "--save-frames",
+            f"must be a folder directly in --out ({out}) or apart from it (got {_shown(str(frames))})",
+        )
+    return where
 
 
-def _release_output_folders() -> None:
-    while _HELD_LOCKS:
-        _HELD_LOCKS.pop().close()  # closing the file releases its flock
-
-
-def _remove_previous_run(out: Path) -> None:
-    summary = out / "summary.json"
-    try:
-        listed = json.loads(summary.read_text()).get("files", [])
-    except (OSError, ValueError, AttributeError):
-        return
-    summary.unlink(missing_ok=True)
-    for name in listed:
-        # Only plain file names inside the folder: a summary cannot make us delete elsewhere.
-        if isinstance(name, str) and name == Path(name).name and name not in ("", ".", ".."):
-            (out / name).unlink(missing_ok=True)
-
-
-def cmd_simulate(args, console):
+def cmd_simulate(args, console, session):
     from drake_ibvs.reporting.plotting import write_run_figures
     from drake_ibvs.reporting.records import write_run
     from drake_ibvs.simulation import simulate
@@ -156,35 +302,61 @@ def cmd_simulate(args, console):
     scenario = _load(args)
     if args.save_frames and scenario.camera.sensor is None:
         raise ScenarioError("camera.sensor", "--save-frames needs a finite sensor")
-    out = _output_folder(args.out or f"out/{scenario.name}-{scenario.controller.jacobian}")
+    out_path = _path(args.out, "--out") or Path(
+        f"out/{scenario.name}-{scenario.controller.jacobian}"
+    )
+    html = _path(args.meshcat_html, "--meshcat-html")
+    frames = _path(args.save_frames, "--save-frames")
+    html_where = _check_replay(html, out_path) if html else None
+    frames_where = _check_frames(frames, out_path) if frames else None
+    out = session.claim(out_path, "--out", "simulate")
+    frames_folder = None
+    if frames is not None and frames_where is None:
+        frames_folder = session.claim(frames, "--save-frames", "simulate --save-frames")
     result = simulate(scenario, max_steps=args.max_steps)
-    figures = [path.name for path in write_run_figures(result, out, args.format)]
-    write_run(result, out, extra_files=figures)
+    figures = [path.name for path in write_run_figures(result, out.staging, args.format)]
+    extra = []
+    if html is not None and html_where == "direct":
+        from drake_ibvs.reporting.meshcat_replay import record_html
+
+        record_html(result, out.staging / html.name)
+        extra.append(html.name)
+    frame_paths = []
+    if frames is not None:
+        from drake_ibvs.reporting.frames import save_frames
+
+        target = out.staging / frames.name if frames_where == "direct" else frames_folder.staging
+        frame_paths = save_frames(result, target)
+    write_run(result, out.staging, extra_files=figures + extra)
+    out.commit()
     reason = f" ({result.failure_reason})" if result.failure_reason else ""
     console.result(
         f"{scenario.name} [{result.jacobian}, {scenario.robot}]: {result.status.label}{reason} "
         f"after {result.steps} steps ({result.times[-1]:g} s), error "
         f"{result.initial_error_norm:.4g} -> {result.final_error_norm:.4g} m; wrote "
-        f"{out}/summary.json, trajectory.csv, scenario.yaml, {', '.join(figures)}"
+        f"{out.path}/summary.json, trajectory.csv, scenario.yaml, {', '.join(figures + extra)}"
     )
-    if args.meshcat_html:
-        from drake_ibvs.reporting.meshcat_replay import record_html
+    if html is not None:
+        if html_where is None:
+            from drake_ibvs.reporting.meshcat_replay import record_html
 
-        console.result(f"wrote {record_html(result, Path(args.meshcat_html))} (Meshcat recording)")
-    if args.save_frames:
-        from drake_ibvs.reporting.frames import save_frames
+            record_html(result, html)
+        console.result(f"wrote {html} (Meshcat recording)")
+    if frames is not None:
+        if frames_folder is not None:
+            frames_folder.commit()
+        console.result(f"wrote {len(frame_paths)} frames in {frames}")
 
-        frames = save_frames(result, Path(args.save_frames))
-        console.result(f"wrote {len(frames)} frames in {args.save_frames}")
 
-
-def cmd_compare(args, console):
+def cmd_compare(args, console, session):
     from drake_ibvs.reporting.plotting import plot_comparison
     from drake_ibvs.reporting.records import write_run
     from drake_ibvs.reporting.reproduce import run_all_jacobians
 
     scenario = _load(args)
-    out = _output_folder(args.out or f"out/compare-{scenario.name}")
+    out = session.claim(
+        _path(args.out, "--out") or Path(f"out/compare-{scenario.name}"), "--out", "compare"
+    )
     results = run_all_jacobians(scenario, max_steps=args.max_steps)
     if scenario.controller.adaptive_gain is not None:
         # Side by side: each Jacobian with the constant gain, then with the adaptive one.
@@ -194,7 +366,12 @@ def cmd_compare(args, console):
         constant_results = run_all_jacobians(constant, max_steps=args.max_steps)
         results = [run for pair in zip(constant_results, results, strict=True) for run in pair]
     for result in results:
-        write_run(result, out / result.folder_name)
+        write_run(result, out.staging / result.folder_name)
+    figures = [
+        Path(f).name for f in plot_comparison(results, out.staging, scenario.name, args.format)
+    ]
+    out.commit()
+    for result in results:
         converge = (
             ""
             if result.time_to_tolerance is None
@@ -204,16 +381,20 @@ def cmd_compare(args, console):
             f"{result.folder_name:<28} {result.status.label:<20} steps {result.steps:>4}  "
             f"error {result.initial_error_norm:.4g} -> {result.final_error_norm:.4g} m{converge}"
         )
-    files = plot_comparison(results, out, scenario.name, args.format)
-    console.result(f"wrote {', '.join(str(f) for f in files)} and one folder per Jacobian in {out}")
+    written = ", ".join(str(out.path / name) for name in figures)
+    console.result(f"wrote {written} and one folder per Jacobian in {out.path}")
 
 
-def cmd_linearize(args, console):
+def cmd_linearize(args, console, session):
+    from drake_ibvs.reporting.records import write_text_atomically
     from drake_ibvs.stability.linearization import LinearizationError, linearize
 
     scenario = _load(args)
-    out = _output_folder(
-        args.out or f"out/linearize-{scenario.name}-{scenario.controller.jacobian}"
+    out = session.claim(
+        _path(args.out, "--out")
+        or Path(f"out/linearize-{scenario.name}-{scenario.controller.jacobian}"),
+        "--out",
+        "linearize",
     )
     try:
         linear = linearize(scenario)
@@ -226,8 +407,9 @@ def cmd_linearize(args, console):
         "at": "goal",
         **linear.to_dict(),
     }
-    path = out / "linearization.json"
-    path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+    text = json.dumps(data, indent=2, allow_nan=False) + "\n"
+    write_text_atomically(out.staging / "linearization.json", text)
+    out.commit()
     eigenvalues = ", ".join(
         f"{z.real:.6g}" + (f"{z.imag:+.6g}j" if abs(z.imag) > 1e-12 else "")
         for z in linear.eigenvalues
@@ -235,15 +417,17 @@ def cmd_linearize(args, console):
     console.result(
         f"{scenario.name} [{scenario.controller.jacobian}, {scenario.robot}] at the goal, "
         f"{linear.method}, T = {linear.period:g} s: spectral radius "
-        f"{linear.spectral_radius:.6g}; eigenvalues {eigenvalues}; wrote {path}"
+        f"{linear.spectral_radius:.6g}; eigenvalues {eigenvalues}; wrote "
+        f"{out.path / 'linearization.json'}"
     )
 
 
-def cmd_reproduce(args, console):
+def cmd_reproduce(args, console, session):
     from drake_ibvs.reporting.reproduce import reproduce
 
-    out = _output_folder(args.out or "out/reproduce")
-    data = reproduce(out, progress=console.progress, figure_format=args.format)
+    out = session.claim(_path(args.out, "--out") or Path("out/reproduce"), "--out", "reproduce")
+    data = reproduce(out.staging, progress=console.progress, figure_format=args.format)
+    out.commit()
     verdict = data["verdict"]
     console.result(f"claim: {verdict['claim']}")
     console.result(
@@ -257,90 +441,181 @@ def cmd_reproduce(args, console):
         f"{experiment['miscalibrated_status']}, final position error "
         f"{experiment['final_position_error'] * 1e3:.3g} mm)"
     )
-    console.result(f"wrote {out}/report.md, {out}/reproduce.json and the figures")
+    console.result(f"wrote {out.path}/report.md, {out.path}/reproduce.json and the figures")
 
 
-def _check_counts(*named):
-    """Each (option, value, low, high): an integer in [low, high] (None: the default)."""
-    for name, value, low, high in named:
-        if value is not None and not low <= value <= high:
-            raise ScenarioError(name, f"must be an integer in [{low}, {high}] (got {value})")
+def _check_arguments(args, *names) -> None:
+    """Each named option of ``args`` checked against ``arguments.RANGES`` (exit 2)."""
+    for name in names:
+        arguments.check(name, getattr(args, name))
 
 
-EXIT_INTERRUPTED = {2: 130, 15: 143}  # SIGINT, SIGTERM: 128 + the signal's number
+# What a sweep's options change in each group's scenario: a refusal names the option.
+_SWEEP_FIELDS = {
+    "calibration.focal_length": "--focal-factor",
+    "calibration.baseline": "--baseline-factor",
+    "camera.sensor": "--sensor",
+}
 
 
-def _interrupted(signum, saved: str) -> SystemExit:
-    """One line on stderr, and the exit status of an interrupted command (130 / 143)."""
-    import signal
+def _check_sweep(scenario, spec, max_steps) -> None:
+    """Validates every (Jacobian, sensor) group's scenario of the sweep before any work: what
+    ``--focal-factor``, ``--baseline-factor`` and ``--sensor`` make of the base is refused
+    naming the option."""
+    from drake_ibvs.scenarios import validate
+    from drake_ibvs.stability.basins import group_scenario
 
-    print(f"drake-ibvs: interrupted ({signal.Signals(signum).name}): {saved}", file=sys.stderr)
-    return SystemExit(EXIT_INTERRUPTED.get(int(signum), 128 + int(signum)))
+    for kind in spec.jacobians:
+        for sensor in spec.sensors:
+            try:
+                validate(group_scenario(scenario, spec, kind, sensor), max_steps=max_steps)
+            except ScenarioError as e:
+                option = next(
+                    (o for f, o in _SWEEP_FIELDS.items() if e.field.split("[")[0].startswith(f)),
+                    None,
+                )
+                if option is None:
+                    raise
+                raise ScenarioError(option, f"makes {e}") from None
+
+
+@contextlib.contextmanager
+def _step_cap(max_steps):
+    """``LIMITS.max_steps`` set to ``--max-steps`` while inside (a sweep's samples, in this
+    process and in its pool's workers, validate against it)."""
+    from drake_ibvs.scenarios import LIMITS
+
+    if max_steps is None:
+        yield
+        return
+    previous = LIMITS.max_steps
+    LIMITS.max_steps = max_steps
+    try:
+        yield
+    finally:
+        LIMITS.max_steps = previous
+
+
+_ADDRESS = re.compile(r"(tcp|tls)://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):([0-9]{1,5})")
+
+
+def _scheduler_address(address: str) -> tuple:
+    """(scheme, host, port) of a ``--scheduler`` address, or a one-line refusal (exit 2)."""
+    match = _ADDRESS.fullmatch(address)
+    if match is None or not 1 <= int(match[3]) <= 65535:
+        raise ScenarioError(
+            "--scheduler",
+            "must be an address like tcp://HOST:8786 (tcp or tls, a host, a port in 1..65535; "
+            f"got {_shown(address)})",
+        )
+    return match[1], match[2].strip("[]"), int(match[3])
+
+
+def _discard_client(client) -> None:
+    """A ``Client`` whose start failed, made inert: its ``__del__`` would otherwise wait 20 s
+    and print a traceback after the command's one line."""
+    with contextlib.suppress(Exception):
+        client.status = "closed"
+    with contextlib.suppress(Exception):
+        client._loop_runner.stop()
+
+
+SCHEDULER_TIMEOUT_S = 10.0
+
+
+def _probe_scheduler(address: str, scheme: str, host: str, port: int) -> None:
+    """Refuses at once an address nothing listens on, and within ``SCHEDULER_TIMEOUT_S`` one
+    that does not greet as a Dask scheduler does (over tcp it speaks first: its handshake); the
+    client's own timeout does not bound that wait."""
+    try:
+        with socket.create_connection((host, port), timeout=SCHEDULER_TIMEOUT_S) as probe:
+            if scheme == "tcp":
+                probe.settimeout(SCHEDULER_TIMEOUT_S)
+                if not probe.recv(1):
+                    raise ScenarioError(
+                        "--scheduler", f"{address} closed the connection: not a Dask scheduler"
+                    )
+    except TimeoutError:
+        raise ScenarioError(
+            "--scheduler",
+            f"{address} did not answer as a Dask scheduler within {SCHEDULER_TIMEOUT_S:g} s",
+        ) from None
+    except OSError as e:
+        reason = e.strerror or " ".join(str(e).split()) or type(e).__name__
+        raise ScenarioError("--scheduler", f"cannot connect to {address}: {reason}") from None
 
 
 def _dask_executor(address: str):
     """(client, executor) of a running Dask scheduler at ``address`` (tcp://HOST:PORT)."""
-    if "://" not in address:
-        raise ScenarioError(
-            "--scheduler", f"must be an address like tcp://HOST:8786 (got {address!r})"
-        )
+    scheme, host, port = _scheduler_address(address)
     try:
         from dask.distributed import Client
     except ImportError:
         raise ScenarioError(
             "--scheduler", "needs dask.distributed: pip install 'drake-ibvs[distributed]'"
         ) from None
+    _probe_scheduler(address, scheme, host, port)
+    client = Client.__new__(Client)
     try:
-        client = Client(address, timeout=10, set_as_default=False)
-    except (OSError, TimeoutError, ValueError) as e:
+        client.__init__(address, timeout=10, set_as_default=False)
+    except BaseException as e:
+        _discard_client(client)
+        if not isinstance(e, Exception):
+            raise
         message = " ".join(str(e).split()) or type(e).__name__
         raise ScenarioError("--scheduler", f"cannot connect to {address}: {message}") from None
     return client, client.get_executor()
 
 
-def cmd_sweep(args, console):
+def _close_client(client) -> None:
+    with contextlib.suppress(BaseException):
+        client.close(timeout=5)
+    _discard_client(client)
+
+
+def cmd_sweep(args, console, session):
     from drake_ibvs.reporting.plotting import plot_sweep
     from drake_ibvs.reporting.records import write_scenario_yaml
+    from drake_ibvs.scenarios import LIMITS
     from drake_ibvs.stability.basins import (
         SENSOR_CHOICES,
         SweepInterrupted,
         SweepSpec,
-        Terminated,
         run_sweep,
         save_sweep,
         terminate_as_exception,
     )
 
-    _check_counts(
-        ("--grid", args.grid, 2, 1000),
-        ("--samples", args.samples, 1, 10_000_000),
-        ("--workers", args.workers, 1, MAX_WORKERS),
-        ("--batch", args.batch, 1, 100_000),
+    _check_arguments(
+        args, "grid", "samples", "seed", "workers", "batch", "focal_factor", "baseline_factor"
     )
-    for name, value in (
-        ("--focal-factor", args.focal_factor),
-        ("--baseline-factor", args.baseline_factor),
-    ):
-        if not value > 0:
-            raise ScenarioError(name, f"must be > 0 (got {value})")
+    if args.scheduler:
+        _scheduler_address(args.scheduler)
+        if args.max_steps is not None and args.max_steps > LIMITS.max_steps:
+            raise ScenarioError(
+                "--max-steps",
+                f"cannot lift the step cap of a Dask cluster's workers (they validate with "
+                f"{LIMITS.max_steps}); run without --scheduler",
+            )
     scenario = _load(args)
-    sensors = SENSOR_CHOICES[args.sensor]
     spec = SweepSpec(
         slice=args.slice,
         grid=args.grid,
         samples=args.samples,
         seed=args.seed,
         jacobians=tuple(args.jacobians),
-        sensors=sensors,
+        sensors=SENSOR_CHOICES[args.sensor],
         focal_factor=args.focal_factor,
         baseline_factor=args.baseline_factor,
     )
+    _check_sweep(scenario, spec, args.max_steps)
+    out_path = _path(args.out, "--out") or Path(f"out/sweep-{scenario.name}-{args.slice}")
     client = executor = None
     try:
-        with terminate_as_exception():
+        with _step_cap(args.max_steps), terminate_as_exception():
             if args.scheduler:  # before the output folder: a bad address leaves nothing behind
                 client, executor = _dask_executor(args.scheduler)
-            out = _output_folder(args.out or f"out/sweep-{scenario.name}-{args.slice}")
+            out = session.claim(out_path, "--out", "sweep")
             try:
                 result = run_sweep(
                     scenario,
@@ -353,25 +628,23 @@ def cmd_sweep(args, console):
             except SweepInterrupted as e:
                 if executor is not None:
                     executor.shutdown(wait=False)  # cancels this sweep's queued chunks
-                files = save_sweep(e.result, out)
+                save_sweep(e.result, out.staging)
+                out.commit()
                 total = len(e.result.points) * len(e.result.groups)
-                raise _interrupted(
-                    e.signum,
+                raise _Stopped(
+                    interrupts.received() or e.signum,
                     f"saved the {e.result.num_runs} of {total} runs that finished in "
-                    f"{files[-1]} (complete: false)",
+                    f"{out.path / 'sweep.json'} (complete: false)",
                 ) from None
-            files = save_sweep(result, out)
+            names = [p.name for p in save_sweep(result, out.staging)]
             # The base scenario, every default filled in: `drake-ibvs sweep DIR/scenario.yaml`.
-            files.append(write_scenario_yaml(scenario, out / "scenario.yaml"))
+            names.append(write_scenario_yaml(scenario, out.staging / "scenario.yaml").name)
             if not spec.is_random:
-                files.append(plot_sweep(result, out / f"sweep.{args.format}"))
-    except KeyboardInterrupt:
-        raise _interrupted(2, "before the sweep ran or while saving it; nothing saved") from None
-    except Terminated:
-        raise _interrupted(15, "before the sweep ran or while saving it; nothing saved") from None
+                names.append(plot_sweep(result, out.staging / f"sweep.{args.format}").name)
+            out.commit()
     finally:
         if client is not None:
-            client.close()
+            _close_client(client)
     for kind, by_sensor in result.fractions().items():
         text = ", ".join(
             f"{k} {v['converged']:.1%} [{v['interval_95'][0]:.1%}, {v['interval_95'][1]:.1%}] "
@@ -384,44 +657,62 @@ def cmd_sweep(args, console):
     console.result(
         f"{result.num_runs} runs ({result.trajectory_steps} trajectory steps) in "
         f"{result.elapsed:.1f} s ({result.throughput:.1f} runs/s, {result.executor}); wrote "
-        f"{', '.join(str(f) for f in files)}"
+        f"{', '.join(str(out.path / name) for name in names)}"
     )
 
 
-def cmd_analyse(args, console):
+_FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
+
+
+def _parses(path: Path) -> bool:
+    try:
+        json.loads(path.read_bytes())
+    except (OSError, ValueError):
+        return False
+    return True
+
+
+def _complete(path: Path) -> bool:
+    """Whether a staged file of an interrupted analysis is known to be whole: a figure (written
+    atomically), a JSON file that parses, a sweep's CSV or NPZ whose JSON (written last) parses,
+    an example scenario whose study's JSON parses. Anything else (report.md) is dropped."""
+    if path.suffix in _FIGURE_SUFFIXES:
+        return True
+    if path.suffix == ".json":
+        return _parses(path)
+    if path.suffix in (".csv", ".npz"):
+        return _parses(path.with_suffix(".json"))
+    if path.name.endswith(".scenario.yaml"):
+        return _parses(path.parent.parent / f"{path.parent.name.removesuffix('_examples')}.json")
+    return False
+
+
+def cmd_analyse(args, console, session):
+    from drake_ibvs.reporting.records import write_text_atomically
     from drake_ibvs.reporting.stability_report import analyse
-    from drake_ibvs.stability.basins import (
-        SweepInterrupted,
-        Terminated,
-        save_sweep,
-        terminate_as_exception,
-    )
+    from drake_ibvs.stability.basins import SweepInterrupted, save_sweep, terminate_as_exception
 
-    _check_counts(
-        ("--grid", args.grid, 2, 1000),
-        ("--samples", args.samples, 1, 10_000_000),
-        ("--workers", args.workers, 1, MAX_WORKERS),
-        ("--samples-6d", args.samples_6d, 1, 10_000_000),
-        ("--samples-6d-noisy", args.samples_6d_noisy, 1, 10_000_000),
-    )
-    out = _output_folder(args.out or "out/analysis")
+    _check_arguments(args, "grid", "samples", "workers", "samples_6d", "samples_6d_noisy")
+    out = session.claim(_path(args.out, "--out") or Path("out/analysis"), "--out", "analyse")
 
-    def save_interrupted(signum, sweep=None):
+    def stopped(signum, sweep=None):
+        """Saves what finished (complete: false) and returns the command's end."""
+        signum = interrupts.received() or signum
         saved = []
         if sweep is not None:
-            saved = [p.name for p in save_sweep(sweep, out, "interrupted_sweep")]
-        marker = out / "analysis.json"
-        marker.write_text(
-            json.dumps({"complete": False, "interrupted_by": signum, "files": saved}, indent=2)
-            + "\n"
+            saved = [p.name for p in save_sweep(sweep, out.staging, "interrupted_sweep")]
+        marker = {"complete": False, "interrupted_by": signum, "files": saved}
+        write_text_atomically(out.staging / "analysis.json", json.dumps(marker, indent=2) + "\n")
+        out.commit(keep=_complete)
+        what = (
+            f"the finished runs of the current sweep in {out.path / saved[-1]}, " if saved else ""
         )
-        what = f"the finished runs of the current sweep in {out / saved[-1]}, " if saved else ""
-        return _interrupted(signum, f"saved {what}{marker} (complete: false)")
+        return _Stopped(signum, f"saved {what}{out.path / 'analysis.json'} (complete: false)")
 
     try:
         with terminate_as_exception():
             data = analyse(
-                out,
+                out.staging,
                 grid=args.grid,
                 samples=args.samples,
                 workers=args.workers,
@@ -432,21 +723,28 @@ def cmd_analyse(args, console):
                 samples_6d_noisy=args.samples_6d_noisy,
             )
     except SweepInterrupted as e:
-        raise save_interrupted(e.signum, e.result) from None
-    except KeyboardInterrupt:
-        raise save_interrupted(2) from None
-    except Terminated:
-        raise save_interrupted(15) from None
+        raise stopped(e.signum, e.result) from None
+    except BaseException as e:
+        if not _is_interrupt(e):
+            raise
+        raise stopped(interrupts.signal_of(e)) from None
+    out.commit()
     for claim in data["claims"]:
         console.result(f"[{claim['verdict']}] {claim['claim']}")
     console.result(
-        f"wrote {out}/report.md, {out}/analysis.json and the figures ({data['elapsed_s']:.0f} s)"
+        f"wrote {out.path}/report.md, {out.path}/analysis.json and the figures "
+        f"({data['elapsed_s']:.0f} s)"
     )
 
 
-def cmd_scenarios(args, console):
+def cmd_scenarios(args, console, session):
     for name in builtin_scenarios():
         console.result(f"{name:<26} {load_scenario(name).description}")
+
+
+def _ranged(text: str, name: str) -> str:
+    """A help text with its option's range (``arguments.RANGES``)."""
+    return f"{text}, in {arguments.range_text(name)}"
 
 
 def _add_scenario_arguments(p, jacobian=True):
@@ -467,7 +765,8 @@ def _add_scenario_arguments(p, jacobian=True):
         "--max-steps",
         type=int,
         metavar="N",
-        help="lift the cap on control steps (duration / period; default 10^6, plant steps 10 N)",
+        help="lift the cap on control steps (duration / period; default 10^6, plant steps 10 N; "
+        f"{arguments.range_text('max_steps')})",
     )
 
 
@@ -546,9 +845,13 @@ def make_parser():
         help="the initial errors: a 2-D slice (planar, height_yaw: for a 4-DoF SCARA), or random "
         "samples of all six components (random_scara: x, y, z, yaw)",
     )
-    p.add_argument("--grid", type=int, default=13, help="points per axis of a slice")
-    p.add_argument("--samples", type=int, default=200, help="random samples")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random samples")
+    p.add_argument(
+        "--grid", type=int, default=13, help=_ranged("points per axis of a slice", "grid")
+    )
+    p.add_argument("--samples", type=int, default=200, help=_ranged("random samples", "samples"))
+    p.add_argument(
+        "--seed", type=int, default=0, help=_ranged("seed of the random samples", "seed")
+    )
     p.add_argument(
         "--jacobians",
         nargs="+",
@@ -558,14 +861,29 @@ def make_parser():
         help=f"the Jacobian choices to compare ({', '.join(kinds)})",
     )
     p.add_argument("--sensor", choices=["off", "on", "both"], default="both", help="finite sensor")
-    p.add_argument("--focal-factor", type=float, default=1.0, help="assumed f / true f")
-    p.add_argument("--baseline-factor", type=float, default=1.0, help="assumed d / true d")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
+    p.add_argument(
+        "--focal-factor",
+        type=float,
+        default=1.0,
+        help=_ranged("assumed f / true f", "focal_factor"),
+    )
+    p.add_argument(
+        "--baseline-factor",
+        type=float,
+        default=1.0,
+        help=_ranged("assumed d / true d", "baseline_factor"),
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help=f"processes (default: one per core; {arguments.range_text('workers')})",
+    )
     p.add_argument(
         "--batch",
         type=int,
         default=2000,  # basins.DEFAULT_BATCH
-        help="the most samples simulated together (one chunk)",
+        help=_ranged("the most samples simulated together (one chunk)", "batch"),
     )
     p.add_argument(
         "--scheduler",
@@ -583,9 +901,16 @@ def make_parser():
         help="stability analysis: linearisations, gain limits, eq. 18, basins",
     )
     p.add_argument("--out", help="output folder (default: out/analysis)")
-    p.add_argument("--grid", type=int, default=13, help="points per axis of the sweeps")
-    p.add_argument("--samples", type=int, default=200, help="random samples")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
+    p.add_argument(
+        "--grid", type=int, default=13, help=_ranged("points per axis of the sweeps", "grid")
+    )
+    p.add_argument("--samples", type=int, default=200, help=_ranged("random samples", "samples"))
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help=f"processes (default: one per core; {arguments.range_text('workers')})",
+    )
     p.add_argument("--quick", action="store_true", help="coarser gain sweeps")
     p.add_argument(
         "--samples-6d",
@@ -610,34 +935,86 @@ def make_parser():
 
 
 def main(argv=None) -> int:
-    args = make_parser().parse_args(argv)
-    console = _Console(quiet=args.quiet, progress=args.progress)
-    try:
-        return _run(args, console)
-    finally:
-        _release_output_folders()
+    """Runs one command (``argv``: the arguments after ``drake-ibvs``); returns its exit status.
+
+    SIGINT, SIGTERM and SIGHUP are handled while it runs (``interrupts``): the command stops,
+    removes its temporary files, saves what finished where it can, prints one line and returns
+    130, 143 or 129.
+    """
+    with interrupts.handled():
+        session = _Session()
+        try:
+            if interrupts.received() is not None:  # one that came during the imports
+                raise interrupts.exception(interrupts.received())
+            args = make_parser().parse_args(argv)
+            console = _Console(quiet=args.quiet, progress=args.progress)
+            return _run(args, console, session)
+        except BaseException as error:
+            if not (_is_interrupt(error) or interrupts.received() is not None):
+                raise
+            # After a signal, any exception is its doing (one raised inside an extension's
+            # import comes out as an ImportError, say): the command was interrupted.
+            signum = interrupts.signal_of(error)
+            saved = error.saved if isinstance(error, _Stopped) else session.saved()
+            session.close()  # first: no temporary file is left when the line is printed
+            print(_one_line(interrupts.message(signum, saved)), file=sys.stderr, flush=True)
+            return interrupts.exit_code(signum)
+        finally:
+            session.close()
 
 
-def _run(args, console) -> int:
+def _broken_pool(error: BaseException) -> bool:
+    futures = sys.modules.get("concurrent.futures")
+    return futures is not None and isinstance(error, futures.BrokenExecutor)
+
+
+def _run(args, console, session) -> int:
     try:
-        args.func(args, console)
-    except ScenarioError as e:
-        print(f"drake-ibvs: error: {e}", file=sys.stderr)
-        return EXIT_USAGE
-    except OSError as e:  # a full disk, say: the folder itself was checked before the work
-        print(f"drake-ibvs: error: {e.strerror or e}: {e.filename}", file=sys.stderr)
-        return EXIT_INTERNAL_ERROR
-    except Exception as e:  # noqa: BLE001 (one line, never a traceback by default)
-        if args.debug:
-            raise
-        message = " ".join(str(e).split()) or type(e).__name__
-        print(
-            f"drake-ibvs: internal error: {type(e).__name__}: {message} (--debug shows where)",
-            file=sys.stderr,
-        )
-        return EXIT_INTERNAL_ERROR
+        args.func(args, console, session)
+    except BaseException as e:
+        if _is_interrupt(e) or interrupts.received() is not None:
+            raise  # main reports the interruption
+        return _failed(e, args, session)
     return EXIT_OK
 
 
+def _failed(error: BaseException, args, session) -> int:
+    """Reports the error that ended the command in one line; returns the exit status (2 for a
+    user's mistake, 1 for a failed write or an internal error). Re-raises what is not an
+    ``Exception`` (``SystemExit``), and an internal error with ``--debug``."""
+    if isinstance(error, USER_ERRORS):
+        print(f"drake-ibvs: error: {_one_line(error)}", file=sys.stderr)
+        return EXIT_USAGE
+    if isinstance(error, OSError):  # a full disk, say: the folder itself was checked before
+        if error.filename is not None:
+            name = session.real_name(error.filename) or os.fsdecode(error.filename)
+        else:
+            name = session.newest_file()  # a writer that names no file: the one it was writing
+        reason = error.strerror or " ".join(str(error).split()) or type(error).__name__
+        where = f": {name}" if name else ""
+        print(_one_line(f"drake-ibvs: error: {reason}{where}"), file=sys.stderr)
+        return EXIT_INTERNAL_ERROR
+    if not isinstance(error, Exception):
+        raise error
+    if _broken_pool(error) and not args.debug:
+        print(
+            "drake-ibvs: error: a worker process died (killed, or out of memory); nothing saved",
+            file=sys.stderr,
+        )
+        return EXIT_INTERNAL_ERROR
+    if args.debug:
+        raise error
+    message = " ".join(str(error).split()) or type(error).__name__
+    print(
+        _one_line(
+            f"drake-ibvs: internal error: {type(error).__name__}: {message} (--debug shows where)"
+        ),
+        file=sys.stderr,
+    )
+    return EXIT_INTERNAL_ERROR
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    from drake_ibvs.entry import main as entry_main
+
+    sys.exit(entry_main())

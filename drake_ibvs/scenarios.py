@@ -369,7 +369,7 @@ def _optional_inner(schema):
 def _override(obj, keys, value, path, prefix):
     """``obj`` (a dataclass or a Transform) with the field ``keys`` set to ``value``."""
     key, rest = keys[0], keys[1:]
-    field = f"{prefix}.{key}" if prefix else key
+    field = _child(prefix, key)  # a key that is not plain text is quoted (printable)
     if isinstance(obj, Transform):
         known = {"translation": list[float], "rotation": Rotation}
         _require(key in known and not rest, field, "unknown key (known: translation, rotation)")
@@ -394,36 +394,74 @@ def _override(obj, keys, value, path, prefix):
     return dataclasses.replace(obj, **{key: _override(current, rest, value, path, field)})
 
 
+# A line break of any kind YAML (or Python) knows: a scalar's text is one line.
+_LINE_BREAK = re.compile("[\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029]")
+
+
 def _decoded(value, schema, field):
-    """A value for a field of type ``schema``: checked, and parsed when given as YAML text."""
-    structured = dataclasses.is_dataclass(schema) or schema in (Transform, Rotation)
-    inner = [_optional_inner(schema)[0]]
-    section = schema if dataclasses.is_dataclass(schema) else inner[0]
-    if dataclasses.is_dataclass(section):
-        if isinstance(value, section):
+    """A value for a field of type ``schema``: checked, and parsed when given as YAML text.
+
+    The text is one YAML document holding one value (never ``key: value``, so no second key can
+    ride along): a scalar's text must be one line; a section's (a mapping, a pose, a rotation)
+    may be a block. ``null`` removes an optional section (``camera.sensor``); a rotation takes
+    the tagged form of the files (``!Rpy {deg: [10, 10, 15]}``, ``!AngleAxis {...}``).
+    """
+    inner, optional = _optional_inner(schema)
+    structured = dataclasses.is_dataclass(inner) or inner in (Transform, Rotation)
+    if dataclasses.is_dataclass(inner):
+        if isinstance(value, inner):
             return value
         if isinstance(value, dict):  # a section as a Python dict: checked as its YAML text
             value = yaml.safe_dump(value, default_flow_style=True).strip()
-    if isinstance(value, str) and schema is not str:
-        if structured or (len(inner) == 1 and dataclasses.is_dataclass(inner[0])):
-            target = schema if structured else inner[0]
-            raw = _load_raw(value, field)
-            if target is Rotation:
-                _check_shape({"rotation": raw}, Transform, field.rpartition(".")[0] or field)
-            else:
-                _check_shape({} if raw is None else raw, target, field)
-            try:
-                return yaml_load_typed(schema=target, data=value)
-            except Exception as e:  # the pre-check should have named the field already
-                raise ScenarioError(field, _short(" ".join(str(e).split()), 200)) from None
-        raw = _load_raw(f"value: {value}", field)
-        _require(isinstance(raw, dict) and "value" in raw, field, "not a YAML value")
-        value = raw["value"]
+    if isinstance(value, str) and inner is not str:
+        if not structured:
+            _require(
+                _LINE_BREAK.search(value) is None,
+                field,
+                f"must be one value on one line (got {_short(value)})",
+            )
+        raw = _load_raw(value, field)
+        if raw is None and structured:
+            _require(
+                optional,
+                field,
+                "cannot be removed (it is not an optional section; set its keys instead)",
+            )
+            return None
+        if not structured:
+            value = raw
+        elif inner is Rotation:
+            _check_shape({"rotation": raw}, Transform, field.rpartition(".")[0] or field)
+            return _typed(Transform, "rotation:\n" + _indented(value), field).rotation
+        else:
+            _check_shape(raw, inner, field)
+            return _typed(inner, value, field)
     if structured:
-        _require(isinstance(value, schema), field, f"must be YAML text or a {schema.__name__}")
+        if value is None:
+            _require(
+                optional,
+                field,
+                "cannot be removed (it is not an optional section; set its keys instead)",
+            )
+            return None
+        _require(isinstance(value, inner), field, f"must be YAML text or a {inner.__name__}")
         return value
     _check_shape(value, schema, field)
     return _as_floats(value, schema, field)
+
+
+def _indented(text: str) -> str:
+    """``text`` indented by two spaces, each line (a value nested under a key)."""
+    return "".join("  " + line for line in text.splitlines(keepends=True))
+
+
+def _typed(schema, text, field):
+    """``yaml_load_typed(schema, text)``, its errors (which the pre-check should have caught
+    already) as one line naming the field."""
+    try:
+        return yaml_load_typed(schema=schema, data=text)
+    except Exception as e:  # noqa: BLE001 (Drake's loader raises RuntimeError and others)
+        raise ScenarioError(field, _short(" ".join(str(e).split()), 200)) from None
 
 
 def _as_floats(value, schema, field):

@@ -121,6 +121,7 @@ def test_cli_compare_runs_every_jacobian(tmp_path):
         assert json.loads((out / kind / "summary.json").read_text())["status"] == "converged"
     assert (out / "paper-case1_errors.png").exists()
     assert (out / "paper-case1_image_trajectories.png").exists()
+    assert_replaceable(out)
 
 
 def test_cli_reproduce_writes_report_with_the_numbers(tmp_path):
@@ -146,6 +147,7 @@ def test_cli_reproduce_writes_report_with_the_numbers(tmp_path):
     assert "## Noise and the paper's timing" in report
     held = sum(realism["case2_reproduced"].values())
     assert f"({held} of {len(realism['conditions'])})" in report
+    assert_replaceable(out)
 
 
 def test_cli_simulate_experiment_with_joint_columns_and_meshcat(tmp_path):
@@ -163,11 +165,15 @@ def test_cli_simulate_experiment_with_joint_columns_and_meshcat(tmp_path):
     assert html.stat().st_size > 100_000 and "meshcat" in text.lower()
     # The SCARA's joints figure, beside the others.
     assert "joints.png" in summary["files"] and (out / "joints.png").exists()
-    # Free-camera runs have a replay too (the camera frame, its path, the target).
-    free = tmp_path / "free.html"
+    # Free-camera runs have a replay too (the camera frame, its path, the target); in the run's
+    # folder, it is one of the run's files.
+    free = tmp_path / "f" / "free.html"
     argv = ["simulate", "paper-case1", "--set", "duration=0.5", "--out", str(tmp_path / "f")]
     assert main([*argv, "--meshcat-html", str(free)]) == 0
     assert free.stat().st_size > 100_000 and "meshcat" in free.read_text().lower()
+    assert "free.html" in json.loads((tmp_path / "f" / "summary.json").read_text())["files"]
+    assert_replaceable(tmp_path / "f")
+    assert_replaceable(out)
 
 
 def test_cli_sweep_and_bad_arguments(tmp_path, capsys):
@@ -200,6 +206,7 @@ def test_cli_sweep_and_bad_arguments(tmp_path, capsys):
     )
     assert main(["sweep", "paper-case1", "--grid", "0"]) == 2
     assert "--grid" in capsys.readouterr().err
+    assert_replaceable(out)
 
 
 def test_cli_analyse_writes_the_documented_keys(tmp_path):
@@ -274,6 +281,8 @@ def test_cli_analyse_writes_the_documented_keys(tmp_path):
     assert rest["predicted_rms"]["position_rms"] > 0.0
     assert 0.0 < rest["position_error_m"]["median"] <= rest["position_error_m"]["max"]
     assert "image noise" in (out / "report.md").read_text()
+    assert (out / "basins_6d_examples").is_dir()
+    assert_replaceable(out)
 
 
 def test_cli_version_module_entry_point_and_help_with_defaults():
@@ -398,20 +407,43 @@ def test_cli_refuses_an_output_folder_in_use(tmp_path, capsys):
     assert main(["simulate", "paper-case1", "--set", "duration=0.1", "--out", str(out)]) == 0
 
 
-def test_cli_replaces_the_previous_run_in_a_folder(tmp_path):
+def test_cli_replaces_only_the_previous_run_it_wrote(tmp_path, capsys):
     out = tmp_path / "stale"
     out.mkdir()
     stale = {"files": ["old_figure.png", "trajectory.csv", "../outside.txt", "summary.json"]}
     (out / "summary.json").write_text(json.dumps(stale))
     (out / "old_figure.png").write_text("old")
     (tmp_path / "outside.txt").write_text("not ours")
-    assert main(["simulate", "paper-case1", "--set", "duration=0.1", "--out", str(out), "-q"]) == 0
-    assert not (out / "old_figure.png").exists()
-    assert (tmp_path / "outside.txt").exists()  # a summary cannot make us delete outside --out
+    argv = ["simulate", "paper-case1", "--set", "duration=0.1", "--out", str(out), "-q"]
+    # A summary.json drake-ibvs did not write (no manifest): refused in one line, nothing deleted.
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("drake-ibvs: error: --out: ") and "did not write" in err
+    assert (out / "old_figure.png").read_text() == "old" and (tmp_path / "outside.txt").exists()
+    for path in out.iterdir():
+        path.unlink()  # moved away by its owner
+    assert main(argv) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["steps"] == 2 and sorted(summary["files"]) == sorted(
         p.name for p in out.iterdir() if not p.name.startswith(".")
     )
+    manifest = json.loads((out / ".drake-ibvs.json").read_text())
+    assert manifest["written_by"] == "drake-ibvs" and manifest["files"][-1] == "summary.json"
+    assert sorted(manifest["files"]) == sorted(summary["files"])
+    assert main([*argv[:3], "duration=0.05", *argv[4:]]) == 0  # its own files: replaced
+    assert json.loads((out / "summary.json").read_text())["steps"] == 1
+    assert (tmp_path / "outside.txt").read_text() == "not ours"
+
+
+def assert_replaceable(out):
+    """Every file a command wrote into ``out`` is listed in its manifests under a name drake-ibvs
+    writes: the next command into the folder replaces them all, and nothing else is left."""
+    assert main(["linearize", "paper-case2", "-q", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == [
+        ".drake-ibvs.json",
+        ".drake-ibvs.lock",
+        "linearization.json",
+    ]
 
 
 RUN_FIGURES = (
@@ -478,12 +510,29 @@ def test_cli_refuses_bad_counts_before_any_work(tmp_path, capsys):
         ["sweep", "paper-case1", "--grid", "1"],
         ["sweep", "paper-case1", "--batch", "0"],
         ["sweep", "paper-case1", "--scheduler", "localhost"],  # not an address: tcp://HOST:PORT
+        ["sweep", "paper-case1", "--scheduler", "foo://localhost:8786"],
+        ["sweep", "paper-case1", "--scheduler", "tcp://localhost:99999"],
+        ["sweep", "paper-case1", "--scheduler", "tcp://:::"],
+        ["sweep", "paper-case1", "--seed", "-1"],
+        ["sweep", "paper-case1", "--focal-factor", "inf"],
+        ["sweep", "paper-case1", "--focal-factor", "nan"],
+        ["sweep", "paper-case1", "--focal-factor", "0"],
+        ["sweep", "paper-case1", "--focal-factor", "900"],  # f x 900 is no camera
+        ["sweep", "paper-case1", "--baseline-factor", "1e-9"],
+        ["sweep", "paper-case1", "--samples", "0"],
+        ["sweep", "paper-case1", "--max-steps", "0"],
+        ["sweep", "paper-case1", "--scheduler", "tcp://127.0.0.1:1", "--max-steps", "2000000"],
+        ["simulate", "paper-case1", "--max-steps", "-5"],
         ["analyse", "--grid", "0"],
         ["analyse", "--samples", "-1"],
+        ["analyse", "--workers", "65"],
+        ["analyse", "--samples-6d", "0"],
+        ["analyse", "--samples-6d-noisy", "-3"],
     ):
         out = tmp_path / argv[0] / argv[-2].strip("-")
         assert main([*argv, "--out", str(out)]) == 2, argv
-        assert argv[-2] in capsys.readouterr().err
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and argv[-2] in lines[0], (argv, lines)
         assert not out.exists()  # refused before the folder was made
 
 
@@ -496,3 +545,26 @@ def test_cli_caps_the_steps_and_max_steps_moves_the_cap(tmp_path, capsys):
     assert main(["simulate", "paper-case1", "--max-steps", "10", "--out", str(out)]) == 2
     assert "duration" in capsys.readouterr().err
     assert main(["simulate", "paper-case1", "--max-steps", "400", "--out", str(out), "-q"]) == 0
+
+
+def test_cli_sweep_max_steps_lifts_the_cap_in_its_workers_too(tmp_path, capsys):
+    """--max-steps reaches the sweep's validation, in this process and in its pool's workers."""
+    argv = ["sweep", "paper-case1", "--grid", "2", "--jacobians", "stereo", "--sensor", "off"]
+    argv += ["--set", "duration=60000", "-q"]  # 1.2e6 steps: above the default cap
+    assert main([*argv, "--workers", "1", "--out", str(tmp_path / "a")]) == 2
+    assert "--max-steps" in capsys.readouterr().err
+    for workers in ("1", "2"):
+        out = tmp_path / f"w{workers}"
+        assert main([*argv, "--max-steps", "1300000", "--workers", workers, "--out", str(out)]) == 0
+        assert json.loads((out / "sweep.json").read_text())["complete"] is True
+
+
+def test_cli_help_states_each_range_from_the_shared_table():
+    from drake_ibvs import arguments
+    from drake_ibvs.cli import make_parser
+
+    text = " ".join(
+        make_parser()._subparsers._group_actions[0].choices["sweep"].format_help().split()
+    )
+    for name in ("grid", "samples", "seed", "batch", "focal_factor", "baseline_factor", "workers"):
+        assert arguments.range_text(name) in text, name

@@ -1,5 +1,7 @@
 """Hostile scenario input (issue 11, items 1-3): one test per category with the issue's example,
-one row per validated field, and a hypothesis fuzz test of ``parse_scenario`` and ``simulate``.
+one row per validated field, and a hypothesis fuzz test of ``parse_scenario`` and ``simulate``;
+and the same for the command line's ``--set KEY=VALUE`` path (one key, one value, tagged YAML
+where the schema takes it, ``null`` for an optional section).
 
 Every input must end either in a valid run with only finite numbers in its output, or in a
 ``ScenarioError`` whose (short) message starts with a dotted field path; never another exception.
@@ -119,7 +121,7 @@ def test_the_emitted_bases_are_valid():
         parse_scenario(emit_document(base))
 
 
-TOP_LEVEL = {f.name for f in dataclasses.fields(Scenario)} | {"scenario", "overrides"}
+TOP_LEVEL = {f.name for f in dataclasses.fields(Scenario)} | {"scenario", "overrides", "--set"}
 
 
 def assert_clean_error(error: ScenarioError, data=None):
@@ -703,6 +705,13 @@ def report_counts():
             f"({COUNTS['rendered runs']} rendered), {COUNTS['clean errors']} clean errors, "
             f"{other} anything else"
         )
+    if COUNTS["set examples"]:
+        other = COUNTS["set examples"] - COUNTS["set clean errors"] - COUNTS["set valid"]
+        print(
+            f"--set fuzz: {COUNTS['set examples']} examples, {COUNTS['set valid']} valid (one "
+            f"key changed; {COUNTS['set runs']} run), {COUNTS['set clean errors']} clean errors, "
+            f"{other} anything else"
+        )
 
 
 FUZZ_FACTOR = 20  # the fuzz test's examples per profile's max_examples (2000 in ci)
@@ -772,3 +781,157 @@ def test_fuzz_validate_alone_refuses_a_bad_hand_built_scenario(name, path, value
     summary = simulate(short_run(scenario)).summary()
     assert all_finite(summary)
     json.dumps(summary, allow_nan=False)
+
+
+# ---- the --set path: drake-ibvs COMMAND SCENARIO --set KEY=VALUE ---------------------------------
+
+
+def _cli_load(name, *settings):
+    """The scenario ``drake-ibvs simulate NAME --set ...`` would run (the CLI's own parsing)."""
+    from drake_ibvs.cli import _load, make_parser
+
+    return _load(make_parser().parse_args(["simulate", name, *(f"--set={s}" for s in settings)]))
+
+
+@pytest.mark.parametrize(
+    "setting, check",
+    [
+        ("initial_error.rotation=!Rpy { deg: [10, 10, 15] }", lambda s: list(s.initial_error.rotation.value.deg) == [10, 10, 15]),
+        ("initial_error.rotation=!AngleAxis {angle_deg: 30, axis: [0, 0, 1]}", lambda s: s.initial_error.rotation.value.angle_deg == 30),
+        ("desired={translation: [0.1, 0.1, 0.6], rotation: !Rpy {deg: [0, 0, 5]}}", lambda s: s.desired.translation[2] == 0.6),
+        ("camera.sensor=null", lambda s: s.camera.sensor is None),
+        ("controller.adaptive_gain={at_zero: 4, at_infinity: 0.4, slope_at_zero: 30}", lambda s: s.controller.adaptive_gain.at_zero == 4),
+        ("controller.adaptive_gain=null", lambda s: s.controller.adaptive_gain is None),
+        ("calibration.focal_length=null", lambda s: s.calibration.focal_length is None),
+        ("controller.gain=!!float 2", lambda s: s.controller.gain == 2.0),
+        ("duration=2.0 # a comment", lambda s: s.duration == 2.0),
+    ],
+)  # fmt: skip
+def test_set_takes_the_tagged_yaml_and_null_the_files_take(setting, check):
+    base = "paper-experiment" if setting.startswith("camera.sensor") else "paper-case1"
+    assert check(_cli_load(base, setting)), setting
+
+
+@pytest.mark.parametrize(
+    "settings, field, part",
+    [
+        (["controller.gain=2.0\nduration: 5"], "--set", "one line"),
+        (["controller.gain=2.0\rduration: 5"], "--set", "one line"),
+        (["name=x\u2028duration: 5"], "--set", "one line"),
+        (["duration=5", "duration=6"], "--set", "set twice"),
+        (["camera=null"], "camera", "cannot be removed"),
+        (
+            ["initial_error.rotation=!Rpy {rad: [0, 0, 0]}"],
+            "initial_error.rotation.rad",
+            "unknown key",
+        ),
+        (["initial_error.rotation=!Uniform {}"], "initial_error.rotation", "unknown tag"),
+        (["controller.gain=[1, 2]"], "controller.gain", "must be a number"),
+        (["=1"], "--set", "KEY=VALUE"),
+    ],
+)
+def test_set_refuses_a_second_key_and_names_the_field(settings, field, part):
+    with pytest.raises(ScenarioError) as info:
+        _cli_load("paper-case1", *settings)
+    assert_clean_error(info.value, "\n".join(settings))
+    assert info.value.field == field and part in str(info.value), str(info.value)
+
+
+def _raw(scenario) -> dict:
+    from pydrake.common.yaml import yaml_dump_typed
+
+    from drake_ibvs.scenarios import _load_raw
+
+    return _load_raw(yaml_dump_typed(scenario))
+
+
+def _leaves(value, prefix=""):
+    if isinstance(value, dict):
+        for key, item in value.items():
+            yield from _leaves(item, f"{prefix}.{key}" if prefix else str(key))
+    else:
+        yield prefix, value
+
+
+def _changed_under(raw, key) -> str:
+    """The part of the scenario that setting ``key`` may change: the key, or the optional
+    section it creates from its defaults (``camera.sensor`` for ``camera.sensor.width``)."""
+    node, parts = raw, key.split(".")
+    for i, part in enumerate(parts[:-1]):
+        if not isinstance(node, dict) or node.get(part) is None:
+            return ".".join(parts[: i + 1])
+        node = node[part]
+    return key
+
+
+SET_KEYS = sorted(
+    {*_leaf_paths(Scenario), "initial_error.rotation", "desired.translation", "target.X_WO",
+     "camera.sensor.width", "camera.bogus", "bogus", "controller..gain", ".gain", "a.b.c.d",
+     "initial_error.rotation.deg", "scara.law", "measurement.seed"}
+)  # fmt: skip
+SET_TEXTS = [
+    "null", "~", "", "{}", "!Rpy {deg: [10, 10, 15]}", "!AngleAxis {angle_deg: 30, axis: [0, 0, 1]}",
+    "!Identity {}", "!Rpy {rad: [0, 0, 0]}", "!Uniform {min: 0, max: 1}",
+    "{translation: [0, 0, 0.1]}", "{width: 1920, height: 1440}", "[0.1, 0, 0.5]",
+    "{at_zero: 4, at_infinity: 0.4, slope_at_zero: 30}", "stereo", "mono_estimated",
+    "scara_kinematic", "rendered", "1.0\nduration: 5", "2\r\ngain: 3", "0.5 # c", "--- 2", "- 1",
+    "a: b", "%YAML 1.1", "{translation: [0, 0, 0.1]}\nduration: 9", "x\u2028gain: 9",
+]  # fmt: skip
+
+
+@st.composite
+def set_cases(draw):
+    """(scenario name, key, value text): hostile keys and texts, and plausible ones (the
+    built-in's own value at a leaf, a number of it scaled), so that many are valid."""
+    name = draw(st.sampled_from(["paper-case1", "paper-experiment"]))
+    leaves = {
+        path: value
+        for path, value in _leaves(_raw(_builtin(name)))
+        if not path.endswith("_tag") and "[" not in path
+    }
+    key = draw(st.sampled_from(SET_KEYS) | st.sampled_from(sorted(leaves)) | st.text(max_size=12))
+    hostile = st.one_of(
+        st.sampled_from(SPECIAL + SET_TEXTS),
+        st.floats(allow_nan=True, allow_infinity=True).map(emit),
+        st.integers(-(10**6), 10**6).map(str),
+        st.text(max_size=16),
+    )
+    current = leaves.get(key)
+    if isinstance(current, float) and draw(st.booleans()):
+        return name, key, repr(current * draw(st.floats(0.5, 1.5)))
+    if current is not None and draw(st.booleans()):
+        return name, key, emit(current)
+    return name, key, draw(hostile)
+
+
+@settings(max_examples=settings().max_examples * 3, suppress_health_check=[HealthCheck.too_slow])
+@given(set_cases())
+def test_fuzz_set_ends_in_one_changed_key_or_a_clean_error(case):
+    """``--set KEY=VALUE`` with any key and any text: a clean one-line error naming ``--set`` or
+    a field, or a valid scenario in which nothing but that key (or the optional section it
+    creates) changed, which runs with finite output; a line break in the value is always
+    refused."""
+    name, key, text = case
+    setting = f"{key}={text}"
+    COUNTS["set examples"] += 1
+    try:
+        scenario = _cli_load(name, setting)
+    except ScenarioError as e:
+        assert_clean_error(e, setting)
+        COUNTS["set clean errors"] += 1
+        event("set: clean error")
+        return
+    assert re.search("[\n\r\x0b\x0c\x1c-\x1e\x85\u2028\u2029]", setting) is None, setting
+    base, changed = _raw(_builtin(name)), _raw(scenario)
+    allowed = _changed_under(base, key.strip())
+    before = dict(_leaves(base))
+    for path, value in _leaves(changed):
+        if path != allowed and not path.startswith(allowed + "."):
+            assert before.get(path, value) == value, (setting, path)
+    COUNTS["set valid"] += 1
+    event("set: valid")
+    if name == "paper-case1" and COUNTS["set runs"] < (200 if THOROUGH else 5):
+        from drake_ibvs.simulation import simulate
+
+        COUNTS["set runs"] += 1
+        assert all_finite(simulate(short_run(scenario)).summary())

@@ -14,12 +14,12 @@ computed from it.
 import csv
 import io
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 from pydrake.common.yaml import yaml_dump_typed
 
+from drake_ibvs import files
 from drake_ibvs.simulation import Result, versions
 
 POSE_COLUMNS = ["p_OC_x", "p_OC_y", "p_OC_z", "rpy_OC_roll", "rpy_OC_pitch", "rpy_OC_yaw"]
@@ -44,26 +44,18 @@ def trajectory_table(result: Result):
 
 
 def write_atomically(path: Path, write) -> Path:
-    """Calls ``write(temporary)`` to write a file under a temporary name in path's folder (its
-    suffix kept, for writers that choose the format by it), then renames it to ``path``: a reader
-    (or a full disk) never sees a cut file under the real name. On failure the temporary file is
-    removed and the OSError names ``path`` (a failed flush or close names no file)."""
-    path = Path(path)
-    temporary = path.with_name(f".{path.stem}.partial{path.suffix}")
-    try:
-        write(temporary)
-        os.replace(temporary, path)
-    except BaseException as error:
-        temporary.unlink(missing_ok=True)
-        if isinstance(error, OSError) and error.filename is None:
-            raise OSError(error.errno, error.strerror, str(path)) from error
-        raise
-    return path
+    """Calls ``write(temporary)`` to write a file under a fresh temporary name in path's folder
+    (its suffix kept, for writers that choose the format by it), syncs it to disk and renames it
+    to ``path``: a reader (or a full disk) never sees a cut file under the real name. An existing
+    ``path`` that is not a regular file (a symbolic link, a FIFO) is refused, never followed. On
+    failure the temporary file is removed and the OSError names ``path``
+    (``drake_ibvs.files.write_atomically``)."""
+    return files.write_atomically(path, write)
 
 
 def write_text_atomically(path: Path, text: str) -> Path:
-    """Writes a text file atomically (``write_atomically``)."""
-    return write_atomically(path, lambda temporary: temporary.write_text(text))
+    """Writes a UTF-8 text file atomically (``write_atomically``)."""
+    return files.write_text_atomically(path, text)
 
 
 def write_trajectory_csv(result: Result, path: Path) -> Path:

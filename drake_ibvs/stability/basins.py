@@ -43,6 +43,7 @@ import dataclasses
 import json
 import math
 import multiprocessing
+import os
 import signal
 import sys
 import threading
@@ -54,10 +55,17 @@ import tqdm
 from pydrake.common.yaml import yaml_dump_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from drake_ibvs import geometry
+from drake_ibvs import geometry, interrupts
 from drake_ibvs.conventions import Status
 from drake_ibvs.loop import batches
-from drake_ibvs.scenarios import Scenario, ScenarioError, SensorConfig, parse_scenario, validate
+from drake_ibvs.scenarios import (
+    LIMITS,
+    Scenario,
+    ScenarioError,
+    SensorConfig,
+    parse_scenario,
+    validate,
+)
 from drake_ibvs.simulation import simulate
 from drake_ibvs.systems import scara
 
@@ -617,20 +625,29 @@ class Terminated(BaseException):
 
 @contextlib.contextmanager
 def terminate_as_exception():
-    """SIGTERM raises ``Terminated`` in the main thread while inside (so the caller can stop its
-    workers and save what finished); nothing changes outside the main thread."""
+    """SIGTERM and SIGHUP raise ``Terminated`` (its ``signum`` the signal's) in the main thread
+    while inside, so that the caller can stop its workers and save what finished. The first
+    signal counts (``interrupts.received``): a later one is ignored while that clean-up runs.
+    Nothing changes outside the main thread."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-
-    def handler(signum, frame):
-        raise Terminated()
-
-    previous = signal.signal(signal.SIGTERM, handler)
+    global _terminate_depth
+    if _terminate_depth == 0 and not interrupts.active():
+        interrupts.reset()  # a new sweep or study (the API may run several in one process)
+    handler = interrupts.raising(Terminated)
+    previous = {signum: signal.signal(signum, handler) for signum in _TERMINATE_SIGNALS}
+    _terminate_depth += 1
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        _terminate_depth -= 1
+        for signum, action in previous.items():
+            signal.signal(signum, signal.SIG_DFL if action is None else action)
+
+
+_TERMINATE_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+_terminate_depth = 0
 
 
 def default_workers() -> int:
@@ -639,44 +656,81 @@ def default_workers() -> int:
 
 # Blocked in the parent while it starts workers (``_starting_workers``), so that a worker is never
 # interrupted before its initializer runs; the worker inherits the mask and unblocks them there.
-_STARTUP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+_STARTUP_SIGNALS = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
+_PARENT_POLL_S = 0.5  # how often a worker checks that its parent is alive (besides PDEATHSIG)
 
 
 @contextlib.contextmanager
 def _starting_workers():
-    """SIGINT and SIGTERM held (pending, not lost) while the pool may start worker processes: a
-    Ctrl-C to the process group would otherwise hit a worker still importing (a traceback on
-    stderr), and an interrupt inside ``Process.start`` could leave a worker the pool does not
-    know. The parent's handlers run as soon as the block ends."""
+    """SIGINT, SIGTERM and SIGHUP held (pending, not lost) while the pool may start worker
+    processes: an interrupt inside ``Process.start`` could leave a worker the pool does not know,
+    or one that never gets its start-up data (a traceback on stderr). The parent's handlers run
+    as soon as the block ends (``interrupts.deferred``). The signals are also blocked in the main
+    thread, whose mask a new worker inherits: a Ctrl-C to the process group cannot hit a worker
+    still importing; it unblocks them in its initializer (``_pool_worker_init``)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, _STARTUP_SIGNALS)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+    with interrupts.deferred():
+        previous = signal.pthread_sigmask(signal.SIG_BLOCK, _STARTUP_SIGNALS)
+        try:
+            yield
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
-def _pool_worker_init():
-    # Ctrl-C reaches the whole process group: the parent handles it and stops the pool. The
-    # signals the parent held while starting this worker are then discarded (SIGINT, ignored) or
-    # take their default action (SIGTERM: the parent's terminate()).
+def _exit_with_parent(parent: int) -> None:
+    """Makes this worker die with its parent, however the parent ends (SIGKILL included): on
+    Linux the kernel kills it (``PR_SET_PDEATHSIG``), and everywhere a daemon thread exits the
+    process once its parent is gone (it is then reparented, ``getppid`` changes)."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(Exception):
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent:  # the parent died before the line above
+        os._exit(1)
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(_PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="drake-ibvs-parent-watch", daemon=True).start()
+
+
+def _pool_worker_init(parent: int | None = None, max_steps: int | None = None):
+    """The initializer of a pool worker (``local_pool``).
+
+    Ctrl-C and a terminal's hang-up reach the whole process group: the parent handles them and
+    stops the pool, so the worker ignores SIGINT and SIGHUP; SIGTERM keeps its default action
+    (the parent's ``terminate()``). The signals the parent held while starting this worker are
+    then discarded (ignored) or take that action. The worker dies with its parent (``parent``:
+    its pid), and validates with the parent's step cap (``max_steps``: ``LIMITS.max_steps``,
+    which ``drake-ibvs sweep --max-steps`` lifts).
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    if parent is not None:
+        _exit_with_parent(parent)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _STARTUP_SIGNALS)
+    if max_steps is not None:
+        LIMITS.max_steps = int(max_steps)
     from drake_ibvs.batch import tune_allocator
 
     tune_allocator()
 
 
 def local_pool(workers: int) -> concurrent.futures.ProcessPoolExecutor:
-    """The local process pool of sweeps and studies (spawned workers that ignore SIGINT: the
-    parent handles it). It remembers the children that existed before it, so that ``_stop_pool``
-    can find a worker an interrupt caught while the pool was still starting it."""
+    """The local process pool of sweeps and studies (spawned workers that ignore SIGINT and
+    SIGHUP, the parent handles them, and die with the parent; ``_pool_worker_init``). It
+    remembers the children that existed before it, so that ``_stop_pool`` can find a worker an
+    interrupt caught while the pool was still starting it."""
     pool = concurrent.futures.ProcessPoolExecutor(
         max_workers=workers,
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_pool_worker_init,
+        initargs=(os.getpid(), LIMITS.max_steps),
     )
     pool._children_before = set(multiprocessing.active_children())
     return pool

@@ -1,126 +1,195 @@
-"""SIGINT (Ctrl-C, to the process group) and SIGTERM (to the command alone) stop ``sweep`` and
-``analyse`` within seconds: no worker process or resource tracker survives (checked by pid), what
-finished is saved marked ``"complete": false``, one line on stderr, exit status 130 / 143.
+"""The pool's workers under every signal: SIGINT (Ctrl-C, to the process group), SIGTERM and SIGHUP
+(to the command alone) stop ``sweep`` and ``analyse`` within seconds: no worker process or
+resource tracker survives (checked by pid), what finished is saved marked ``"complete": false``,
+one line on stderr, exit status 130 / 143 / 129. A worker killed (SIGKILL) ends the command in one
+line (exit 1), its other workers gone; the command killed (SIGKILL, no handler can run) takes its
+workers with it (they notice their parent's death), and the next command into the folder removes
+its temporary folder. A sweep on a Dask cluster stops the cluster's work for it.
 
 Each command runs in its own process group (a session) with SIGINT reset to its default: a child
-of a non-interactive shell's background job would inherit it ignored (DRAKE_NOTES).
+of a non-interactive shell's background job would inherit it ignored (DRAKE_NOTES). The tests
+poll for states (workers started, a chunk finished: the progress bar) instead of sleeping.
 """
 
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import pytest
+from faultlib import (
+    Command,
+    assert_gone,
+    descendants,
+    fault_case,
+    leftovers,
+    slowness,
+    tally_text,
+    visible,
+    wait_for,
+)
 
 psutil = pytest.importorskip("psutil")
 
-ROOT = Path(__file__).resolve().parents[2]
+SWEEP = ["sweep", "paper-case2", "--slice", "random", "--samples", "4000", "--workers", "2"]
+SWEEP += ["--batch", "40", "--sensor", "off", "--progress"]
+CODES = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGHUP: 129}
 
 
-def start(args, tmp_path):
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    return subprocess.Popen(
-        [sys.executable, "-m", "drake_ibvs", *args],
-        cwd=tmp_path,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+@pytest.fixture(scope="module", autouse=True)
+def report_tally():
+    yield
+    print(tally_text("pool interrupts"))
+
+
+def workers_of(process, count=3, seconds=120.0):
+    """The command's descendants once ``count`` of them exist (the pool's two workers and the
+    resource tracker)."""
+    return wait_for(
+        lambda: (lambda c: c if len(c) >= count else None)(descendants(process.pid)),
+        seconds,
+        "the workers",
+        process,
     )
 
 
-def wait_for_workers(process, count, timeout=120.0):
-    """The command's descendants once ``count`` of them exist (the pool's workers and the
-    resource tracker), after they have had time to finish a chunk or two."""
-    parent = psutil.Process(process.pid)
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        assert process.poll() is None, process.communicate()
-        children = parent.children(recursive=True)
-        if len(children) >= count:
-            return children
-        time.sleep(0.2)
-    raise AssertionError("the workers did not start")
+def pool_workers(children):
+    return [c for c in children if "spawn_main" in " ".join(c.cmdline())]
 
 
-def assert_gone(children, timeout=10.0):
-    deadline = time.monotonic() + timeout
-    alive = children
-    while time.monotonic() < deadline:
-        alive = [c for c in alive if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
-        if not alive:
-            return
-        time.sleep(0.2)
-    raise AssertionError(f"left running: {[(c.pid, c.cmdline()) for c in alive]}")
+def signalled(process, signum, to_group):
+    sent = time.monotonic()
+    if to_group:
+        os.killpg(process.pid, signum)
+    else:
+        process.send_signal(signum)
+    code = process.finish(60)
+    assert time.monotonic() - sent < 10.0 * slowness(), "the command took too long to stop"
+    return code
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize(
-    "signum, to_group, code",
-    [(signal.SIGINT, True, 130), (signal.SIGTERM, False, 143)],
-    ids=["sigint-to-group", "sigterm-to-command"],
-)
-def test_an_interrupted_sweep_stops_its_workers_and_saves_what_finished(
-    tmp_path, signum, to_group, code
-):
-    out = tmp_path / "sweep"
-    args = ["sweep", "paper-case2", "--slice", "random", "--samples", "4000", "--workers", "2"]
-    process = start([*args, "--batch", "40", "--sensor", "off", "--out", str(out)], tmp_path)
-    try:
-        children = wait_for_workers(process, 3)  # two workers and the resource tracker
-        time.sleep(8.0)  # a few chunks finish
-        sent = time.monotonic()
-        if to_group:
-            os.killpg(process.pid, signum)
-        else:
-            process.send_signal(signum)
-        _, stderr = process.communicate(timeout=30)
-        assert time.monotonic() - sent < 10.0
-    finally:
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGKILL)
-    assert process.returncode == code, stderr
-    lines = [line for line in stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("drake-ibvs: interrupted"), stderr
-    assert_gone(children)
-    meta = json.loads((out / "sweep.json").read_text())
-    assert meta["complete"] is False
-    assert 0 < meta["num_runs"] < 3 * 4000
-    assert meta["counts"]["stereo"]["unbounded"]["not_run"] > 0
+def one_interrupted_line(process, code, signum):
+    assert code == CODES[signum], process.err
+    lines = process.tool_lines()
+    name = signal.Signals(signum).name
+    assert len(lines) == 1 and lines[0].startswith(f"drake-ibvs: interrupted ({name})"), lines
+    assert "Traceback" not in process.err, process.err
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    "signum, to_group, code",
-    [(signal.SIGINT, True, 130), (signal.SIGTERM, False, 143)],
+    "signum, to_group",
+    [(signal.SIGINT, True), (signal.SIGTERM, False), (signal.SIGHUP, False)],
+    ids=["sigint-to-group", "sigterm-to-command", "sighup-to-the-parent-alone"],
+)
+def test_an_interrupted_sweep_stops_its_workers_and_saves_what_finished(tmp_path, signum, to_group):
+    with fault_case(f"sweep: {signal.Signals(signum).name}"):
+        out = tmp_path / "sweep"
+        process = Command([*SWEEP, "--out", out], cwd=tmp_path)
+        try:
+            children = workers_of(process)
+            wait_for(process.finished_runs, 120, "a finished chunk", process)
+            code = signalled(process, signum, to_group)
+        finally:
+            if process.poll() is None:
+                process.kill_group()
+        one_interrupted_line(process, code, signum)
+        assert_gone(children)
+        meta = json.loads((out / "sweep.json").read_text())
+        assert meta["complete"] is False
+        assert 0 < meta["num_runs"] < 3 * 4000
+        assert meta["counts"]["stereo"]["unbounded"]["not_run"] > 0
+        assert not leftovers(tmp_path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "signum, to_group",
+    [(signal.SIGINT, True), (signal.SIGTERM, False)],
     ids=["sigint-to-group", "sigterm-to-command"],
 )
-def test_an_interrupted_analysis_stops_its_workers(tmp_path, signum, to_group, code):
-    out = tmp_path / "analysis"
-    args = ["analyse", "--grid", "9", "--samples", "400", "--quick", "--workers", "2"]
-    process = start([*args, "--out", str(out)], tmp_path)
-    try:
-        children = wait_for_workers(process, 3, timeout=300.0)
-        time.sleep(2.0)
-        sent = time.monotonic()
-        if to_group:
-            os.killpg(process.pid, signum)
-        else:
-            process.send_signal(signum)
-        _, stderr = process.communicate(timeout=30)
-        assert time.monotonic() - sent < 10.0
-    finally:
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGKILL)
-    assert process.returncode == code, stderr
-    lines = [line for line in stderr.splitlines() if line.startswith("drake-ibvs:")]
-    assert len(lines) == 1 and lines[0].startswith("drake-ibvs: interrupted"), stderr
-    assert_gone(children)
-    assert json.loads((out / "analysis.json").read_text())["complete"] is False
+def test_an_interrupted_analysis_stops_its_workers(tmp_path, signum, to_group):
+    with fault_case(f"analyse: {signal.Signals(signum).name}"):
+        out = tmp_path / "analysis"
+        args = ["analyse", "--grid", "9", "--samples", "400", "--quick", "--workers", "2"]
+        process = Command([*args, "--out", out], cwd=tmp_path)
+        try:
+            children = workers_of(process, seconds=300.0)
+            code = signalled(process, signum, to_group)
+        finally:
+            if process.poll() is None:
+                process.kill_group()
+        one_interrupted_line(process, code, signum)
+        assert_gone(children)
+        assert json.loads((out / "analysis.json").read_text())["complete"] is False
+        assert not leftovers(tmp_path) and "report.md" not in visible(out)
+
+
+@pytest.mark.slow
+def test_a_killed_worker_ends_the_sweep_in_one_line_with_no_process_left(tmp_path):
+    with fault_case("sweep: a worker killed"):
+        out = tmp_path / "sweep"
+        process = Command([*SWEEP, "--out", out], cwd=tmp_path)
+        try:
+            children = workers_of(process)
+            os.kill(pool_workers(children)[0].pid, signal.SIGKILL)
+            code = process.finish(60)
+        finally:
+            if process.poll() is None:
+                process.kill_group()
+        assert code == 1, process.err
+        assert process.tool_lines() == [
+            "drake-ibvs: error: a worker process died (killed, or out of memory); nothing saved"
+        ]
+        assert_gone(children)
+        assert not leftovers(tmp_path) and not out.exists()  # the folder it made: gone
+
+
+@pytest.mark.slow
+def test_the_workers_die_with_a_killed_parent_and_the_next_command_cleans_up(tmp_path):
+    from drake_ibvs.cli import main
+
+    with fault_case("sweep: the parent killed"):
+        out = tmp_path / "sweep"
+        process = Command([*SWEEP, "--out", out], cwd=tmp_path)
+        try:
+            children = workers_of(process)
+            process.send_signal(signal.SIGKILL)  # no handler runs: the workers must notice
+            assert process.finish(30) == -signal.SIGKILL
+        finally:
+            if process.poll() is None:
+                process.kill_group()
+        assert_gone(children)
+        assert leftovers(tmp_path)  # the killed command's temporary folder, recorded in its lock
+        assert main(["linearize", "paper-case2", "-q", "--out", str(out)]) == 0
+        assert not leftovers(tmp_path) and visible(out) == {"linearization.json"}
+
+
+@pytest.mark.slow
+def test_an_interrupted_sweep_on_dask_stops_the_clusters_work(tmp_path):
+    distributed = pytest.importorskip("distributed")
+
+    with fault_case("sweep: Dask"):
+        with distributed.LocalCluster(
+            n_workers=1,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+        ) as cluster:
+            out = tmp_path / "sweep"
+            args = [*SWEEP[:6], "--batch", "20", "--sensor", "off", "--progress"]
+            process = Command(
+                [*args, "--scheduler", cluster.scheduler_address, "--out", out], cwd=tmp_path
+            )
+            try:
+                wait_for(process.finished_runs, 120, "a finished chunk", process)
+                code = signalled(process, signal.SIGINT, True)
+            finally:
+                if process.poll() is None:
+                    process.kill_group()
+            one_interrupted_line(process, code, signal.SIGINT)
+            assert json.loads((out / "sweep.json").read_text())["complete"] is False
+            # The scheduler forgets the sweep's chunks once its client has gone.
+            wait_for(lambda: not cluster.scheduler.tasks, 30, "the cluster to drop the chunks")
+        assert not leftovers(tmp_path)
