@@ -1014,7 +1014,5 @@ def _failed(error: BaseException, args, session) -> int:
     return EXIT_INTERNAL_ERROR
 
 
-if __name__ == "__main__":
-    from drake_ibvs.entry import main as entry_main
-
-    sys.exit(entry_main())
+if __name__ == "__main__":  # the documented entry points are drake-ibvs and python -m drake_ibvs
+    sys.exit(main())

@@ -91,7 +91,7 @@ def test_cli_bad_scenario_exits_2_with_one_line_naming_the_field(
         [
             sys.executable,
             "-m",
-            "drake_ibvs.cli",
+            "drake_ibvs",
             "simulate",
             str(scenario),
             "--out",
