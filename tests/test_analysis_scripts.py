@@ -16,6 +16,7 @@ SCRIPTS = (
     "basins.py",
     "basins_6d.py",
     "benchmark.py",
+    "certify.py",
 )
 
 
