@@ -1,6 +1,6 @@
 """The command line's numeric options, checked from one table (``RANGES``).
 
-``drake-ibvs sweep`` and ``analyse`` check every count and factor here before any work (exit 2,
+``drake-ibvs sweep``, ``analyse`` and ``certify`` check every count and factor here before any work (exit 2,
 one line naming the option); a script that passes the same values to the API can check them with
 ``check`` (``check("workers", n)``), the same rule and the same message. Scenario values have
 their own table, ``drake_ibvs.scenarios.RANGES``. Only the standard library is imported.
@@ -20,6 +20,8 @@ RANGES = {
     "focal_factor": (1e-3, 1e3, float, "assumed f / true f"),
     "baseline_factor": (1e-3, 1e3, float, "assumed d / true d"),
     "max_steps": (1, 10**12, int, "the cap on control steps"),
+    "time_budget": (1.0, 86_400.0, float, "the certificate's search budget (s)"),
+    "check_samples": (0, 1_000_000, int, "sampled starts inside a certified set"),
 }
 
 

@@ -6,6 +6,7 @@
   drake-ibvs reproduce            the paper's cases and experiment, figures and report.md
   drake-ibvs analyse              stability analysis: poles, gain limits, eq. 18, basins
   drake-ibvs sweep SCENARIO       one basin-of-attraction sweep
+  drake-ibvs certify SCENARIO     a certified region of attraction: certificate.json, figures
   drake-ibvs scenarios            the built-in scenarios
 
 SCENARIO is a built-in name (drake-ibvs scenarios lists them) or a YAML file; --set KEY=VALUE
@@ -33,6 +34,7 @@ import re
 import socket
 import stat
 import sys
+import time
 from pathlib import Path
 
 from drake_ibvs import arguments, files, interrupts
@@ -737,6 +739,91 @@ def cmd_analyse(args, console, session):
     )
 
 
+def cmd_certify(args, console, session):
+    from drake_ibvs.reporting.certificate_figures import certificate_slice_figure
+    from drake_ibvs.reporting.plotting import figure_path, save_figure
+    from drake_ibvs.reporting.records import write_text_atomically
+    from drake_ibvs.stability import certify_checks, certify_document
+    from drake_ibvs.stability.certify import certify, check_supported
+
+    _check_arguments(args, "time_budget", "check_samples", "workers", "grid")
+    if args.degree != 2:
+        raise ArgumentError(
+            "--degree",
+            f"only 2 (a quadratic V) is certified (got {args.degree}): a polynomial V of higher "
+            "degree has no validated check here yet",
+        )
+    scenario = _load(args)
+    try:
+        check_supported(scenario)
+    except ValueError as e:
+        field, _, message = str(e).partition(": ")
+        raise ScenarioError(field, message) from None
+    out = session.claim(
+        _path(args.out, "--out")
+        or Path(f"out/certify-{scenario.name}-{scenario.controller.jacobian}"),
+        "--out",
+        "certify",
+    )
+    workers = args.workers or min(2, os.cpu_count() or 1)
+    last = [0.0]
+
+    def searching(rho, checked, pending):
+        now = time.monotonic()
+        if now - last[0] >= 5.0:
+            last[0] = now
+            console.progress(f"certify: rho {rho:.4g}, {checked} boxes checked, {pending} pending")
+
+    console.progress(
+        f"certify: {scenario.name} [{scenario.controller.jacobian}], budget {args.time_budget:g} s"
+    )
+    try:
+        certificate = certify(
+            scenario, time_budget_s=args.time_budget, workers=workers, progress=searching
+        )
+    except Exception as error:  # the proof's own failure: a status, not a traceback
+        if isinstance(error, (ScenarioError, OSError)):
+            raise
+        data = certify_document.failed_document(scenario, error)
+        write_text_atomically(out.staging / "certificate.json", json.dumps(data, indent=2) + "\n")
+        out.commit()
+        console.result(
+            f"{scenario.name} [{scenario.controller.jacobian}]: solver_failed "
+            f"({data['solver']['status']}); wrote {out.path / 'certificate.json'}"
+        )
+        return
+    checks = {}
+    console.progress(f"certify: {args.check_samples} runs from inside the certified set")
+    checks["inside"] = certify_checks.check_inside(
+        certificate, scenario, args.check_samples, workers=workers
+    )
+    figures = []
+    slices = []
+    for name in args.slices or certify_checks.slices_for(certificate):
+        console.progress(f"certify: the {name} slice ({2 * args.grid**2} runs)")
+        check = certify_checks.slice_check(
+            certificate, scenario, name, grid=args.grid, workers=workers
+        )
+        slices.append(check.to_dict())
+        path = figure_path(out.staging, f"certificate_{name}", args.format)
+        save_figure(certificate_slice_figure(check, certificate), path)
+        figures.append(path.name)
+    checks["slices"] = slices
+    data = certify_document.document(certificate, checks)
+    text = json.dumps(data, indent=2, allow_nan=False) + "\n"
+    write_text_atomically(out.staging / "certificate.json", text)
+    out.commit()
+    inside = checks["inside"]
+    console.result(
+        f"{scenario.name} [{scenario.controller.jacobian}, {scenario.robot}]: {data['status']}, "
+        f"rho {certificate.rho:.4g} ({certificate.limited_by}; {certificate.boxes_checked} boxes, "
+        f"{certificate.wall_time_s:.0f} s): translation {certificate.translation_radius_m:.4g} m, "
+        f"rotation {certificate.rotation_radius_deg:.3g} deg; {inside['samples']} runs from "
+        f"inside: {inside['failed']} failed, {inside['not_decreasing']} without V decreasing; "
+        f"wrote {out.path / 'certificate.json'}, {', '.join(figures)}"
+    )
+
+
 def cmd_scenarios(args, console, session):
     for name in builtin_scenarios():
         console.result(f"{name:<26} {load_scenario(name).description}")
@@ -769,6 +856,9 @@ def _add_scenario_arguments(p, jacobian=True):
         f"{arguments.range_text('max_steps')})",
     )
 
+
+# basins.ALL_SLICES' names (a test pins them equal), here so that --help imports no basins.
+SLICE_NAMES = ("depth_roll", "lateral_tilt", "planar", "height_yaw")
 
 # plotting.FORMATS (a test pins them equal), here so that --help imports no plotting.
 FIGURE_FORMATS = ("png", "svg", "pdf")
@@ -928,6 +1018,46 @@ def make_parser():
     )
     _add_format_argument(p)
     p.set_defaults(func=cmd_analyse)
+
+    p = sub.add_parser(
+        "certify",
+        parents=[common],
+        help="a certified region of attraction of the goal (a Lyapunov function and its level)",
+    )
+    _add_scenario_arguments(p)
+    p.add_argument(
+        "--degree", type=int, default=2, help="the Lyapunov function's degree (2: quadratic)"
+    )
+    p.add_argument(
+        "--time-budget",
+        type=float,
+        default=300.0,
+        help=_ranged("the proof's search budget (s); rho is what it proved by then", "time_budget"),
+    )
+    p.add_argument(
+        "--check-samples",
+        type=int,
+        default=10_000,
+        help=_ranged("runs from random starts inside the certified set", "check_samples"),
+    )
+    p.add_argument(
+        "--slices",
+        nargs="+",
+        choices=list(SLICE_NAMES),
+        help="the slices drawn (default: depth_roll lateral_tilt; planar height_yaw for a SCARA)",
+    )
+    p.add_argument(
+        "--grid", type=int, default=21, help=_ranged("runs per axis of each slice figure", "grid")
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help=f"processes (default: up to 2; {arguments.range_text('workers')})",
+    )
+    p.add_argument("--out", help="output folder (default: out/certify-SCENARIO-JACOBIAN)")
+    _add_format_argument(p)
+    p.set_defaults(func=cmd_certify)
 
     p = sub.add_parser("scenarios", parents=[common], help="list the built-in scenarios")
     p.set_defaults(func=cmd_scenarios)
