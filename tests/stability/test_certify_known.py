@@ -52,7 +52,6 @@ class ConstrainedLinear:
         self.A_z, self.c, self.dim = A_z, c, len(c)
 
     def step(self, z):
-        n = z.shape[0]
         rows = [sum(self.A_z[i, j] * z[:, j] for j in range(self.dim)) for i in range(self.dim)]
         inside = value(sum(self.c[j] * z[:, j] for j in range(self.dim))).hi < 1.0
         reasons = np.where(inside, "", "outside the half-plane")
