@@ -641,8 +641,7 @@ def cmd_sweep(args, console, session):
             names = [p.name for p in save_sweep(result, out.staging)]
             # The base scenario, every default filled in: `drake-ibvs sweep DIR/scenario.yaml`.
             names.append(write_scenario_yaml(scenario, out.staging / "scenario.yaml").name)
-            if not spec.is_random:
-                names.append(plot_sweep(result, out.staging / f"sweep.{args.format}").name)
+            names.append(plot_sweep(result, out.staging / f"sweep.{args.format}").name)
             out.commit()
     finally:
         if client is not None:
@@ -694,7 +693,9 @@ def cmd_analyse(args, console, session):
     from drake_ibvs.reporting.stability_report import analyse
     from drake_ibvs.stability.basins import SweepInterrupted, save_sweep, terminate_as_exception
 
-    _check_arguments(args, "grid", "samples", "workers", "samples_6d", "samples_6d_noisy")
+    _check_arguments(
+        args, "grid", "samples", "workers", "samples_6d", "samples_6d_noisy", "time_budget"
+    )
     out = session.claim(_path(args.out, "--out") or Path("out/analysis"), "--out", "analyse")
 
     def stopped(signum, sweep=None):
@@ -723,6 +724,7 @@ def cmd_analyse(args, console, session):
                 samples_6d=args.samples_6d,
                 figure_format=args.format,
                 samples_6d_noisy=args.samples_6d_noisy,
+                certify_budget_s=args.time_budget,
             )
     except SweepInterrupted as e:
         raise stopped(e.signum, e.result) from None
@@ -772,7 +774,9 @@ def cmd_certify(args, console, session):
         now = time.monotonic()
         if now - last[0] >= 5.0:
             last[0] = now
-            console.progress(f"certify: rho {rho:.4g}, {checked} boxes checked, {pending} pending")
+            console.progress(
+                f"certify: searching below level {rho:.4g}: {checked} boxes checked, {pending} pending"
+            )
 
     console.progress(
         f"certify: {scenario.name} [{scenario.controller.jacobian}], budget {args.time_budget:g} s"
@@ -1015,6 +1019,13 @@ def make_parser():
         default=None,
         help="feasible random starts per law (stereo, mono_desired, mono_estimated) of the 6-D "
         "basin study with the paper's 10 um image noise (default 10000; 200 with --quick)",
+    )
+    p.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        help="the search budget of each certified region of attraction (s; default 120, 5 with "
+        f"--quick; {arguments.range_text('time_budget')})",
     )
     _add_format_argument(p)
     p.set_defaults(func=cmd_analyse)

@@ -56,6 +56,7 @@ MAX_DEPTH = 4  # subfolders of subfolders: the deepest drake-ibvs writes is 1
 # Renamed last, removed first: their presence marks a complete result.
 COMPLETION_MARKERS = (
     "linearization.json",
+    "certificate.json",
     "sweep.json",
     "reproduce.json",
     "analysis.json",
@@ -74,6 +75,7 @@ FILE_NAMES = {
     "a run's files": rf"scenario\.yaml|trajectory\.csv|summary\.json|(?:{_RUN_FIGURES}){_FIGURE}",
     "a comparison's figures": rf"{_NAME}_(?:errors|image_trajectories|error_norms){_FIGURE}",
     "a linearisation": r"linearization\.json",
+    "a certificate": rf"certificate\.json|certificate_[a-z0-9_]+{_FIGURE}",
     "a sweep's files": r"(?:sweep|sweep_[a-z0-9_]+|interrupted_sweep)\.(?:csv|npz|json|png|svg|pdf)",
     "the reports": r"report\.md|reproduce\.json|analysis\.json|basins_6d(?:_noisy)?\.json",
     "the analysis's figures": rf"(?:{_ANALYSIS_FIGURES}){_FIGURE}",

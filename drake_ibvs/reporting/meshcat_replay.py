@@ -2,8 +2,10 @@
 
 Every run shows the target (its board and discs), the camera frame C (a triad and the two camera
 centres) moving along its logged path (a line), the goal camera frame, and opens on a view framed
-on all of them (``Meshcat.SetCameraPose``). A SCARA run shows the arm too, replayed from its
-logged joints (a ``MeshcatVisualizer`` of the plant); a free-camera run shows the camera alone.
+on all of them (``Meshcat.SetCameraPose``; ``framed_view``: the target's discs face the viewer,
+the whole arm in view), without Meshcat's metre-long world axes. A SCARA run shows the arm too,
+replayed from its logged joints (a ``MeshcatVisualizer`` of the plant); a free-camera run shows
+the camera alone.
 
 Meshcat listens on localhost only (``MeshcatParams(host="localhost")``): never on all interfaces.
 The recording holds one frame per control sample; ``StaticHtml`` makes it a standalone file that
@@ -44,7 +46,6 @@ CAMERA = "/ibvs/camera"
 CAMERA_PATH = "/ibvs/camera_path"
 GOAL = "/ibvs/goal"
 TARGET = "/ibvs/target"
-VIEW_DIRECTION = np.array([1.0, -1.6, 1.0])  # from the scene towards the viewer, in W
 
 
 def _target_shapes(result: Result):
@@ -111,22 +112,92 @@ def camera_positions(result: Result) -> np.ndarray:
     return result.x_WC[:, 4:]
 
 
-def framed_view(result: Result) -> tuple:
-    """(camera position, target position) in W (m) of a view that holds the target, the camera's
-    path, its goal and (for a SCARA) the arm's base: it looks at the centre of their bounding box
-    from ``VIEW_DIRECTION``, far enough for a 75 deg field of view (Meshcat's default)."""
+def scene_points(result: Result) -> np.ndarray:
+    """(k, 3) points in W (m) the view must hold: the target's points, the camera's path, its
+    goal and, for a SCARA, the corners of every visual geometry's bounding box at every tenth
+    logged joint position (the column and the links whole, not only the head)."""
     X_WO = result.X_WO
     goal = X_WO @ result.scenario.X_CO_desired.inverse()
     points = [X_WO.multiply(result.scenario.p_OP.T).T, camera_positions(result)]
     points.append(goal.translation()[None, :])
     if result.joint_positions is not None:
-        points.append(np.zeros((1, 3)))  # the SCARA's base is W's origin
-    points = np.vstack(points)
+        points.append(_arm_corners(result.joint_positions[:: max(len(result.times) // 10, 1)]))
+    return np.vstack(points)
+
+
+def _box_corners(half) -> np.ndarray:
+    return np.array(np.meshgrid(*[[-h, h] for h in half])).reshape(3, -1).T
+
+
+def _arm_corners(qs) -> np.ndarray:
+    """The corners of the SCARA's visual geometries' bounding boxes in W at joints qs (k, 4)."""
+    builder = DiagramBuilder()
+    plant, scene_graph = scara.make_scara_plant(0.0, builder=builder)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyContextFromRoot(context)
+    inspector = scene_graph.model_inspector()
+    local = []  # (body, corners in the body frame)
+    for g in inspector.GetAllGeometryIds(Role.kIllustration):
+        shape = inspector.GetShape(g)
+        if isinstance(shape, Box):
+            half = np.array([shape.width(), shape.depth(), shape.height()]) / 2
+        elif isinstance(shape, Cylinder):
+            half = np.array([shape.radius(), shape.radius(), shape.length() / 2])
+        elif isinstance(shape, Sphere):
+            half = np.full(3, shape.radius())
+        else:  # a mesh: its frame's origin only
+            half = np.zeros(3)
+        body = plant.GetBodyFromFrameId(inspector.GetFrameId(g))
+        corners = inspector.GetPoseInFrame(g).multiply(_box_corners(half).T).T
+        local.append((body, corners))
+    out = []
+    for q in qs:
+        plant.SetPositions(plant_context, q)
+        for body, corners in local:
+            out.append(plant.EvalBodyPoseInWorld(plant_context, body).multiply(corners.T).T)
+    return np.vstack(out)
+
+
+def view_direction(result: Result) -> np.ndarray:
+    """The unit vector from the scene towards the viewer, in W: from the target towards the
+    camera's start, turned further onto the side the target's discs face (-z_O: the cameras'
+    side), so the discs are seen face-on rather than edge-on; tilted off W's vertical, Meshcat's
+    up axis, where it would be parallel to it."""
+    X_WO = result.X_WO
+    facing = -X_WO.rotation().matrix()[:, 2]
+    centre = X_WO.multiply(result.scenario.p_OP.mean(axis=0))
+    towards_start = camera_positions(result)[0] - centre
+    towards_start = towards_start / max(np.linalg.norm(towards_start), 1e-9)
+    direction = towards_start + 0.5 * facing
+    direction = direction / np.linalg.norm(direction)
+    if abs(direction[2]) > 0.9:  # near vertical: lean it sideways so "up" stays defined
+        direction = direction + 0.6 * np.array([1.0, -0.6, 0.0]) / np.hypot(1.0, 0.6)
+        direction = direction / np.linalg.norm(direction)
+    return direction
+
+
+FIELD_OF_VIEW_DEG = 75.0  # Meshcat's default camera (vertical)
+VIEW_MARGIN = 0.8  # every scene point within this fraction of the half field of view
+
+
+def framed_view(result: Result) -> tuple:
+    """(camera position, target position) in W (m) of a view that holds ``scene_points``: it
+    looks at the centre of their bounding box from ``view_direction``, at the nearest distance
+    that keeps every point within ``VIEW_MARGIN`` of the half field of view."""
+    points = scene_points(result)
     low, high = points.min(axis=0), points.max(axis=0)
     centre = (low + high) / 2
     radius = max(float(np.linalg.norm(high - low)) / 2, 0.1)
-    distance = 1.3 * radius / np.sin(np.radians(75.0) / 2)
-    direction = VIEW_DIRECTION / np.linalg.norm(VIEW_DIRECTION)
+    direction = view_direction(result)
+    limit = np.cos(np.radians(VIEW_MARGIN * FIELD_OF_VIEW_DEG / 2))
+    distance = radius
+    for _ in range(200):  # grows by 5 % until every point is in view
+        camera = centre + distance * direction
+        rays = points - camera
+        if np.min(rays @ -direction / np.linalg.norm(rays, axis=1)) > limit:
+            break
+        distance *= 1.05
     return centre + distance * direction, centre
 
 
@@ -194,6 +265,8 @@ def record_html(result: Result, path: Path, meshcat: Meshcat | None = None) -> P
     meshcat.SetTransform(GOAL, goal)
     camera, target = framed_view(result)
     meshcat.SetCameraPose(camera, target)
+    # Meshcat's world axes are a metre long: they dwarf a scene of a few decimetres.
+    meshcat.SetProperty("/Axes", "visible", False)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     return write_text_atomically(path, meshcat.StaticHtml())

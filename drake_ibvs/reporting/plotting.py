@@ -16,9 +16,11 @@ sweep, analyse).
 
 import dataclasses
 import functools
+import textwrap
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 import numpy as np
 from cycler import cycler
 from matplotlib.colors import BoundaryNorm, ListedColormap
@@ -32,7 +34,7 @@ from drake_ibvs.loop import error_floor
 from drake_ibvs.reporting import derived
 from drake_ibvs.reporting.records import write_atomically
 from drake_ibvs.simulation import Result, convergence_threshold
-from drake_ibvs.stability.basins import ALL_SLICES, SweepResult
+from drake_ibvs.stability.basins import ALL_SLICES, NOT_RUN, SweepResult
 
 MM = 1e3
 
@@ -348,11 +350,26 @@ def plot_pose(ax_p, ax_r, result: Result):
 def plot_jacobian_condition(ax, result: Result, label: str | None = None):
     """The condition number of the image Jacobian the law inverted at each sample
     (``derived.jacobian_condition_numbers``), log scale."""
-    ax.semilogy(result.times, derived.jacobian_condition_numbers(result), label=label)
+    kappa = derived.jacobian_condition_numbers(result)
+    ax.semilogy(result.times, kappa, label=label)
+    _sparse_log_ticks(ax, kappa)
     columns = derived.twist_columns(result)
     which = "J" if len(columns) == 6 else "J S"
     ax.set_xlabel("$t$ (s)")
     ax.set_ylabel(rf"$\kappa({which}) = \sigma_{{max}} / \sigma_{{min}}$")
+
+
+def _sparse_log_ticks(ax, values):
+    """Log-axis ticks that never crowd: over less than two decades matplotlib labels the minor
+    ticks (2, 3, ..., 9 x 10^k) and they overlap; label 1, 2 and 5 x 10^k only, the rest
+    unlabelled."""
+    finite = np.asarray(values, dtype=float)
+    finite = finite[np.isfinite(finite) & (finite > 0)]
+    if finite.size and finite.max() / finite.min() < 100.0:
+        ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(base=10.0, subs=(1.0, 2.0, 5.0)))
+        ax.yaxis.set_major_formatter(matplotlib.ticker.LogFormatterSciNotation(labelOnlyBase=False))
+        ax.yaxis.set_minor_locator(matplotlib.ticker.LogLocator(base=10.0, subs="auto"))
+        ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
 
 
 JOINT_NAMES = ("shoulder", "elbow", "quill", "wrist")  # models/scara.urdf, q order
@@ -383,9 +400,14 @@ def plot_joints(axes, result: Result):
             ax.legend()
 
 
+# The camera frames' axes, colour-blind safe (Okabe-Ito) and named as the legend names them.
+TRIAD_COLOURS = (("x", "#D55E00", "vermillion"), ("y", "#009E73", "bluish green"),
+                 ("z", "#0072B2", "blue"))  # fmt: skip
+
+
 def _triad(ax, X, length, label=None):
     origin = X.translation()
-    for i, colour in enumerate(("#D55E00", "#009E73", "#0072B2")):  # x, y, z: red, green, blue
+    for i, (_, colour, _) in enumerate(TRIAD_COLOURS):
         tip = origin + length * X.rotation().matrix()[:, i]
         ax.plot(*np.column_stack([origin, tip]), color=colour, lw=1.6)
     if label:
@@ -394,7 +416,8 @@ def _triad(ax, X, length, label=None):
 
 def plot_camera_path(ax, result: Result):
     """The camera's path in the object frame O (3-D axes), the target points, and the camera
-    frames at the start and at the goal (x red, y green, z blue)."""
+    frames at the start and at the goal (``TRIAD_COLOURS``: x vermillion, y bluish green, z
+    blue; the legend says so)."""
     p_OC = result.p_OC
     p_OP = result.scenario.p_OP
     X_start, X_goal = result.X_OC(0), result.scenario.X_CO_desired.inverse()
@@ -416,7 +439,11 @@ def plot_camera_path(ax, result: Result):
     ax.set_xlabel("$x_O$ (m)")
     ax.set_ylabel("$y_O$ (m)")
     ax.set_zlabel("$z_O$ (m)")
-    ax.legend(loc="upper left")
+    handles, labels = ax.get_legend_handles_labels()
+    for axis, colour, name in TRIAD_COLOURS:
+        handles.append(Line2D([], [], color=colour, lw=1.6))
+        labels.append(f"camera {axis} axis ({name})")
+    ax.legend(handles, labels, loc="upper left", fontsize=7)
 
 
 def plot_image_trajectories(ax, result: Result, image: str):
@@ -453,7 +480,17 @@ def plot_image_trajectories(ax, result: Result, image: str):
 
 
 def _title(fig, result: Result, what: str):
-    fig.suptitle(f"{result.scenario.name}, {run_label(result)}: {what}")
+    fig.suptitle(wrapped(f"{result.scenario.name}, {run_label(result)}: {what}", fig))
+
+
+def wrapped(text: str, fig: Figure, size: float | None = None) -> str:
+    """``text`` broken into lines that fit the figure's width (a title is never clipped): about
+    0.55 of the font size per character."""
+    size = size or matplotlib.rcParams["figure.titlesize"]
+    if not isinstance(size, (int, float)):
+        size = 10.5
+    width = max(int(fig.get_figwidth() * 72.0 / (0.55 * float(size))), 20)
+    return "\n".join(textwrap.wrap(text, width)) or text
 
 
 def _outer_labels(top_row):
@@ -596,26 +633,46 @@ def write_run_figures(result: Result, out_dir: Path, figure_format: str = "png")
 
 @styled
 def error_norm_comparison_figure(results: list, name: str) -> Figure:
-    """The log error norms of every run in one panel (labels: ``run_labels``), each with its
-    convergence threshold (dotted, in its colour: the tolerance is relative to its initial
-    error)."""
+    """The log error norms of every run in one panel (labels: ``run_labels``) and the convergence
+    thresholds (the tolerance is relative to each run's initial error): one dotted black line per
+    distinct threshold, its legend entry naming the runs it belongs to.
+
+    Runs that coincide (equal Jacobians at rest, say) must all stay visible: each run has its own
+    dash pattern and marker, drawn widest first so that the later, thinner lines show on top.
+    """
     fig = Figure(figsize=(6.0, 3.8), layout="constrained")
     ax = fig.subplots()
-    for i, (result, label) in enumerate(zip(results, run_labels(results), strict=True)):
+    n = len(results)
+    labels = run_labels(results)
+    thresholds = {}
+    for i, (result, label) in enumerate(zip(results, labels, strict=True)):
         plot_error_norm(ax, result, label=f"{label} ({result.status.label})", threshold=False)
+        line = ax.get_lines()[-1]
+        line.set_linestyle(COINCIDENT_DASHES[i % len(COINCIDENT_DASHES)])
+        line.set_linewidth(1.0 + 1.6 * (n - 1 - i) / max(n - 1, 1))
+        line.set_marker(COINCIDENT_MARKERS[i % len(COINCIDENT_MARKERS)])
+        line.set_markevery((i / max(n, 1) / 10.0, 0.1))  # staggered: markers never stack
+        line.set_markerfacecolor("none")
+        line.set_zorder(2.0 + i)
         level = convergence_threshold(
             result.initial_error_norm,
             result.scenario.convergence_tolerance,
             error_floor(result.scenario),
         )
-        ax.axhline(np.log10(level), color=ax.get_lines()[-1].get_color(), ls=":", lw=1.0,
-                   label="_nolegend_" if i else "convergence threshold (dotted)")  # fmt: skip
-    handles, labels = ax.get_legend_handles_labels()
-    order = [k for k, text in enumerate(labels) if not text.startswith("convergence")]
-    order += [k for k, text in enumerate(labels) if text.startswith("convergence")]
-    ax.legend([handles[k] for k in order], [labels[k] for k in order])
+        key = float(np.format_float_positional(np.log10(level), precision=9))
+        thresholds.setdefault(key, []).append(label)
+    for key, owners in thresholds.items():
+        which = "every run" if len(owners) == n else ", ".join(owners)
+        label = "convergence threshold" + ("" if len(thresholds) == 1 else f" ({which})")
+        ax.axhline(key, color="k", ls=":", lw=1.0, label=label, zorder=1.5)
+    ax.legend(fontsize=7)
     ax.set_title(f"{name}: feature error norm, every run")
     return fig
+
+
+# Line styles and markers that keep coinciding runs apart (one per run, in order).
+COINCIDENT_DASHES = ("-", (0, (5, 2)), (0, (1, 1.5)), (0, (6, 2, 1, 2)), (0, (2, 3)))
+COINCIDENT_MARKERS = ("o", "s", "^", "D", "v")
 
 
 @styled
@@ -677,11 +734,13 @@ STATUS_COLOURS = {
 
 @styled
 def plot_sweep(result: SweepResult, path: Path | None = None) -> Path | Figure:
-    """Status maps of a slice sweep: one panel per Jacobian choice and sensor setting. Saved to
-    ``path`` (returned; png, svg or pdf by its suffix) when given, else the figure is returned."""
+    """Status maps of a slice sweep: one panel per Jacobian choice and sensor setting (a random
+    sweep: ``random_sweep_figure``). Saved to ``path`` (returned; png, svg or pdf by its suffix)
+    when given, else the figure is returned."""
     spec = result.spec
     if spec.is_random:
-        raise ValueError("maps are for slice sweeps")
+        fig = random_sweep_figure(result)
+        return fig if path is None else save_figure(fig, path)
     (n0, u0, lo0, hi0), (n1, u1, lo1, hi1) = ALL_SLICES[spec.slice].axes
     codes = [s.value for s in Status]
     colours = [STATUS_COLOURS[s] for s in Status]
@@ -729,3 +788,57 @@ def plot_sweep(result: SweepResult, path: Path | None = None) -> Path | Figure:
     if path is None:
         return fig
     return save_figure(fig, path)
+
+
+RANDOM_SWEEP_BINS = 8  # bins of the initial error's size in a random sweep's figure
+
+
+@styled
+def random_sweep_figure(result: SweepResult) -> Figure:
+    """A random sweep: the fraction of feasible starts that converged against the size of the
+    initial error, its translation |t| (m) and its rotation angle (deg), in equal-width bins,
+    one line per Jacobian choice and sensor setting, with 95 % Wilson intervals (bands)."""
+    from drake_ibvs.stability.basins import wilson_interval
+
+    spec = result.spec
+    errors = [spec.error(p) for p in result.points]
+    sizes = {
+        "translation |t| (m)": np.array([np.linalg.norm(X.translation()) for X in errors]),
+        "rotation angle (deg)": np.degrees([X.rotation().ToAngleAxis().angle() for X in errors]),
+    }
+    fig = Figure(figsize=(7.0, 3.6), layout="constrained")
+    axes = fig.subplots(1, 2, sharey=True)
+    feasible_code, converged_code = int(Status.INFEASIBLE_START), int(Status.CONVERGED)
+    for ax, (name, values) in zip(axes, sizes.items(), strict=True):
+        edges = np.linspace(0.0, float(values.max()) or 1.0, RANDOM_SWEEP_BINS + 1)
+        centres = 0.5 * (edges[:-1] + edges[1:])
+        which = np.clip(np.digitize(values, edges[1:-1]), 0, RANDOM_SWEEP_BINS - 1)
+        for i, (kind, sensor) in enumerate((k, s) for k in spec.jacobians for s in spec.sensors):
+            group = result.groups[(kind, sensor)]
+            status = np.asarray(group["status"])
+            done = status != NOT_RUN
+            feasible = done & (status != feasible_code)
+            fraction, low, high = [], [], []
+            for b in range(RANDOM_SWEEP_BINS):
+                n = int(np.count_nonzero(feasible & (which == b)))
+                x = int(np.count_nonzero(feasible & (which == b) & (status == converged_code)))
+                lo, hi = wilson_interval(x, n) if n else (np.nan, np.nan)
+                fraction.append(x / n if n else np.nan)
+                low.append(lo)
+                high.append(hi)
+            label = f"{kind}, {'finite sensor' if sensor else 'unbounded'}"
+            (line,) = ax.plot(centres, fraction, marker=COINCIDENT_MARKERS[i % 5],
+                              ls=COINCIDENT_DASHES[i % 5], mfc="none", label=label)  # fmt: skip
+            ax.fill_between(centres, low, high, color=line.get_color(), alpha=0.15, lw=0)
+        ax.set_xlabel(f"initial error: {name}")
+        ax.set_ylim(-0.02, 1.02)
+    axes[0].set_ylabel("fraction of feasible starts converged")
+    axes[0].legend(fontsize=7, loc="lower left")
+    fig.suptitle(
+        wrapped(
+            f"{result.scenario}: {spec.slice} sweep, {spec.samples} starts "
+            "(bands: 95 % Wilson intervals)",
+            fig,
+        )
+    )
+    return fig

@@ -56,9 +56,18 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure  # figures without pyplot: no backend is selected
+from matplotlib.lines import Line2D
 
 from drake_ibvs.conventions import Robot, Status
 from drake_ibvs.loop import build_loop
+from drake_ibvs.reporting.certificate_study import (
+    BUDGET_S,
+    BUDGET_S_QUICK,
+    CHECK_SAMPLES,
+    CHECK_SAMPLES_QUICK,
+    certificate_lines,
+    certificate_study,
+)
 from drake_ibvs.reporting.plotting import figure_path, plot_sweep, save_figure, styled
 from drake_ibvs.scenarios import load_scenario
 from drake_ibvs.simulation import simulate
@@ -138,6 +147,7 @@ class AnalysisFindings:
     basins_6d: dict = dataclasses.field(default_factory=dict)  # basins.basin_study_6d, saved
     basins_6d_noisy: dict = dataclasses.field(default_factory=dict)  # noisy_basin_study_6d
     points_noise: dict = dataclasses.field(default_factory=dict)  # points_noise_study
+    certificates: dict = dataclasses.field(default_factory=dict)  # certificate_study
     figures: list = dataclasses.field(default_factory=list)  # file names
     elapsed_s: float = 0.0
     stage_s: dict = dataclasses.field(default_factory=dict)
@@ -615,8 +625,7 @@ def analyse_sweeps(out_dir, grid, samples, workers, progress, figure_format="png
         progress(f"basin sweep: {name}")
         result = run_sweep(case2, spec, workers=workers)
         save_sweep(result, out_dir, f"sweep_{name}")
-        if spec.slice != "random":
-            files.append(plot_sweep(result, figure_path(out_dir, f"sweep_{name}", figure_format)))
+        files.append(plot_sweep(result, figure_path(out_dir, f"sweep_{name}", figure_format)))
         meta = result.metadata()
         data[name] = {k: meta[k] for k in keys}
         data[name]["failures"] = sweep_failures(result)
@@ -648,6 +657,16 @@ def analyse_basins_6d_noisy(out_dir, samples, workers, progress) -> dict:
     path = Path(out_dir) / "basins_6d_noisy.json"
     path.write_text(json.dumps(study, indent=2) + "\n")
     return study
+
+
+def analyse_certificates(budget_s, quick, workers, progress) -> dict:
+    """A certificate per Jacobian choice of paper-case2 (``certificate_study``)."""
+    return certificate_study(
+        budget_s=budget_s,
+        check_samples=CHECK_SAMPLES_QUICK if quick else CHECK_SAMPLES,
+        workers=workers,
+        progress=progress,
+    )
 
 
 def analyse_calibration(grid, workers, progress) -> dict:
@@ -687,40 +706,42 @@ def analyse_calibration(grid, workers, progress) -> dict:
 
 @styled
 def plot_poles_and_gains(findings: AnalysisFindings, out_dir, figure_format="png") -> list:
-    fig = Figure(figsize=(10, 4.5))
+    """Left: each loop's closed-loop poles at the goal in the unit circle (one colour and marker
+    per loop, the legend beside the axes so no pole hides under it); right: the spectral radius
+    against lambda T, one colour per loop, one dash per latency tau / T."""
+    fig = Figure(figsize=(10, 4.8), layout="constrained")
     axes = fig.subplots(1, 2)
     ax = axes[0]
     theta = np.linspace(0, 2 * np.pi, 400)
-    ax.plot(np.cos(theta), np.sin(theta), "k-", lw=0.8)
-    markers = ["o", "s", "^", "x"]
+    ax.plot(np.cos(theta), np.sin(theta), "k-", lw=0.8, label="unit circle")
+    markers = ["o", "s", "^", "D", "v", "P"]
+    colours = {key: f"C{i % 10}" for i, key in enumerate(findings.loops)}
     for (key, entry), marker in zip(findings.loops.items(), markers, strict=False):
         eig = np.array(entry["eigenvalues_at_goal"])
         ax.plot(
-            eig[:, 0],
-            eig[:, 1],
-            marker,
-            ms=8,
-            mfc="none",
-            label=f"{key} (lambda T = {entry['gain_T']:g})",
-        )
+            eig[:, 0], eig[:, 1], marker, ms=8, mfc="none", color=colours[key],
+            label=f"{key} ($\\lambda T$ = {entry['gain_T']:g})",
+        )  # fmt: skip
     ax.set_aspect("equal")
     ax.set_xlim(-1.1, 1.1)
     ax.set_ylim(-1.1, 1.1)
+    ax.set_xlabel("Re $z$")
+    ax.set_ylabel("Im $z$")
     ax.grid(alpha=0.3)
     ax.set_title(f"closed-loop poles at the goal ({_gain_T_text(findings)})")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     ax = axes[1]
     gains_T = findings.gain_sweep["gains_T"]
     styles = ["-", "--", ":", "-."]
     for key in findings.loops:
         for (ratio, radii), style in zip(findings.gain_sweep[key].items(), styles, strict=False):
-            ax.plot(gains_T, radii, style, label=f"{key}, tau/T = {ratio}")
+            ax.plot(gains_T, radii, style, color=colours[key], label=f"{key}, $\\tau/T$ = {ratio}")
     ax.axhline(1.0, color="k", lw=0.8)
-    ax.set_xlabel("lambda T")
+    ax.set_xlabel("$\\lambda T$")
     ax.set_ylabel("spectral radius at the goal")
     ax.set_ylim(0, 2)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     ax.set_title("gain and latency")
     return [save_figure(fig, figure_path(out_dir, "poles_and_gains", figure_format))]
 
@@ -747,6 +768,7 @@ def plot_points_noise(study: dict) -> Figure:
     rows = [r for r in study["steady_state"] if not r["quantize"]]
     noises = sorted({r["noise_std"] for r in rows})
     colours = dict(zip(noises, ["C0", "C1", "C2", "C3", "C4"], strict=False))
+    handles, labels = [], []
     for kind, style in (("stereo", "-"), (MONO_DESIRED, "--")):
         for coplanar, marker in ((True, "o"), (False, "s")):
             for sigma in noises:
@@ -774,8 +796,18 @@ def plot_points_noise(study: dict) -> Figure:
                     style,
                     color=colours[sigma],
                     lw=0.8,
-                    label=f"{kind}, {'coplanar' if coplanar else '3-D'}, "
-                    f"$\\sigma$ = {sigma * 1e6:g} $\\mu$m",
+                )
+                # One legend entry per set: its marker (o coplanar, s 3-D; hollow for
+                # mono_desired) on its line, so coplanar and 3-D sets read apart.
+                handles.append(
+                    Line2D(
+                        [], [], color=colours[sigma], ls=style, lw=0.8, marker=marker,
+                        mfc="none" if kind == MONO_DESIRED else colours[sigma],
+                    )
+                )  # fmt: skip
+                labels.append(
+                    f"{kind}, {'coplanar' if coplanar else '3-D'}, "
+                    f"$\\sigma$ = {sigma * 1e6:g} $\\mu$m"
                 )
     ax.set_xscale("log")
     ax.set_yscale("log")
@@ -786,7 +818,7 @@ def plot_points_noise(study: dict) -> Figure:
     ax.set_ylabel("RMS camera position error at rest (mm)")
     ax.set_title("steady state: measured (markers), closed form (lines)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=6, ncol=2)
+    ax.legend(handles, labels, fontsize=6, ncol=2)
     for row_noise, style in ((0.0, "-"), (max(r["noise_std"] for r in study["basins"]), "--")):
         for kind, colour in (("stereo", "C0"), (MONO_DESIRED, "C3")):
             for coplanar, marker in ((True, "o"), (False, "s")):
@@ -856,6 +888,7 @@ def run_analysis(
     samples_6d: int | None = None,
     figure_format: str = "png",
     samples_6d_noisy: int | None = None,
+    certify_budget_s: float | None = None,
 ) -> AnalysisFindings:
     """Runs the whole analysis and draws its figures in ``out_dir``; returns the findings."""
     out_dir = Path(out_dir)
@@ -891,6 +924,11 @@ def run_analysis(
     points_noise, points_noise_files = timed(
         "points_noise", analyse_points_noise, out_dir, quick, workers, progress, figure_format
     )
+    if certify_budget_s is None:
+        certify_budget_s = BUDGET_S_QUICK if quick else BUDGET_S
+    certificates = timed(
+        "certificates", analyse_certificates, certify_budget_s, quick, workers, progress
+    )
     findings = AnalysisFindings(
         grid=grid,
         samples=samples,
@@ -905,6 +943,7 @@ def run_analysis(
         basins_6d=basins_6d,
         basins_6d_noisy=basins_6d_noisy,
         points_noise=points_noise,
+        certificates=certificates,
         stage_s=stage_s,
     )
     files = plot_poles_and_gains(findings, out_dir, figure_format)
@@ -930,12 +969,14 @@ def analyse(
     samples_6d: int | None = None,
     figure_format: str = "png",
     samples_6d_noisy: int | None = None,
+    certify_budget_s: float | None = None,
 ) -> dict:
     """Runs the whole analysis; writes figures, ``report.md`` and ``analysis.json``; returns
     ``analysis.json``'s content. ``samples_6d``: feasible starts per Jacobian and image of the
     6-D basin study (default 10^5; 10^3 with ``quick``); ``samples_6d_noisy``: feasible starts
     per law of the noisy 6-D study (default 10^4; 200 with ``quick``); ``figure_format``: png,
-    svg or pdf."""
+    svg or pdf; ``certify_budget_s``: the search budget of each certificate (default 120 s; 5 s
+    with ``quick``)."""
     out_dir = Path(out_dir)
     findings = run_analysis(
         out_dir,
@@ -947,6 +988,7 @@ def analyse(
         samples_6d,
         figure_format,
         samples_6d_noisy,
+        certify_budget_s,
     )
     data = findings.to_dict()
     (out_dir / "analysis.json").write_text(json.dumps(data, indent=2) + "\n")
@@ -1411,6 +1453,7 @@ def render_markdown(findings: AnalysisFindings) -> str:
             lines.append(f"| {name} | {image} | {d['stereo_only']} | {d['mono_desired_only']} |")
     lines += _basins_6d_lines(f.basins_6d)
     lines += _noisy_basins_lines(f.basins_6d_noisy)
+    lines += certificate_lines(f.certificates, f.basins_6d)
     lines += _points_noise_lines(f.points_noise)
     lines += [
         "",

@@ -10,16 +10,20 @@ disparities positive, every image point on the sensor when there is one) and
 ``V(F(x)) < V(x)``. The sublevel set is then invariant and every run from it converges to the goal
 (V decreases strictly on a compact set without other equilibria).
 
-- Chart (``CHART``): ``x = (p_C*C, 2 q_v)`` of the camera's pose relative to the goal (see
-  ``certify_model``); the free camera, 6 states.
+- Chart: the free camera (``CHART``): ``x = (p_C*C, 2 q_v)`` of the camera's pose relative to the
+  goal (see ``certify_model``), 6 states; the kinematic SCARA (``CHART_SCARA``): the joints less
+  the goal's, ``e = q - q*`` (see ``certify_scara``), 4 states. The dynamic SCARA (a second-order
+  servo under a 1 ms continuous-time plant) is not supported.
 - V: ``P`` solves the discrete Lyapunov equation ``A^T P A - P = -Q`` of the linearisation in the
   chart (``scipy.linalg.solve_discrete_lyapunov``; A is checked against ``linearize``). Q is a
   choice (``lyapunov``): ``depth`` (translations over the mean goal depth, rotations in rad),
   ``image`` (the law's Jacobian at the goal, ``J*^T J*``: V about the image error's square),
   ``blend`` (their sum, each scaled to a unit largest eigenvalue; the default: the largest
-  certificates of the paper's cases), ``identity``, or a matrix. At the goal A = (1 - lambda T) I
-  for every exact-Jacobian loop, so every Q gives a Lyapunov function of the linearisation; Q
-  only shapes the ellipsoid.
+  certificates of the paper's cases), ``identity``, or a matrix. For the SCARA the named Qs are
+  the free camera's pulled back to the joints, ``K^T Q K`` with K the camera chart's derivative
+  in e at the goal (``identity`` is the joints' own). At the goal A = (1 - lambda T) I for every
+  exact-Jacobian loop, so every Q gives a Lyapunov function of the linearisation; Q only shapes
+  the ellipsoid.
 - Proof: validated numerics on the true step map (``certify_model``), by branch and bound over the
   ellipsoid in coordinates where V is round (``certify_search``): intervals with outward rounding
   and interval jets (``certify_interval``, ``certify_linalg``, ``certify_series``), second-order
@@ -31,6 +35,7 @@ boundary converge; points where the loop fails are never inside).
 """
 
 import dataclasses
+import functools
 import math
 import time
 
@@ -49,6 +54,10 @@ from drake_ibvs.stability.certify_model import (
     pose_vectors_to_chart,
 )
 from drake_ibvs.stability.certify_quadratic import Quadratic
+from drake_ibvs.stability.certify_scara import STATE_NAMES as SCARA_STATE_NAMES
+from drake_ibvs.stability.certify_scara import FloatScaraStep, ScaraModel, goal_joints
+from drake_ibvs.stability.certify_scara import pose_vectors_to_states as scara_pose_to_states
+from drake_ibvs.stability.certify_scara import states_to_pose_vectors as scara_states_to_pose
 from drake_ibvs.stability.certify_search import BoxEvaluator, evaluate_in_worker, search
 
 CHART = (
@@ -56,6 +65,12 @@ CHART = (
     "X_C*C = X_WC*^-1 X_WC (the scenario's initial_error X_err), as its translation and twice "
     "the vector part of its unit quaternion with q_w > 0 (2 sin(theta/2) n)"
 )
+CHART_SCARA = (
+    "e = q - q* = (q1 [rad], q2 [rad], q3 [m], q4 [rad]) less the goal's: the kinematic SCARA's "
+    "joints (shoulder, elbow, quill, wrist) relative to q*, the loop's inverse kinematics of the "
+    "goal head pose (the scenario's elbow)"
+)
+CAMERA_STATE_NAMES = ("x [m]", "y [m]", "z [m]", "2 qx [rad]", "2 qy [rad]", "2 qz [rad]")
 METHODS = ("taylor2", "affine")  # second-order Taylor models (default), affine forms
 LYAPUNOV_WEIGHTS = ("blend", "depth", "identity", "image")
 
@@ -68,12 +83,13 @@ class Certificate:
     every x with ``0 < V(x) <= rho`` the loop is defined at x and ``V(F(x)) < V(x)``.
 
     Attributes:
-        scenario, jacobian, robot: what was certified.
-        chart: the state coordinates (``CHART``).
+        scenario, jacobian, robot: what was certified (names).
+        chart: the state coordinates (``CHART``, or ``CHART_SCARA``: the joints less the goal's,
+            rad, rad, m, rad).
         method: how (``METHODS``).
         lyapunov: the Lyapunov equation's right-hand side Q (a name, or "matrix").
-        P: (6, 6) the Lyapunov matrix.
-        M: (6, 6) float, ``x = M z`` (V(x) = |z|^2).
+        P: (n, n) the Lyapunov matrix (n = ``dimension``: 6, or 4 for the SCARA).
+        M: (n, n) float, ``x = M z`` (V(x) = |z|^2).
         rho: the certified level.
         sampled_rho: the level at which sampling (rays from the goal, float step map) first
             finds V not decreasing or the loop failing: no certificate of this V can exceed it.
@@ -83,6 +99,9 @@ class Certificate:
         limited_by: what set rho.
         timed_out: whether the time budget ended the search.
         eigenvalues: the linearisation's eigenvalues in the chart.
+        scenario_config: the certified ``Scenario`` itself (for the methods that map camera pose
+            errors to states and run the float step; None: those methods raise).
+        goal_joints: q* (4,) of the SCARA (None for the free camera).
     """
 
     scenario: str
@@ -102,9 +121,25 @@ class Certificate:
     limited_by: str
     timed_out: bool
     eigenvalues: tuple
+    scenario_config: Scenario | None = dataclasses.field(default=None, repr=False)
+    goal_joints: tuple | None = None
+
+    @property
+    def dimension(self) -> int:
+        """The state's dimension: 6 (free camera) or 4 (SCARA)."""
+        return int(self.M.shape[0])
+
+    @property
+    def is_scara(self) -> bool:
+        return self.robot != Robot.FREE_CAMERA.value
+
+    @property
+    def state_names(self) -> tuple:
+        """The chart coordinates' names with their units."""
+        return SCARA_STATE_NAMES if self.is_scara else CAMERA_STATE_NAMES
 
     def V(self, x) -> np.ndarray:
-        """V at chart states x (6,) or (B, 6)."""
+        """V at chart states x (n,) or (B, n)."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
         z = np.linalg.solve(self.M, x.T).T
         return np.sum(z * z, axis=1)
@@ -113,62 +148,180 @@ class Certificate:
         """Whether chart states x are in the certified set (float V, for checks)."""
         return self.V(x) <= self.rho
 
+    def boundary(self, n: int, seed: int = 0) -> np.ndarray:
+        """n chart states on the certified ellipsoid's boundary (V = rho), random directions."""
+        u = np.random.default_rng(seed).normal(size=(n, self.dimension))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        return (math.sqrt(self.rho) * u) @ self.M.T
+
+    # ---- camera pose errors and the float step ----------------------------------------------
+
+    def _config(self) -> Scenario:
+        if self.scenario_config is None:
+            raise ValueError("this certificate has no scenario_config (built by hand?)")
+        return self.scenario_config
+
+    def pose_vectors_to_states(self, X7) -> tuple:
+        """``(states (B, n), ok (B,))`` of camera pose errors X_C*C (B, 7), pose vectors
+        ``[qw, qx, qy, qz, px, py, pz]`` (``geometry.pose_vector`` of ``initial_error``). Free
+        camera: the chart (ok: the rotation below 180 deg). SCARA: the loop's inverse kinematics
+        of the goal's head pose composed with the error, less q* (ok False, states NaN, where
+        the arm cannot reach it or the head would tilt)."""
+        X7 = np.atleast_2d(np.asarray(X7, dtype=float))
+        if self.is_scara:
+            return scara_pose_to_states(self._config(), X7, np.array(self.goal_joints))
+        x = pose_vectors_to_chart(X7)
+        ok = np.all(np.isfinite(x), axis=1) & (np.sum(x[:, 3:] ** 2, axis=1) < 4.0)
+        return x, ok
+
+    def states_to_pose_vectors(self, states) -> np.ndarray:
+        """The camera pose errors X_C*C (B, 7) at chart states (B, n): the inverse of
+        ``pose_vectors_to_states`` (SCARA: the forward kinematics of q* + e, the true head)."""
+        if self.is_scara:
+            return scara_states_to_pose(self._config(), states, np.array(self.goal_joints))
+        return chart_to_pose_vectors(states)
+
+    def contains_errors(self, X7) -> np.ndarray:
+        """(B,) bool: whether camera pose errors X_C*C (B, 7) are states in the certified set."""
+        states, ok = self.pose_vectors_to_states(X7)
+        inside = np.zeros(len(ok), dtype=bool)
+        if ok.any():
+            inside[ok] = self.contains(states[ok])
+        return inside
+
     def contains_error(self, X_err) -> bool:
         """Whether the initial error X_err (a RigidTransform, as ``initial_error``) is inside."""
         from drake_ibvs.geometry import pose_vector
 
-        return bool(self.contains(pose_vectors_to_chart(pose_vector(X_err)))[0])
+        if not self.is_scara:  # no scenario needed
+            return bool(self.contains(pose_vectors_to_chart(pose_vector(X_err)))[0])
+        return bool(self.contains_errors(pose_vector(X_err)[None])[0])
 
-    def boundary(self, n: int, seed: int = 0) -> np.ndarray:
-        """n chart states on the certified ellipsoid's boundary (V = rho), random directions."""
-        u = np.random.default_rng(seed).normal(size=(n, 6))
-        u /= np.linalg.norm(u, axis=1, keepdims=True)
-        return (math.sqrt(self.rho) * u) @ self.M.T
+    @functools.cached_property
+    def _float_step(self):
+        return float_step(self._config())
+
+    def first_step_decreases(self, states) -> np.ndarray:
+        """(B,) bool: whether the float step map (the loop's own laws) at chart states (B, n)
+        runs on (status 0: for the SCARA also its limits inactive) and decreases V."""
+        x = np.atleast_2d(np.asarray(states, dtype=float))
+        chart = np.all(np.isfinite(x), axis=1)
+        if not self.is_scara:
+            chart &= np.sum(x[:, 3:] ** 2, axis=1) < 4.0
+        x_next, status = self._float_step(np.where(chart[:, None], x, 0.0))
+        with np.errstate(invalid="ignore"):
+            smaller = self.V(x_next) < self.V(np.where(chart[:, None], x, 0.0))
+        return chart & (status == 0) & smaller
 
     # ---- sizes -------------------------------------------------------------------------------
 
     @property
     def semi_axes(self) -> list:
         """The ellipsoid's principal semi-axes, longest first: each a dict of its length in
-        chart units, its translation (m) and rotation (deg) parts."""
+        chart units, its direction and its components (chart units); the free camera also its
+        translation (m) and rotation (deg) parts, the SCARA its revolute (deg) and quill (m)."""
         lam, vec = np.linalg.eigh(self.P)
         out = []
-        for i in range(6):
+        for i in range(self.dimension):
             axis = vec[:, i] * math.sqrt(self.rho / lam[i])
-            out.append(
-                {
-                    "length": float(np.linalg.norm(axis)),
-                    "translation_m": float(np.linalg.norm(axis[:3])),
-                    "rotation_deg": _angle_deg(np.linalg.norm(axis[3:])),
-                    "direction": [float(v) for v in vec[:, i]],
-                }
-            )
+            item = {"length": float(np.linalg.norm(axis))}
+            if self.is_scara:
+                item["revolute_deg"] = float(np.degrees(np.linalg.norm(axis[[0, 1, 3]])))
+                item["quill_m"] = float(abs(axis[2]))
+            else:
+                item["translation_m"] = float(np.linalg.norm(axis[:3]))
+                item["rotation_deg"] = _angle_deg(np.linalg.norm(axis[3:]))
+            item["direction"] = [float(v) for v in vec[:, i]]
+            item["components"] = [float(v) for v in axis]
+            out.append(item)
         return out
 
     @property
     def extents(self) -> dict:
-        """The ellipsoid's half-widths along each chart coordinate: the largest |x_i| in it
-        (x, y, z in m; rotations about x, y, z in deg)."""
+        """The ellipsoid's half-widths along each chart coordinate: the largest |x_i| in it.
+        ``state``: in chart units (``state_names``); the free camera also as ``translation_m``
+        and ``rotation_deg`` (x, y, z), the SCARA as ``revolute_deg`` (q1, q2, q4) and
+        ``quill_m``."""
         w = np.sqrt(self.rho * np.diag(np.linalg.inv(self.P)))
+        if self.is_scara:
+            return {
+                "state": [float(v) for v in w],
+                "revolute_deg": [float(np.degrees(w[i])) for i in (0, 1, 3)],
+                "quill_m": float(w[2]),
+            }
         return {
             "translation_m": [float(v) for v in w[:3]],
             "rotation_deg": [_angle_deg(v) for v in w[3:]],
+            "state": [float(v) for v in w],
         }
 
     @property
+    def radii_method(self) -> str:
+        """How ``translation_radius_m`` and ``rotation_radius_deg`` are computed."""
+        if not self.is_scara:
+            return "closed form (the chart is the camera's pose: exact, up to rounding)"
+        return self._scara_radii[2]
+
+    @property
     def translation_radius_m(self) -> float:
-        """The largest r: every pure translation of norm <= r (no rotation) is inside."""
+        """The largest r: every pure camera translation of norm <= r (no rotation) is inside.
+        SCARA: a validated lower bound (``certify_scara.translation_radius_lower_bound``), or
+        where that does not apply a dense float sample (``radii_method`` says which)."""
+        if self.is_scara:
+            return self._scara_radii[0]
         return float(math.sqrt(self.rho / np.linalg.eigvalsh(self.P[:3, :3])[-1]))
 
     @property
     def rotation_radius_deg(self) -> float:
-        """The largest angle: every pure rotation (about C's origin) up to it is inside."""
+        """The largest angle: every pure camera rotation (about C's origin) up to it is inside.
+        SCARA: a pure yaw about the optical axis, in closed form with the verified M^-1
+        (``certify_scara.yaw_radius_lower_bound``), or with a head mounting error a dense float
+        sample (``radii_method``)."""
+        if self.is_scara:
+            return self._scara_radii[1]
         return _angle_deg(math.sqrt(self.rho / np.linalg.eigvalsh(self.P[3:, 3:])[-1]))
 
+    @functools.cached_property
+    def _scara_radii(self) -> tuple:
+        """(translation radius m, yaw radius deg, the method): validated where the arguments
+        apply, else by bisection along rays of pose errors with the float inverse kinematics."""
+        from drake_ibvs.stability.certify_scara import (
+            translation_radius_lower_bound,
+            yaw_radius_lower_bound,
+        )
+
+        model = ScaraModel(self._config(), self.M, verified_inverse(self.M))
+        t = translation_radius_lower_bound(model, self.rho) if self.rho > 0 else 0.0
+        theta = yaw_radius_lower_bound(model, self.rho) if self.rho > 0 else 0.0
+        sampled = "float inverse kinematics, directional bisection: a dense sample, not a proof"
+        methods = [
+            "translation: validated lower bound (Taylor models of the forward kinematics over "
+            "the certified set's boundary in the yaw-preserving slice, within 1 %)"
+            if t is not None
+            else f"translation: {sampled} ({RADII_DIRECTIONS} directions)",
+            "yaw: validated (closed form, the wrist alone, verified M^-1)"
+            if theta is not None
+            else f"yaw: {sampled} (both senses)",
+        ]
+        if t is None:
+            u = _sphere_directions(RADII_DIRECTIONS)
+            t = _ray_radius(
+                lambda r: self.contains_errors(_translations(r[:, None] * u)), len(u), 1.0
+            )
+        if theta is None:
+            sense = np.array([1.0, -1.0])
+            theta = _ray_radius(lambda r: self.contains_errors(_yaws(sense * r)), 2, math.pi)
+        return float(t), float(math.degrees(theta)), "; ".join(methods)
+
     @property
-    def joint_radii(self) -> tuple:
+    def joint_radii(self) -> tuple | None:
         """(r_t in m, theta in deg): every error with |p| <= r_t and rotation <= theta together
-        is inside (the pure radii scaled by one common factor)."""
+        is inside (the pure radii scaled by one common factor). Free camera only (None for the
+        SCARA)."""
+        if self.is_scara:
+            return None
+        if self.rho <= 0.0:
+            return 0.0, 0.0
         r_t = math.sqrt(self.rho / np.linalg.eigvalsh(self.P[:3, :3])[-1])
         r_w = math.sqrt(self.rho / np.linalg.eigvalsh(self.P[3:, 3:])[-1])
         cross = np.linalg.norm(self.P[:3, 3:], 2)
@@ -177,12 +330,15 @@ class Certificate:
 
     def to_dict(self) -> dict:
         """JSON-ready."""
-        r_t, theta = self.joint_radii
+        joint = self.joint_radii
         return {
             "scenario": self.scenario,
             "jacobian": self.jacobian,
             "robot": self.robot,
             "chart": self.chart,
+            "dimension": self.dimension,
+            "state_names": list(self.state_names),
+            "goal_joints": None if self.goal_joints is None else list(self.goal_joints),
             "method": self.method,
             "lyapunov": self.lyapunov,
             "P": self.P.tolist(),
@@ -201,8 +357,76 @@ class Certificate:
             "extents": self.extents,
             "translation_radius_m": self.translation_radius_m,
             "rotation_radius_deg": self.rotation_radius_deg,
-            "joint_radii": {"translation_m": r_t, "rotation_deg": theta},
+            "radii_method": self.radii_method,
+            "joint_radii": None
+            if joint is None
+            else {"translation_m": joint[0], "rotation_deg": joint[1]},
         }
+
+
+RADII_DIRECTIONS = 400  # translation directions of the SCARA's radii
+
+
+def _sphere_directions(n: int) -> np.ndarray:
+    """n nearly uniform unit vectors (a Fibonacci sphere)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = math.pi * (1.0 + math.sqrt(5.0)) * i
+    r = np.sqrt(1.0 - z * z)
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def _translations(t) -> np.ndarray:
+    """Pose vectors (B, 7) of pure translations t (B, 3)."""
+    return np.column_stack([np.ones(len(t)), np.zeros((len(t), 3)), t])
+
+
+def _yaws(theta) -> np.ndarray:
+    """Pose vectors (B, 7) of pure rotations by theta (B,) about the camera's z axis."""
+    theta = np.asarray(theta, dtype=float)
+    zeros = np.zeros(len(theta))
+    return np.column_stack(
+        [np.cos(theta / 2), zeros, zeros, np.sin(theta / 2), zeros, zeros, zeros]
+    )
+
+
+def _ray_radius(inside, n, r_max, steps=48, refine=30) -> float:
+    """The smallest first exit radius over n rays: ``inside(r)`` (r (n,)) says which rays' points
+    at radius r are inside; a geometric scan of radii up to r_max, then bisection of each ray's
+    first exit."""
+    radii = np.geomspace(r_max * 1e-6, r_max, steps)
+    first = np.full(n, np.inf)
+    previous = np.zeros(n)
+    for r in radii:
+        alive = np.isinf(first)
+        if not alive.any():
+            break
+        ok = inside(np.where(alive, r, 0.0))
+        exits = alive & ~ok
+        first[exits] = r
+        previous[alive & ok] = r
+    if not np.isfinite(first).any():
+        return float(r_max)
+    low, high = (
+        np.where(np.isfinite(first), previous, r_max),
+        np.where(np.isfinite(first), first, r_max),
+    )
+    for _ in range(refine):
+        mid = 0.5 * (low + high)
+        ok = inside(mid)
+        low, high = np.where(ok, mid, low), np.where(ok, high, mid)
+    return float(np.min(low))
+
+
+def float_step(scenario: Scenario):
+    """The float step map of the scenario's chart (``FloatStep`` or ``FloatScaraStep``)."""
+    return FloatScaraStep(scenario) if scenario.is_scara else FloatStep(scenario)
+
+
+def step_model(scenario: Scenario, M=None, M_inverse=None):
+    """The validated step map of the scenario's chart (``FreeCameraModel`` or ``ScaraModel``)."""
+    model = ScaraModel if scenario.is_scara else FreeCameraModel
+    return model(scenario, M, M_inverse)
 
 
 def _angle_deg(chart_norm) -> float:
@@ -217,10 +441,10 @@ def check_supported(scenario: Scenario) -> None:
     """Raises ValueError, naming the field, for what ``certify`` does not support."""
     if scenario.vision_kind is not Vision.GEOMETRIC:
         raise ValueError("vision: rendered images have no closed-form step map; use geometric")
-    if scenario.robot_kind is not Robot.FREE_CAMERA:
+    if scenario.robot_kind is Robot.SCARA_DYNAMIC:
         raise ValueError(
-            f"robot: {scenario.robot} is not supported (the free camera only; the SCARA's "
-            "certificate is not implemented)"
+            "robot: scara_dynamic is not supported (a second-order velocity servo under a 1 ms "
+            "continuous-time plant has no 50 ms step map here); use scara_kinematic"
         )
     if scenario.jacobian_kind is JacobianKind.MONO_ESTIMATED:
         raise ValueError(
@@ -231,7 +455,7 @@ def check_supported(scenario: Scenario) -> None:
         raise ValueError("controller.adaptive_gain: only a constant gain is supported")
     if scenario.latency > 0.0:
         raise ValueError(
-            "controller.latency: the held command's 6 states are not supported (latency 0 only)"
+            "controller.latency: the held command's states are not supported (latency 0 only)"
         )
     if scenario.measurement.is_active:
         raise ValueError(
@@ -243,23 +467,31 @@ def check_supported(scenario: Scenario) -> None:
 # ---- the pieces --------------------------------------------------------------------------------
 
 
-def chart_linearization(model: FreeCameraModel) -> np.ndarray:
-    """dF/dx at the goal (6, 6) in the chart, by interval jets at the goal (a thin box)."""
-    zero = np.zeros((1, 6))
+def chart_linearization(model) -> np.ndarray:
+    """dF/dx at the goal (n, n) in the chart, by interval jets at the goal (a thin box)."""
+    zero = np.zeros((1, model.dim))
     evaluation = model.step(Jet.seeds(zero, zero))
     D = evaluation.z_next.d
     return D.mid[0]
 
 
 def lyapunov_weight(scenario: Scenario, lyapunov) -> tuple:
-    """(Q (6, 6), its name) for the Lyapunov equation."""
+    """(Q (n, n), its name) for the Lyapunov equation (n = 6, or 4 for the SCARA: the free
+    camera's named Qs pulled back to the joints, ``K^T Q K``, ``scara_chart_derivative``)."""
+    n = 4 if scenario.is_scara else 6
     if not isinstance(lyapunov, str):
         Q = np.asarray(lyapunov, dtype=float)
-        if Q.shape != (6, 6) or not np.all(np.linalg.eigvalsh(0.5 * (Q + Q.T)) > 0):
-            raise ValueError("lyapunov: a matrix must be 6 x 6, symmetric positive definite")
+        if Q.shape != (n, n) or not np.all(np.linalg.eigvalsh(0.5 * (Q + Q.T)) > 0):
+            raise ValueError(f"lyapunov: a matrix must be {n} x {n}, symmetric positive definite")
         return 0.5 * (Q + Q.T), "matrix"
     if lyapunov == "identity":
-        return np.eye(6), lyapunov
+        return np.eye(n), lyapunov
+    if scenario.is_scara and lyapunov in LYAPUNOV_WEIGHTS:
+        camera = dataclasses.replace(scenario, robot=Robot.FREE_CAMERA.value)
+        Q6, _ = lyapunov_weight(camera, lyapunov)
+        K = scara_chart_derivative(scenario)
+        Q = K.T @ Q6 @ K
+        return 0.5 * (Q + Q.T), lyapunov
     if lyapunov == "depth":
         depth = float(np.mean(scenario.X_CO_desired.multiply(scenario.p_OP.T)[2]))
         return np.diag([depth**-2] * 3 + [1.0] * 3), lyapunov
@@ -279,7 +511,20 @@ def lyapunov_weight(scenario: Scenario, lyapunov) -> tuple:
             scenario.assumed_focal_length, scenario.assumed_baseline,
         )[0]  # fmt: skip
         return J.T @ J, lyapunov
-    raise ValueError(f"lyapunov: one of {LYAPUNOV_WEIGHTS} or a 6 x 6 matrix (got {lyapunov!r})")
+    raise ValueError(f"lyapunov: one of {LYAPUNOV_WEIGHTS} or an n x n matrix (got {lyapunov!r})")
+
+
+def scara_chart_derivative(scenario: Scenario, h: float = 1e-6) -> np.ndarray:
+    """K (6, 4): the camera chart's derivative in the SCARA's joint chart at the goal, by central
+    differences of the float kinematics (a weight, not part of the proof)."""
+    q_star = goal_joints(scenario)
+    columns = []
+    for i in range(4):
+        step = np.zeros((2, 4))
+        step[0, i], step[1, i] = h, -h
+        x = pose_vectors_to_chart(scara_states_to_pose(scenario, step, q_star))
+        columns.append((x[0] - x[1]) / (2 * h))
+    return np.column_stack(columns)
 
 
 def verified_inverse(M: np.ndarray) -> Interval:
@@ -300,16 +545,17 @@ def _interval_matmul(A: Interval, B: Interval) -> Interval:
 
 
 class FloatDecrease:
-    """Whether the float step map decreases V and the loop runs on, at z states (B, 6)."""
+    """Whether the float step map decreases V and the loop runs on, at z states (B, n)."""
 
     def __init__(self, scenario, M):
-        self.step = FloatStep(scenario)
+        self.step = float_step(scenario)
         self.M = M
+        self.camera = not scenario.is_scara  # a chart defined below 180 deg
 
     def __call__(self, z) -> np.ndarray:
         z = np.atleast_2d(z)
         x = z @ self.M.T
-        chart = np.sum(x[:, 3:] ** 2, axis=1) < 4.0
+        chart = np.sum(x[:, 3:] ** 2, axis=1) < 4.0 if self.camera else np.ones(len(x), bool)
         x_next, status = self.step(np.where(chart[:, None], x, 0.0))
         z_next = np.linalg.solve(self.M, x_next.T).T
         with np.errstate(invalid="ignore"):
@@ -322,7 +568,7 @@ def sampled_level(decreases: FloatDecrease, *, directions=2000, steps=160, refin
     decrease V (or the loop fails): an upper estimate of any certificate's level for this V. A
     geometric scan of radii, then bisection of each ray's first failure (``refine`` halvings of
     the bracket)."""
-    u = np.random.default_rng(seed).normal(size=(directions, 6))
+    u = np.random.default_rng(seed).normal(size=(directions, len(decreases.M)))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     radii = np.geomspace(1e-4, 1e2, steps)
     first = np.full(directions, np.inf)
@@ -363,8 +609,8 @@ def certify(
     """A certified inner estimate of the region of attraction of the scenario's goal.
 
     Args:
-        scenario: a validated geometric free-camera scenario, constant gain, no latency, no
-            measurement model (``check_supported``).
+        scenario: a validated geometric free-camera or kinematic SCARA scenario, constant
+            gain, no latency, no measurement model (``check_supported``).
         method: ``taylor2`` (second-order Taylor models over the boxes) or ``affine`` (first
             order: sound, far more conservative).
         time_budget_s: the search's wall-time budget (s); when it ends, rho is lowered below
@@ -385,23 +631,38 @@ def certify(
     check_supported(scenario)
     if method not in METHODS:
         raise ValueError(f"method: one of {METHODS} (got {method!r})")
-    A = chart_linearization(FreeCameraModel(scenario))
+    A = chart_linearization(step_model(scenario))
     eigenvalues = tuple(np.sort_complex(np.linalg.eigvals(A)))
     if check_linearization:
         _check_against_linearize(scenario, eigenvalues)
-    if not np.max(np.abs(eigenvalues)) < 1.0:
-        raise ValueError("controller.gain: the loop is not stable at the goal (lambda T >= 2)")
+    radius = float(np.max(np.abs(eigenvalues)))
+    if not radius < 1.0:  # no Lyapunov function exists: the certified set is empty, rho = 0
+        n = len(A)
+        return Certificate(
+            scenario=scenario.name, jacobian=scenario.jacobian_kind.value,
+            robot=scenario.robot_kind.value, chart=CHART_SCARA if scenario.is_scara else CHART,
+            method=method, lyapunov="none", P=np.eye(n), M=np.eye(n), rho=0.0, sampled_rho=0.0,
+            boxes_checked=0, boxes_passed=0, wall_time_s=time.perf_counter() - start,
+            inner_half_width=0.0, timed_out=False, eigenvalues=eigenvalues,
+            limited_by=(
+                f"the goal: its linearisation's spectral radius is {radius:.6g} >= 1 (lambda T "
+                "outside (0, 2)), so it is not asymptotically stable"
+            ),
+            scenario_config=scenario,
+            goal_joints=tuple(float(v) for v in step_model(scenario).q_star)
+            if scenario.is_scara else None,
+        )  # fmt: skip
     Q, q_name = lyapunov_weight(scenario, lyapunov)
     P = scipy.linalg.solve_discrete_lyapunov(A.T, Q)
     P = 0.5 * (P + P.T)
     P = P / np.linalg.eigvalsh(P)[-1]
     L = np.linalg.cholesky(P)
     M = np.linalg.inv(L.T)
-    model = FreeCameraModel(scenario, M, verified_inverse(M))
+    model = step_model(scenario, M, verified_inverse(M))
     decreases = FloatDecrease(scenario, M)
     sampled = sampled_level(decreases)
     A_z = np.linalg.solve(M, A @ M)
-    kappa = float(np.linalg.eigvalsh(np.eye(6) - A_z.T @ A_z)[0])
+    kappa = float(np.linalg.eigvalsh(np.eye(len(A)) - A_z.T @ A_z)[0])
     seeds = {"taylor2": Quadratic, "affine": Affine}[method]
     options = dict(
         float_decreases=decreases,
@@ -433,7 +694,7 @@ def certify(
         scenario=scenario.name,
         jacobian=scenario.jacobian_kind.value,
         robot=scenario.robot_kind.value,
-        chart=CHART,
+        chart=CHART_SCARA if scenario.is_scara else CHART,
         method=method,
         lyapunov=q_name,
         P=np.linalg.inv(M @ M.T),
@@ -447,15 +708,19 @@ def certify(
         limited_by=result.limited_by,
         timed_out=result.timed_out,
         eigenvalues=eigenvalues,
+        scenario_config=scenario,
+        goal_joints=tuple(float(v) for v in model.q_star) if scenario.is_scara else None,
     )
 
 
 def _check_against_linearize(scenario, eigenvalues) -> None:
-    """The chart's eigenvalues equal ``linearize``'s (less its quaternion-norm 0), or raise."""
+    """The chart's eigenvalues equal ``linearize``'s (the free camera's less its quaternion-norm
+    0; the SCARA's state is q itself), or raise."""
     from drake_ibvs.stability.linearization import linearize
 
     theirs = np.sort_complex(linearize(scenario).eigenvalues)
-    theirs = theirs[np.argsort(np.abs(theirs))][1:]  # drop the norm mode (0)
+    if not scenario.is_scara:
+        theirs = theirs[np.argsort(np.abs(theirs))][1:]  # drop the norm mode (0)
     ours = np.array(eigenvalues)
     if not np.allclose(np.sort_complex(theirs), np.sort_complex(ours), atol=1e-7):
         raise RuntimeError(
@@ -465,9 +730,12 @@ def _check_against_linearize(scenario, eigenvalues) -> None:
 
 __all__ = [
     "CHART",
+    "CHART_SCARA",
     "Certificate",
     "certify",
     "check_supported",
     "chart_to_pose_vectors",
+    "float_step",
     "pose_vectors_to_chart",
+    "step_model",
 ]

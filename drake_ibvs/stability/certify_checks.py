@@ -243,7 +243,11 @@ def slice_check(
     span = (max(abs(lo0), abs(hi0)), max(abs(lo1), abs(hi1)))
     half = [zoom * _axis_extent(certificate, slice_name, i, span[i]) for i in (0, 1)]
     half = [h if h > 0 else 0.02 * span[i] for i, h in enumerate(half)]  # rho = 0: a small window
-    window = Window((-half[0], -half[1]), (half[0], half[1]))
+    # Clipped to the slice's own range on each side the slice extends to (depth_roll's yaw
+    # starts at 0: its window still shows both signs).
+    low = [max(-h, a) if a < 0 else -h for h, a in zip(half, (lo0, lo1), strict=True)]
+    high = [min(h, b) if b > 0 else h for h, b in zip(half, (hi0, hi1), strict=True)]
+    window = Window(tuple(low), tuple(high))
     ratios, statuses = [], []
     for w in (full, window):
         _, _, points = w.grid(fine)
@@ -259,7 +263,8 @@ def slice_check(
     samples_inside = sum(int(np.count_nonzero(m)) for m, _ in inside)
     failures_inside = sum(int(np.count_nonzero(m & ~np.isin(st, GOOD))) for m, st in inside)
     certified_area = float(np.mean(ratios[1] <= 1.0)) * window.area
-    if half[0] >= span[0] or half[1] >= span[1]:  # the set fills the window: use the full one
+    if np.any(ratios[1][[0, -1], :] <= 1.0) or np.any(ratios[1][:, [0, -1]] <= 1.0):
+        # The set reaches the window's edge (clipped to the slice): measure it on the slice.
         certified_area = float(np.mean(ratios[0] <= 1.0)) * full.area
     sampled_area = float(np.mean(np.isin(statuses[0], GOOD))) * full.area
     return SliceCheck(

@@ -58,7 +58,9 @@ def document(certificate, checks: dict | None = None) -> dict:
         "robot": certificate.robot,
         "chart": certificate.chart,
         "state_names": list(certificate.state_names),
-        "lyapunov_function": {
+        "lyapunov_function": None
+        if certificate.lyapunov == "none"  # an unstable goal has none
+        else {
             "form": "V(x) = x^T P x = sum of coefficient * prod(x_i ** exponents_i)",
             "degree": 2,
             "monomials": monomials(certificate.P),

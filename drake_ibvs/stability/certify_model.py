@@ -26,6 +26,9 @@ features; they are equal in exact arithmetic). So the disparity is positive wher
 are at least ``min_depth`` (> 0), which the step checks. The law's least squares is solved in the
 basis of twists about the points' centroid (``law_twist``). The quaternion of the next pose is
 unit in exact arithmetic, so the loop's renormalisation is the identity there.
+
+``FreeCameraModel.law`` (the points in the camera to the law's twist, with the law's validity
+conditions) is the part the kinematic SCARA's model (``certify_scara``) reuses.
 """
 
 import dataclasses
@@ -106,6 +109,23 @@ class StepEvaluation:
     error: object
 
 
+def evaluation(z_next, checks, error) -> StepEvaluation:
+    """A ``StepEvaluation`` from the next state and the checks (reason, (B,) bool) in order: the
+    first failed check of each box is its reason; a non-finite result (an undefined operation)
+    fails last."""
+    finite = np.all(np.isfinite(value(z_next).lo) & np.isfinite(value(z_next).hi), axis=1)
+    if isinstance(z_next, Jet):
+        finite &= np.all(np.isfinite(z_next.d.lo) & np.isfinite(z_next.d.hi), axis=(1, 2))
+    checks = [*checks, ("not finite (an undefined operation)", finite)]
+    valid = np.ones(len(finite), dtype=bool)
+    reasons = np.full(len(finite), "", dtype=object)
+    for reason, ok in checks:
+        ok = np.asarray(ok, dtype=bool)
+        reasons[valid & ~ok] = reason
+        valid &= ok
+    return StepEvaluation(z_next, valid, reasons, error)
+
+
 class FreeCameraModel:
     """The step map of a free-camera loop (constant gain, no latency) in ``z`` coordinates.
 
@@ -127,6 +147,12 @@ class FreeCameraModel:
         self.sensor = scenario.image_sensor
         self.rank_tolerance = float(scenario.controller.rank_tolerance)
         self.gain_T = _exact(scenario.controller.gain) * _exact(scenario.controller.period)
+        # The twist components the law solves for (None: all six; the consistent SCARA's four):
+        # the loop's own rule (``controller_parameters``).
+        from drake_ibvs.loop import controller_parameters
+
+        selection = controller_parameters(scenario).twist_selection
+        self.selection = None if selection is None else list(selection)
         # The points in the goal camera frame C*, as the scenario's transforms give them (float).
         self.p_CsP = scenario.X_CO_desired.multiply(scenario.p_OP.T)  # (3, n)
         self.n = self.p_CsP.shape[1]
@@ -231,7 +257,8 @@ class FreeCameraModel:
 
     def law_twist(self, X, Y, Z, s, e):
         """``E = J^+ e`` (B, 6), the law's twist at unit gain, whether J^T J was certified
-        nonsingular on each box, and a bound of cond_2(J^T J) (B,).
+        nonsingular on each box, and a bound of cond_2(J^T J) (B,). With a twist selection (the
+        consistent SCARA's) J is its columns and E is zero in the others, as the law's.
 
         Solved in the orbit basis about c, with the columns scaled and whitened at the box's
         midpoint: ``J_w = J' N``, ``N = D L^-T`` (``D`` the columns' inverse norms, ``L L^T`` the
@@ -241,6 +268,10 @@ class FreeCameraModel:
         B = value(e).shape[0]
         c = self.basis_point(X, Y, Z, B)
         J, _ = self.law_jacobian(X, Y, Z, s, c)
+        if self.selection is not None:
+            # The orbit basis change maps span(vx, vy, vz, wz) onto itself (c x w' is horizontal
+            # for w' along z), so the selected columns in the orbit basis solve the same problem.
+            J = J[:, :, self.selection]
         N = _whitening(value(J).mid)
         J_w = matmul(J, N)
         if isinstance(e, Quadratic):
@@ -254,7 +285,14 @@ class FreeCameraModel:
         else:
             y, lam = solve_interval_least_squares(J_w, e)
         E1 = matvec(N, y)
-        v1, w1 = [_column(E1, i) for i in range(3)], [_column(E1, 3 + i) for i in range(3)]
+        if self.selection is None:
+            E6 = [_column(E1, i) for i in range(6)]
+        else:  # zero in the components the robot cannot make
+            zero = 0.0 * _column(E1, 0)
+            E6 = [zero] * 6
+            for j, i in enumerate(self.selection):
+                E6[i] = _column(E1, j)
+        v1, w1 = E6[:3], E6[3:]
         cw = _cross([c[:, i] for i in range(3)], w1)
         E = stack_any([v1[0] + cw[0], v1[1] + cw[1], v1[2] + cw[2], *w1], 1)
         # cond_2(J^T J) <= ||J'||_F^2 (1 + |c|)^4 ||N||_F^2 ||W^-1||_2: J = J' T^-1 with T the
@@ -267,6 +305,28 @@ class FreeCameraModel:
             inverse_norm = np.where(lam > 0.0, upper(1.0 / np.where(lam > 0.0, lam, 1.0)), np.inf)
         cond = upper(norm_J2 * norm_N2 * (1.0 + c_norm) ** 4 * inverse_norm * slack)
         return E, lam > 0.0, cond
+
+    def law(self, X, Y, Z, s_star=None) -> tuple:
+        """The IBVS law at the true camera-frame points (X, Y, Z) (each (B, n), any number type):
+        ``(E (6 entries (B,), the law's twist at unit gain: V = -lambda E), e = s - s*, checks)``,
+        checks a list of (reason, (B,) bool) for everything the law needs: the points at least
+        ``min_depth`` in front, the least squares certified, the rank test passed, every image
+        point on the sensor (with a sensor). ``s_star`` defaults to the image at the goal."""
+        s, _, _ = self._features(X, Y, Z)
+        e = s - (self.s_star if s_star is None else s_star)
+        E, solved, cond = self.law_twist(X, Y, Z, s, e)
+        floor = max(self.rank_tolerance, 4.0 * s.shape[1] * 2.0**-52)
+        checks = [
+            ("a point nearer than camera.min_depth", value(Z).lo.min(axis=1) >= self.min_depth),
+            ("the Jacobian's Gram matrix not certified nonsingular", solved),
+            (
+                "sigma_min / sigma_max of J not certified above controller.rank_tolerance",
+                upper(cond * upper(floor * floor)) < 1.0,
+            ),
+        ]
+        if self.sensor is not None:
+            checks.append(("a feature off the sensor", self._on_sensor(s)))
+        return [_column(E, i) for i in range(6)], e, checks
 
     def step(self, z) -> StepEvaluation:
         """The step map over boxes z (B, 6): Intervals (values at thin boxes, say) or Jets."""
@@ -282,13 +342,11 @@ class FreeCameraModel:
             sum((R[j][i][:, None] * delta[j] for j in range(1, 3)), R[0][i][:, None] * delta[0])
             for i in range(3)
         )
-        s, inv_Z, (xn, yn) = self._features(X, Y, Z)
-        e = s - self.s_star
-        E, solved, cond = self.law_twist(X, Y, Z, s, e)
+        E, e, law_checks = self.law(X, Y, Z)
         # The twist's exponential over one period: phi = -lambda T w, v_T = -lambda T v.
         gT = -self.gain_T
-        v = [gT * _column(E, i) for i in range(3)]
-        phi = [gT * _column(E, 3 + i) for i in range(3)]
+        v = [gT * E[i] for i in range(3)]
+        phi = [gT * E[3 + i] for i in range(3)]
         theta2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
         half_cos, half_sinc = HALF_COS(theta2), HALF_SINC(theta2)
         a, b = VERSINE(theta2), SINE_DEFECT(theta2)
@@ -306,31 +364,13 @@ class FreeCameraModel:
         p_next = [p[i] + R[i][0] * dp[0] + R[i][1] * dp[1] + R[i][2] * dp[2] for i in range(3)]
         x_next = stack_any([*p_next, 2.0 * q_next[1], 2.0 * q_next[2], 2.0 * q_next[3]], 1)
         z_next = matvec(self.M_inverse, x_next)
-        floor = max(self.rank_tolerance, 4.0 * s.shape[1] * 2.0**-52)
         checks = [
             ("the chart (rotation below 180 deg)", value(chart_arg).lo > 0.0),
-            ("a point nearer than camera.min_depth", value(Z).lo.min(axis=1) >= self.min_depth),
-            ("the Jacobian's Gram matrix not certified nonsingular", solved),
-            (
-                "sigma_min / sigma_max of J not certified above controller.rank_tolerance",
-                upper(cond * upper(floor * floor)) < 1.0,
-            ),
+            *law_checks,
             ("the step's rotation above 1 rad (series)", value(theta2).hi < 1.0),
             ("the next rotation at 180 deg or more", value(q_next[0]).lo > 0.0),
         ]
-        if self.sensor is not None:
-            checks.append(("a feature off the sensor", self._on_sensor(s)))
-        finite = np.all(np.isfinite(value(z_next).lo) & np.isfinite(value(z_next).hi), axis=1)
-        if isinstance(z_next, Jet):
-            finite &= np.all(np.isfinite(z_next.d.lo) & np.isfinite(z_next.d.hi), axis=(1, 2))
-        checks.append(("not finite (an undefined operation)", finite))
-        valid = np.ones(len(finite), dtype=bool)
-        reasons = np.full(len(finite), "", dtype=object)
-        for reason, ok in checks:
-            ok = np.asarray(ok, dtype=bool)
-            reasons[valid & ~ok] = reason
-            valid &= ok
-        return StepEvaluation(z_next, valid, reasons, e)
+        return evaluation(z_next, checks, e)
 
     def _on_sensor(self, s) -> np.ndarray:
         """Whether every image point of every box is on the sensor: ``0 <= cx + x / pixel <=
@@ -406,14 +446,14 @@ class FloatStep:
 
 
 def _whitening(J_mid) -> np.ndarray:
-    """N = D L^-T (B, 6, 6) of float Jacobians (B or 1, nf, 6): D scales the columns to unit
+    """N = D L^-T (B, k, k) of float Jacobians (B or 1, nf, k): D scales the columns to unit
     norm and L L^T is the Cholesky factorisation of the scaled Gram matrix (the identity where it
     fails: that box's solve is then not certified, never wrong)."""
     J_mid = np.where(np.isfinite(J_mid), J_mid, 0.0)
     norms = np.sqrt(np.sum(J_mid * J_mid, axis=-2))
     D = 1.0 / np.where(norms > 0.0, norms, 1.0)
     G = np.einsum("bki,bkj->bij", J_mid * D[:, None, :], J_mid * D[:, None, :])
-    N = np.broadcast_to(np.eye(6), G.shape).copy()
+    N = np.broadcast_to(np.eye(G.shape[-1]), G.shape).copy()
     for b in range(len(G)):
         try:
             L = np.linalg.cholesky(G[b])

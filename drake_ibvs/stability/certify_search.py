@@ -202,8 +202,12 @@ def evaluate_in_worker(spec, lo, hi):
         from drake_ibvs.scenarios import parse_scenario
         from drake_ibvs.stability.certify_affine import Affine
         from drake_ibvs.stability.certify_model import FreeCameraModel
+        from drake_ibvs.stability.certify_scara import ScaraModel
 
-        model = FreeCameraModel(parse_scenario(spec[0]), spec[1], Interval(spec[2], spec[3]))
+        scenario = parse_scenario(spec[0])
+        model = (ScaraModel if scenario.is_scara else FreeCameraModel)(
+            scenario, spec[1], Interval(spec[2], spec[3])
+        )
         seeds = {"Quadratic": Quadratic, "Affine": Affine}[spec[5]]
         _WORKER_EVALUATORS.clear()
         _WORKER_EVALUATORS[key] = BoxEvaluator(model, spec[4], seeds)
@@ -227,7 +231,8 @@ def search(
     """The branch and bound over the ball |z|^2 <= rho_start (see the module).
 
     Args:
-        model: a step model in z coordinates (``FreeCameraModel``), for the inner checks.
+        model: a step model in z coordinates (``FreeCameraModel``, ``ScaraModel``), for the
+            inner checks.
         rho_start: the level to start from (an upper estimate: sampling).
         evaluate: (lo, hi) -> (ok, excess), or a list of such calls' futures' maker:
             ``evaluate(list of (lo, hi))`` -> list of results (``BoxEvaluator`` or a pool's).

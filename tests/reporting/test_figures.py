@@ -16,7 +16,7 @@ from pydrake.math import RigidTransform
 
 from drake_ibvs import geometry
 from drake_ibvs.reporting import derived, plotting
-from drake_ibvs.reporting.meshcat_replay import CAMERA, framed_view, record_html
+from drake_ibvs.reporting.meshcat_replay import CAMERA, framed_view, record_html, scene_points
 from drake_ibvs.simulation import simulate
 
 
@@ -274,11 +274,12 @@ def test_compare_overlays_every_runs_log_error_norm(stereo_run, mono_current_run
     for line, r in zip(_lines(ax), runs, strict=True):
         np.testing.assert_allclose(line.get_ydata(), np.log10(r.error_norms), atol=1e-12)
     labels = _legend_texts(ax)
-    assert len(labels) == 3 and labels[-1].startswith("convergence threshold")
+    # Different initial errors: two thresholds, each a legend entry naming its run.
+    assert len(labels) == 4 and all(t.startswith("convergence threshold (") for t in labels[2:])
     thresholds = [line for line in ax.get_lines() if len(line.get_xdata()) == 2]
     for line, r in zip(thresholds, runs, strict=True):  # each at its tolerance x initial error
         level = np.log10(r.scenario.convergence_tolerance * r.initial_error_norm)
-        np.testing.assert_allclose(line.get_ydata(), level)
+        np.testing.assert_allclose(line.get_ydata(), level, atol=1e-9)
     assert labels[0].startswith("stereo") and labels[1].startswith("mono_current")
     figures = plotting.comparison_figures(runs, "case")
     n = len(stereo_run.scenario.p_OP)
@@ -364,16 +365,35 @@ def test_free_camera_replay_animates_the_logged_camera_with_path_target_and_view
 def test_the_framed_view_sees_the_whole_scene(stereo_run, scara_run):
     for r in (stereo_run, scara_run):
         camera, target = framed_view(r)
-        points = np.vstack([
-            r.X_WO.multiply(r.scenario.p_OP.T).T,
-            r.x_WC[:, 4:],
-            (r.X_WO @ r.scenario.X_CO_desired.inverse()).translation(),
-        ])  # fmt: skip
+        points = scene_points(r)
+        expected = 1 + len(r.times) + len(r.scenario.p_OP)  # goal, path, target points
+        assert len(points) >= expected + (8 if r.joint_positions is not None else 0)
         axis = (target - camera) / np.linalg.norm(target - camera)
         rays = points - camera
         cosines = rays @ axis / np.linalg.norm(rays, axis=1)
         # Inside a 75 deg field of view (Meshcat's default), with a margin.
         assert cosines.min() > np.cos(np.radians(0.8 * 75.0 / 2))
+        # The discs face the viewer (they lie in O's xy plane, seen from -z_O): not edge-on.
+        facing = -r.X_WO.rotation().matrix()[:, 2]
+        assert np.dot(-axis, facing) > np.cos(np.radians(60.0))
+
+
+def test_the_scara_view_holds_the_column_top_and_the_quill(scara_run):
+    points = scene_points(scara_run)
+    # The column's top and the quill's top: the highest geometry (the quill, 0.45 m long, rides
+    # above the elbow) is in the set the view holds.
+    assert points[:, 2].max() > 0.6
+    assert np.min(np.linalg.norm(points[:, :2], axis=1)) < 0.11  # the column at the base
+
+
+def test_the_replay_hides_meshcats_world_axes(tmp_path, stereo_run):
+    messages = _messages(record_html(stereo_run, tmp_path / "replay.html").read_text())
+    hidden = [
+        m for m in messages
+        if m.get("type") == "set_property" and m.get("path") == "/Axes"
+        and m.get("property") == "visible"
+    ]  # fmt: skip
+    assert hidden and hidden[-1]["value"] is False
 
 
 def test_scara_replay_keeps_the_arm_and_adds_the_path(tmp_path, scara_run):

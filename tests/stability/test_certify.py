@@ -349,15 +349,17 @@ def test_an_initial_error_inside_is_reported(certificate):
          "controller.adaptive_gain"),
         ({"measurement.noise_std": 1e-6}, "measurement"),
         ({"controller.jacobian": "mono_estimated"}, "controller.jacobian"),
-        ({"robot": "scara_kinematic"}, "robot"),
+        ({"robot": "scara_dynamic"}, "robot"),
     ],
 )  # fmt: skip
 def test_unsupported_fields_are_refused_by_name(case2, override, field):
     scenario = case2.with_overrides(override) if "robot" not in override else None
-    if scenario is None:
+    if (
+        scenario is None
+    ):  # the dynamic SCARA (the kinematic one: tests/stability/test_certify_scara)
         from drake_ibvs.scenarios import load_scenario
 
-        scenario = load_scenario("paper-experiment").with_overrides({"robot": "scara_kinematic"})
+        scenario = load_scenario("paper-experiment")
     with pytest.raises(ValueError, match=f"^{field}"):
         cert.check_supported(scenario)
     with pytest.raises(ValueError, match="^method"):
@@ -388,5 +390,6 @@ def test_the_analysis_script_runs_its_quick_mode(tmp_path):
     assert run.returncode == 0, run.stderr
     rows = json.loads((out / "certificates.json").read_text())
     assert {r["jacobian"] for r in rows} == {"stereo", "mono_desired"}
-    assert all(r["rho"] > 0 and r["boundary_converged_fraction"] == 1.0 for r in rows)
+    assert all(r["rho"] > 0 and r["inside"]["failed"] == 0 for r in rows)
+    assert all(r["largest_converging_scale"] >= 1.0 for r in rows)
     assert (out / "certify.md").read_text().startswith("# Certified regions of attraction")
