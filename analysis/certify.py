@@ -12,7 +12,7 @@ is paper-experiment's SCARA with the ideal servo and no latency. Writes ``certif
     python analysis/certify.py [SCENARIO ...] [--jacobians stereo mono_desired]
                                [--budget 600] [--workers 2] [--samples 200] [--out DIR] [--quick]
 
-``--quick`` is a smoke run: paper-case2, a 5 s budget per certificate, 200 runs from inside and
+``--quick`` is a smoke run: paper-case2, a budget of 2000 boxes per certificate, 200 runs from inside and
 20 per boundary scale, one process. The default run (two certificates of 600 s and their sampled checks) takes about 25
 minutes on 2 cores.
 """
@@ -43,6 +43,7 @@ def study(scenario_name, jacobian, args) -> dict:
         scenario,
         method=args.method,
         time_budget_s=args.budget,
+        max_boxes=args.max_boxes,
         lyapunov=args.lyapunov,
         workers=args.workers,
     )
@@ -89,6 +90,9 @@ def main(argv=None):
     parser.add_argument("--jacobians", nargs="+", default=["stereo", "mono_desired"])
     parser.add_argument("--budget", type=float, default=600.0, help="s per certificate")
     parser.add_argument(
+        "--max-boxes", type=int, default=None, help="boxes per certificate (as well as --budget)"
+    )
+    parser.add_argument(
         "--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes checking boxes"
     )
     parser.add_argument("--lyapunov", choices=LYAPUNOV_WEIGHTS, default="blend")
@@ -101,7 +105,8 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="smoke run (see above)")
     args = parser.parse_args(argv)
     if args.quick:
-        args.scenarios, args.budget, args.samples, args.workers = ["paper-case2"], 5.0, 20, 1
+        args.scenarios, args.samples, args.workers = ["paper-case2"], 20, 1
+        args.budget, args.max_boxes = 900.0, 2000  # a box budget: the same on a loaded machine
         args.check_samples = 200
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

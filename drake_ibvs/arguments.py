@@ -22,6 +22,7 @@ RANGES = {
     "max_steps": (1, 10**12, int, "the cap on control steps"),
     "time_budget": (1.0, 86_400.0, float, "the certificate's search budget (s)"),
     "check_samples": (0, 1_000_000, int, "sampled starts inside a certified set"),
+    "max_boxes": (1, 10**9, int, "the certificate's search budget in boxes"),
 }
 
 

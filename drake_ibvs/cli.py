@@ -748,7 +748,7 @@ def cmd_certify(args, console, session):
     from drake_ibvs.stability import certify_checks, certify_document
     from drake_ibvs.stability.certify import certify, check_supported
 
-    _check_arguments(args, "time_budget", "check_samples", "workers", "grid")
+    _check_arguments(args, "time_budget", "max_boxes", "check_samples", "workers", "grid")
     if args.degree != 2:
         raise ArgumentError(
             "--degree",
@@ -783,7 +783,11 @@ def cmd_certify(args, console, session):
     )
     try:
         certificate = certify(
-            scenario, time_budget_s=args.time_budget, workers=workers, progress=searching
+            scenario,
+            time_budget_s=args.time_budget,
+            max_boxes=args.max_boxes,
+            workers=workers,
+            progress=searching,
         )
     except Exception as error:  # the proof's own failure: a status, not a traceback
         if isinstance(error, (ScenarioError, OSError)):
@@ -1024,8 +1028,8 @@ def make_parser():
         "--time-budget",
         type=float,
         default=None,
-        help="the search budget of each certified region of attraction (s; default 120, 5 with "
-        f"--quick; {arguments.range_text('time_budget')})",
+        help="the search budget of each certified region of attraction (s; default 120; with "
+        f"--quick 2000 boxes under 600 s; {arguments.range_text('time_budget')})",
     )
     _add_format_argument(p)
     p.set_defaults(func=cmd_analyse)
@@ -1044,6 +1048,13 @@ def make_parser():
         type=float,
         default=300.0,
         help=_ranged("the proof's search budget (s); rho is what it proved by then", "time_budget"),
+    )
+    p.add_argument(
+        "--max-boxes",
+        type=int,
+        default=None,
+        help="a budget of boxes as well: the same certificate on any machine, however loaded "
+        f"({arguments.range_text('max_boxes')}; default: the time budget alone)",
     )
     p.add_argument(
         "--check-samples",

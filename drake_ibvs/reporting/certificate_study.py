@@ -13,14 +13,17 @@ from drake_ibvs.scenarios import load_scenario
 
 JACOBIANS = ("stereo", "mono_desired", "mono_current", "mono_mean")
 BUDGET_S = 120.0  # per certificate, the default run
-BUDGET_S_QUICK = 5.0
+# With --quick, a budget of boxes (the same report on any machine, however loaded) under a
+# generous time cap.
+BUDGET_S_QUICK = 600.0
+MAX_BOXES_QUICK = 2000
 CHECK_SAMPLES = 10_000
 CHECK_SAMPLES_QUICK = 500
 CLAIM = "Stereo converges from larger errors than monocular IBVS."
 
 
 def certificate_study(
-    scenario_name="paper-case2", jacobians=JACOBIANS, *, budget_s=BUDGET_S,
+    scenario_name="paper-case2", jacobians=JACOBIANS, *, budget_s=BUDGET_S, max_boxes=None,
     check_samples=CHECK_SAMPLES, workers=None, progress=print,
 ) -> dict:  # fmt: skip
     """One certificate per Jacobian choice (``certify``), each with ``check_inside``."""
@@ -32,7 +35,7 @@ def certificate_study(
     for kind in jacobians:
         progress(f"certificates: {scenario_name} [{kind}], budget {budget_s:g} s")
         scenario = load_scenario(scenario_name).with_jacobian(kind)
-        c = certify(scenario, time_budget_s=budget_s, workers=workers)
+        c = certify(scenario, time_budget_s=budget_s, max_boxes=max_boxes, workers=workers)
         inside = certify_checks.check_inside(c, scenario, check_samples, workers=workers)
         initial = c.contains_errors(
             geometry.pose_vector(scenario.initial_error.GetDeterministicValue())[None]
@@ -52,6 +55,7 @@ def certificate_study(
     return {
         "scenario": scenario_name,
         "budget_s": budget_s,
+        "max_boxes": max_boxes,
         "rows": rows,
         "verdict": verdict(rows),
     }
@@ -95,6 +99,12 @@ def verdict(rows: dict) -> dict:
     return {"claim": CLAIM, "verdict": text, "evidence": f"{explanation} ({evidence})"}
 
 
+def _budget_text(study: dict) -> str:
+    boxes = study.get("max_boxes")
+    text = f"{study['budget_s']:g} s"
+    return text if boxes is None else f"at most {boxes} boxes or {text}"
+
+
 def certificate_lines(study: dict, basins_6d: dict) -> list:
     """report.md's section: radii beside the sampled 6-D fractions, and the verdict."""
     if not study:
@@ -106,7 +116,7 @@ def certificate_lines(study: dict, basins_6d: dict) -> list:
         f"A proof, not a sample: for each Jacobian choice of `{study['scenario']}`, a quadratic "
         "Lyapunov function V of the 50 ms step map and a level rho such that every state with "
         "0 < V <= rho keeps the loop defined and decreases V (`drake-ibvs certify`; validated "
-        f"numerics, {study['budget_s']:g} s of search each). Radii: the largest pure translation "
+        f"numerics, {_budget_text(study)} of search each). Radii: the largest pure translation "
         "and rotation inside the certified set. Checks: runs from random starts inside (every "
         "one must converge) and V's first step there (every one must decrease). Sampled: the "
         "6-D study's converged fraction (unbounded image), for comparison.",

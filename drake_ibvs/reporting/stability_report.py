@@ -65,6 +65,7 @@ from drake_ibvs.reporting.certificate_study import (
     BUDGET_S_QUICK,
     CHECK_SAMPLES,
     CHECK_SAMPLES_QUICK,
+    MAX_BOXES_QUICK,
     certificate_lines,
     certificate_study,
 )
@@ -663,6 +664,7 @@ def analyse_certificates(budget_s, quick, workers, progress) -> dict:
     """A certificate per Jacobian choice of paper-case2 (``certificate_study``)."""
     return certificate_study(
         budget_s=budget_s,
+        max_boxes=MAX_BOXES_QUICK if quick else None,
         check_samples=CHECK_SAMPLES_QUICK if quick else CHECK_SAMPLES,
         workers=workers,
         progress=progress,
@@ -975,8 +977,8 @@ def analyse(
     ``analysis.json``'s content. ``samples_6d``: feasible starts per Jacobian and image of the
     6-D basin study (default 10^5; 10^3 with ``quick``); ``samples_6d_noisy``: feasible starts
     per law of the noisy 6-D study (default 10^4; 200 with ``quick``); ``figure_format``: png,
-    svg or pdf; ``certify_budget_s``: the search budget of each certificate (default 120 s; 5 s
-    with ``quick``)."""
+    svg or pdf; ``certify_budget_s``: the search budget of each certificate (default 120 s; with
+    ``quick``, 2000 boxes under a 600 s cap)."""
     out_dir = Path(out_dir)
     findings = run_analysis(
         out_dir,

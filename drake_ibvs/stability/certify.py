@@ -598,6 +598,7 @@ def certify(
     *,
     method: str = "taylor2",
     time_budget_s: float = 600.0,
+    max_boxes: int | None = None,
     lyapunov="blend",
     level: float | None = None,
     min_half_width: float | None = None,
@@ -615,6 +616,8 @@ def certify(
             order: sound, far more conservative).
         time_budget_s: the search's wall-time budget (s); when it ends, rho is lowered below
             every box still unproved.
+        max_boxes: a budget of boxes instead (or as well): the same certificate on any machine
+            (None: the time alone).
         lyapunov: Q of the Lyapunov equation (``lyapunov_weight``).
         level: the level to start the search from (default: the sampled level).
         min_half_width: the smallest box the search bisects (z units; default relative).
@@ -668,6 +671,7 @@ def certify(
         float_decreases=decreases,
         seeds=seeds,
         time_budget_s=time_budget_s - (time.perf_counter() - start),
+        max_boxes=max_boxes,
         min_half_width=min_half_width,
         chunk=chunk,
         progress=progress,

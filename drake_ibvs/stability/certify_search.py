@@ -222,6 +222,7 @@ def search(
     float_decreases,
     seeds=Quadratic,
     time_budget_s=600.0,
+    max_boxes=None,
     min_half_width=None,
     relative_size=1.0 / 64.0,
     chunk=256,
@@ -240,6 +241,8 @@ def search(
             the loop runs on (a False is a counterexample: rho must stay below |z|^2).
         seeds: the Taylor models of the boxes (``Quadratic`` or ``Affine``).
         time_budget_s: the wall time after which the remaining boxes lower rho.
+        max_boxes: the number of boxes after which they do (None: no such budget); unlike the
+            time, it makes the result independent of the machine's speed and load.
         min_half_width: the smallest box (z units) that is still bisected.
         relative_size: a box whose widest half-width is at most this fraction of its distance
             from the goal is not bisected further.
@@ -267,6 +270,9 @@ def search(
         if time.perf_counter() - start > time_budget_s:
             timed_out = True
             rho, limited_by = min(rho, float(d2.min())), "the time budget"
+            break
+        if max_boxes is not None and checked >= max_boxes:
+            rho, limited_by = min(rho, float(d2.min())), "the box budget"
             break
         order = np.argsort(d2, kind="stable")
         take, rest = order[: chunk * parallel], order[chunk * parallel :]

@@ -290,7 +290,7 @@ def test_search_recovers_the_cubic_examples_region():
 
 @pytest.fixture(scope="module")
 def certificate(case2):
-    return cert.certify(case2.with_jacobian("mono_desired"), time_budget_s=6.0)
+    return cert.certify(case2.with_jacobian("mono_desired"), time_budget_s=900.0, max_boxes=6000)
 
 
 def test_certificate_is_sound_against_sampling(certificate):

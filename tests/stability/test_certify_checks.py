@@ -18,13 +18,13 @@ from drake_ibvs.stability import certify_checks, certify_document
 @pytest.fixture(scope="module")
 def free_camera(case2):
     scenario = case2.with_jacobian("mono_desired")
-    return cert.certify(scenario, time_budget_s=4.0), scenario
+    return cert.certify(scenario, time_budget_s=900.0, max_boxes=4000), scenario
 
 
 @pytest.fixture(scope="module")
 def scara(experiment):
     scenario = experiment.with_overrides({"robot": "scara_kinematic", "controller.latency": 0.0})
-    return cert.certify(scenario, time_budget_s=4.0), scenario
+    return cert.certify(scenario, time_budget_s=900.0, max_boxes=4000), scenario
 
 
 @pytest.mark.parametrize("which", ["free_camera", "scara"])
@@ -101,7 +101,7 @@ def test_the_ellipsoids_volume_is_the_closed_form():
 
 def test_the_command_writes_the_certificate_and_its_figures(tmp_path, capsys):
     out = tmp_path / "c"
-    argv = ["certify", "paper-case2", "--jacobian", "mono_desired", "--time-budget", "4",
+    argv = ["certify", "paper-case2", "--jacobian", "mono_desired", "--time-budget", "900", "--max-boxes", "3000",
             "--check-samples", "300", "--grid", "5", "--out", str(out)]  # fmt: skip
     assert cli.main(argv) == 0
     data = json.loads((out / "certificate.json").read_text())

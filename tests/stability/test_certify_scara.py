@@ -172,7 +172,7 @@ def test_the_charts_linearisation_is_linearizes(kinematic, law):
 
 @pytest.fixture(scope="module")
 def certificate(kinematic):
-    return cert.certify(kinematic, time_budget_s=3.0)
+    return cert.certify(kinematic, time_budget_s=900.0, max_boxes=4000)
 
 
 def test_certificate_is_sound_against_sampling(certificate, kinematic):
@@ -233,7 +233,7 @@ def test_the_validated_radii_are_below_the_sampled_ones(certificate):
 
 def test_a_mounted_head_is_certified(kinematic):
     scenario = _variant(kinematic, "naive", "stereo", mount=True)
-    c = cert.certify(scenario, time_budget_s=1.5)  # a small set: the search has little time
+    c = cert.certify(scenario, time_budget_s=900.0, max_boxes=1000)  # a small budget
     assert c.rho > 0.0 and c.translation_radius_m > 0.0 and c.rotation_radius_deg > 0.0
     assert "yaw: float inverse kinematics" in c.radii_method
     assert c.first_step_decreases(c.boundary(20, seed=7)).all()
