@@ -75,7 +75,7 @@ def divergence_threshold(scenario: Scenario, initial_error_norm):
     return scenario.divergence_ratio * np.maximum(initial_error_norm, error_floor(scenario))
 
 
-# The classification rule (documented in the README's status table; tests/stability/
+# The classification rule (documented in docs/reference/statuses.md; tests/stability/
 # test_classification.py checks it against closed forms).
 RATE_WINDOW_FRACTION = 0.25  # the contraction rate is fitted over the last quarter of the horizon
 STALL_RATE = 0.01  # 1/s: slower than this (an e-fold in 100 s) is no progress

@@ -47,7 +47,7 @@ class Result:
 
     Attributes:
         scenario: the scenario that ran (validated).
-        status: the outcome (see ``classify``; the README's status table).
+        status: the outcome (see ``classify``; docs/reference/statuses.md).
         times: (N+1,) t_k (s).
         x_WC: (N+1, 7) the camera's pose in the world, ``[qw, qx, qy, qz, px, py, pz]``.
         twists: (N+1, 6) the twist ``(v, w)`` commanded at t_k, in the head frame C (m/s, rad/s).
@@ -196,7 +196,7 @@ class Result:
         )
 
     def summary(self) -> dict:
-        """The run's figures, as written to ``summary.json`` (keys in the README)."""
+        """The run's figures, as written to ``summary.json`` (keys in docs/reference/outputs.md)."""
         summary = {
             "scenario": self.scenario.name,
             "jacobian": self.jacobian,

@@ -1,5 +1,5 @@
 """The image model: stereo and monocular projection (paper eqs. 1-2), triangulation (eqs. 8-10)
-and the image Jacobians (eqs. 11-15, as corrected in MODEL_NOTES).
+and the image Jacobians (eqs. 11-15, as corrected in docs/conventions.md, "The Jacobians").
 
 Image coordinates are metric, on the image plane at distance f (m). Stereo features for n points:
 ``s = (Lx1, Rx1, Ly1, Ry1, ..., Lxn, Rxn, Lyn, Ryn)``; monocular ``s = (x1, y1, ..., xn, yn)``.
@@ -103,7 +103,8 @@ def _zeros(shape, dtype):
 
 
 def stereo_image_jacobian(s, f, d):
-    """The exact stereo image Jacobian ``J_im`` (4n x 6) from stereo features only (MODEL_NOTES).
+    """The exact stereo image Jacobian ``J_im`` (4n x 6) from stereo features only
+    (docs/conventions.md, "The Jacobians").
 
     Depth comes from the disparity, ``Z = f d / (Lx - Rx)``, so every entry is a function of the
     current image measurements and the calibration (f, d): the paper's point.
@@ -148,7 +149,7 @@ def _stereo_jacobian_entries(values, f, d):
 def mono_interaction_matrix(s, Z, f):
     """The monocular interaction matrix (2n x 6) at features ``s`` (2n) and depths ``Z`` (n).
 
-    Paper eqs. 13-15 as corrected in MODEL_NOTES; the depths are not measurable with one camera, so
+    Paper eqs. 13-15 as corrected in docs/conventions.md; the depths are not measurable with one camera, so
     the caller decides where they come from (desired, true, ...). Leading batch dimensions are kept:
     features (B, 2n) and depths (B, n) (or (n), shared) give (B, 2n, 6).
     """

@@ -136,7 +136,7 @@ def test_pose_panels_draw_position_and_a_continuous_orientation(case2):
 
 
 def _mono_rows(x, y, Z, f):
-    """MODEL_NOTES' monocular interaction matrix of one point (2 x 6), written out."""
+    """The monocular interaction matrix of one point (2 x 6) of docs/conventions.md, written out."""
     return np.array([
         [-f / Z, 0.0, x / Z, x * y / f, -(f**2 + x**2) / f, y],
         [0.0, -f / Z, y / Z, (f**2 + y**2) / f, -x * y / f, -x],

@@ -2,7 +2,7 @@
 
 Oracles: the package's own projection (``geometry.mono_project`` of ``points_in_camera``-style
 transforms, written independently of the estimator's residual) for exact features; the
-monocular interaction matrix (MODEL_NOTES) for the residual's Jacobian at the seed, and central
+monocular interaction matrix (docs/conventions.md) for the residual's Jacobian at the seed, and central
 differences elsewhere; central second differences of the cost for Newton's model; the
 Gauss-Newton covariance ``sigma^2 (J^T J)^-1`` for noisy images, and for a noisy image's
 minimiser a refinement run to round-off whose Gauss-Newton correction with the interaction
@@ -174,7 +174,7 @@ def test_estimate_pose_keeps_the_lowest_residual_seed():
 @settings(max_examples=40, deadline=None)
 @given(target=targets(), X_true=views(), data=st.data())
 def test_the_residual_jacobian_is_minus_the_interaction_matrix_at_the_seed(target, X_true, data):
-    """At the centre of the chart at X_CO, d r / d xi = -L(s, Z) (MODEL_NOTES' matrix: a camera
+    """At the centre of the chart at X_CO, d r / d xi = -L(s, Z) (docs/conventions.md's matrix: a camera
     twist V moves the points by -v - w x p); in the chart at a corrected pose (where the solver
     moves its chart) the analytic Jacobian matches central differences of the residual."""
     p_OP, _ = target
