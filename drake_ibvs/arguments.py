@@ -23,6 +23,7 @@ RANGES = {
     "time_budget": (1.0, 86_400.0, float, "the certificate's search budget (s)"),
     "check_samples": (0, 1_000_000, int, "sampled starts inside a certified set"),
     "max_boxes": (1, 10**9, int, "the certificate's search budget in boxes"),
+    "scheduler_timeout": (0.1, 86_400.0, float, "the wait for a Dask scheduler or worker (s)"),
 }
 
 

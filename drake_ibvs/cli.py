@@ -16,7 +16,11 @@ Results go to stdout, progress and errors to stderr. Exit status: 0 when the com
 simulation that diverged ran: read summary.json's status), 1 for an internal error or a failed
 write (one line naming the file; --debug shows the traceback), 2 for invalid input (one line
 naming the option or field), 130 / 143 / 129 when interrupted by SIGINT / SIGTERM / SIGHUP (one
-line; no temporary file left, every worker stopped).
+line; no temporary file left, every worker stopped), 141 when stdout's reader has gone (`| head`;
+nothing printed). A sweep that cannot finish (a Dask cluster with no worker or scheduler for
+--scheduler-timeout, a chunk that killed its worker twice) saves what finished (complete: false)
+and exits 1 in one line. A command estimated (before any work) to need more than 4 GiB of memory
+or an hour is refused (exit 2, the estimate in the line) unless --accept-cost.
 
 Every output folder is claimed before the work (drake_ibvs.files.OutputFolder): locked, refused if
 it holds anything drake-ibvs did not write (named in one line), emptied of the previous command's
@@ -34,6 +38,7 @@ import re
 import socket
 import stat
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -47,10 +52,17 @@ from drake_ibvs.version import __version__
 EXIT_OK = 0
 EXIT_INTERNAL_ERROR = 1
 EXIT_USAGE = 2
+EXIT_STDOUT_CLOSED = 141  # 128 + SIGPIPE: what a tool that SIGPIPE ended returns (`| head`)
 # The one-line errors of a user's mistake (exit 2), each naming its option or field.
 USER_ERRORS = (ScenarioError, FolderError, ArgumentError)
 
 LOCK_FILE = files.LOCK_FILE
+# The resource budget: a command estimated (before any work, from the scenario and the options:
+# points x steps x samples, pixels) to need more memory or time than this is refused (exit 2, the
+# estimate in the message); --accept-cost runs it anyway.
+MEMORY_BUDGET_BYTES = 4 * 2**30
+TIME_BUDGET_S = 3600.0
+_SAY_ESTIMATE_S = 60.0  # an accepted command estimated to take longer says so first
 # The most worker processes a command starts (a typo like --workers 1000 must not fork-bomb).
 MAX_WORKERS = arguments.RANGES["workers"][1]
 
@@ -95,17 +107,47 @@ class _Console:
 
     def result(self, text: str) -> None:
         if not self.quiet:
-            print(_encodable(text, sys.stdout), flush=True)
+            try:
+                print(_encodable(text, sys.stdout), flush=True)
+            except (BrokenPipeError, ValueError):  # its reader has gone (`| head`), or closed
+                _detach_stdout()
+                raise _StdoutClosed() from None
+            except OSError as e:  # a full device
+                _detach_stdout()
+                raise OSError(e.errno, e.strerror, "stdout") from None
 
     def progress(self, text: str) -> None:
         if not self.quiet:
-            print(_encodable(text, sys.stderr), file=sys.stderr, flush=True)
+            _say(text)
+
+
+class _StdoutClosed(Exception):
+    """stdout's reader has gone (``drake-ibvs scenarios | head -1``): the command stops quietly,
+    exit status 141 (``EXIT_STDOUT_CLOSED``), as a tool that SIGPIPE ended."""
+
+
+def _detach_stdout() -> None:
+    """stdout pointed at /dev/null, so that the interpreter's last flush prints nothing."""
+    with contextlib.suppress(Exception):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+
+
+def _say(text: str) -> None:
+    """One line on stderr, in any encoding (``errors="replace"``); a stderr that cannot take it
+    (a full device, a closed pipe) never changes the command's exit status."""
+    with contextlib.suppress(OSError, ValueError):
+        print(_encodable(text, sys.stderr), file=sys.stderr, flush=True)
 
 
 def _encodable(text: str, stream) -> str:
     """``text`` as ``stream`` can print it (a path that is not UTF-8 never ends the command)."""
     encoding = getattr(stream, "encoding", None) or "utf-8"
-    return text.encode(encoding, "backslashreplace").decode(encoding, "replace")
+    try:
+        return text.encode(encoding, "backslashreplace").decode(encoding, "replace")
+    except LookupError:  # an encoding Python does not know
+        return text.encode("ascii", "backslashreplace").decode("ascii", "replace")
 
 
 def _one_line(text: str) -> str:
@@ -117,6 +159,11 @@ def _shown(value, limit: int = 80) -> str:
     """A value the user typed, as a message shows it (quoted, short, on one line)."""
     text = repr(value[: limit + 1] if isinstance(value, str) else value)
     return _one_line(text if len(text) <= limit else text[: limit - 3] + "...")
+
+
+class _CommandFailed(Exception):
+    """A command that could not finish and saved what it could (a sweep whose Dask cluster or
+    worker was lost): its one line (exit 1); ``__cause__`` is shown with ``--debug``."""
 
 
 class _Stopped(BaseException):
@@ -263,6 +310,18 @@ def _check_replay(html: Path, out: Path) -> str | None:
         raise ScenarioError(
             "--meshcat-html", f"must be a file directly in --out ({out}), or outside it"
         )
+    if files.is_known_file_name(html.name) and not html.name.endswith(".html"):
+        raise ScenarioError(
+            "--meshcat-html",
+            f"{_shown(html.name)} is a name drake-ibvs gives its own results: name the replay "
+            "NAME.html",
+        )
+    if os.path.lexists(Path(os.path.abspath(html)).parent / files.MANIFEST_FILE):
+        raise ScenarioError(
+            "--meshcat-html",
+            f"{html.parent} is another drake-ibvs output folder: put the replay in --out "
+            f"({out}), or outside any output folder",
+        )
     with contextlib.suppress(FileNotFoundError):
         mode = os.lstat(html).st_mode
         if not stat.S_ISREG(mode):
@@ -282,6 +341,12 @@ def _check_frames(frames: Path, out: Path) -> str | None:
     """Where ``--save-frames`` goes: ``direct`` (a subfolder of the output folder) or None (a
     folder of its own, claimed as the output folder is)."""
     where = _where(frames, out)
+    if where == "direct" and files.is_known_file_name(frames.name):
+        raise ScenarioError(
+            "--save-frames",
+            f"{_shown(frames.name)} is a name drake-ibvs gives its own results: name the frames' "
+            "folder otherwise (frames, say)",
+        )
     if where == "direct" and not files.is_known_folder_name(frames.name):
         raise ScenarioError(
             "--save-frames",
@@ -296,14 +361,36 @@ def _check_frames(frames: Path, out: Path) -> str | None:
     return where
 
 
+def _within_budget(estimate, args, console, what: str) -> None:
+    """Refuses (exit 2, naming the estimate and --accept-cost) a command whose estimate is above
+    the budget, unless --accept-cost; says the estimate of a long one on stderr."""
+    from drake_ibvs.stability.basins import _bytes_text, _seconds_text
+
+    over = []
+    if estimate.memory_bytes > MEMORY_BUDGET_BYTES:
+        over.append(f"memory (budget {_bytes_text(MEMORY_BUDGET_BYTES)})")
+    if estimate.seconds > TIME_BUDGET_S:
+        over.append(f"time (budget {_seconds_text(TIME_BUDGET_S)})")
+    if over and not getattr(args, "accept_cost", False):
+        raise ArgumentError(
+            "--accept-cost",
+            f"{what} is estimated to need {estimate.text()} ({estimate.basis}), above the "
+            f"{' and '.join(over)}: make it smaller, or pass --accept-cost to run it anyway",
+        )
+    if over or estimate.seconds > _SAY_ESTIMATE_S:
+        console.progress(f"estimate: {what} needs {estimate.text()} ({estimate.basis})")
+
+
 def cmd_simulate(args, console, session):
     from drake_ibvs.reporting.plotting import write_run_figures
     from drake_ibvs.reporting.records import write_run
     from drake_ibvs.simulation import simulate
+    from drake_ibvs.stability.basins import estimate_run
 
     scenario = _load(args)
     if args.save_frames and scenario.camera.sensor is None:
         raise ScenarioError("camera.sensor", "--save-frames needs a finite sensor")
+    _within_budget(estimate_run(scenario), args, console, "this run")
     out_path = _path(args.out, "--out") or Path(
         f"out/{scenario.name}-{scenario.controller.jacobian}"
     )
@@ -351,11 +438,15 @@ def cmd_simulate(args, console, session):
 
 
 def cmd_compare(args, console, session):
+    from drake_ibvs.conventions import JacobianKind as _Kinds
     from drake_ibvs.reporting.plotting import plot_comparison
     from drake_ibvs.reporting.records import write_run
     from drake_ibvs.reporting.reproduce import run_all_jacobians
+    from drake_ibvs.stability.basins import estimate_run
 
     scenario = _load(args)
+    runs = len(_Kinds) * (2 if scenario.controller.adaptive_gain is not None else 1)
+    _within_budget(estimate_run(scenario, runs), args, console, "this comparison")
     out = session.claim(
         _path(args.out, "--out") or Path(f"out/compare-{scenario.name}"), "--out", "compare"
     )
@@ -522,17 +613,21 @@ def _discard_client(client) -> None:
         client._loop_runner.stop()
 
 
-SCHEDULER_TIMEOUT_S = 10.0
+# How long a sweep waits for a Dask cluster (--scheduler-timeout): for the scheduler to answer
+# when connecting, and, while the sweep runs, for a worker (a cluster with none, its workers all
+# lost) or for the scheduler again (lost, or not answering). Then it stops, saves what finished
+# (complete: false) and exits 1.
+SCHEDULER_TIMEOUT_S = 60.0
+_RPC_TIMEOUT_S = 5.0  # one question to the scheduler while the sweep runs
 
 
-def _probe_scheduler(address: str, scheme: str, host: str, port: int) -> None:
-    """Refuses at once an address nothing listens on, and within ``SCHEDULER_TIMEOUT_S`` one
-    that does not greet as a Dask scheduler does (over tcp it speaks first: its handshake); the
-    client's own timeout does not bound that wait."""
+def _probe_scheduler(address: str, scheme: str, host: str, port: int, timeout: float) -> None:
+    """Refuses at once an address nothing listens on, and within ``timeout`` one that does not
+    greet as a Dask scheduler does (over tcp it speaks first: its handshake)."""
     try:
-        with socket.create_connection((host, port), timeout=SCHEDULER_TIMEOUT_S) as probe:
+        with socket.create_connection((host, port), timeout=timeout) as probe:
             if scheme == "tcp":
-                probe.settimeout(SCHEDULER_TIMEOUT_S)
+                probe.settimeout(timeout)
                 if not probe.recv(1):
                     raise ScenarioError(
                         "--scheduler", f"{address} closed the connection: not a Dask scheduler"
@@ -540,15 +635,32 @@ def _probe_scheduler(address: str, scheme: str, host: str, port: int) -> None:
     except TimeoutError:
         raise ScenarioError(
             "--scheduler",
-            f"{address} did not answer as a Dask scheduler within {SCHEDULER_TIMEOUT_S:g} s",
+            f"{address} did not answer as a Dask scheduler within {timeout:g} s "
+            "(--scheduler-timeout)",
         ) from None
     except OSError as e:
         reason = e.strerror or " ".join(str(e).split()) or type(e).__name__
         raise ScenarioError("--scheduler", f"cannot connect to {address}: {reason}") from None
 
 
-def _dask_executor(address: str):
-    """(client, executor) of a running Dask scheduler at ``address`` (tcp://HOST:PORT)."""
+def _quiet_distributed(debug: bool) -> None:
+    """distributed's own log lines (a traceback when its scheduler goes away) off stderr: the
+    command says what happened in one line (``--debug`` keeps them)."""
+    if debug:
+        return
+    import logging
+
+    for name in ("distributed", "tornado", "asyncio", "dask", "bokeh"):
+        logging.getLogger(name).setLevel(logging.CRITICAL + 10)
+    for name in list(logging.root.manager.loggerDict):
+        if name.split(".")[0] in ("distributed", "tornado", "dask", "bokeh"):
+            logging.getLogger(name).setLevel(logging.CRITICAL + 10)
+
+
+def _dask_executor(address: str, timeout: float = SCHEDULER_TIMEOUT_S, debug: bool = False):
+    """(client, executor) of a running Dask scheduler at ``address`` (tcp://HOST:PORT); the
+    connection bounded by ``timeout`` (a server that greets and never answers included: the
+    client's own timeout does not bound that)."""
     scheme, host, port = _scheduler_address(address)
     try:
         from dask.distributed import Client
@@ -556,22 +668,98 @@ def _dask_executor(address: str):
         raise ScenarioError(
             "--scheduler", "needs dask.distributed: pip install 'drake-ibvs[distributed]'"
         ) from None
-    _probe_scheduler(address, scheme, host, port)
+    _quiet_distributed(debug)
+    _probe_scheduler(address, scheme, host, port, timeout)
     client = Client.__new__(Client)
-    try:
-        client.__init__(address, timeout=10, set_as_default=False)
-    except BaseException as e:
+    outcome = {}
+
+    def connect():
+        try:
+            client.__init__(address, timeout=timeout, set_as_default=False)
+        except BaseException as e:  # noqa: BLE001 - reported by the main thread
+            outcome["error"] = e
+        else:
+            outcome["ok"] = True
+
+    thread = threading.Thread(target=connect, name="drake-ibvs-dask-connect", daemon=True)
+    with interrupts.deferred():  # never a thread left half started
+        thread.start()
+    started = time.monotonic()
+    while thread.is_alive() and time.monotonic() < started + timeout:
+        thread.join(0.2)  # a signal handler runs between joins
+    if thread.is_alive() or "ok" not in outcome:
         _discard_client(client)
-        if not isinstance(e, Exception):
-            raise
-        message = " ".join(str(e).split()) or type(e).__name__
+        error = outcome.get("error")
+        if error is not None and not isinstance(error, Exception):
+            raise error
+        # The client's own timeout ends in odd errors (an UnboundLocalError, measured with
+        # distributed 2026.11): past the timeout, the server did not answer.
+        if error is None or time.monotonic() - started >= 0.9 * timeout:
+            message = (
+                f"did not answer as a Dask scheduler within {timeout:g} s (--scheduler-timeout)"
+            )
+        else:
+            message = " ".join(str(error).split()) or type(error).__name__
         raise ScenarioError("--scheduler", f"cannot connect to {address}: {message}") from None
     return client, client.get_executor()
 
 
+class _DaskWatch:
+    """``run_sweep``'s ``watch`` on a Dask cluster: a text once the cluster has had no running
+    worker, or the scheduler has not answered, for ``timeout`` seconds."""
+
+    def __init__(self, client, address: str, timeout: float):
+        self.client, self.address, self.timeout = client, address, timeout
+        self.since = time.monotonic()  # the last time the cluster could run a chunk
+        self.problem = None
+
+    def check(self) -> str | None:
+        """What is wrong with the cluster now (None: a worker is running)."""
+        if getattr(self.client, "status", None) != "running":
+            return f"lost the Dask scheduler at {self.address}"
+        try:
+            info = self.client.sync(
+                self.client.scheduler.identity,
+                n_workers=-1,
+                callback_timeout=min(_RPC_TIMEOUT_S, self.timeout),
+            )
+        except Exception:  # noqa: BLE001 - a scheduler gone, or not answering
+            return f"the Dask scheduler at {self.address} does not answer"
+        workers = (info or {}).get("workers") or {}
+        if not any(w.get("status", "running") == "running" for w in workers.values()):
+            return f"no Dask worker at {self.address}"
+        return None
+
+    def __call__(self) -> str | None:
+        self.problem = self.check()
+        if self.problem is None:
+            self.since = time.monotonic()
+            return None
+        waited = time.monotonic() - self.since
+        if waited < self.timeout:
+            return None
+        return f"{self.problem} for {waited:.0f} s (--scheduler-timeout {self.timeout:g})"
+
+    def explain(self, reason: str) -> str:
+        """A chunk's failure, told as the cluster's when that is its cause (a scheduler lost
+        cancels every task)."""
+        problem = self.problem if self.problem is not None else self.check()
+        if problem is not None and problem not in reason:
+            return f"{problem} ({reason})"
+        return reason
+
+
 def _close_client(client) -> None:
+    """Closes the client within seconds, whatever its scheduler's state."""
+
+    def close():
+        with contextlib.suppress(BaseException):
+            client.close(timeout=5)
+
+    thread = threading.Thread(target=close, name="drake-ibvs-dask-close", daemon=True)
     with contextlib.suppress(BaseException):
-        client.close(timeout=5)
+        thread.start()
+        thread.join(7)
     _discard_client(client)
 
 
@@ -581,15 +769,26 @@ def cmd_sweep(args, console, session):
     from drake_ibvs.scenarios import LIMITS
     from drake_ibvs.stability.basins import (
         SENSOR_CHOICES,
+        SweepFailed,
         SweepInterrupted,
         SweepSpec,
+        default_workers,
+        estimate_sweep,
         run_sweep,
         save_sweep,
         terminate_as_exception,
     )
 
     _check_arguments(
-        args, "grid", "samples", "seed", "workers", "batch", "focal_factor", "baseline_factor"
+        args,
+        "grid",
+        "samples",
+        "seed",
+        "workers",
+        "batch",
+        "focal_factor",
+        "baseline_factor",
+        "scheduler_timeout",
     )
     if args.scheduler:
         _scheduler_address(args.scheduler)
@@ -611,12 +810,27 @@ def cmd_sweep(args, console, session):
         baseline_factor=args.baseline_factor,
     )
     _check_sweep(scenario, spec, args.max_steps)
+    workers = args.workers or default_workers()
+    _within_budget(
+        estimate_sweep(
+            scenario,
+            spec,
+            workers=None if args.scheduler else workers,
+            batch=args.batch,
+            streamed=True,
+        ),
+        args,
+        console,
+        "this sweep",
+    )
     out_path = _path(args.out, "--out") or Path(f"out/sweep-{scenario.name}-{args.slice}")
-    client = executor = None
+    client = executor = watch = None
+    timeout = args.scheduler_timeout
     try:
         with _step_cap(args.max_steps), terminate_as_exception():
             if args.scheduler:  # before the output folder: a bad address leaves nothing behind
-                client, executor = _dask_executor(args.scheduler)
+                client, executor = _dask_executor(args.scheduler, timeout, args.debug)
+                watch = _DaskWatch(client, args.scheduler, timeout)
             out = session.claim(out_path, "--out", "sweep")
             try:
                 result = run_sweep(
@@ -626,7 +840,21 @@ def cmd_sweep(args, console, session):
                     progress=console.bars,
                     executor=executor,
                     batch=args.batch,
+                    watch=watch,
+                    notify=lambda text: console.progress(f"sweep: {text}"),
+                    scratch=out.staging,  # a large sweep's arrays: unnamed files, on disk
                 )
+            except SweepFailed as e:
+                if executor is not None:
+                    executor.shutdown(wait=False)  # cancels this sweep's queued chunks
+                reason = watch.explain(e.reason) if watch is not None else e.reason
+                save_sweep(e.result, out.staging)
+                out.commit()
+                total = len(e.result.points) * len(e.result.groups)
+                raise _CommandFailed(
+                    f"{reason}: saved the {e.result.num_runs} of {total} runs that finished in "
+                    f"{out.path / 'sweep.json'} (complete: false)"
+                ) from e.__cause__
             except SweepInterrupted as e:
                 if executor is not None:
                     executor.shutdown(wait=False)  # cancels this sweep's queued chunks
@@ -895,6 +1123,12 @@ def make_parser():
     common.add_argument(
         "--debug", action="store_true", help="show the traceback of an internal error"
     )
+    common.add_argument(
+        "--accept-cost",
+        action="store_true",
+        help="run a command estimated to need more than the budget (4 GiB of memory, or 1 h); "
+        "without it such a command is refused before any work, with the estimate",
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     kinds = [k.value for k in JacobianKind]
 
@@ -988,6 +1222,18 @@ def make_parser():
         metavar="ADDRESS",
         help="run the chunks on a running Dask scheduler, e.g. tcp://HOST:8786 (needs the "
         "'distributed' extra; --workers is then ignored)",
+    )
+    p.add_argument(
+        "--scheduler-timeout",
+        type=float,
+        default=SCHEDULER_TIMEOUT_S,
+        metavar="SECONDS",
+        help=_ranged(
+            "how long to wait for the Dask scheduler to answer, and during the sweep for a "
+            "worker or the scheduler; then the sweep stops, saves what finished (complete: "
+            "false) and exits 1",
+            "scheduler_timeout",
+        ),
     )
     p.add_argument("--out", help="output folder (default: out/sweep-SCENARIO-SLICE)")
     _add_format_argument(p)
@@ -1109,7 +1355,7 @@ def main(argv=None) -> int:
             signum = interrupts.signal_of(error)
             saved = error.saved if isinstance(error, _Stopped) else session.saved()
             session.close()  # first: no temporary file is left when the line is printed
-            print(_one_line(interrupts.message(signum, saved)), file=sys.stderr, flush=True)
+            _say(_one_line(interrupts.message(signum, saved)))
             return interrupts.exit_code(signum)
         finally:
             session.close()
@@ -1134,9 +1380,16 @@ def _failed(error: BaseException, args, session) -> int:
     """Reports the error that ended the command in one line; returns the exit status (2 for a
     user's mistake, 1 for a failed write or an internal error). Re-raises what is not an
     ``Exception`` (``SystemExit``), and an internal error with ``--debug``."""
+    if isinstance(error, _StdoutClosed):
+        return EXIT_STDOUT_CLOSED
     if isinstance(error, USER_ERRORS):
-        print(f"drake-ibvs: error: {_one_line(error)}", file=sys.stderr)
+        _say(f"drake-ibvs: error: {_one_line(error)}")
         return EXIT_USAGE
+    if isinstance(error, _CommandFailed):
+        _say(f"drake-ibvs: error: {_one_line(error)}")
+        if args.debug and error.__cause__ is not None:
+            raise error.__cause__
+        return EXIT_INTERNAL_ERROR
     if isinstance(error, OSError):  # a full disk, say: the folder itself was checked before
         if error.filename is not None:
             name = session.real_name(error.filename) or os.fsdecode(error.filename)
@@ -1144,24 +1397,20 @@ def _failed(error: BaseException, args, session) -> int:
             name = session.newest_file()  # a writer that names no file: the one it was writing
         reason = error.strerror or " ".join(str(error).split()) or type(error).__name__
         where = f": {name}" if name else ""
-        print(_one_line(f"drake-ibvs: error: {reason}{where}"), file=sys.stderr)
+        _say(_one_line(f"drake-ibvs: error: {reason}{where}"))
         return EXIT_INTERNAL_ERROR
     if not isinstance(error, Exception):
         raise error
     if _broken_pool(error) and not args.debug:
-        print(
-            "drake-ibvs: error: a worker process died (killed, or out of memory); nothing saved",
-            file=sys.stderr,
-        )
+        _say("drake-ibvs: error: a worker process died (killed, or out of memory); nothing saved")
         return EXIT_INTERNAL_ERROR
     if args.debug:
         raise error
     message = " ".join(str(error).split()) or type(error).__name__
-    print(
+    _say(
         _one_line(
             f"drake-ibvs: internal error: {type(error).__name__}: {message} (--debug shows where)"
-        ),
-        file=sys.stderr,
+        )
     )
     return EXIT_INTERNAL_ERROR
 

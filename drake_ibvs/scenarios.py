@@ -26,6 +26,7 @@ read as Drake's loader reads them (``16e-3`` is 0.016).
 
 import dataclasses
 import math
+import os
 import re
 import types
 import typing
@@ -491,10 +492,27 @@ def load_scenario(name_or_path: str, *, max_steps: int | None = None) -> Scenari
     (see ``Limits``).
 
     Raises:
-        ScenarioError: unknown name, unreadable file, a key the schema does not know, a value of the
-            wrong type or out of range; the message starts with the offending field.
+        ScenarioError: unknown name, unreadable file (a name the file system refuses: too long, a
+            NUL), a key the schema does not know, a value of the wrong type or out of range; the
+            message starts with the offending field.
+        TypeError: ``name_or_path`` is not a ``str`` or ``os.PathLike`` (``name_or_path`` named).
     """
-    path = Path(name_or_path)
+    if not isinstance(name_or_path, (str, os.PathLike)):
+        raise TypeError(f"name_or_path must be a str or a path (got {type(name_or_path).__name__})")
+    try:
+        return _load_scenario(Path(name_or_path), name_or_path, max_steps)
+    except OSError as e:
+        reason = e.strerror or " ".join(str(e).split()) or type(e).__name__
+        raise ScenarioError(
+            "scenario", f"cannot read {_short(str(name_or_path))}: {reason}"
+        ) from None
+    except ValueError as e:
+        if isinstance(e, ScenarioError):
+            raise
+        raise ScenarioError("scenario", f"cannot read {_short(str(name_or_path))}: {e}") from None
+
+
+def _load_scenario(path: Path, name_or_path, max_steps) -> Scenario:
     if not path.is_file() and not SCENARIOS_DIR.is_dir():
         raise ScenarioError(
             "scenario",

@@ -236,3 +236,28 @@ def snapshot(folder: Path) -> dict:
 def visible(folder: Path) -> set:
     """The names in ``folder`` other than drake-ibvs's lock and manifest."""
     return {p.name for p in folder.iterdir() if p.name not in DRAKE_IBVS_FILES}
+
+
+# ---- a chunk that kills its pool worker -----------------------------------------------------------
+
+KILL_CHUNK = "DRAKE_IBVS_TEST_KILL_CHUNK"  # "NUMBER:once:FOLDER" or "NUMBER:always"
+
+
+def killing_chunk(scenario_yaml, X_errs, seeds=None):
+    """``basins.run_chunk``, except that the worker running chunk NUMBER (``KILL_CHUNK``, set in
+    the environment its workers inherit) kills itself with SIGKILL: the first time only
+    (``once``: a marker file in FOLDER says it happened), or every time (``always``)."""
+    from drake_ibvs.stability import basins
+
+    number, _, rest = os.environ.get(KILL_CHUNK, "-1:always").partition(":")
+    mode, _, folder = rest.partition(":")
+    if basins._current_chunk == int(number):
+        if mode == "always":
+            os.kill(os.getpid(), signal.SIGKILL)
+        try:
+            os.close(os.open(os.path.join(folder, "killed"), os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        except FileExistsError:
+            pass
+        else:
+            os.kill(os.getpid(), signal.SIGKILL)
+    return basins.run_chunk(scenario_yaml, X_errs, seeds)

@@ -185,3 +185,46 @@ def test_every_summary_key_is_documented_in_the_readme(name):
     described = text[text.index("- `summary.json`") : text.index("- `trajectory.csv`")]
     summary = simulate(load_scenario(name).with_overrides({"duration": 0.1})).summary()
     assert [key for key in summary if f"`{key}`" not in described] == []
+
+
+# ---- exceptions that name their argument (issue 22) ------------------------------------------
+
+
+def test_load_scenario_refuses_a_bad_name_with_a_scenario_error_or_a_type_error():
+    from drake_ibvs.scenarios import ScenarioError, load_scenario
+
+    with pytest.raises(ScenarioError, match="scenario: cannot read .*too long"):
+        load_scenario("a" * 5000)
+    for value in (5, None, 1.5):
+        with pytest.raises(TypeError, match="name_or_path"):
+            load_scenario(value)
+
+
+def test_linearize_raises_its_own_errors(case1):
+    import numpy as np
+
+    from drake_ibvs.stability.linearization import LinearizationError, linearize
+
+    with pytest.raises(TypeError, match="scenario"):
+        linearize(None)
+    # A state of zeros (a zero quaternion): a division by zero; NaNs: an SVD that fails.
+    for at, cause in ((np.zeros(7), "ZeroDivisionError"), (np.full(7, np.nan), "LinAlgError")):
+        with pytest.raises(LinearizationError, match=f"at: .*{cause}"):
+            linearize(case1, at=at)
+
+
+def test_numpy_scalars_are_accepted_where_a_float_is(case1, tmp_path):
+    import dataclasses
+    import json
+
+    import numpy as np
+
+    from drake_ibvs.reporting.records import write_run
+    from drake_ibvs.scenarios import validate
+    from drake_ibvs.simulation import simulate
+
+    controller = dataclasses.replace(case1.controller, gain=np.float32(1.0))
+    scenario = dataclasses.replace(case1, controller=controller, duration=np.float64(1.0))
+    validate(scenario)
+    write_run(simulate(scenario), tmp_path)
+    assert json.loads((tmp_path / "summary.json").read_text())["status"]

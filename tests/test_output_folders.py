@@ -460,3 +460,77 @@ def test_a_simulate_into_a_running_compares_subfolder_is_refused(tmp_path, capsy
         assert code in (0, 130), process.err
         assert not leftovers(tmp_path)
         assert code == 0 or not top.exists() or visible(top) == set()
+
+
+# ---- a new result never coexists with an old one; every target checked before the run (#22) ---
+
+
+def test_a_sweep_killed_in_a_folder_of_an_earlier_sweep_leaves_no_old_result(tmp_path):
+    """The earlier complete sweep.json (another slice) is removed when the new sweep claims the
+    folder, before its work: the new sweep SIGKILLed mid-run leaves no sweep.json that reads as
+    its result (the next command cleans the killed one's temporary folder)."""
+    from faultlib import Command, wait_for
+
+    with fault_case("stale: an earlier sweep"):
+        out = tmp_path / "sweep"
+        small = ["sweep", "paper-case1", "--grid", "2", "--jacobians", "stereo", "--sensor", "off"]
+        assert (
+            main([*small, "--slice", "lateral_tilt", "-q", "--workers", "1", "--out", str(out)])
+            == 0
+        )
+        assert json.loads((out / "sweep.json").read_text())["complete"] is True
+        args = ["sweep", "paper-case2", "--slice", "random", "--samples", "4000", "--batch", "40"]
+        args += ["--sensor", "off", "--workers", "1", "--progress", "--out", out]
+        process = Command(args, cwd=tmp_path)
+        try:
+            wait_for(process.finished_runs, 120, "a finished chunk", process)
+            assert not (out / "sweep.json").exists()  # cleared at the claim, before the work
+            process.kill_group()
+        finally:
+            if process.poll() is None:
+                process.kill_group()
+        assert visible(out) <= {n for n in os.listdir(out) if n.startswith(".drake-ibvs.staging-")}
+        linearized(out)
+
+
+@pytest.mark.parametrize(
+    "target, contains",
+    [
+        ("other/summary.json", "a name drake-ibvs gives its own results"),
+        ("other/sweep.csv", "a name drake-ibvs gives its own results"),
+        ("done/replay.html", "another drake-ibvs output folder"),
+    ],
+)
+def test_a_replay_may_never_replace_a_result_of_the_tool(tmp_path, capsys, target, contains):
+    with fault_case("target: the replay over a result"):
+        linearized(tmp_path / "done")
+        (tmp_path / "other").mkdir()
+        before = snapshot(tmp_path)
+        argv = ["simulate", "paper-case1", "-q", "--out", str(tmp_path / "run")]
+        refused(
+            capsys, [*argv, "--meshcat-html", str(tmp_path / target)], "--meshcat-html", contains
+        )
+        assert snapshot(tmp_path) == before  # checked before the run: nothing written
+
+
+def test_the_frames_folder_is_never_named_as_one_of_the_tools_files(tmp_path, capsys):
+    with fault_case("target: the frames over a result"):
+        out = tmp_path / "run"
+        argv = ["simulate", "paper-experiment-rendered", "-q", "--out", str(out)]
+        refused(capsys, [*argv, "--save-frames", str(out / "summary.json")], "--save-frames")
+        assert not out.exists()
+
+
+def test_a_huge_sparse_file_is_never_read_whole(tmp_path, capsys):
+    """A 3 GiB sparse summary.json (listed by the manifest: removed unread) and a 3 GiB sparse
+    manifest (read up to its 1 MiB cap, then refused in one line)."""
+    with fault_case("size: a 3 GiB sparse file"):
+        out = tmp_path / "run"
+        linearized(out)
+        write_manifest(out, ["linearization.json", "summary.json"])
+        with open(out / "summary.json", "wb") as f:
+            f.truncate(3 << 30)
+        linearized(out)  # the listed file is removed, never read
+        with open(out / files.MANIFEST_FILE, "wb") as f:
+            f.truncate(3 << 30)
+        refused(capsys, [*LINEARIZE, "--out", str(out)], "not a drake-ibvs manifest")

@@ -67,9 +67,20 @@ def write_trajectory_csv(result: Result, path: Path) -> Path:
     return write_text_atomically(path, buffer.getvalue())
 
 
+def _plain(value):
+    """A numpy scalar or array in a summary (a scenario built with ``np.float32`` values, which
+    ``validate`` accepts) as the Python number or list JSON writes."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"Object of type {type(value).__name__} is not JSON serializable")
+
+
 def write_summary_json(summary: dict, path: Path) -> Path:
     # allow_nan=False: a non-finite number is a bug to report, never "Infinity" in a JSON file.
-    return write_text_atomically(path, json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    text = json.dumps(summary, indent=2, allow_nan=False, default=_plain)
+    return write_text_atomically(path, text + "\n")
 
 
 def write_scenario_yaml(scenario, path: Path) -> Path:

@@ -17,7 +17,13 @@ own seed, ``sample_seed``). Chunks run on any
 (``dask.distributed.Client(address).get_executor()``); the chunking does not depend on the
 executor, so every executor gives the same sweep. Only per-sample outcomes are kept. On SIGINT or
 SIGTERM the workers are stopped and ``SweepInterrupted`` carries what finished
-(``complete: false``).
+(``complete: false``). Chunks are made and submitted as earlier ones finish (a bounded number in
+flight). A local worker that dies (SIGKILL, out of memory) has its chunk re-run once on a fresh
+pool; a chunk that kills its worker twice, a chunk that fails on its executor, or ``run_sweep``'s
+``watch`` (the command line's Dask monitor) ends the sweep with ``SweepFailed``, which carries what
+finished. With a ``scratch`` folder a large sweep keeps its per-sample arrays on disk (unnamed
+temporary files, ``np.memmap``), released from memory as it goes. ``estimate_run`` and
+``estimate_sweep`` state a command's memory and time before any work (the command line's budget).
 
 Results: ``sweep.csv`` (one row per sample), ``sweep.npz`` (the status grids of a slice) and
 ``sweep.json`` (the specification, ``complete``, ``elapsed_s``, ``trajectory_steps``, ``counts``,
@@ -42,10 +48,12 @@ import csv
 import dataclasses
 import json
 import math
+import mmap
 import multiprocessing
 import os
 import signal
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -56,7 +64,7 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_ibvs import geometry, interrupts
-from drake_ibvs.conventions import Status
+from drake_ibvs.conventions import JacobianKind, Status
 from drake_ibvs.loop import batches
 from drake_ibvs.scenarios import (
     LIMITS,
@@ -179,6 +187,34 @@ class SweepSpec:
     baseline_factor: float = 1.0
     duration: float | None = None  # None: the scenario's
 
+    def __post_init__(self):
+        """Checks each field (``ValueError`` / ``TypeError`` naming it); numpy scalars pass."""
+        if not isinstance(self.slice, str) or self.slice not in SLICE_NAMES:
+            raise ValueError(f"slice must be one of {', '.join(SLICE_NAMES)} (got {self.slice!r})")
+        self.grid = _check_count("grid", self.grid, 2)
+        self.samples = _check_count("samples", self.samples, 1)
+        self.seed = _check_count("seed", self.seed, 0)
+        if isinstance(self.jacobians, str) or not isinstance(self.jacobians, (tuple, list)):
+            raise TypeError(f"jacobians must be a tuple of names (got {self.jacobians!r})")
+        known = [k.value for k in JacobianKind]
+        for kind in self.jacobians:
+            if kind not in known:
+                raise ValueError(f"jacobians: {kind!r} is not one of {', '.join(known)}")
+        if not self.jacobians or len(set(self.jacobians)) != len(self.jacobians):
+            raise ValueError(f"jacobians must name each choice once (got {self.jacobians!r})")
+        self.jacobians = tuple(self.jacobians)
+        if not isinstance(self.sensors, (tuple, list)) or not self.sensors:
+            raise TypeError(f"sensors must be a tuple of booleans (got {self.sensors!r})")
+        if any(not isinstance(s, (bool, np.bool_)) for s in self.sensors):
+            raise TypeError(f"sensors must be a tuple of booleans (got {self.sensors!r})")
+        if len(set(self.sensors)) != len(self.sensors):
+            raise ValueError(f"sensors must name each setting once (got {self.sensors!r})")
+        self.sensors = tuple(bool(s) for s in self.sensors)
+        for name in ("focal_factor", "baseline_factor"):
+            setattr(self, name, _check_positive(name, getattr(self, name)))
+        if self.duration is not None:
+            self.duration = _check_positive("duration", self.duration)
+
     @property
     def is_random(self) -> bool:
         return self.slice in RANDOM_SLICES
@@ -187,12 +223,21 @@ class SweepSpec:
         """The coordinate names of ``points()``'s columns."""
         return list(RANDOM_BOX) if self.is_random else [a[0] for a in ALL_SLICES[self.slice].axes]
 
-    def points(self) -> np.ndarray:
-        """(N, 2) slice coordinates, or (N, 6) for random samples (m and deg)."""
+    def points(self, out: np.ndarray | None = None) -> np.ndarray:
+        """(N, 2) slice coordinates, or (N, 6) for random samples (m and deg); random ones drawn
+        into ``out`` (an (N, 6) array, a disk-backed one of a streamed sweep) block by block
+        when given (the same numbers: the generator draws them in order)."""
         if self.is_random:
             rng = np.random.default_rng(self.seed)
             box = np.array(list(RANDOM_BOX.values()))
-            points = rng.uniform(-box, box, (self.samples, 6))
+            if out is None:
+                points = rng.uniform(-box, box, (self.samples, 6))
+            else:
+                points = out
+                for start in range(0, self.samples, _BLOCK):
+                    stop = min(start + _BLOCK, self.samples)
+                    points[start:stop] = rng.uniform(-box, box, (stop - start, 6))
+                    _release(points)
             if self.slice == "random_scara":
                 points[:, [3, 4]] = 0.0  # no roll, no pitch
             return points
@@ -204,6 +249,52 @@ class SweepSpec:
         if self.is_random:
             return error_from_point(point)
         return ALL_SLICES[self.slice].error(*point)
+
+
+def _check_count(name: str, value, low: int, allow_none: bool = False):
+    """An integer argument (numpy integers too), or a ``TypeError`` / ``ValueError`` naming it."""
+    if value is None and allow_none:
+        return None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer (got {value!r})")
+    if value < low:
+        raise ValueError(f"{name} must be at least {low} (got {value!r})")
+    return int(value)
+
+
+def _check_positive(name: str, value) -> float:
+    """A finite positive number (numpy scalars too), or a ``TypeError`` / ``ValueError``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
+        raise TypeError(f"{name} must be a number (got {value!r})")
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite positive number (got {value!r})")
+    return float(value)
+
+
+_BLOCK = 1 << 18  # rows handled at once when a streamed sweep's arrays are filled or read
+
+
+def _release(array) -> None:
+    """Drops a disk-backed array's pages from this process's memory (they are in the file and
+    the page cache; read again when touched): a streamed sweep's memory stays bounded."""
+    mapping = getattr(array, "_mmap", None)
+    if mapping is not None and hasattr(mapping, "madvise") and hasattr(mmap, "MADV_DONTNEED"):
+        with contextlib.suppress(OSError, ValueError):
+            mapping.madvise(mmap.MADV_DONTNEED)
+
+
+def _disk_array(folder, shape, dtype, fill=None) -> np.ndarray:
+    """An array on an unnamed temporary file in ``folder`` (gone when the array is), filled with
+    ``fill`` block by block (a new file reads as zeros)."""
+    handle = tempfile.TemporaryFile(dir=folder)
+    array = np.memmap(handle, dtype=dtype, mode="w+", shape=shape)
+    handle.close()  # the mapping keeps the file
+    rows = shape if isinstance(shape, int) else shape[0]
+    if fill is not None and fill != 0:
+        for start in range(0, rows, _BLOCK):
+            array[start : start + _BLOCK] = fill
+            _release(array)
+    return array
 
 
 def error_from_point(point) -> RigidTransform:
@@ -465,18 +556,31 @@ class SweepResult:
         return list(self.iter_rows())
 
     def iter_rows(self):
-        """``rows``, one at a time (a large sweep keeps only its arrays)."""
+        """``rows``, one at a time (a large sweep keeps only its arrays), read block by block
+        (a streamed sweep's disk-backed arrays are released after each)."""
         for kind in self.spec.jacobians:
             for sensor in self.spec.sensors:
                 arrays = self.groups[(kind, sensor)]
-                for i in np.flatnonzero(self._finished(kind, sensor)):
-                    yield {
-                        "index": int(i),
-                        "point": self.points[i].tolist(),
-                        "jacobian": kind,
-                        "sensor": sensor,
-                        **_row_values(arrays, i),
-                    }
+                status = arrays["status"]
+                for start in range(0, len(status), _BLOCK):
+                    finished = status[start : start + _BLOCK] != NOT_RUN
+                    for i in start + np.flatnonzero(finished):
+                        yield {
+                            "index": int(i),
+                            "point": self.points[i].tolist(),
+                            "jacobian": kind,
+                            "sensor": sensor,
+                            **_row_values(arrays, i),
+                        }
+                    self.release()
+
+    def release(self) -> None:
+        """Drops the pages of a streamed sweep's disk-backed arrays from memory (nothing for an
+        in-memory sweep)."""
+        _release(self.points)
+        for arrays in self.groups.values():
+            for values in arrays.values():
+                _release(values)
 
     @property
     def num_runs(self) -> int:
@@ -496,6 +600,7 @@ class SweepResult:
                 if not self.complete:
                     counts["not_run"] = int(np.count_nonzero(codes == NOT_RUN))
                 out[kind][self._label(sensor)] = counts
+                _release(codes)
         return out
 
     def infeasible_reasons(self) -> dict:
@@ -510,6 +615,7 @@ class SweepResult:
                     for name, code in REASON_CODES.items()
                     if np.any(reasons == code)
                 }
+                _release(reasons)
         return out
 
     def fractions(self) -> dict:
@@ -529,6 +635,7 @@ class SweepResult:
                     "interval_95": wilson_interval(converged, n),
                     "feasible": n,
                 }
+                _release(codes)
         return out
 
     def fraction_converged(self) -> dict:
@@ -567,6 +674,7 @@ class SweepResult:
                     for i in indices[:examples]
                 ]
 
+            self.release()
             out[self._label(sensor)] = {
                 "feasible_for_both": int(np.count_nonzero(both)),
                 f"{a}_only": len(only_a),
@@ -699,7 +807,7 @@ def _exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="drake-ibvs-parent-watch", daemon=True).start()
 
 
-def _pool_worker_init(parent: int | None = None, max_steps: int | None = None):
+def _pool_worker_init(parent: int | None = None, max_steps: int | None = None, slots=None):
     """The initializer of a pool worker (``local_pool``).
 
     Ctrl-C and a terminal's hang-up reach the whole process group: the parent handles them and
@@ -707,8 +815,11 @@ def _pool_worker_init(parent: int | None = None, max_steps: int | None = None):
     (the parent's ``terminate()``). The signals the parent held while starting this worker are
     then discarded (ignored) or take that action. The worker dies with its parent (``parent``:
     its pid), and validates with the parent's step cap (``max_steps``: ``LIMITS.max_steps``,
-    which ``drake-ibvs sweep --max-steps`` lifts).
+    which ``drake-ibvs sweep --max-steps`` lifts). ``slots``: the pool's shared record of which
+    chunk each worker runs (``_tracked_chunk``).
     """
+    global _slots
+    _slots = slots
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
     if parent is not None:
@@ -721,17 +832,29 @@ def _pool_worker_init(parent: int | None = None, max_steps: int | None = None):
     tune_allocator()
 
 
-def local_pool(workers: int) -> concurrent.futures.ProcessPoolExecutor:
+def local_pool(
+    workers: int, track: bool = False, tasks_per_worker: int | None = None
+) -> concurrent.futures.ProcessPoolExecutor:
     """The local process pool of sweeps and studies (spawned workers that ignore SIGINT and
     SIGHUP, the parent handles them, and die with the parent; ``_pool_worker_init``). It
     remembers the children that existed before it, so that ``_stop_pool`` can find a worker an
-    interrupt caught while the pool was still starting it."""
+    interrupt caught while the pool was still starting it. With ``track``, its workers note the
+    chunk each runs (``_tracked_chunk``), so that a dead worker's chunk is known. With
+    ``tasks_per_worker``, a worker is replaced by a fresh one after that many chunks (each batch
+    loop built leaves some memory behind in its process: a long sweep's workers stay bounded)."""
+    context = multiprocessing.get_context("spawn")
+    slots = context.Array("q", [0, -1] * workers) if track else None
+    options = {}
+    if tasks_per_worker is not None and sys.version_info >= (3, 11):
+        options["max_tasks_per_child"] = max(1, int(tasks_per_worker))
     pool = concurrent.futures.ProcessPoolExecutor(
         max_workers=workers,
-        mp_context=multiprocessing.get_context("spawn"),
+        mp_context=context,
         initializer=_pool_worker_init,
-        initargs=(os.getpid(), LIMITS.max_steps),
+        initargs=(os.getpid(), LIMITS.max_steps, slots),
+        **options,
     )
+    pool._slots = slots
     pool._children_before = set(multiprocessing.active_children())
     return pool
 
@@ -787,24 +910,122 @@ def _stop_pool(pool) -> None:
             manager.join(timeout=5)
 
 
-def sweep_chunks(base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH, points=None) -> list:
-    """The sweep's work as plain data: ``(key, indices, scenario_yaml, X_errs, seeds)`` per chunk,
-    with ``key`` = (jacobian, sensor), at most ``batch`` samples each (independent of the
-    executor), and each sample's measurement seed (``sample_seed``; None without a model)."""
+def iter_chunks(base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH, points=None):
+    """``sweep_chunks``, one chunk at a time: each chunk's initial errors and seeds are made when
+    it is taken, so that a sweep of any size holds only the chunks in flight."""
     points = spec.points() if points is None else points
-    errors = np.array([spec.error(p).GetAsMatrix4() for p in points]).reshape(-1, 4, 4)
-    seeds = None
-    if base.measurement.is_active:
-        seeds = np.array([sample_seed(base.measurement.seed, i) for i in range(len(points))])
-    chunks = []
+    seeded = base.measurement.is_active
     for kind in spec.jacobians:
         for sensor in spec.sensors:
             text = yaml_dump_typed(group_scenario(base, spec, kind, sensor))
             for start in range(0, len(points), batch):
                 indices = np.arange(start, min(start + batch, len(points)))
-                chunk_seeds = None if seeds is None else seeds[indices]
-                chunks.append(((kind, sensor), indices, text, errors[indices], chunk_seeds))
-    return chunks
+                errors = np.array([spec.error(points[i]).GetAsMatrix4() for i in indices]).reshape(
+                    -1, 4, 4
+                )
+                chunk_seeds = None
+                if seeded:
+                    chunk_seeds = np.array([sample_seed(base.measurement.seed, i) for i in indices])
+                yield ((kind, sensor), indices, text, errors, chunk_seeds)
+
+
+def sweep_chunks(base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH, points=None) -> list:
+    """The sweep's work as plain data: ``(key, indices, scenario_yaml, X_errs, seeds)`` per chunk,
+    with ``key`` = (jacobian, sensor), at most ``batch`` samples each (independent of the
+    executor), and each sample's measurement seed (``sample_seed``; None without a model)."""
+    return list(iter_chunks(base, spec, batch, points))
+
+
+def chunk_text(number: int, chunk) -> str:
+    """How a message names a chunk: ``chunk 3 (stereo, unbounded, samples 80..119)``."""
+    (kind, sensor), indices = chunk[0], chunk[1]
+    image = "sensor" if sensor else "unbounded"
+    return f"chunk {number} ({kind}, {image}, samples {indices[0]}..{indices[-1]})"
+
+
+class SweepFailed(Exception):
+    """A sweep that could not finish: a chunk whose local worker died twice (killed, out of
+    memory), a chunk that failed on its executor (a Dask worker lost, a cancelled task), or what
+    ``run_sweep``'s ``watch`` reported (a Dask cluster without workers or scheduler). ``result``
+    holds what finished (``complete`` False), ``reason`` says why in one line."""
+
+    def __init__(self, result: "SweepResult", reason: str):
+        super().__init__(reason)
+        self.result = result
+        self.reason = reason
+
+
+# The chunks a local pool holds at once (queued or running) per worker, and an executor's: a sweep
+# of any size submits its chunks as earlier ones finish, so that memory stays bounded.
+CHUNKS_PER_WORKER = 2
+EXECUTOR_CHUNKS = 256
+WATCH_INTERVAL_S = 1.0  # how often run_sweep calls its ``watch``
+# A local pool worker is replaced after running about this many samples: each batch loop built
+# leaves about 17 kB per sample behind in its process (Drake systems kept alive), measured here.
+SAMPLES_PER_WORKER = 40_000
+# Runs (samples x groups) from which a sweep given a ``scratch`` folder keeps its arrays on disk.
+STREAM_THRESHOLD = 1_000_000
+# What a pool worker runs (``_tracked_chunk``); a fault test replaces it with a chunk that kills
+# its worker (tests/faultlib.py).
+_CHUNK_FUNCTION = run_chunk
+_slots = None  # in a pool worker: (pid, chunk number) per worker, shared with the parent
+_slot = None
+_current_chunk = None  # in a pool worker: the number of the chunk it runs
+
+
+def _tracked_chunk(number: int, function, scenario_yaml: str, X_errs, seeds=None) -> dict:
+    """``function`` (``run_chunk``) in a local pool's worker, which notes the chunk it runs in the
+    pool's shared slots: if the worker dies, the parent knows which chunk it was running."""
+    global _slot, _current_chunk
+    if _slots is not None and _slot is None:
+        with _slots.get_lock():  # a free slot, or one of a worker that has ended
+            for s in range(0, len(_slots), 2):
+                if _slots[s] == 0 or not _alive(_slots[s]):
+                    _slots[s] = os.getpid()
+                    _slots[s + 1] = -1
+                    _slot = s
+                    break
+    _current_chunk = number
+    if _slot is not None:
+        _slots[_slot + 1] = number
+    try:
+        return function(scenario_yaml, X_errs, seeds)
+    finally:
+        _current_chunk = None
+        if _slot is not None:
+            _slots[_slot + 1] = -1
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
+
+
+def _dead_workers_chunks(pool) -> set:
+    """The chunk numbers the pool's dead workers were running (from the shared slots): a worker
+    that ended other than by the pool's own SIGTERM (the pool terminates its other workers once
+    it is broken)."""
+    slots = getattr(pool, "_slots", None)
+    if slots is None:
+        return set()
+    processes = {p.pid: p for p in list((getattr(pool, "_processes", None) or {}).values())}
+    values = list(slots[:])
+    found = set()
+    for s in range(0, len(values), 2):
+        pid, number = values[s], values[s + 1]
+        process = processes.get(pid)
+        if pid == 0 or number < 0 or process is None:
+            continue
+        with contextlib.suppress(Exception):
+            process.join(timeout=1.0)
+        if process.exitcode is not None and process.exitcode != -signal.SIGTERM:
+            found.add(int(number))
+    return found
 
 
 def run_sweep(
@@ -815,8 +1036,12 @@ def run_sweep(
     executor: concurrent.futures.Executor | None = None,
     batch: int = DEFAULT_BATCH,
     points: np.ndarray | None = None,
+    *,
+    watch=None,
+    notify=None,
+    scratch=None,
 ) -> SweepResult:
-    """Runs every sample of the sweep, chunk by chunk (``sweep_chunks``, ``run_chunk``).
+    """Runs every sample of the sweep, chunk by chunk (``iter_chunks``, ``run_chunk``).
 
     Args:
         workers: processes of the local pool (1: in this process); ignored with ``executor``.
@@ -826,33 +1051,77 @@ def run_sweep(
         batch: the most samples in one chunk (one batch loop).
         points: the sample points to run instead of ``spec.points()`` (the random slices'
             (N, 6) coordinates, m and deg).
+        watch: called about once a second while chunks run in parallel; a text it returns (not
+            None) stops the sweep with ``SweepFailed`` (the command line's Dask monitor: no
+            worker, or no scheduler, for too long).
+        notify: called with a one-line text when a dead local worker's chunk is re-run.
+        scratch: a folder for unnamed temporary files: a sweep of at least ``STREAM_THRESHOLD``
+            runs (samples x groups) then keeps its points and per-sample results there, on disk
+            (``np.memmap``, released from memory as chunks finish), so that its memory stays
+            bounded whatever the number of samples (None: in memory).
+
+    A local pool worker that dies (SIGKILL, out of memory) breaks the pool: the chunk it ran is
+    re-run once on a fresh pool, with every other unfinished chunk; a chunk that kills its
+    worker twice ends the sweep (``SweepFailed``, naming it).
 
     Raises:
         SweepInterrupted: on SIGINT or SIGTERM (in the main thread), after stopping the local
             workers (or cancelling the executor's queued chunks), with what finished.
+        SweepFailed: a chunk that could not run (see above), or ``watch``'s verdict, with what
+            finished.
+        ScenarioError: ``base`` is not a valid scenario.
+        TypeError, ValueError: ``workers`` or ``batch`` not a positive integer, ``points`` not
+            (N, 2) or (N, 6) finite numbers.
     """
+    if not isinstance(base, Scenario):
+        raise TypeError(f"base must be a Scenario (got {type(base).__name__})")
+    if not isinstance(spec, SweepSpec):
+        raise TypeError(f"spec must be a SweepSpec (got {type(spec).__name__})")
     validate(base)
-    if batch < 1:
-        raise ValueError(f"batch must be at least 1 (got {batch})")
+    batch = _check_count("batch", batch, 1)
+    workers = _check_count("workers", workers, 1, allow_none=True)
     workers = default_workers() if workers is None else workers
-    points = spec.points() if points is None else np.asarray(points, dtype=float)
-    chunks = sweep_chunks(base, spec, batch, points)
+    size = (spec.samples if spec.is_random else spec.grid**2) if points is None else len(points)
+    groups_count = len(spec.jacobians) * len(spec.sensors)
+    streamed = scratch is not None and size * groups_count >= STREAM_THRESHOLD
+
+    def array(shape, dtype, fill):
+        if streamed:
+            return _disk_array(scratch, shape, dtype, fill)
+        return np.full(shape, fill, dtype=dtype)
+
+    if points is None:
+        if streamed and spec.is_random:
+            points = spec.points(out=array((size, 6), float, 0.0))
+        else:
+            points = spec.points()
+    else:
+        points = np.asarray(points, dtype=float)
+        width = 6 if spec.is_random else 2
+        if points.ndim != 2 or points.shape[1] != width or not np.all(np.isfinite(points)):
+            raise ValueError(
+                f"points must be (N, {width}) finite numbers for slice {spec.slice!r} "
+                f"(got shape {points.shape})"
+            )
+    chunks = iter_chunks(base, spec, batch, points)
+    n = len(points)
     groups = {
         (kind, sensor): {
-            "status": np.full(len(points), NOT_RUN),
-            "steps": np.zeros(len(points), dtype=int),
-            "final_error_ratio": np.full(len(points), np.nan),
-            "contraction_rate": np.full(len(points), np.nan),
-            "time_to_tolerance": np.full(len(points), np.nan),
-            "final_position_error": np.full(len(points), np.nan),
-            "final_rotation_error": np.full(len(points), np.nan),
-            "infeasible_reason": np.zeros(len(points), dtype=int),
+            "status": array(n, int, NOT_RUN),
+            "steps": array(n, int, 0),
+            "final_error_ratio": array(n, float, np.nan),
+            "contraction_rate": array(n, float, np.nan),
+            "time_to_tolerance": array(n, float, np.nan),
+            "final_position_error": array(n, float, np.nan),
+            "final_rotation_error": array(n, float, np.nan),
+            "infeasible_reason": array(n, int, 0),
         }
         for kind in spec.jacobians
         for sensor in spec.sensors
     }
     trajectory_steps = 0
-    total = sum(len(c[1]) for c in chunks)
+    stored = 0
+    total = len(points) * len(groups)
     bar = tqdm.tqdm(total=total, unit="run", desc=spec.slice, disable=not progress, file=sys.stderr)
     if executor is not None:
         description = type(executor).__name__
@@ -862,50 +1131,34 @@ def run_sweep(
         description = f"process pool (spawn, {workers} workers)"
 
     def store(chunk, outcome):
-        nonlocal trajectory_steps
+        nonlocal trajectory_steps, stored
         key, indices = chunk[0], chunk[1]
         for field, values in groups[key].items():
             values[indices] = outcome[field]
         trajectory_steps += int(outcome["trajectory_steps"])
         bar.update(len(indices))
+        stored += len(indices)
+        if streamed and stored >= _BLOCK:
+            stored = 0
+            _release(points)
+            for arrays in groups.values():
+                for values in arrays.values():
+                    _release(values)
 
     start = time.perf_counter()
     signum = None
-    pool = None
+    failure = None
     with bar, terminate_as_exception():
         try:
             if executor is None and workers == 1:
                 for chunk in chunks:
                     store(chunk, run_chunk(chunk[2], chunk[3], chunk[4]))
             else:
-                if executor is None:
-                    pool = local_pool(workers)
-                runner = executor if executor is not None else pool
-                with _starting_workers():  # the pool starts its workers on these submits
-                    futures = {runner.submit(run_chunk, c[2], c[3], c[4]): c for c in chunks}
-                pending = set(futures)
-                try:
-                    while pending:
-                        # Wake up now and then: a signal handler runs between waits.
-                        done, pending = concurrent.futures.wait(
-                            pending, timeout=0.5, return_when=concurrent.futures.FIRST_COMPLETED
-                        )
-                        for future in done:
-                            store(futures[future], future.result())
-                except BaseException:
-                    for future in pending:
-                        future.cancel()
-                    raise
+                failure = _run_in_parallel(chunks, store, executor, workers, batch, watch, notify)
         except KeyboardInterrupt:
             signum = signal.SIGINT
         except Terminated:
             signum = signal.SIGTERM
-        finally:
-            if pool is not None:
-                if signum is None:
-                    pool.shutdown(wait=True)
-                else:
-                    _stop_pool(pool)
     result = SweepResult(
         spec,
         base.name,
@@ -913,14 +1166,121 @@ def run_sweep(
         groups,
         time.perf_counter() - start,
         1 if executor is None and workers == 1 else workers,
-        complete=signum is None,
+        complete=signum is None and failure is None,
         trajectory_steps=trajectory_steps,
         executor=description,
         batch=batch,
     )
     if signum is not None:
         raise SweepInterrupted(result, signum)
+    if failure is not None:
+        reason, cause = failure
+        raise SweepFailed(result, reason) from cause
     return result
+
+
+def _run_in_parallel(chunks, store, executor, workers, batch, watch, notify):
+    """Runs ``chunks`` on ``executor``, or on a local pool of ``workers`` (re-made when a worker
+    dies, its chunk re-run once), a bounded number at a time; returns None when every chunk
+    finished, else ``(reason, cause)``. Interrupts propagate, after the local workers are
+    stopped (or the executor's chunks cancelled)."""
+    numbered = enumerate(chunks)
+    again = []  # (number, chunk) to run again on a fresh pool, in order
+    attempts = {}  # chunk number -> times its worker died on it
+    limit = EXECUTOR_CHUNKS if executor is not None else CHUNKS_PER_WORKER * workers
+    tasks = max(1, SAMPLES_PER_WORKER // batch)
+    running = {}  # future -> (number, chunk)
+    pool = None
+    clean = False
+    breaks = 0
+    last_watch = time.monotonic()
+    try:
+        if executor is None:
+            pool = local_pool(workers, track=True, tasks_per_worker=tasks)
+        while True:
+            with _starting_workers():  # the pool starts its workers on these submits
+                while len(running) < limit:
+                    item = again.pop(0) if again else next(numbered, None)
+                    if item is None:
+                        break
+                    number, chunk = item
+                    if pool is not None:
+                        future = pool.submit(
+                            _tracked_chunk, number, _CHUNK_FUNCTION, chunk[2], chunk[3], chunk[4]
+                        )
+                    else:
+                        future = executor.submit(run_chunk, chunk[2], chunk[3], chunk[4])
+                    running[future] = item
+            if not running:
+                clean = True
+                return None
+            # Wake up now and then: a signal handler runs between waits.
+            done, _ = concurrent.futures.wait(
+                running, timeout=0.5, return_when=concurrent.futures.FIRST_COMPLETED
+            )
+            broken = False
+            for future in done:
+                number, chunk = running.pop(future)
+                try:
+                    outcome = future.result()
+                except concurrent.futures.process.BrokenProcessPool:
+                    broken = True
+                    again.append((number, chunk))
+                    continue
+                except concurrent.futures.CancelledError as error:  # a lost Dask scheduler
+                    return (f"{chunk_text(number, chunk)} was cancelled by its executor", error)
+                except Exception as error:  # noqa: BLE001 - the chunk's failure, reported
+                    what = " ".join(str(error).split()) or "no message"
+                    where = "its executor" if pool is None else "a pool worker"
+                    return (
+                        f"{chunk_text(number, chunk)} failed on {where}: "
+                        f"{type(error).__name__}: {what}",
+                        error,
+                    )
+                store(chunk, outcome)
+            if broken:
+                # Every unfinished chunk of the broken pool runs again on a fresh one; the one a
+                # dead worker was running counts an attempt.
+                dead = _dead_workers_chunks(pool)
+                for future, item in running.items():
+                    future.cancel()
+                    again.append(item)
+                running.clear()
+                again.sort(key=lambda item: item[0])
+                _stop_pool(pool)
+                pool = None
+                breaks += 1
+                by_number = dict(again)
+                for number in sorted(dead):
+                    attempts[number] = attempts.get(number, 0) + 1
+                    if attempts[number] > 1:
+                        return (
+                            f"{chunk_text(number, by_number[number])} killed its worker twice "
+                            "(killed, or out of memory)",
+                            None,
+                        )
+                if not dead and breaks > 2:
+                    return ("the pool's workers died three times (killed, or out of memory)", None)
+                if notify is not None:
+                    which = ", ".join(chunk_text(n, by_number[n]) for n in sorted(dead))
+                    notify(
+                        f"a worker process died (killed, or out of memory) running "
+                        f"{which or 'a chunk'}: re-running it on a fresh worker"
+                    )
+                pool = local_pool(workers, track=True, tasks_per_worker=tasks)
+            if watch is not None and time.monotonic() - last_watch >= WATCH_INTERVAL_S:
+                last_watch = time.monotonic()
+                verdict = watch()
+                if verdict is not None:
+                    return (verdict, None)
+    finally:
+        for future in running:
+            future.cancel()
+        if pool is not None:
+            if clean:
+                pool.shutdown(wait=True)
+            else:
+                _stop_pool(pool)
 
 
 # ---- the 6-D basin study --------------------------------------------------------------------------
@@ -1134,6 +1494,24 @@ def save_basin_study(study: dict, out_dir: Path, name: str = "basins_6d") -> lis
     return [json_path, *paths]
 
 
+def _savez_by_blocks(path: Path, arrays: dict) -> None:
+    """``np.savez(path, **arrays)`` (the same file: stored, zip64, format 1.0 headers), written
+    block by block, each disk-backed array released as it goes (a streamed sweep's points)."""
+    import zipfile
+
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as archive:
+        for key, array in arrays.items():
+            with archive.open(f"{key}.npy", "w", force_zip64=True) as f:
+                if not isinstance(array, np.memmap):
+                    np.lib.format.write_array(f, np.asanyarray(array), allow_pickle=False)
+                    continue
+                header = np.lib.format.header_data_from_array_1_0(array)
+                np.lib.format.write_array_header_1_0(f, header)
+                for start in range(0, len(array), _BLOCK):
+                    f.write(np.ascontiguousarray(array[start : start + _BLOCK]).tobytes("C"))
+                    _release(array)
+
+
 def save_sweep(result: SweepResult, out_dir: Path, name: str = "sweep") -> list:
     """Writes ``NAME.csv``, ``NAME.npz`` and ``NAME.json`` (last: it marks the set complete, or
     ``complete: false`` for an interrupted sweep); returns their paths."""
@@ -1171,10 +1549,155 @@ def save_sweep(result: SweepResult, out_dir: Path, name: str = "sweep") -> list:
                     kind, sensor
                 )
     npz_path = out_dir / f"{name}.npz"
-    np.savez(npz_path, **arrays)
+    if any(isinstance(a, np.memmap) for a in arrays.values()):
+        _savez_by_blocks(npz_path, arrays)
+    else:
+        np.savez(npz_path, **arrays)
     json_path = out_dir / f"{name}.json"
     meta = result.metadata()
     meta["status_codes"] = {s.label: s.value for s in Status}
     meta["files"] = [csv_path.name, npz_path.name]
     json_path.write_text(json.dumps(meta, indent=2, allow_nan=False) + "\n")
     return [csv_path, npz_path, json_path]
+
+
+# ---- what a command will cost, before any work ----------------------------------------------------
+
+# Measured on this project's reference machine (2 cores, Drake 1.51; analysis notes in the README):
+# a drake-ibvs process with Drake loaded and its figures drawn; a single run's memory per control
+# step and per target point and step (its logged trajectory and figures), per rendered pixel (the
+# images, depth, labels of both cameras and the extraction's arrays), and its CPU time likewise; a
+# batched sweep's CPU time per sample and control step (4 points), with a per-chunk overhead; a
+# pool worker's memory per sample of its chunk, and what each chunk leaves behind.
+PROCESS_BYTES = 260e6
+RUN_BYTES_PER_STEP = 9e3
+RUN_BYTES_PER_POINT_STEP = 1.2e3
+RENDERED_BYTES_PER_PIXEL = 90.0
+RUN_SECONDS = 4.0  # start-up, figures
+RUN_SECONDS_PER_STEP = 150e-6
+RUN_SECONDS_PER_POINT_STEP = 25e-6
+RENDERED_SECONDS_PER_PIXEL_STEP = 100e-9
+RENDERED_PROCESS_BYTES = 100e6  # Drake's renderer loaded
+RENDERED_SECONDS = 1.0
+BATCH_SECONDS_PER_SAMPLE_STEP = 1.2e-6
+BATCH_SECONDS_PER_CHUNK_STEP = 0.5e-3  # per control step of a chunk, whatever its size
+WORKER_BYTES_PER_BATCH_SAMPLE = 40e3
+WORKER_BYTES_LEFT_PER_SAMPLE = 17e3
+SWEEP_BYTES_PER_SAMPLE = 8 * 8  # the 8 per-sample fields kept for each group
+STREAMED_BYTES_PER_SAMPLE = 20  # a streamed sweep's temporaries over one group (masks, indices)
+SWEEP_SPAWN_SECONDS = 5.0  # a pool's start
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """What a command is estimated to need before it starts: peak memory (bytes, over every
+    process it starts) and wall time (s), and how they were counted (``basis``, one line)."""
+
+    memory_bytes: float
+    seconds: float
+    basis: str
+
+    def text(self) -> str:
+        return f"about {_bytes_text(self.memory_bytes)} and {_seconds_text(self.seconds)}"
+
+
+def _bytes_text(n: float) -> str:
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n / 1e3:.3g} kB"
+
+
+def _seconds_text(s: float) -> str:
+    if s >= 2 * 86400:
+        return f"{s / 86400:.3g} days"
+    if s >= 2 * 3600:
+        return f"{s / 3600:.3g} h"
+    if s >= 120:
+        return f"{s / 60:.3g} min"
+    return f"{s:.2g} s"
+
+
+def _steps(scenario: Scenario, duration: float | None = None) -> int:
+    return max(1, round((duration or scenario.duration) / scenario.controller.period))
+
+
+def _pixels(scenario: Scenario) -> int:
+    sensor = scenario.camera.sensor
+    if scenario.vision_kind.value != "rendered" or sensor is None:
+        return 0
+    return int(sensor.width) * int(sensor.height)
+
+
+def estimate_run(scenario: Scenario, runs: int = 1) -> Estimate:
+    """The cost of ``runs`` single runs of ``scenario`` one after the other, each kept
+    (``simulate``, ``compare``): points x steps, and the rendered pixels x steps."""
+    steps, points, pixels = _steps(scenario), len(scenario.p_OP), _pixels(scenario)
+    memory = (  # every run's trajectory is kept (compare draws them together)
+        PROCESS_BYTES
+        + runs * steps * (RUN_BYTES_PER_STEP + RUN_BYTES_PER_POINT_STEP * points)
+        + (RENDERED_PROCESS_BYTES + RENDERED_BYTES_PER_PIXEL * pixels if pixels else 0.0)
+    )
+    per_step = (
+        RUN_SECONDS_PER_STEP
+        + RUN_SECONDS_PER_POINT_STEP * points
+        + RENDERED_SECONDS_PER_PIXEL_STEP * pixels
+    )
+    seconds = RUN_SECONDS + (RENDERED_SECONDS if pixels else 0.0) + runs * steps * per_step
+    basis = f"{runs} run(s) of {steps} steps, {points} points" + (
+        f", {pixels} pixels" if pixels else ""
+    )
+    return Estimate(memory, seconds, basis)
+
+
+def estimate_sweep(
+    base: Scenario,
+    spec: SweepSpec,
+    workers: int | None = 1,
+    batch: int = DEFAULT_BATCH,
+    samples: int | None = None,
+    streamed: bool = False,
+) -> Estimate:
+    """The cost of ``run_sweep(base, spec, workers=..., batch=...)`` (``samples``: the number of
+    points, default the spec's): samples x groups x steps x points, at most ``batch`` samples a
+    chunk, on ``workers`` processes (1: this one); the memory of the parent's per-sample results
+    and of each worker."""
+    if samples is None:
+        samples = spec.samples if spec.is_random else spec.grid**2
+    groups = len(spec.jacobians) * len(spec.sensors)
+    runs = samples * groups
+    steps = _steps(base, spec.duration)
+    points = len(base.p_OP)
+    width = 6 if spec.is_random else 2
+    chunk = min(batch, samples)
+    cores = max(1, min(workers or 1, os.cpu_count() or 1))
+    if streamed and runs >= STREAM_THRESHOLD:  # on disk: a block's and a group's temporaries
+        parent = PROCESS_BYTES + samples * STREAMED_BYTES_PER_SAMPLE + _BLOCK * 200
+    else:
+        parent = PROCESS_BYTES + samples * (width * 8 + groups * SWEEP_BYTES_PER_SAMPLE)
+    if batches(base):
+        point_factor = 0.5 + points / 8.0
+        cpu = runs * steps * point_factor * BATCH_SECONDS_PER_SAMPLE_STEP
+        cpu += math.ceil(samples / chunk) * groups * steps * BATCH_SECONDS_PER_CHUNK_STEP
+        per_worker = samples * groups / max(1, workers or 1)
+        left = min(per_worker, SAMPLES_PER_WORKER) * WORKER_BYTES_LEFT_PER_SAMPLE
+        worker = PROCESS_BYTES + chunk * WORKER_BYTES_PER_BATCH_SAMPLE * point_factor + left
+    else:
+        single = estimate_run(base)
+        cpu = runs * (single.seconds - RUN_SECONDS)
+        worker = single.memory_bytes
+    in_flight = (EXECUTOR_CHUNKS if (workers or 2) > 1 else 1) * chunk * 200
+    if workers is None:  # another executor's (a Dask cluster's): this process holds the results
+        memory = parent + EXECUTOR_CHUNKS * chunk * 200
+        seconds = 0.0
+    elif workers == 1:  # in this process: what each chunk leaves behind is never given back
+        memory = parent + worker - PROCESS_BYTES + in_flight
+        if batches(base):
+            memory += runs * WORKER_BYTES_LEFT_PER_SAMPLE - left
+        seconds = cpu
+    else:
+        memory = parent + workers * worker + min(in_flight, 2 * workers * chunk * 200)
+        seconds = cpu / cores + SWEEP_SPAWN_SECONDS
+    where = f"{workers} worker(s)" if workers else "a Dask cluster (its time not estimated)"
+    basis = f"{samples} samples x {groups} groups x {steps} steps x {points} points on {where}"
+    return Estimate(memory, seconds, basis)

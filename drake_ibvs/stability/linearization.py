@@ -98,8 +98,24 @@ def linearize(scenario: Scenario, at=None, *, loop: LoopSystems | None = None) -
 
     Raises:
         LinearizationError: rendered vision (not scalar-convertible), a pose the SCARA cannot
-            hold, a state vector of the wrong size, or any failure of Drake's linearisation.
+            hold, a state vector of the wrong size, a degenerate state (a division by zero, a
+            singular matrix, a non-finite value), or any failure of Drake's linearisation.
+        TypeError: ``scenario`` is not a ``Scenario``.
     """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a Scenario (got {type(scenario).__name__})")
+    try:
+        return _linearize(scenario, at, loop)
+    except LinearizationError:
+        raise
+    except (ZeroDivisionError, np.linalg.LinAlgError, FloatingPointError, OverflowError) as e:
+        message = " ".join(str(e).split()) or type(e).__name__
+        raise LinearizationError(
+            f"at: the loop cannot be linearised at this state ({type(e).__name__}: {message})"
+        ) from None
+
+
+def _linearize(scenario: Scenario, at, loop) -> Linearization:
     if scenario.vision_kind is not Vision.GEOMETRIC:
         raise LinearizationError(
             "vision: rendered loops cannot be linearised (Drake's cameras are not "

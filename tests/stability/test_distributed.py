@@ -107,3 +107,179 @@ def test_cli_sweep_on_a_running_scheduler_equals_the_local_sweep(tmp_path):
         assert local[key] == on_dask[key], key
     rows = [(tmp_path / d / "sweep.csv").read_text() for d in ("local", "dask")]
     assert rows[0] == rows[1]
+
+
+# ---- a cluster that fails: no worker, its workers killed, its scheduler killed, a fake one ----
+
+SCHEDULER_SCRIPT = """
+import asyncio
+from distributed import Scheduler
+async def main():
+    async with Scheduler(host="127.0.0.1", port=0, dashboard_address="127.0.0.1:0") as s:
+        print(s.address, flush=True)
+        await asyncio.Event().wait()
+asyncio.run(main())
+"""
+# Long enough to be cut: 4000 random samples a Jacobian, 40 a chunk, on one worker.
+LONG_SWEEP = ["sweep", "paper-case2", "--slice", "random", "--samples", "4000", "--batch", "40"]
+LONG_SWEEP += ["--sensor", "off", "--progress", "--scheduler-timeout", "3"]
+
+
+class _Cluster:
+    """A scheduler and ``workers`` worker processes (no nanny: a killed worker stays dead), each
+    its own process, on loopback."""
+
+    def __init__(self, workers: int):
+        import subprocess
+        import sys
+
+        from faultlib import environment, wait_for
+
+        self.processes = []
+        self.scheduler = subprocess.Popen(
+            [sys.executable, "-c", SCHEDULER_SCRIPT],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            env=environment(),
+            text=True,
+        )
+        self.processes.append(self.scheduler)
+        self.address = wait_for(self.scheduler.stdout.readline, 60, "the scheduler").strip()
+        self.workers = [
+            subprocess.Popen(
+                [sys.executable, "-m", "distributed.cli.dask_worker", self.address]
+                + ["--no-nanny", "--nthreads", "1", "--host", "127.0.0.1", "--no-dashboard"],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                env=environment(),
+            )
+            for _ in range(workers)
+        ]
+        self.processes += self.workers
+        if workers:
+            client = distributed.Client(self.address, timeout=30, set_as_default=False)
+            try:
+                client.wait_for_workers(workers, timeout=60)
+            finally:
+                client.close()
+
+    def close(self):
+        for process in self.processes:
+            if process.poll() is None:
+                process.kill()
+            process.wait(timeout=30)
+
+
+@pytest.fixture
+def cluster_of(request):
+    made = []
+
+    def make(workers):
+        made.append(_Cluster(workers))
+        return made[-1]
+
+    yield make
+    for cluster in made:
+        cluster.close()
+
+
+def failed_sweep(process, out, start_with: str):
+    """The command ended (exit 1) in one line starting with ``start_with``, no traceback nor
+    distributed log line, what finished saved (complete: false); its processes gone."""
+    import json
+
+    from faultlib import assert_gone, descendants
+
+    children = descendants(process.pid)
+    code = process.finish(90)
+    assert code == 1, process.err
+    lines = [line for line in process.err.splitlines() if line.strip() and "run/s" not in line]
+    tool = process.tool_lines()
+    assert len(tool) == 1 and tool[0].startswith(f"drake-ibvs: error: {start_with}"), tool
+    assert tool[0].endswith("(complete: false)"), tool
+    for text in ("Traceback", "CancelledError", "distributed.", "Exception ignored"):
+        assert text not in process.err, process.err
+    assert all(line.startswith(("drake-ibvs:", "estimate:")) or "%" in line for line in lines), (
+        lines
+    )
+    assert_gone(children)
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["complete"] is False
+    return meta
+
+
+def test_a_fake_scheduler_that_never_answers_is_refused_within_the_timeout(tmp_path):
+    """A loopback server that accepts, greets with one byte and never answers: exit 2 within
+    --scheduler-timeout (the client's own timeout does not bound that), one line, nothing
+    written."""
+    import socket
+    import threading
+
+    from faultlib import Command, fault_case
+
+    with fault_case("Dask: a server that never answers"), socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        held = []
+
+        def accept():
+            while True:
+                try:
+                    connection, _ = server.accept()
+                except OSError:
+                    return
+                connection.sendall(b"\x00")
+                held.append(connection)
+
+        threading.Thread(target=accept, daemon=True).start()
+        address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+        args = ["sweep", "paper-case1", "--grid", "2", "--scheduler", address]
+        process = Command([*args, "--scheduler-timeout", "2", "--out", tmp_path / "o"], tmp_path)
+        assert process.finish(60) == 2, process.err
+        lines = process.err.strip().splitlines()
+        assert len(lines) == 1, lines
+        assert lines[0].startswith("drake-ibvs: error: --scheduler: cannot connect to "), lines
+        assert "within 2 s" in lines[0]
+        assert not (tmp_path / "o").exists()
+        for connection in held:
+            connection.close()
+
+
+def test_a_scheduler_without_workers_ends_the_sweep_after_the_timeout(tmp_path, cluster_of):
+    from faultlib import Command, fault_case
+
+    with fault_case("Dask: no worker"):
+        cluster = cluster_of(0)
+        out = tmp_path / "sweep"
+        args = ["sweep", "paper-case1", "--grid", "2", "--scheduler", cluster.address]
+        process = Command([*args, "--scheduler-timeout", "2", "--out", out], tmp_path)
+        meta = failed_sweep(process, out, f"no Dask worker at {cluster.address} for ")
+        assert meta["num_runs"] == 0
+        assert cluster.scheduler.poll() is None  # the cluster is not ours to stop
+
+
+@pytest.mark.parametrize("victim", ["workers", "scheduler"])
+def test_a_cluster_killed_mid_sweep_ends_it_with_what_finished(tmp_path, cluster_of, victim):
+    """Its only worker, or its scheduler, SIGKILLed once a chunk has finished: the sweep stops
+    within --scheduler-timeout (plus one question to the scheduler), exit 1, one line, the
+    finished runs saved."""
+    import signal
+
+    from faultlib import Command, fault_case, wait_for
+
+    with fault_case(f"Dask: the {victim} killed"):
+        cluster = cluster_of(1)
+        out = tmp_path / "sweep"
+        process = Command([*LONG_SWEEP, "--scheduler", cluster.address, "--out", out], tmp_path)
+        try:
+            wait_for(process.finished_runs, 120, "a finished chunk", process)
+            for killed in cluster.workers if victim == "workers" else [cluster.scheduler]:
+                killed.send_signal(signal.SIGKILL)
+            expected = "no Dask worker at" if victim == "workers" else ""
+            meta = failed_sweep(process, out, expected)
+        finally:
+            if process.poll() is None:
+                process.kill_group()
+        if victim == "scheduler":
+            assert "Dask scheduler" in process.tool_lines()[0], process.tool_lines()
+        assert 0 < meta["num_runs"] < 3 * 4000

@@ -126,23 +126,31 @@ def test_an_interrupted_analysis_stops_its_workers(tmp_path, signum, to_group):
 
 
 @pytest.mark.slow
-def test_a_killed_worker_ends_the_sweep_in_one_line_with_no_process_left(tmp_path):
+def test_a_killed_workers_chunk_is_rerun_on_a_fresh_worker(tmp_path):
+    """A worker SIGKILLed mid-sweep: the sweep says so in one progress line, re-runs its chunk on
+    a fresh pool and goes on (more runs finish); stopped then by Ctrl-C, it saves what finished
+    and leaves no process. (tests/test_failure_pool.py: the sweep completes, or a chunk that
+    kills its worker twice ends it, named.)"""
     with fault_case("sweep: a worker killed"):
         out = tmp_path / "sweep"
         process = Command([*SWEEP, "--out", out], cwd=tmp_path)
         try:
             children = workers_of(process)
+            wait_for(process.finished_runs, 120, "a finished chunk", process)
             os.kill(pool_workers(children)[0].pid, signal.SIGKILL)
-            code = process.finish(60)
+            wait_for(lambda: "sweep: a worker process died" in process.err, 60, "the note", process)
+            after = process.finished_runs()
+            wait_for(lambda: process.finished_runs() > after, 120, "a re-run chunk", process)
+            assert process.poll() is None
+            code = signalled(process, signal.SIGINT, True)
         finally:
             if process.poll() is None:
                 process.kill_group()
-        assert code == 1, process.err
-        assert process.tool_lines() == [
-            "drake-ibvs: error: a worker process died (killed, or out of memory); nothing saved"
-        ]
+        one_interrupted_line(process, code, signal.SIGINT)
         assert_gone(children)
-        assert not leftovers(tmp_path) and not out.exists()  # the folder it made: gone
+        meta = json.loads((out / "sweep.json").read_text())
+        assert meta["complete"] is False and meta["num_runs"] > after
+        assert not leftovers(tmp_path)
 
 
 @pytest.mark.slow
