@@ -45,8 +45,8 @@ from pathlib import Path
 from drake_ibvs import arguments, files, interrupts
 from drake_ibvs.arguments import ArgumentError
 from drake_ibvs.conventions import JacobianKind
+from drake_ibvs.errors import ScenarioError
 from drake_ibvs.files import FolderError
-from drake_ibvs.scenarios import ScenarioError, builtin_scenarios, load_scenario
 from drake_ibvs.version import __version__
 
 EXIT_OK = 0
@@ -100,21 +100,36 @@ class _Parser(argparse.ArgumentParser):
 class _Console:
     """Where the command's messages go: results on stdout, progress on stderr."""
 
-    def __init__(self, quiet: bool = False, progress: bool | None = None):
+    def __init__(self, quiet: bool = False, progress: bool | None = None, json_out=False):
         self.quiet = quiet
+        # With --json the one object is stdout's only content; the human lines go to stderr.
+        self.json = json_out
         # Progress bars only on a terminal, unless asked for (--progress), never with --quiet.
         self.bars = (not quiet) and (sys.stderr.isatty() if progress is None else progress)
 
     def result(self, text: str) -> None:
+        if self.json:
+            if not self.quiet:
+                _say(text)
+            return
         if not self.quiet:
-            try:
-                print(_encodable(text, sys.stdout), flush=True)
-            except (BrokenPipeError, ValueError):  # its reader has gone (`| head`), or closed
-                _detach_stdout()
-                raise _StdoutClosed() from None
-            except OSError as e:  # a full device
-                _detach_stdout()
-                raise OSError(e.errno, e.strerror, "stdout") from None
+            self._print(text)
+
+    def emit(self, obj) -> None:
+        """With --json: ``obj`` as one JSON document on stdout (even with --quiet: it is the
+        result a script asked for)."""
+        if self.json:
+            self._print(json.dumps(obj, indent=2, allow_nan=False))
+
+    def _print(self, text: str) -> None:
+        try:
+            print(_encodable(text, sys.stdout), flush=True)
+        except (BrokenPipeError, ValueError):  # its reader has gone (`| head`), or closed
+            _detach_stdout()
+            raise _StdoutClosed() from None
+        except OSError as e:  # a full device
+            _detach_stdout()
+            raise OSError(e.errno, e.strerror, "stdout") from None
 
     def progress(self, text: str) -> None:
         if not self.quiet:
@@ -251,6 +266,8 @@ def _overrides(settings) -> dict:
 def _load(args):
     max_steps = arguments.check("max_steps", getattr(args, "max_steps", None))
     try:
+        from drake_ibvs.scenarios import load_scenario
+
         scenario = load_scenario(args.scenario, max_steps=max_steps)
     except ScenarioError:
         raise
@@ -402,7 +419,8 @@ def cmd_simulate(args, console, session):
     frames_folder = None
     if frames is not None and frames_where is None:
         frames_folder = session.claim(frames, "--save-frames", "simulate --save-frames")
-    result = simulate(scenario, max_steps=args.max_steps)
+    with _run_bar(console, scenario) as advanced:
+        result = simulate(scenario, max_steps=args.max_steps, progress=advanced)
     figures = [path.name for path in write_run_figures(result, out.staging, args.format)]
     extra = []
     if html is not None and html_where == "direct":
@@ -435,6 +453,27 @@ def cmd_simulate(args, console, session):
         if frames_folder is not None:
             frames_folder.commit()
         console.result(f"wrote {len(frame_paths)} frames in {frames}")
+    console.emit(json.loads((out.path / "summary.json").read_text()))
+
+
+@contextlib.contextmanager
+def _run_bar(console, scenario, label=None):
+    """A progress bar over one run's simulated time (tqdm, on stderr, when the console shows
+    bars): yields the ``progress`` callback of ``simulate`` (None without a bar)."""
+    if not console.bars:
+        yield None
+        return
+    import tqdm
+
+    period = scenario.controller.period
+    total = round(scenario.duration / period)
+    desc = label or f"{scenario.name} [{scenario.controller.jacobian}]"
+    with tqdm.tqdm(total=total, unit="step", desc=desc, file=sys.stderr, leave=False) as bar:
+
+        def advanced(t, horizon):
+            bar.update(round(t / period) - bar.n)
+
+        yield advanced
 
 
 def cmd_compare(args, console, session):
@@ -489,6 +528,7 @@ def cmd_linearize(args, console, session):
         "--out",
         "linearize",
     )
+    console.progress(f"linearize: {scenario.name} [{scenario.controller.jacobian}] at the goal")
     try:
         linear = linearize(scenario)
     except LinearizationError as e:
@@ -513,6 +553,7 @@ def cmd_linearize(args, console, session):
         f"{linear.spectral_radius:.6g}; eigenvalues {eigenvalues}; wrote "
         f"{out.path / 'linearization.json'}"
     )
+    console.emit(data)
 
 
 def cmd_reproduce(args, console, session):
@@ -888,6 +929,7 @@ def cmd_sweep(args, console, session):
         f"{result.elapsed:.1f} s ({result.throughput:.1f} runs/s, {result.executor}); wrote "
         f"{', '.join(str(out.path / name) for name in names)}"
     )
+    console.emit(json.loads((out.path / "sweep.json").read_text()))
 
 
 _FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
@@ -1027,6 +1069,7 @@ def cmd_certify(args, console, session):
             f"{scenario.name} [{scenario.controller.jacobian}]: solver_failed "
             f"({data['solver']['status']}); wrote {out.path / 'certificate.json'}"
         )
+        console.emit(data)
         return
     checks = {}
     console.progress(f"certify: {args.check_samples} runs from inside the certified set")
@@ -1058,11 +1101,18 @@ def cmd_certify(args, console, session):
         f"inside: {inside['failed']} failed, {inside['not_decreasing']} without V decreasing; "
         f"wrote {out.path / 'certificate.json'}, {', '.join(figures)}"
     )
+    console.emit(data)
 
 
 def cmd_scenarios(args, console, session):
+    from drake_ibvs.scenarios import builtin_scenarios, load_scenario
+
+    listed = []
     for name in builtin_scenarios():
-        console.result(f"{name:<26} {load_scenario(name).description}")
+        description = load_scenario(name).description
+        listed.append({"name": name, "description": description})
+        console.result(f"{name:<26} {description}")
+    console.emit(listed)
 
 
 def _ranged(text: str, name: str) -> str:
@@ -1109,26 +1159,42 @@ def _add_format_argument(p):
     )
 
 
-def make_parser():
-    parser = _Parser(prog="drake-ibvs", description=__doc__)
-    parser.add_argument("--version", action="version", version=f"drake-ibvs {__version__}")
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
-    common.add_argument(
+def _add_json_argument(p) -> None:
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="the result as one JSON object on stdout (the file's content: summary.json, "
+        "linearization.json, sweep.json, certificate.json; the list of scenarios); the human "
+        "lines go to stderr",
+    )
+
+
+def _add_common_arguments(p) -> None:
+    p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    p.add_argument(
         "--progress",
         action=argparse.BooleanOptionalAction,
-        default=None,
+        default=None if p.argument_default is None else argparse.SUPPRESS,
         help="progress bars on stderr (default: only on a terminal)",
     )
-    common.add_argument(
-        "--debug", action="store_true", help="show the traceback of an internal error"
-    )
-    common.add_argument(
+    p.add_argument("--debug", action="store_true", help="show the traceback of an internal error")
+    p.add_argument(
         "--accept-cost",
         action="store_true",
         help="run a command estimated to need more than the budget (4 GiB of memory, or 1 h); "
         "without it such a command is refused before any work, with the estimate",
     )
+
+
+def make_parser():
+    parser = _Parser(prog="drake-ibvs", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"drake-ibvs {__version__}")
+    # The options every command takes, accepted before the command (drake-ibvs -q simulate ...)
+    # or after it: the subcommand's copies default to SUPPRESS, so they never overwrite a value
+    # given before.
+    _add_common_arguments(parser)
+    common = argparse.ArgumentParser(add_help=False, argument_default=argparse.SUPPRESS)
+    _add_common_arguments(common)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     kinds = [k.value for k in JacobianKind]
 
@@ -1146,6 +1212,7 @@ def make_parser():
         help="save rendered frames with the detected and desired features",
     )
     _add_format_argument(p)
+    _add_json_argument(p)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("compare", parents=[common], help="run every Jacobian choice on a scenario")
@@ -1157,6 +1224,7 @@ def make_parser():
     p = sub.add_parser("linearize", parents=[common], help="linearise the closed loop at its goal")
     _add_scenario_arguments(p)
     p.add_argument("--out", help="output folder (default: out/linearize-SCENARIO-JACOBIAN)")
+    _add_json_argument(p)
     p.set_defaults(func=cmd_linearize)
 
     p = sub.add_parser(
@@ -1237,6 +1305,7 @@ def make_parser():
     )
     p.add_argument("--out", help="output folder (default: out/sweep-SCENARIO-SLICE)")
     _add_format_argument(p)
+    _add_json_argument(p)
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser(
@@ -1325,9 +1394,11 @@ def make_parser():
     )
     p.add_argument("--out", help="output folder (default: out/certify-SCENARIO-JACOBIAN)")
     _add_format_argument(p)
+    _add_json_argument(p)
     p.set_defaults(func=cmd_certify)
 
     p = sub.add_parser("scenarios", parents=[common], help="list the built-in scenarios")
+    _add_json_argument(p)
     p.set_defaults(func=cmd_scenarios)
     return parser
 
@@ -1345,7 +1416,8 @@ def main(argv=None) -> int:
             if interrupts.received() is not None:  # one that came during the imports
                 raise interrupts.exception(interrupts.received())
             args = make_parser().parse_args(argv)
-            console = _Console(quiet=args.quiet, progress=args.progress)
+            console = _Console(args.quiet, args.progress, getattr(args, "json", False))
+            _route_drake_log(args)
             return _run(args, console, session)
         except BaseException as error:
             if not (_is_interrupt(error) or interrupts.received() is not None):
@@ -1359,6 +1431,21 @@ def main(argv=None) -> int:
             return interrupts.exit_code(signum)
         finally:
             session.close()
+
+
+def _route_drake_log(args) -> None:
+    """Drake's own log (pydrake forwards it to Python's logger "drake": e.g. Meshcat's "listening"
+    line) follows -q (warnings and errors only) and --debug (everything)."""
+    import logging
+
+    if not (args.quiet or args.debug):
+        return
+    import pydrake.common  # noqa: F401  (its import configures the logger: set it after)
+
+    if args.quiet:
+        logging.getLogger("drake").setLevel(logging.WARNING)
+    elif args.debug:
+        logging.getLogger("drake").setLevel(logging.DEBUG)
 
 
 def _broken_pool(error: BaseException) -> bool:

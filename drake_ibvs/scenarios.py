@@ -39,6 +39,7 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_ibvs.conventions import ArmLaw, GainArgument, JacobianKind, Robot, Vision
+from drake_ibvs.errors import ScenarioError
 from drake_ibvs.geometry import ImageSensor, image_points, mono_project, stereo_project
 from drake_ibvs.paths import SCENARIOS_DIR
 
@@ -46,14 +47,6 @@ ROBOTS = tuple(r.value for r in Robot)
 ARM_LAWS = tuple(law.value for law in ArmLaw)
 GAIN_ARGUMENTS = tuple(argument.value for argument in GainArgument)
 VISIONS = tuple(v.value for v in Vision)
-
-
-class ScenarioError(ValueError):
-    """An invalid scenario value. ``field`` is the dotted name of the offending key."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
 
 
 @dataclasses.dataclass

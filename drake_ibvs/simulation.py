@@ -314,9 +314,14 @@ class BatchResult:
         return int(self.steps.sum())
 
 
-def _run(loop: LoopSystems):
+PROGRESS_PIECES = 100  # a progress callback is told this often over the horizon
+
+
+def _run(loop: LoopSystems, progress=None):
     """Simulates a built loop from its initial state until every sample has stopped or the
-    horizon; returns ``(root context, wall time in s)``."""
+    horizon; returns ``(root context, wall time in s)``. ``progress``: None, or a function of
+    (t, horizon) (s) called as the run advances (the horizon in ``PROGRESS_PIECES`` pieces, each
+    a whole number of control periods: every event falls where it does in one AdvanceTo)."""
     scenario = loop.scenario
     simulator = Simulator(loop.diagram)
     root = simulator.get_mutable_context()
@@ -327,8 +332,17 @@ def _run(loop: LoopSystems):
     simulator.Initialize()
     # The supervisor stops AdvanceTo when every sample has stopped; Initialize does not stop, so
     # the sample at t = 0 is checked here.
+    steps, period = horizon_steps(scenario), scenario.controller.period
     if np.any(status.Eval(supervisor_context) == 0.0):
-        simulator.AdvanceTo(horizon_steps(scenario) * scenario.controller.period)
+        if progress is None:
+            simulator.AdvanceTo(steps * period)
+        else:
+            stride = max(1, steps // PROGRESS_PIECES)
+            for k in (*range(stride, steps, stride), steps):
+                reached = simulator.AdvanceTo(k * period)
+                progress(root.get_time(), steps * period)
+                if reached.reason() == reached.ReturnReason.kReachedTerminationCondition:
+                    break
     return root, time.perf_counter() - start
 
 
@@ -376,7 +390,11 @@ def _classify(loop: LoopSystems, failure: Status, error_norms, joint_limit_hits)
 
 
 def simulate(
-    scenario: Scenario, loop: LoopSystems | None = None, *, max_steps: int | None = None
+    scenario: Scenario,
+    loop: LoopSystems | None = None,
+    *,
+    max_steps: int | None = None,
+    progress=None,
 ) -> Result:
     """Runs the scenario's closed loop for its duration, or until a failure status stops it.
 
@@ -387,12 +405,14 @@ def simulate(
             its systems; default: built here.
         max_steps: lifts the cap on control steps (``scenarios.LIMITS.max_steps``), as
             ``validate``'s keyword does.
+        progress: None, or a function of (t, horizon) in s, called about a hundred times as
+            the run advances (the same run: events fall where they do without it).
     """
     validate(scenario, max_steps=max_steps)
     loop = build_loop(scenario) if loop is None else loop
     if loop.batch_size != 1:
         raise ValueError("simulate runs one sample: use simulate_batch for a batch loop")
-    root, wall_time = _run(loop)
+    root, wall_time = _run(loop, progress)
     num_steps = horizon_steps(scenario)
     logs = loop.logs(root)
     times = logs["X_WC"].sample_times()

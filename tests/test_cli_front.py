@@ -1,0 +1,102 @@
+"""What a user of the command line sees (issue 21): a start-up that imports no simulation stack
+for --help and --version, -q and --progress before or after the command, Drake's own log behind
+-q, progress on a single run, and --json results a script can read from stdout."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from drake_ibvs.cli import main
+from drake_ibvs.scenarios import load_scenario
+from drake_ibvs.simulation import simulate
+
+HEAVY = ("pydrake", "scipy", "numpy", "matplotlib")
+
+
+def _python(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+
+
+def test_help_and_version_import_no_simulation_stack():
+    code = (
+        "import sys\n"
+        "from drake_ibvs.cli import main\n"
+        "for argv in (['--version'], ['--help'], ['simulate', '--help']):\n"
+        "    try:\n"
+        "        main(argv)\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        f"print([m for m in {HEAVY!r} if m in sys.modules])\n"
+    )
+    process = _python(code)
+    assert process.returncode == 0, process.stderr
+    assert process.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_quiet_and_progress_before_or_after_the_command(capsys):
+    for argv in (["-q", "scenarios"], ["scenarios", "-q"], ["--no-progress", "-q", "scenarios"]):
+        assert main(argv) == 0
+        captured = capsys.readouterr()
+        assert captured.out == "" and captured.err == ""
+    assert main(["scenarios"]) == 0
+    assert "paper-case2" in capsys.readouterr().out
+
+
+def test_json_puts_one_object_on_stdout_and_the_lines_on_stderr(tmp_path, capsys):
+    assert main(["scenarios", "--json"]) == 0
+    captured = capsys.readouterr()
+    listed = json.loads(captured.out)
+    assert {"name": "paper-case2", "description": load_scenario("paper-case2").description} in (
+        listed
+    )
+    assert "paper-case2" in captured.err
+    out = tmp_path / "lin"
+    assert main(["linearize", "paper-case2", "--json", "--out", str(out)]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data == json.loads((out / "linearization.json").read_text())
+    out = tmp_path / "sim"
+    argv = ["-q", "simulate", "paper-case2", "--set", "duration=0.5", "--json", "--out", str(out)]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out) == json.loads((out / "summary.json").read_text())
+    assert captured.err == ""  # -q silences the human lines, not the asked-for result
+    out = tmp_path / "sweep"
+    argv = ["sweep", "paper-case2", "--grid", "2", "--jacobians", "stereo", "--sensor", "off",
+            "--workers", "1", "--json", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    assert json.loads(capsys.readouterr().out) == json.loads((out / "sweep.json").read_text())
+
+
+def test_quiet_silences_drakes_own_log(tmp_path):
+    out, html = tmp_path / "run", tmp_path / "replay.html"
+    process = subprocess.run(
+        [sys.executable, "-m", "drake_ibvs", "-q", "simulate", "paper-case2", "--set",
+         "duration=0.2", "--out", str(out), "--meshcat-html", str(html)],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert process.returncode == 0, process.stderr
+    assert html.exists() and process.stdout == "" and process.stderr == ""
+
+
+def test_a_single_run_shows_progress_on_request(tmp_path):
+    process = subprocess.run(
+        [sys.executable, "-m", "drake_ibvs", "simulate", "paper-case2", "--set", "duration=1",
+         "--progress", "--out", str(tmp_path / "run")],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert process.returncode == 0, process.stderr
+    assert "step" in process.stderr and "/20 [" in process.stderr  # tqdm's bar over 20 steps
+
+
+def test_progress_does_not_change_the_run():
+    scenario = load_scenario("paper-case2").with_overrides({"duration": 2.0})
+    told = []
+    plain = simulate(scenario)
+    watched = simulate(scenario, progress=lambda t, horizon: told.append((t, horizon)))
+    np.testing.assert_array_equal(plain.x_WC, watched.x_WC)
+    assert plain.status is watched.status
+    assert told[-1] == (2.0, 2.0) and all(
+        a[0] <= b[0] for a, b in zip(told, told[1:], strict=False)
+    )
