@@ -8,6 +8,7 @@
   drake-ibvs sweep SCENARIO       one basin-of-attraction sweep
   drake-ibvs certify SCENARIO     a certified region of attraction: certificate.json, figures
   drake-ibvs scenarios            the built-in scenarios
+  drake-ibvs completion bash|zsh  a shell completion script (eval "$(drake-ibvs completion bash)")
 
 SCENARIO is a built-in name (drake-ibvs scenarios lists them) or a YAML file; --set KEY=VALUE
 changes one value of it (dotted name, YAML value), e.g. --set controller.gain=2.0.
@@ -1104,6 +1105,14 @@ def cmd_certify(args, console, session):
     console.emit(data)
 
 
+def cmd_completion(args, console, session):
+    from drake_ibvs import completion
+    from drake_ibvs.paths import SCENARIOS_DIR
+
+    names = [p.name.removesuffix(".scenario.yaml") for p in SCENARIOS_DIR.glob("*.scenario.yaml")]
+    console._print(completion.SHELLS[args.shell](make_parser(), names).rstrip("\n"))
+
+
 def cmd_scenarios(args, console, session):
     from drake_ibvs.scenarios import builtin_scenarios, load_scenario
 
@@ -1396,6 +1405,14 @@ def make_parser():
     _add_format_argument(p)
     _add_json_argument(p)
     p.set_defaults(func=cmd_certify)
+
+    p = sub.add_parser(
+        "completion",
+        parents=[common],
+        help='print a shell completion script: eval "$(drake-ibvs completion bash)"',
+    )
+    p.add_argument("shell", choices=["bash", "zsh"], help="the shell")
+    p.set_defaults(func=cmd_completion)
 
     p = sub.add_parser("scenarios", parents=[common], help="list the built-in scenarios")
     _add_json_argument(p)

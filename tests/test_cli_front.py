@@ -100,3 +100,31 @@ def test_progress_does_not_change_the_run():
     assert told[-1] == (2.0, 2.0) and all(
         a[0] <= b[0] for a, b in zip(told, told[1:], strict=False)
     )
+
+
+def _complete(script: str, words: list) -> list:
+    """COMPREPLY of the generated bash function for the command line ``words`` (the last one the
+    word being completed)."""
+    line = " ".join(f"'{w}'" for w in words)
+    code = (
+        f"{script}\nCOMP_WORDS=({line}); COMP_CWORD={len(words) - 1}; _drake_ibvs; "
+        'printf "%s\\n" "${COMPREPLY[@]}"'
+    )
+    process = subprocess.run(["bash", "-c", code], capture_output=True, text=True)
+    assert process.returncode == 0, process.stderr
+    return process.stdout.split()
+
+
+def test_bash_completion_knows_the_commands_options_and_values(capsys, tmp_path, monkeypatch):
+    assert main(["completion", "bash"]) == 0
+    script = capsys.readouterr().out
+    assert _complete(script, ["drake-ibvs", "cert"]) == ["certify"]
+    assert "--time-budget" in _complete(script, ["drake-ibvs", "certify", "x", "--time"])
+    kinds = _complete(script, ["drake-ibvs", "simulate", "x", "--jacobian", "mono_"])
+    assert kinds == ["mono_current", "mono_desired", "mono_estimated", "mono_mean"]
+    monkeypatch.chdir(tmp_path)  # file names complete too; none start with "paper-c" here
+    assert _complete(script, ["drake-ibvs", "simulate", "paper-c"]) == [
+        "paper-case1", "paper-case2",
+    ]  # fmt: skip
+    assert main(["completion", "zsh"]) == 0
+    assert "bashcompinit" in capsys.readouterr().out
