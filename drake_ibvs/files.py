@@ -458,7 +458,24 @@ class OutputFolder:
 
     def _lock(self) -> None:
         """Opens (creating it if absent) and ``flock``-s the folder's lock file, a regular file
-        never followed through a link."""
+        never followed through a link. A command removes its lock file when it ends; one that
+        opened the file just before may hold the lock of a removed file, so the lock counts only
+        once the name still leads to the locked file (else the open and the lock are retried)."""
+        for _ in range(100):
+            self._open_lock()
+            st = os.fstat(self._lock_fd)
+            try:
+                now = os.stat(LOCK_FILE, dir_fd=self._fd, follow_symlinks=False)
+            except FileNotFoundError:
+                now = None
+            if now is not None and (now.st_dev, now.st_ino) == (st.st_dev, st.st_ino):
+                self.lock_identity = (st.st_dev, st.st_ino)
+                return
+            os.close(self._lock_fd)  # the lock of a file another command just removed
+            self._lock_fd, self._created_lock = None, False
+        raise self._refuse(f"{self.path}: its lock file keeps changing (another command?)")
+
+    def _open_lock(self) -> None:
         where = self.path / LOCK_FILE
         try:
             try:
@@ -475,8 +492,6 @@ class OutputFolder:
                     f"another {self.option}"
                 ) from None
             raise self._refuse(f"cannot write to {self.path}: {e.strerror or e}") from None
-        st = os.fstat(self._lock_fd)
-        self.lock_identity = (st.st_dev, st.st_ino)
         try:
             fcntl.flock(self._lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -787,6 +802,11 @@ class OutputFolder:
                         newest, when = os.path.join(root, name), st.st_mtime_ns
         return self.real_name(newest)
 
+    def _holds_lock_file(self) -> bool:
+        """Whether the folder's lock file is still the file this command locked."""
+        now = os.stat(LOCK_FILE, dir_fd=self._fd, follow_symlinks=False)
+        return (now.st_dev, now.st_ino) == self.lock_identity
+
     def close(self) -> None:
         """Removes the staging folder if the command did not commit, and releases the locks.
         A folder refused or left without a result loses what this command created in it (its
@@ -797,9 +817,13 @@ class OutputFolder:
                     _remove_tree(self._fd, self._staging_name)
                 with contextlib.suppress(OSError):
                     self._write_record(None)
-            if not self.committed and self._created_lock and self._fd is not None:
+            if (self.committed or self._created_lock) and self._lock_fd is not None:
+                # Still held, so no other command has it: a finished folder keeps no lock file,
+                # a refused one loses the lock file this command created. (A command that opened
+                # it meanwhile sees the name gone and retries: ``_lock``.)
                 with contextlib.suppress(OSError):
-                    _unlink(LOCK_FILE, self._fd)  # still held: no other command has it
+                    if self._holds_lock_file():
+                        _unlink(LOCK_FILE, self._fd)
             self._staging_name = None
             self.staging = None
             for fd in [self._lock_fd, *self._ancestor_fds, self._fd, *self._open_fds]:

@@ -534,3 +534,36 @@ def test_a_huge_sparse_file_is_never_read_whole(tmp_path, capsys):
         with open(out / files.MANIFEST_FILE, "wb") as f:
             f.truncate(3 << 30)
         refused(capsys, [*LINEARIZE, "--out", str(out)], "not a drake-ibvs manifest")
+
+
+def test_a_finished_command_leaves_no_lock_file(tmp_path):
+    out = tmp_path / "lin"
+    linearized(out)
+    assert not (out / files.LOCK_FILE).exists()
+    linearized(out)  # and the next command into the folder makes its own
+    assert not (out / files.LOCK_FILE).exists()
+
+
+def test_a_lock_of_a_removed_lock_file_does_not_count(tmp_path, monkeypatch):
+    # The race the removal opens: a command opens the lock file, the command that held it ends
+    # and removes it, then the first locks the removed file. It must see the name gone and retry.
+    folder = tmp_path / "out"
+    folder.mkdir()
+    (folder / files.LOCK_FILE).write_text("")
+    real_open = files.OutputFolder._open_lock
+    calls = []
+
+    def racing(self):
+        real_open(self)
+        calls.append(self._lock_fd)
+        if len(calls) == 1:
+            os.unlink(folder / files.LOCK_FILE)  # the other command ends meanwhile
+
+    monkeypatch.setattr(files.OutputFolder, "_open_lock", racing)
+    claimed = files.OutputFolder.claim(folder, command="test")
+    try:
+        assert len(calls) == 2
+        now = os.stat(folder / files.LOCK_FILE)
+        assert claimed.lock_identity == (now.st_dev, now.st_ino)
+    finally:
+        claimed.close()
