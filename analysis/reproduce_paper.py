@@ -4,7 +4,7 @@ Runs the two simulation cases with every Jacobian choice, the sweeps of case 2's
 the other reading of its sign, the linearisation at the goal and the SCARA experiment (geometric,
 rendered, miscalibrated), then writes ``report.md``, ``reproduce.json``, the figures and one
 folder per run into ``--out``. The same function as ``drake-ibvs reproduce``
-(``drake_ibvs.reporting.reproduce.reproduce``).
+(``drake_ibvs.studies.reproduction.reproduce``).
 
     python analysis/reproduce_paper.py [--out out/reproduce] [--quick]
 
@@ -15,7 +15,7 @@ not the paper's (it says so).
 import argparse
 from pathlib import Path
 
-from drake_ibvs.reporting.reproduce import reproduce
+from drake_ibvs.studies.reproduction import reproduce
 
 QUICK_DURATION = 1.0  # s
 

@@ -481,8 +481,8 @@ def cmd_compare(args, console, session):
     from drake_ibvs.conventions import JacobianKind as _Kinds
     from drake_ibvs.reporting.plotting import plot_comparison
     from drake_ibvs.reporting.records import write_run
-    from drake_ibvs.reporting.reproduce import run_all_jacobians
     from drake_ibvs.stability.basins import estimate_run
+    from drake_ibvs.studies.reproduction import run_all_jacobians
 
     scenario = _load(args)
     runs = len(_Kinds) * (2 if scenario.controller.adaptive_gain is not None else 1)
@@ -529,7 +529,8 @@ def cmd_linearize(args, console, session):
         "--out",
         "linearize",
     )
-    console.progress(f"linearize: {scenario.name} [{scenario.controller.jacobian}] at the goal")
+    if console.bars:  # asked for (--progress) or on a terminal: a line, it takes seconds
+        console.progress(f"linearize: {scenario.name} [{scenario.controller.jacobian}] at the goal")
     try:
         linear = linearize(scenario)
     except LinearizationError as e:
@@ -558,7 +559,7 @@ def cmd_linearize(args, console, session):
 
 
 def cmd_reproduce(args, console, session):
-    from drake_ibvs.reporting.reproduce import reproduce
+    from drake_ibvs.studies.reproduction import reproduce
 
     out = session.claim(_path(args.out, "--out") or Path("out/reproduce"), "--out", "reproduce")
     data = reproduce(out.staging, progress=console.progress, figure_format=args.format)
@@ -959,14 +960,50 @@ def _complete(path: Path) -> bool:
     return False
 
 
+def _analyse_estimate(args):
+    """The cost of analyse's two 6-D studies, its largest stages (``basins.estimate_sweep``):
+    the starts of each Jacobian choice and image, and of each law with and without noise."""
+    from drake_ibvs.scenarios import load_scenario
+    from drake_ibvs.stability import noisy_basins
+    from drake_ibvs.stability.basins import (
+        STUDY_JACOBIANS,
+        Estimate,
+        SweepSpec,
+        default_workers,
+        estimate_sweep,
+    )
+    from drake_ibvs.studies import analysis
+
+    quick = args.quick
+    clean = args.samples_6d or (analysis.SAMPLES_6D_QUICK if quick else analysis.SAMPLES_6D)
+    noisy = args.samples_6d_noisy or (
+        analysis.SAMPLES_6D_NOISY_QUICK if quick else analysis.SAMPLES_6D_NOISY
+    )
+    case2 = load_scenario("paper-case2")
+    workers = args.workers or default_workers()
+    parts = [
+        estimate_sweep(
+            case2, SweepSpec(slice="random", samples=n, jacobians=kinds), workers=workers
+        )
+        for n, kinds in ((clean, STUDY_JACOBIANS), (noisy, noisy_basins.JACOBIANS))
+    ]
+    return Estimate(
+        max(p.memory_bytes for p in parts),  # one study after the other
+        sum(p.seconds for p in parts),
+        f"the 6-D studies: {clean} starts x {len(STUDY_JACOBIANS)} Jacobian choices x 2 images, "
+        f"{noisy} starts x {len(noisy_basins.JACOBIANS)} laws x 2 noise levels",
+    )
+
+
 def cmd_analyse(args, console, session):
     from drake_ibvs.reporting.records import write_text_atomically
-    from drake_ibvs.reporting.stability_report import analyse
     from drake_ibvs.stability.basins import SweepInterrupted, save_sweep, terminate_as_exception
+    from drake_ibvs.studies.analysis import analyse
 
     _check_arguments(
         args, "grid", "samples", "workers", "samples_6d", "samples_6d_noisy", "time_budget"
     )
+    _within_budget(_analyse_estimate(args), args, console, "this analysis")
     out = session.claim(_path(args.out, "--out") or Path("out/analysis"), "--out", "analyse")
 
     def stopped(signum, sweep=None):

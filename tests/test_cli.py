@@ -367,7 +367,7 @@ def test_cli_linearize_refuses_rendered_vision_in_one_line(tmp_path, capsys):
 def test_cli_internal_error_is_one_line_and_exit_1(tmp_path, capsys, monkeypatch):
     import drake_ibvs.simulation
 
-    def broken(scenario, loop=None, max_steps=None):
+    def broken(scenario, loop=None, max_steps=None, progress=None):
         raise RuntimeError("something deep\nfailed")
 
     monkeypatch.setattr(drake_ibvs.simulation, "simulate", broken)
@@ -440,8 +440,7 @@ def assert_replaceable(out):
     writes: the next command into the folder replaces them all, and nothing else is left."""
     assert main(["linearize", "paper-case2", "-q", "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == [
-        ".drake-ibvs.json",
-        ".drake-ibvs.lock",
+        ".drake-ibvs.json",  # the manifest; a finished command keeps no lock file
         "linearization.json",
     ]
 

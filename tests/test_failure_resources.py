@@ -33,8 +33,15 @@ RING = [[0.2 * (i % 7) / 7 - 0.1, 0.1 * ((i // 7) % 7) / 7, 0.01 * (i % 3)] for 
             "1000 points",
         ),
         (["compare", "paper-case1", "--set", "duration=5000", "--max-steps", "100000"], "run(s)"),
+        (["analyse", "--samples-6d", "10000000"], "10000000 starts"),
     ],
-    ids=["sweep-10M-samples", "rendered-7070-square", "1000-points-100k-steps", "compare"],
+    ids=[
+        "sweep-10M-samples",
+        "rendered-7070-square",
+        "1000-points-100k-steps",
+        "compare",
+        "analyse-10M-starts",
+    ],  # fmt: skip
 )
 def test_a_command_above_the_budget_is_refused_before_any_work(tmp_path, capsys, argv, contains):
     with fault_case("budget: refused"):

@@ -459,6 +459,7 @@ API_LAYERS = [
     ("api_systems", "systems: the LeafSystems", "drake_ibvs.systems"),
     ("api_stability", "stability: linearisation, basins, certificates", "drake_ibvs.stability"),
     ("api_reporting", "reporting: records, figures, reports", "drake_ibvs.reporting"),
+    ("api_studies", "studies: the experiments that produce the findings", "drake_ibvs.studies"),
 ]
 SKIPPED_MODULES = {"drake_ibvs.__main__"}  # runs the command line when imported
 

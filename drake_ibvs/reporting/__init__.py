@@ -1,2 +1,3 @@
 """Writing results: run records, figures, the Meshcat replay, rendered frames, and the reproduction
-and stability reports (each computes a findings object first, then renders it)."""
+and stability reports: findings objects and their text, rendered from the numbers alone (the
+experiments that produce them are ``drake_ibvs.studies``')."""

@@ -10,7 +10,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.text import Text
 from test_reports import analysis_findings
 
-from drake_ibvs.reporting import plotting, stability_report
+from drake_ibvs.reporting import analysis_figures, plotting
 from drake_ibvs.simulation import simulate
 from drake_ibvs.stability.basins import SweepSpec, run_sweep
 
@@ -106,13 +106,13 @@ def test_camera_path_legend_names_each_axis_colour(run):
 def test_poles_figure_labels_its_axes_in_mathtext_and_keeps_poles_clear(tmp_path, monkeypatch):
     findings = analysis_findings()
     captured = []
-    save = stability_report.save_figure
+    save = analysis_figures.save_figure
     monkeypatch.setattr(
-        stability_report,
+        analysis_figures,
         "save_figure",
         lambda fig, path: (captured.append(fig), save(fig, path))[1],
     )
-    (path,) = stability_report.plot_poles_and_gains(findings, tmp_path)
+    (path,) = analysis_figures.plot_poles_and_gains(findings, tmp_path)
     assert path.exists()
     (fig,) = captured
     poles, gains = fig.axes

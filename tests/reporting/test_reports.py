@@ -7,8 +7,9 @@ import json
 
 import numpy as np
 
-from drake_ibvs.reporting import reproduce, stability_report
-from drake_ibvs.reporting.reproduce import (
+from drake_ibvs.reporting import analysis_figures, reproduce, stability_report
+from drake_ibvs.reporting.analysis_findings import EXACT_JACOBIAN_TOLERANCE, AnalysisFindings
+from drake_ibvs.reporting.reproduction_findings import (
     CaseFindings,
     ErrorSweepFindings,
     ExperimentFindings,
@@ -17,7 +18,8 @@ from drake_ibvs.reporting.reproduce import (
     ReproductionFindings,
     RunFindings,
 )
-from drake_ibvs.reporting.stability_report import AnalysisFindings
+from drake_ibvs.stability.basins import SLICES
+from drake_ibvs.studies import analysis
 
 KINDS = ("stereo", "mono_desired", "mono_current", "mono_mean")
 
@@ -393,17 +395,17 @@ def test_analysis_findings_are_json_with_the_documented_keys():
 def test_exact_jacobian_tolerance_sits_between_the_differences_error_and_a_wrong_jacobian(case2):
     """The exact-Jacobian tolerance is above the central differences' error on the analysed
     slice where it is largest (measured here) and far below that of a 1 % error of f."""
-    tolerance = stability_report.EXACT_JACOBIAN_TOLERANCE
-    values = stability_report._slice_values("lateral_tilt", 13)
-    error = stability_report.SLICES["lateral_tilt"].error
-    low, high = stability_report.condition_extremes(case2, values, error)
+    tolerance = EXACT_JACOBIAN_TOLERANCE
+    values = analysis._slice_values("lateral_tilt", 13)
+    error = SLICES["lateral_tilt"].error
+    low, high = analysis.condition_extremes(case2, values, error)
     finite = np.isfinite(low)
     deviation = max(np.max(np.abs(low[finite] - 1)), np.max(np.abs(high[finite] - 1)))
     assert deviation < tolerance / 5
     wrong = dataclasses.replace(
         case2, calibration=dataclasses.replace(case2.calibration, focal_length=0.016 * 1.01)
     )
-    low, high = stability_report.condition_extremes(wrong, values, error)
+    low, high = analysis.condition_extremes(wrong, values, error)
     finite = np.isfinite(low)
     assert np.max(np.abs(low[finite] - 1)) > 100 * tolerance
 
@@ -426,7 +428,7 @@ def test_latency_study_sentences_and_figure_follow_the_numbers():
     assert "| 0.25 | 4.0000 | 4.0000 | 4.0000 | 4.0000 | n/a |" in text
     dynamic["0.72"] = 0.9
     assert "reaches 0.9." in "\n".join(stability_report._latency_lines(findings))
-    figure = stability_report.plot_max_stable_gain_vs_latency(findings)
+    figure = analysis_figures.plot_max_stable_gain_vs_latency(findings)
     assert isinstance(figure, Figure)
     (ax,) = figure.axes
     # The closed-form curve, its points, one marker series per loop, the paper's line.
@@ -435,7 +437,7 @@ def test_latency_study_sentences_and_figure_follow_the_numbers():
 
 def _realism(case2_mono_status="converged", experiment_status="converged", rest=4e-4):
     """RealismFindings with made-up runs (two conditions, two laws)."""
-    from drake_ibvs.reporting.reproduce import RealismFindings
+    from drake_ibvs.reporting.reproduction_findings import RealismFindings
 
     conditions = [
         {"label": "exact", "latency": 0.0, "noise_std": 0.0},

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from drake_ibvs import load_scenario
-from drake_ibvs.reporting.stability_report import _points_noise_lines, plot_points_noise
+from drake_ibvs.reporting.analysis_figures import plot_points_noise
+from drake_ibvs.reporting.stability_report import _points_noise_lines
 from drake_ibvs.stability import points_noise as pn
 
 KEYS = ("position_rms", "rotation_rms", "true_image_rms")

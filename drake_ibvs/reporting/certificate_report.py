@@ -1,64 +1,9 @@
-"""The certified regions of attraction in ``analyse`` (issue 18): one certificate per Jacobian
-choice of paper-case2 beside the sampled 6-D basins, and what certificates can say about the
-paper's claim that stereo converges from larger errors.
+"""The certified regions of attraction in report.md (issue 18): the radii of each Jacobian
+choice beside the sampled 6-D basins, and what certificates can say about the paper's claim that
+stereo converges from larger errors (``verdict``), from the numbers alone
+(``studies.certificates`` runs them)."""
 
-``certificate_study`` runs the certificates and their sampled checks (``analysis.json``'s
-``certificates``); ``certificate_lines`` writes report.md's section from the numbers alone.
-"""
-
-import os
-
-from drake_ibvs import geometry
-from drake_ibvs.scenarios import load_scenario
-
-JACOBIANS = ("stereo", "mono_desired", "mono_current", "mono_mean")
-BUDGET_S = 120.0  # per certificate, the default run
-# With --quick, a budget of boxes (the same report on any machine, however loaded) under a
-# generous time cap.
-BUDGET_S_QUICK = 600.0
-MAX_BOXES_QUICK = 2000
-CHECK_SAMPLES = 10_000
-CHECK_SAMPLES_QUICK = 500
 CLAIM = "Stereo converges from larger errors than monocular IBVS."
-
-
-def certificate_study(
-    scenario_name="paper-case2", jacobians=JACOBIANS, *, budget_s=BUDGET_S, max_boxes=None,
-    check_samples=CHECK_SAMPLES, workers=None, progress=print,
-) -> dict:  # fmt: skip
-    """One certificate per Jacobian choice (``certify``), each with ``check_inside``."""
-    from drake_ibvs.stability import certify_checks
-    from drake_ibvs.stability.certify import certify
-
-    workers = workers or min(2, os.cpu_count() or 1)
-    rows = {}
-    for kind in jacobians:
-        progress(f"certificates: {scenario_name} [{kind}], budget {budget_s:g} s")
-        scenario = load_scenario(scenario_name).with_jacobian(kind)
-        c = certify(scenario, time_budget_s=budget_s, max_boxes=max_boxes, workers=workers)
-        inside = certify_checks.check_inside(c, scenario, check_samples, workers=workers)
-        initial = c.contains_errors(
-            geometry.pose_vector(scenario.initial_error.GetDeterministicValue())[None]
-        )
-        rows[kind] = {
-            "rho": c.rho,
-            "translation_radius_m": c.translation_radius_m,
-            "rotation_radius_deg": c.rotation_radius_deg,
-            "boxes_checked": c.boxes_checked,
-            "wall_time_s": c.wall_time_s,
-            "limited_by": c.limited_by,
-            "timed_out": c.timed_out,
-            "sampled_rho": c.sampled_rho,
-            "inside": inside,
-            "initial_error_inside": bool(initial[0]),
-        }
-    return {
-        "scenario": scenario_name,
-        "budget_s": budget_s,
-        "max_boxes": max_boxes,
-        "rows": rows,
-        "verdict": verdict(rows),
-    }
 
 
 def verdict(rows: dict) -> dict:

@@ -1,0 +1,26 @@
+"""Numbers the documentation quotes come from runs, re-run here (issue 21): a claim that no
+longer holds fails a test instead of staying in the docs."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+from drake_ibvs.scenarios import load_scenario
+from drake_ibvs.simulation import simulate
+from drake_ibvs.studies.reproduction import _retreat
+
+DOCS = Path(__file__).resolve().parent.parent / "docs"
+
+
+@pytest.mark.slow
+def test_the_quoted_retreat_times_are_the_runs():
+    text = (DOCS / "reproduction.md").read_text()
+    found = re.search(r"reach the tolerance at ([0-9.]+) s and ([0-9.]+) s", text)
+    assert found, "the retreat sentence is gone from docs/reproduction.md"
+    quoted = [float(v) for v in found.groups()]
+    case2 = load_scenario("paper-case2").with_jacobian("mono_desired")
+    for dz, value in zip((3.0, 6.0), quoted, strict=True):
+        run = simulate(_retreat(case2, dz))
+        assert run.status.label == "converging"  # judged by its rate, not run to the end
+        assert run.time_to_tolerance == pytest.approx(value, abs=0.05)
