@@ -477,6 +477,32 @@ def _run_bar(console, scenario, label=None):
         yield advanced
 
 
+@contextlib.contextmanager
+def _runs_bar(console, scenario, runs: int):
+    """One progress bar over several runs' control steps (``compare``): yields the factory
+    ``run_all_jacobians`` takes (None without a bar)."""
+    if not console.bars:
+        yield None
+        return
+    import tqdm
+
+    period = scenario.controller.period
+    steps = round(scenario.duration / period)
+    with tqdm.tqdm(total=runs * steps, unit="step", desc=f"compare {scenario.name}",
+                   file=sys.stderr, leave=False) as bar:  # fmt: skip
+
+        def each(run):
+            done = bar.n
+
+            def advanced(t, horizon):
+                bar.update(done + round(t / period) - bar.n)
+
+            bar.set_postfix_str(run.controller.jacobian)
+            return advanced
+
+        yield each
+
+
 def cmd_compare(args, console, session):
     from drake_ibvs.conventions import JacobianKind as _Kinds
     from drake_ibvs.reporting.plotting import plot_comparison
@@ -490,14 +516,15 @@ def cmd_compare(args, console, session):
     out = session.claim(
         _path(args.out, "--out") or Path(f"out/compare-{scenario.name}"), "--out", "compare"
     )
-    results = run_all_jacobians(scenario, max_steps=args.max_steps)
-    if scenario.controller.adaptive_gain is not None:
-        # Side by side: each Jacobian with the constant gain, then with the adaptive one.
-        constant = dataclasses.replace(
-            scenario, controller=dataclasses.replace(scenario.controller, adaptive_gain=None)
-        )
-        constant_results = run_all_jacobians(constant, max_steps=args.max_steps)
-        results = [run for pair in zip(constant_results, results, strict=True) for run in pair]
+    with _runs_bar(console, scenario, runs) as each:
+        results = run_all_jacobians(scenario, max_steps=args.max_steps, progress=each)
+        if scenario.controller.adaptive_gain is not None:
+            # Side by side: each Jacobian with the constant gain, then with the adaptive one.
+            constant = dataclasses.replace(
+                scenario, controller=dataclasses.replace(scenario.controller, adaptive_gain=None)
+            )
+            constant_results = run_all_jacobians(constant, max_steps=args.max_steps, progress=each)
+            results = [run for pair in zip(constant_results, results, strict=True) for run in pair]
     for result in results:
         write_run(result, out.staging / result.folder_name)
     figures = [

@@ -128,3 +128,13 @@ def test_bash_completion_knows_the_commands_options_and_values(capsys, tmp_path,
     ]  # fmt: skip
     assert main(["completion", "zsh"]) == 0
     assert "bashcompinit" in capsys.readouterr().out
+
+
+def test_compare_shows_one_bar_over_every_run(tmp_path):
+    process = subprocess.run(
+        [sys.executable, "-m", "drake_ibvs", "compare", "paper-case2", "--set", "duration=1",
+         "--progress", "--out", str(tmp_path / "cmp")],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert process.returncode == 0, process.stderr
+    assert "compare paper-case2" in process.stderr and "/100 [" in process.stderr  # 5 x 20 steps

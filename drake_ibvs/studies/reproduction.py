@@ -101,9 +101,16 @@ SWEEPS = (
 )
 
 
-def run_all_jacobians(scenario: Scenario, max_steps: int | None = None) -> list:
-    """One run per Jacobian choice, in ``JacobianKind`` order (``max_steps`` as in simulate)."""
-    return [simulate(scenario.with_jacobian(kind), max_steps=max_steps) for kind in JacobianKind]
+def run_all_jacobians(scenario: Scenario, max_steps: int | None = None, progress=None) -> list:
+    """One run per Jacobian choice, in ``JacobianKind`` order (``max_steps`` as in simulate;
+    ``progress``: None, or a function of (the run's scenario) returning ``simulate``'s progress
+    callback for it)."""
+    runs = []
+    for kind in JacobianKind:
+        run = scenario.with_jacobian(kind)
+        told = None if progress is None else progress(run)
+        runs.append(simulate(run, max_steps=max_steps, progress=told))
+    return runs
 
 
 # ---- running ----------------------------------------------------------------------------------
