@@ -16,6 +16,7 @@ sweep, analyse).
 
 import dataclasses
 import functools
+import math
 import textwrap
 from pathlib import Path
 
@@ -640,9 +641,13 @@ def error_norm_comparison_figure(results: list, name: str) -> Figure:
     Runs that coincide (equal Jacobians at rest, say) must all stay visible: each run has its own
     dash pattern and marker, drawn widest first so that the later, thinner lines show on top.
     """
-    fig = Figure(figsize=(6.0, 3.8), layout="constrained")
-    ax = fig.subplots()
     n = len(results)
+    # Many runs (compare with an adaptive gain: 10): the legend goes below the axes, two columns,
+    # and the figure grows with it, so the axes never collapse.
+    below = n > LEGEND_INSIDE_RUNS
+    rows = math.ceil((n + 2) / 2) if below else 0
+    fig = Figure(figsize=(6.0, 3.8 + 0.2 * rows), layout="constrained")
+    ax = fig.subplots()
     labels = run_labels(results)
     thresholds = {}
     for i, (result, label) in enumerate(zip(results, labels, strict=True)):
@@ -665,11 +670,19 @@ def error_norm_comparison_figure(results: list, name: str) -> Figure:
         which = "every run" if len(owners) == n else ", ".join(owners)
         label = "convergence threshold" + ("" if len(thresholds) == 1 else f" ({which})")
         ax.axhline(key, color="k", ls=":", lw=1.0, label=label, zorder=1.5)
-    ax.legend(fontsize=7)
+    if below:
+        handles, labels = ax.get_legend_handles_labels()
+        try:  # "outside" (matplotlib >= 3.7): constrained layout keeps room for the legend
+            fig.legend(handles, labels, loc="outside lower center", ncol=2, fontsize=7)
+        except ValueError:
+            fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=7)
+    else:
+        ax.legend(fontsize=7)
     ax.set_title(f"{name}: feature error norm, every run")
     return fig
 
 
+LEGEND_INSIDE_RUNS = 6  # more runs than this: the comparison's legend goes below its axes
 # Line styles and markers that keep coinciding runs apart (one per run, in order).
 COINCIDENT_DASHES = ("-", (0, (5, 2)), (0, (1, 1.5)), (0, (6, 2, 1, 2)), (0, (2, 3)))
 COINCIDENT_MARKERS = ("o", "s", "^", "D", "v")

@@ -143,3 +143,18 @@ def test_a_random_sweep_has_a_figure_of_fraction_against_error_size(case2):
     assert len(translation.collections) == 1  # the interval band
     assert legend_texts(translation.get_legend()) == ["stereo, unbounded"]
     assert not texts_outside(fig)
+
+
+def test_ten_runs_keep_their_axes_and_a_legend_below(run):
+    import warnings
+
+    runs = [dataclasses.replace(run) for _ in range(10)]  # compare with an adaptive gain: 10
+    fig = plotting.error_norm_comparison_figure(runs, "case")
+    (ax,) = fig.axes
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "constrained_layout not applied": collapsed axes
+        assert not texts_outside(fig)
+    (legend,) = fig.legends
+    assert len(legend_texts(legend)) == 11 and ax.get_legend() is None
+    assert legend.get_window_extent(_draw(fig)).y1 <= ax.bbox.y0  # below the axes
+    assert ax.bbox.height > 0.4 * fig.bbox.height
