@@ -400,3 +400,31 @@ def test_scara_replay_keeps_the_arm_and_adds_the_path(tmp_path, scara_run):
     html = record_html(scara_run, tmp_path / "scara.html").read_text()
     paths = {m.get("path") for m in _messages(html)}
     assert "/ibvs/camera_path" in paths and any(str(p).startswith("/drake/") for p in paths)
+
+
+def _chromium():
+    import shutil
+
+    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
+        if shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+@pytest.mark.skipif(_chromium() is None, reason="no Chromium on this machine (headless check)")
+def test_the_replay_renders_the_target_in_headless_chromium(tmp_path, stereo_run):
+    from matplotlib.image import imread
+
+    html = record_html(stereo_run, tmp_path / "replay.html")
+    shot = tmp_path / "shot.png"
+    subprocess.run(
+        [_chromium(), "--headless=new", "--no-sandbox", "--use-angle=swiftshader",
+         "--enable-unsafe-swiftshader", "--window-size=800,600", "--virtual-time-budget=8000",
+         f"--screenshot={shot}", html.as_uri()],
+        capture_output=True, timeout=120, check=True,
+    )  # fmt: skip
+    image = imread(shot)[..., :3]
+    # The view is framed on the target: its dark board fills part of the picture (Meshcat's
+    # background is light), and the picture is not one uniform colour (a blank or failed render).
+    assert image.std() > 0.02
+    assert np.count_nonzero(image.max(axis=-1) < 0.25) > 0.01 * image.shape[0] * image.shape[1]
