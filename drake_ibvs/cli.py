@@ -490,9 +490,12 @@ def _runs_bar(console, scenario, runs: int):
     steps = round(scenario.duration / period)
     with tqdm.tqdm(total=runs * steps, unit="step", desc=f"compare {scenario.name}",
                    file=sys.stderr, leave=False) as bar:  # fmt: skip
+        started = []
 
         def each(run):
-            done = bar.n
+            done = len(started) * steps  # a run that stopped early still counts whole
+            started.append(run)
+            bar.update(done - bar.n)
 
             def advanced(t, horizon):
                 bar.update(done + round(t / period) - bar.n)
@@ -1077,13 +1080,11 @@ def cmd_analyse(args, console, session):
 
 
 def cmd_certify(args, console, session):
-    from drake_ibvs.reporting.certificate_figures import certificate_slice_figure
-    from drake_ibvs.reporting.plotting import figure_path, save_figure
-    from drake_ibvs.reporting.records import write_text_atomically
-    from drake_ibvs.stability import certify_checks, certify_document
-    from drake_ibvs.stability.certify import certify, check_supported
+    from drake_ibvs.stability.certify import check_supported
 
     _check_arguments(args, "time_budget", "max_boxes", "check_samples", "workers", "grid")
+    if args.time_budget is None:  # a box budget alone is not cut short by a loaded machine
+        args.time_budget = CERTIFY_TIME_BUDGET_S if args.max_boxes is None else 86_400.0
     if args.degree != 2:
         raise ArgumentError(
             "--degree",
@@ -1096,13 +1097,49 @@ def cmd_certify(args, console, session):
     except ValueError as e:
         field, _, message = str(e).partition(": ")
         raise ScenarioError(field, message) from None
+    workers = args.workers or min(2, os.cpu_count() or 1)
+    slices = args.slices or (
+        ("planar", "height_yaw") if scenario.is_scara else ("depth_roll", "lateral_tilt")
+    )
+    _within_budget(_certify_estimate(scenario, args, workers, slices), args, console, "this proof")
     out = session.claim(
         _path(args.out, "--out")
         or Path(f"out/certify-{scenario.name}-{scenario.controller.jacobian}"),
         "--out",
         "certify",
     )
-    workers = args.workers or min(2, os.cpu_count() or 1)
+    with _step_cap(args.max_steps):
+        _certify_into(out, scenario, args, console, workers, slices)
+
+
+def _certify_estimate(scenario, args, workers, slices):
+    """The search's time budget, and the sampled checks' runs as a sweep of as many samples
+    (``basins.estimate_sweep``)."""
+    from drake_ibvs.stability.basins import Estimate, SweepSpec, estimate_sweep
+
+    runs = max(1, args.check_samples + 2 * args.grid**2 * len(slices))
+    spec = SweepSpec(slice="random", samples=runs, jacobians=(scenario.controller.jacobian,),
+                     sensors=(False,))  # fmt: skip
+    checks = estimate_sweep(scenario, spec, workers=workers)
+    search = args.time_budget
+    if args.max_boxes is not None:  # measured: up to about 5 ms a box in one process
+        search = min(search, args.max_boxes * CERTIFY_SECONDS_PER_BOX / workers)
+    return Estimate(
+        checks.memory_bytes,
+        search + checks.seconds,
+        f"a search of at most {search:.0f} s, then {runs} sampled runs",
+    )
+
+
+def _certify_into(out, scenario, args, console, workers, slices):
+    import numpy as np
+
+    from drake_ibvs.reporting.certificate_figures import certificate_slice_figure
+    from drake_ibvs.reporting.plotting import figure_path, save_figure
+    from drake_ibvs.reporting.records import write_text_atomically
+    from drake_ibvs.stability import certify_checks, certify_document
+    from drake_ibvs.stability.certify import CertificationError, certify
+
     last = [0.0]
 
     def searching(rho, checked, pending):
@@ -1121,38 +1158,38 @@ def cmd_certify(args, console, session):
             scenario,
             time_budget_s=args.time_budget,
             max_boxes=args.max_boxes,
+            max_steps=args.max_steps,
             workers=workers,
             progress=searching,
         )
-    except Exception as error:  # the proof's own failure: a status, not a traceback
-        if isinstance(error, (ScenarioError, OSError)):
-            raise
+    except (CertificationError, np.linalg.LinAlgError, FloatingPointError) as error:
+        # The proof's own machinery failed: a status in the file, then exit 1 in one line
+        # (anything else, a dead worker or an interrupt, ends the command as it ends any other).
         data = certify_document.failed_document(scenario, error)
         write_text_atomically(out.staging / "certificate.json", json.dumps(data, indent=2) + "\n")
         out.commit()
-        console.result(
+        console.emit(data)
+        raise _CommandFailed(
             f"{scenario.name} [{scenario.controller.jacobian}]: solver_failed "
             f"({data['solver']['status']}); wrote {out.path / 'certificate.json'}"
-        )
-        console.emit(data)
-        return
+        ) from error
     checks = {}
     console.progress(f"certify: {args.check_samples} runs from inside the certified set")
     checks["inside"] = certify_checks.check_inside(
         certificate, scenario, args.check_samples, workers=workers
     )
     figures = []
-    slices = []
-    for name in args.slices or certify_checks.slices_for(certificate):
+    slice_checks = []
+    for name in slices:
         console.progress(f"certify: the {name} slice ({2 * args.grid**2} runs)")
         check = certify_checks.slice_check(
             certificate, scenario, name, grid=args.grid, workers=workers
         )
-        slices.append(check.to_dict())
+        slice_checks.append(check.to_dict())
         path = figure_path(out.staging, f"certificate_{name}", args.format)
         save_figure(certificate_slice_figure(check, certificate), path)
         figures.append(path.name)
-    checks["slices"] = slices
+    checks["slices"] = slice_checks
     data = certify_document.document(certificate, checks)
     text = json.dumps(data, indent=2, allow_nan=False) + "\n"
     write_text_atomically(out.staging / "certificate.json", text)
@@ -1215,6 +1252,9 @@ def _add_scenario_arguments(p, jacobian=True):
         f"{arguments.range_text('max_steps')})",
     )
 
+
+CERTIFY_TIME_BUDGET_S = 300.0  # certify's default search budget without --max-boxes
+CERTIFY_SECONDS_PER_BOX = 0.005  # the slowest measured (stereo, a loaded 2-core machine)
 
 # basins.ALL_SLICES' names (a test pins them equal), here so that --help imports no basins.
 SLICE_NAMES = ("depth_roll", "lateral_tilt", "planar", "height_yaw")
@@ -1434,15 +1474,19 @@ def make_parser():
     p.add_argument(
         "--time-budget",
         type=float,
-        default=300.0,
-        help=_ranged("the proof's search budget (s); rho is what it proved by then", "time_budget"),
+        default=None,
+        help=_ranged(
+            "the proof's search budget (s; default 300, or a day with --max-boxes); rho is what "
+            "it proved by then",
+            "time_budget",
+        ),
     )
     p.add_argument(
         "--max-boxes",
         type=int,
         default=None,
-        help="a budget of boxes as well: the same certificate on any machine, however loaded "
-        f"({arguments.range_text('max_boxes')}; default: the time budget alone)",
+        help="a budget of boxes: with the same --workers, the same certificate on any machine, "
+        f"however loaded ({arguments.range_text('max_boxes')}; default: the time budget alone)",
     )
     p.add_argument(
         "--check-samples",

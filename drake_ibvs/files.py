@@ -411,6 +411,10 @@ class OutputFolder:
             raise self._refuse(f"cannot open {self.path}: {e.strerror or e}") from None
         self._check_ancestors(held)
         self._lock()
+        # Again, now that this folder is locked: a command that claimed an ancestor between the
+        # first check and the lock (an idle ancestor keeps no lock file) is seen here, so the two
+        # never both write (it refuses this folder, or this check refuses it).
+        self._check_ancestors(held)
         try:
             plan = self._inspect(self._fd, self.path, self._record(self._lock_fd), 0)
             with interrupts.deferred():

@@ -814,10 +814,15 @@ def random_sweep_figure(result: SweepResult) -> Figure:
     from drake_ibvs.stability.basins import wilson_interval
 
     spec = result.spec
-    errors = [spec.error(p) for p in result.points]
+    points = np.asarray(result.points, dtype=float)  # (tx, ty, tz, roll, pitch, yaw), m and deg
+    r, p, y = np.radians(points[:, 3:6]).T
+    # The angle of R = Rz(yaw) Ry(pitch) Rx(roll) (Drake's RollPitchYaw): cos = (trace - 1) / 2,
+    # vectorised (10^7 samples: no per-sample RigidTransform).
+    trace = (np.cos(y) * np.cos(p) + np.sin(y) * np.sin(p) * np.sin(r) + np.cos(y) * np.cos(r)
+             + np.cos(p) * np.cos(r))  # fmt: skip
     sizes = {
-        "translation |t| (m)": np.array([np.linalg.norm(X.translation()) for X in errors]),
-        "rotation angle (deg)": np.degrees([X.rotation().ToAngleAxis().angle() for X in errors]),
+        "translation |t| (m)": np.linalg.norm(points[:, :3], axis=1),
+        "rotation angle (deg)": np.degrees(np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0))),
     }
     fig = Figure(figsize=(7.0, 3.6), layout="constrained")
     axes = fig.subplots(1, 2, sharey=True)

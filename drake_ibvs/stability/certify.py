@@ -60,6 +60,17 @@ from drake_ibvs.stability.certify_scara import pose_vectors_to_states as scara_p
 from drake_ibvs.stability.certify_scara import states_to_pose_vectors as scara_states_to_pose
 from drake_ibvs.stability.certify_search import BoxEvaluator, evaluate_in_worker, search
 
+# A spectral radius within this of 1 is marginal (lambda T at 0 or 2, to rounding).
+MARGINAL_TOLERANCE = 1e-9
+
+
+class CertificationError(RuntimeError):
+    """The proof's own machinery failed (not the loop, not the user's input): the chart's
+    linearisation disagrees with ``linearize``'s, the Lyapunov matrix is too ill-conditioned to
+    invert with a proof, or the linearisation is not finite. ``certify``'s command writes it as
+    the status ``solver_failed``."""
+
+
 CHART = (
     "x = (p_C*C [m], 2 q_v [rad to first order]): the camera's pose relative to the goal, "
     "X_C*C = X_WC*^-1 X_WC (the scenario's initial_error X_err), as its translation and twice "
@@ -534,7 +545,9 @@ def verified_inverse(M: np.ndarray) -> Interval:
     R = np.eye(len(M)) - _interval_matmul(Interval(X), Interval(M))
     delta = float(row_sums_upper(R).max())
     if not delta < 0.5:
-        raise ValueError("the Lyapunov matrix is too ill-conditioned to invert with a proof")
+        raise CertificationError(
+            "the Lyapunov matrix is too ill-conditioned to invert with a proof"
+        )
     norm_X = float(row_sums_upper(Interval(X)).max())
     eps = float(up(up(delta / down(1.0 - delta)) * norm_X))
     return Interval(down(X - eps), up(X + eps))
@@ -599,6 +612,7 @@ def certify(
     method: str = "taylor2",
     time_budget_s: float = 600.0,
     max_boxes: int | None = None,
+    max_steps: int | None = None,
     lyapunov="blend",
     level: float | None = None,
     min_half_width: float | None = None,
@@ -616,8 +630,9 @@ def certify(
             order: sound, far more conservative).
         time_budget_s: the search's wall-time budget (s); when it ends, rho is lowered below
             every box still unproved.
-        max_boxes: a budget of boxes instead (or as well): the same certificate on any machine
-            (None: the time alone).
+        max_boxes: a budget of boxes as well: with the same ``workers``, the same certificate on
+            any machine, unless the time budget ends first (None: the time alone).
+        max_steps: lifts the cap on control steps, as ``validate``'s keyword does.
         lyapunov: Q of the Lyapunov equation (``lyapunov_weight``).
         level: the level to start the search from (default: the sampled level).
         min_half_width: the smallest box the search bisects (z units; default relative).
@@ -628,9 +643,10 @@ def certify(
 
     Raises:
         ValueError: an unsupported field (``check_supported``), an unknown method or Q.
+        CertificationError: the proof's own machinery failed.
     """
     start = time.perf_counter()
-    validate(scenario)
+    validate(scenario, max_steps=max_steps)
     check_supported(scenario)
     if method not in METHODS:
         raise ValueError(f"method: one of {METHODS} (got {method!r})")
@@ -639,7 +655,9 @@ def certify(
     if check_linearization:
         _check_against_linearize(scenario, eigenvalues)
     radius = float(np.max(np.abs(eigenvalues)))
-    if not radius < 1.0:  # no Lyapunov function exists: the certified set is empty, rho = 0
+    if not np.isfinite(radius):
+        raise CertificationError(f"the linearisation at the goal is not finite: {eigenvalues}")
+    if radius >= 1.0:  # no quadratic Lyapunov function exists: the certified set is empty
         n = len(A)
         return Certificate(
             scenario=scenario.name, jacobian=scenario.jacobian_kind.value,
@@ -648,8 +666,12 @@ def certify(
             boxes_checked=0, boxes_passed=0, wall_time_s=time.perf_counter() - start,
             inner_half_width=0.0, timed_out=False, eigenvalues=eigenvalues,
             limited_by=(
-                f"the goal: its linearisation's spectral radius is {radius:.6g} >= 1 (lambda T "
+                f"the goal: its linearisation's spectral radius is {radius:.6g} > 1 (lambda T "
                 "outside (0, 2)), so it is not asymptotically stable"
+                if radius > 1.0 + MARGINAL_TOLERANCE
+                else "the goal: its linearisation's spectral radius is 1 (lambda T at 0 or 2): "
+                "marginal, no quadratic Lyapunov function exists and the linearisation decides "
+                "nothing"
             ),
             scenario_config=scenario,
             goal_joints=tuple(float(v) for v in step_model(scenario).q_star)
@@ -727,13 +749,14 @@ def _check_against_linearize(scenario, eigenvalues) -> None:
         theirs = theirs[np.argsort(np.abs(theirs))][1:]  # drop the norm mode (0)
     ours = np.array(eigenvalues)
     if not np.allclose(np.sort_complex(theirs), np.sort_complex(ours), atol=1e-7):
-        raise RuntimeError(
+        raise CertificationError(
             f"the chart's linearisation {ours} disagrees with linearize's {np.sort_complex(theirs)}"
         )
 
 
 __all__ = [
     "CHART",
+    "CertificationError",
     "CHART_SCARA",
     "Certificate",
     "certify",

@@ -241,8 +241,9 @@ def search(
             the loop runs on (a False is a counterexample: rho must stay below |z|^2).
         seeds: the Taylor models of the boxes (``Quadratic`` or ``Affine``).
         time_budget_s: the wall time after which the remaining boxes lower rho.
-        max_boxes: the number of boxes after which they do (None: no such budget); unlike the
-            time, it makes the result independent of the machine's speed and load.
+        max_boxes: the number of boxes after which they do, exactly (None: no such budget);
+            unlike the time, it makes the result independent of the machine's speed and load
+            (for a given ``parallel``, which sets how many boxes go at once).
         min_half_width: the smallest box (z units) that is still bisected.
         relative_size: a box whose widest half-width is at most this fraction of its distance
             from the goal is not bisected further.
@@ -275,7 +276,8 @@ def search(
             rho, limited_by = min(rho, float(d2.min())), "the box budget"
             break
         order = np.argsort(d2, kind="stable")
-        take, rest = order[: chunk * parallel], order[chunk * parallel :]
+        size = chunk * parallel if max_boxes is None else min(chunk * parallel, max_boxes - checked)
+        take, rest = order[:size], order[size:]
         blo, bhi = lo[take], hi[take]
         lo, hi = lo[rest], hi[rest]
         parts = [(blo[i : i + chunk], bhi[i : i + chunk]) for i in range(0, len(blo), chunk)]

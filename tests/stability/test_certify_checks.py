@@ -136,11 +136,37 @@ def test_a_solver_failure_is_a_status_with_its_message(tmp_path, monkeypatch, ca
 
     monkeypatch.setattr(cert, "certify", fails)
     out = tmp_path / "c"
-    assert cli.main(["certify", "paper-case2", "--out", str(out)]) == 0
+    assert cli.main(["certify", "paper-case2", "--out", str(out)]) == 1  # no certificate
     data = json.loads((out / "certificate.json").read_text())
     assert data["status"] == "solver_failed" and data["rho"] == 0.0
     assert data["solver"]["status"] == "LinAlgError: the Lyapunov equation has no solution"
-    assert "solver_failed" in capsys.readouterr().out
+    last = capsys.readouterr().err.strip().splitlines()[-1]  # after the progress lines
+    assert last.startswith("drake-ibvs: error: ") and "solver_failed" in last
+
+
+def test_a_failure_that_is_not_the_proofs_is_not_a_solver_status(tmp_path, monkeypatch, capsys):
+    def bug(*args, **kwargs):
+        raise TypeError("a bug, not the proof")
+
+    monkeypatch.setattr(cert, "certify", bug)
+    out = tmp_path / "c"
+    assert cli.main(["certify", "paper-case2", "--out", str(out)]) == 1
+    assert "internal error: TypeError" in capsys.readouterr().err
+    assert not (out / "certificate.json").exists()
+
+
+def test_a_marginal_goal_is_rho_zero_and_says_so(case2):
+    # lambda T = 2: eigenvalues 1 - lambda T = -1, on the unit circle.
+    c = cert.certify(case2.with_overrides({"controller.gain": 40.0}), max_boxes=10)
+    assert c.rho == 0.0 and "marginal" in c.limited_by
+
+
+def test_the_cost_of_a_proof_is_estimated_before_any_work(tmp_path, capsys):
+    argv = ["certify", "paper-case2", "--time-budget", "86400", "--out", str(tmp_path / "c")]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("drake-ibvs: error: --accept-cost:") and "this proof" in err
+    assert not (tmp_path / "c").exists()
 
 
 @pytest.mark.parametrize(
