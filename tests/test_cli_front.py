@@ -119,6 +119,7 @@ def test_bash_completion_knows_the_commands_options_and_values(capsys, tmp_path,
     assert main(["completion", "bash"]) == 0
     script = capsys.readouterr().out
     assert _complete(script, ["drake-ibvs", "cert"]) == ["certify"]
+    assert _complete(script, ["drake-ibvs", "completion", ""]) == ["bash", "zsh"]  # its choices
     assert "--time-budget" in _complete(script, ["drake-ibvs", "certify", "x", "--time"])
     kinds = _complete(script, ["drake-ibvs", "simulate", "x", "--jacobian", "mono_"])
     assert kinds == ["mono_current", "mono_desired", "mono_estimated", "mono_mean"]
