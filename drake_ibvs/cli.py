@@ -420,8 +420,11 @@ def cmd_simulate(args, console, session):
     frames_folder = None
     if frames is not None and frames_where is None:
         frames_folder = session.claim(frames, "--save-frames", "simulate --save-frames")
-    with _run_bar(console, scenario) as advanced:
-        result = simulate(scenario, max_steps=args.max_steps, progress=advanced)
+    with _runs_bar(
+        console, scenario, 1, f"{scenario.name} [{scenario.controller.jacobian}]"
+    ) as each:
+        progress = None if each is None else each(scenario)
+        result = simulate(scenario, max_steps=args.max_steps, progress=progress)
     figures = [path.name for path in write_run_figures(result, out.staging, args.format)]
     extra = []
     if html is not None and html_where == "direct":
@@ -458,29 +461,10 @@ def cmd_simulate(args, console, session):
 
 
 @contextlib.contextmanager
-def _run_bar(console, scenario, label=None):
-    """A progress bar over one run's simulated time (tqdm, on stderr, when the console shows
-    bars): yields the ``progress`` callback of ``simulate`` (None without a bar)."""
-    if not console.bars:
-        yield None
-        return
-    import tqdm
-
-    period = scenario.controller.period
-    total = round(scenario.duration / period)
-    desc = label or f"{scenario.name} [{scenario.controller.jacobian}]"
-    with tqdm.tqdm(total=total, unit="step", desc=desc, file=sys.stderr, leave=False) as bar:
-
-        def advanced(t, horizon):
-            bar.update(round(t / period) - bar.n)
-
-        yield advanced
-
-
-@contextlib.contextmanager
-def _runs_bar(console, scenario, runs: int):
-    """One progress bar over several runs' control steps (``compare``): yields the factory
-    ``run_all_jacobians`` takes (None without a bar)."""
+def _runs_bar(console, scenario, runs: int, desc: str):
+    """One progress bar (tqdm, on stderr, when the console shows bars) over the control steps of
+    ``runs`` runs of ``scenario``'s duration: yields a factory of ``simulate``'s ``progress``
+    callback, one call per run (``run_all_jacobians`` takes it), or None without a bar."""
     if not console.bars:
         yield None
         return
@@ -488,8 +472,7 @@ def _runs_bar(console, scenario, runs: int):
 
     period = scenario.controller.period
     steps = round(scenario.duration / period)
-    with tqdm.tqdm(total=runs * steps, unit="step", desc=f"compare {scenario.name}",
-                   file=sys.stderr, leave=False) as bar:  # fmt: skip
+    with tqdm.tqdm(total=runs * steps, unit="step", desc=desc, file=sys.stderr, leave=False) as bar:
         started = []
 
         def each(run):
@@ -500,7 +483,8 @@ def _runs_bar(console, scenario, runs: int):
             def advanced(t, horizon):
                 bar.update(done + round(t / period) - bar.n)
 
-            bar.set_postfix_str(run.controller.jacobian)
+            if runs > 1:
+                bar.set_postfix_str(run.controller.jacobian)
             return advanced
 
         yield each
@@ -519,7 +503,7 @@ def cmd_compare(args, console, session):
     out = session.claim(
         _path(args.out, "--out") or Path(f"out/compare-{scenario.name}"), "--out", "compare"
     )
-    with _runs_bar(console, scenario, runs) as each:
+    with _runs_bar(console, scenario, runs, f"compare {scenario.name}") as each:
         results = run_all_jacobians(scenario, max_steps=args.max_steps, progress=each)
         if scenario.controller.adaptive_gain is not None:
             # Side by side: each Jacobian with the constant gain, then with the adaptive one.
@@ -1098,9 +1082,9 @@ def cmd_certify(args, console, session):
         field, _, message = str(e).partition(": ")
         raise ScenarioError(field, message) from None
     workers = args.workers or min(2, os.cpu_count() or 1)
-    slices = args.slices or (
-        ("planar", "height_yaw") if scenario.is_scara else ("depth_roll", "lateral_tilt")
-    )
+    from drake_ibvs.stability.certify_checks import slices_for
+
+    slices = args.slices or slices_for(scenario)
     _within_budget(_certify_estimate(scenario, args, workers, slices), args, console, "this proof")
     out = session.claim(
         _path(args.out, "--out")

@@ -36,9 +36,9 @@ CHUNK = 2000  # starts per batched simulation
 SCALES = (1.0, 1.25, 1.5, 2, 2.5, 3, 4, 5, 6, 8, 10, 12, 16, 20, 25, 32, 40, 50, 64, 80, 100)
 
 
-def slices_for(certificate) -> tuple:
-    """The sweeps' slices that suit the certificate's robot (names)."""
-    return tuple(SCARA_SLICES if certificate.robot.startswith("scara") else SLICES)
+def slices_for(scenario: Scenario) -> tuple:
+    """The sweeps' slices that suit the scenario's robot (names)."""
+    return tuple(SCARA_SLICES if scenario.is_scara else SLICES)
 
 
 def errors_of(certificate, states) -> np.ndarray:

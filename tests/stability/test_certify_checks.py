@@ -52,7 +52,7 @@ def test_inside_states_are_uniform_in_the_ellipsoid(free_camera):
 @pytest.mark.parametrize("which", ["free_camera", "scara"])
 def test_no_sampled_failure_inside_the_certified_boundary_of_a_slice(which, request):
     certificate, scenario = request.getfixturevalue(which)
-    name = certify_checks.slices_for(certificate)[0]
+    name = certify_checks.slices_for(scenario)[0]
     check = certify_checks.slice_check(certificate, scenario, name, grid=9, fine=61)
     assert check.samples_inside > 0  # the zoom window's grid samples the certified set
     assert check.failures_inside == 0
