@@ -49,6 +49,7 @@ class Affine:
     """
 
     __slots__ = ("a", "c", "r")
+    FIELDS = ("c", "a", "r")  # the constructor's arguments, in order
     __array_ufunc__ = None
 
     def __init__(self, c, a, r):
@@ -221,7 +222,7 @@ class Affine:
             lambda t: -(t.reciprocal().square()),
             np.where(bad, np.nan, d2),
         )
-        return _poison(out, bad)
+        return poison(out, bad)
 
     def __truediv__(self, other) -> "Affine":
         if isinstance(other, Affine):
@@ -243,7 +244,7 @@ class Affine:
             lo = np.where(bad, 1.0, X.lo)
             d2 = _bound(0.25 / down(lo * down(np.sqrt(lo))))
         out = self._unary(lambda t: t.sqrt(), lambda t: 0.5 / t.sqrt(), np.where(bad, np.nan, d2))
-        return _poison(out, bad)
+        return poison(out, bad)
 
     def apply_series(self, fn) -> "Affine":
         return series(fn, self)
@@ -259,24 +260,25 @@ class Affine:
         return f"Affine(c={self.c!r}, r={self.r!r})"
 
 
-def _poison(x: Affine, bad) -> Affine:
+def poison(x, bad):
+    """A Taylor form (``Affine``, ``Quadratic``) with its centre and remainder NaN where ``bad``
+    (the operation is undefined there: never certified)."""
     if np.any(bad):
-        return Affine(np.where(bad, np.nan, x.c), x.a, np.where(bad, np.nan, x.r))
+        fields = (np.where(bad, np.nan, getattr(x, f)) if f in "cr" else getattr(x, f)
+                  for f in type(x).FIELDS)  # fmt: skip
+        return type(x)(*fields)
     return x
 
 
-def affine_stack(items, axis) -> Affine:
-    """``np.stack`` of Affine forms (floats and Intervals as constants)."""
-    k = next(x.k for x in items if isinstance(x, Affine))
-    forms = [x if isinstance(x, Affine) else Affine.constant(x, k) for x in items]
+def stack_forms(cls, items, axis):
+    """``np.stack`` of Taylor forms of class ``cls`` (``Affine``, ``Quadratic``; floats and
+    Intervals among ``items`` as constants): each of its ``FIELDS`` stacked."""
+    k = next(x.k for x in items if isinstance(x, cls))
+    forms = [x if isinstance(x, cls) else cls.constant(x, k) for x in items]
     shape = np.broadcast_shapes(*(x.shape for x in forms))
     forms = [x.broadcast_to(shape) for x in forms]
     axis = axis if axis >= 0 else len(shape) + 1 + axis
-    return Affine(
-        np.stack([x.c for x in forms], axis),
-        np.stack([x.a for x in forms], axis),
-        np.stack([x.r for x in forms], axis),
-    )
+    return cls(*(np.stack([getattr(x, f) for x in forms], axis) for f in cls.FIELDS))
 
 
 def series(fn, u: Affine) -> Affine:
@@ -284,7 +286,7 @@ def series(fn, u: Affine) -> Affine:
     U = u.range()
     d2 = fn.second_derivative(U).mag
     out = u._unary(fn.value, fn.derivative, d2)
-    return _poison(out, ~(U.mag < 1))
+    return poison(out, ~(U.mag < 1))
 
 
 # --------------------------------------------------------------------------------------------------

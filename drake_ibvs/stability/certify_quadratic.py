@@ -17,8 +17,9 @@ from drake_ibvs.stability.certify_affine import (
     _U2,
     Affine,
     _bound,
-    affine_stack,
+    poison,
     solve_interval_least_squares,
+    stack_forms,
     vertex_min_eigenvalue,
 )
 from drake_ibvs.stability.certify_interval import Interval, Jet, down, jet_stack, stack, up
@@ -49,6 +50,7 @@ class Quadratic:
     """
 
     __slots__ = ("_A", "_Q", "a", "c", "q", "r")
+    FIELDS = ("c", "a", "q", "r")  # the constructor's arguments, in order
     __array_ufunc__ = None
 
     def __init__(self, c, a, q, r):
@@ -279,7 +281,7 @@ class Quadratic:
             lambda t: 2.0 * t.reciprocal() * t.reciprocal().square(),
             d3,
         )
-        return _poison(out, bad)
+        return poison(out, bad)
 
     def __truediv__(self, other) -> "Quadratic":
         if isinstance(other, Quadratic):
@@ -304,13 +306,13 @@ class Quadratic:
             lambda t: -0.25 / (t * t.sqrt()),
             d3,
         )
-        return _poison(out, bad)
+        return poison(out, bad)
 
     def apply_series(self, fn) -> "Quadratic":
         U = self.range()
         d3 = fn.third_derivative(U).mag
         out = self._unary(fn.value, fn.derivative, fn.second_derivative, d3)
-        return _poison(out, ~(U.mag < 1))
+        return poison(out, ~(U.mag < 1))
 
     def sum(self, axis) -> "Quadratic":
         axis = axis if axis >= 0 else len(self.c.shape) + axis
@@ -326,27 +328,6 @@ class Quadratic:
 
     def __repr__(self) -> str:
         return f"Quadratic(c={self.c!r}, r={self.r!r})"
-
-
-def _poison(x: Quadratic, bad) -> Quadratic:
-    if np.any(bad):
-        return Quadratic(np.where(bad, np.nan, x.c), x.a, x.q, np.where(bad, np.nan, x.r))
-    return x
-
-
-def quadratic_stack(items, axis) -> Quadratic:
-    """``np.stack`` of Quadratic models (floats and Intervals as constants)."""
-    k = next(x.k for x in items if isinstance(x, Quadratic))
-    forms = [x if isinstance(x, Quadratic) else Quadratic.constant(x, k) for x in items]
-    shape = np.broadcast_shapes(*(x.shape for x in forms))
-    forms = [x.broadcast_to(shape) for x in forms]
-    axis = axis if axis >= 0 else len(shape) + 1 + axis
-    return Quadratic(
-        np.stack([x.c for x in forms], axis),
-        np.stack([x.a for x in forms], axis),
-        np.stack([x.q for x in forms], axis),
-        np.stack([x.r for x in forms], axis),
-    )
 
 
 def solve_least_squares_quadratic(J, e):
@@ -427,9 +408,9 @@ def stack_any(items, axis):
     if any(isinstance(x, Jet) for x in items):
         return jet_stack(items, axis)
     if any(isinstance(x, Quadratic) for x in items):
-        return quadratic_stack(items, axis)
+        return stack_forms(Quadratic, items, axis)
     if any(isinstance(x, Affine) for x in items):
-        return affine_stack(items, axis)
+        return stack_forms(Affine, items, axis)
     if any(isinstance(x, Interval) for x in items):
         return stack(items, axis)
     return np.stack(np.broadcast_arrays(*items), axis)
