@@ -25,12 +25,10 @@ from drake_ibvs.stability.certify_linalg import eigenvalue_lower_bound
 from drake_ibvs.stability.certify_model import (
     FloatStep,
     FreeCameraModel,
-    StepEvaluation,
     chart_to_pose_vectors,
     pose_vectors_to_chart,
 )
-from drake_ibvs.stability.certify_quadratic import Quadratic, stack_any
-from drake_ibvs.stability.certify_search import BoxEvaluator, search
+from drake_ibvs.stability.certify_quadratic import Quadratic
 from drake_ibvs.stability.certify_series import HALF_COS, HALF_SINC, SINE_DEFECT, VERSINE
 
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
@@ -251,38 +249,6 @@ def test_the_charts_linearisation_is_linearizes(case1):
     wrong = case1.with_overrides({"calibration.focal_length": 0.018})
     A = cert.chart_linearization(FreeCameraModel(wrong))
     cert._check_against_linearize(wrong, tuple(np.linalg.eigvals(A)))
-
-
-# ---- the search on a map whose region is known ------------------------------------------------
-
-PERIOD = 0.05
-
-
-class _Cubic:
-    """x[k+1] = x + T (-x + x^3): the Euler map of Tedrake's cubic example. With V = x^2 it
-    decreases exactly where |1 - T + T x^2| < 1, i.e. 0 < |x| < 1: rho = 1."""
-
-    dim = 1
-
-    def step(self, z):
-        x = z[:, 0]
-        x_next = x + PERIOD * (x * x * x - x)
-        n = z.shape[0]
-        return StepEvaluation(stack_any([x_next], 1), np.ones(n, bool), np.full(n, ""), None)
-
-
-def test_search_recovers_the_cubic_examples_region():
-    def decreases(z):
-        x = z[:, 0]
-        return np.abs(x + PERIOD * (x**3 - x)) < np.abs(x)
-
-    model = _Cubic()
-    kappa = 1 - (1 - PERIOD) ** 2
-    result = search(
-        model, 2.0, evaluate=BoxEvaluator(model, kappa), float_decreases=decreases,
-        time_budget_s=20.0,
-    )  # fmt: skip
-    assert 0.95 <= result.rho < 1.0  # sound (below 1), within 5 % of the level
 
 
 # ---- a certificate --------------------------------------------------------------------------

@@ -42,6 +42,22 @@ def test_the_cubic_examples_level_is_one_to_1e_4():
     assert 1.0 - 1e-4 <= result.rho < 1.0
 
 
+def test_the_default_search_comes_within_5_percent_of_the_cubic_examples_level():
+    # The defaults certify uses (boxes bisected to 1/64 of their distance from the goal): sound,
+    # and within the boxes' relative size of the level.
+    def decreases(z):
+        x = z[:, 0]
+        return np.abs(x + PERIOD * (x**3 - x)) < np.abs(x)
+
+    model = Cubic()
+    kappa = 1 - (1 - PERIOD) ** 2
+    result = search(
+        model, 2.0, evaluate=BoxEvaluator(model, kappa), float_decreases=decreases,
+        time_budget_s=20.0,
+    )  # fmt: skip
+    assert 0.95 <= result.rho < 1.0
+
+
 class ConstrainedLinear:
     """z[k+1] = A_z z in coordinates where V = |z|^2 is a Lyapunov function, defined only where
     c . z < 1 (a half-plane, as "every point in front of the camera" is for the loop). V
