@@ -30,9 +30,9 @@ import numpy as np
 from pydrake.common.yaml import yaml_dump_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from drake_ibvs.batch import simulate_batch, tune_allocator
+from drake_ibvs.batch import tune_allocator
 from drake_ibvs.scenarios import Scenario, load_scenario, parse_scenario
-from drake_ibvs.simulation import simulate
+from drake_ibvs.simulation import simulate, simulate_batch
 
 SCENARIO = "paper-case2"
 

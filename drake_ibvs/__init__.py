@@ -36,7 +36,6 @@ _EXPORTS = {
     "Linearization": "drake_ibvs.stability.linearization",
     "LinearizationError": "drake_ibvs.stability.linearization",
     "linearize": "drake_ibvs.stability.linearization",
-    "linearize_at_goal": "drake_ibvs.stability.linearization",
     "SweepSpec": "drake_ibvs.stability.basins",
     "run_sweep": "drake_ibvs.stability.basins",
 }
@@ -45,6 +44,8 @@ __all__ = ["__version__", *sorted(_EXPORTS)]
 
 
 def __getattr__(name):
+    if name == "linearize_at_goal":  # deprecated: the module's own lookup warns
+        return importlib.import_module("drake_ibvs.stability.linearization").linearize_at_goal
     if name in _EXPORTS:
         value = getattr(importlib.import_module(_EXPORTS[name]), name)
         globals()[name] = value

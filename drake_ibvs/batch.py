@@ -1,4 +1,5 @@
-"""B closed loops of one scenario at once: ``simulate_batch`` and its helpers.
+"""Helpers of a batch run (B closed loops of one scenario at once): the initial joints of B heads
+and the allocator tuning of a sweep worker. The runner itself is ``simulation.simulate_batch``.
 
 The batch is the loop's own Diagram built for B samples (``loop.build_loop(scenario, X_errs=...)``:
 every block is the same system, its ports B samples wide, over the same laws), run and classified
@@ -17,20 +18,9 @@ MultibodyPlant per sample) and rendered vision (Drake's cameras render one head)
 import ctypes
 import sys
 
-from drake_ibvs.loop import LoopSystems, build_loop, initial_pose_vectors, scara_initial_joints
-from drake_ibvs.outcome import horizon_steps
-from drake_ibvs.simulation import BatchResult, simulate_batch
+from drake_ibvs.loop import initial_pose_vectors, scara_initial_joints
 
-__all__ = [
-    "BatchResult",
-    "LoopSystems",
-    "build_loop",
-    "horizon_steps",
-    "initial_joint_positions",
-    "initial_pose_vectors",
-    "simulate_batch",
-    "tune_allocator",
-]
+__all__ = ["initial_joint_positions", "tune_allocator"]
 
 
 def tune_allocator() -> bool:

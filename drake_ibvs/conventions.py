@@ -18,10 +18,11 @@ The strings of a scenario file become these enums once, in ``scenarios`` (``Scen
 ``vision_kind``, ``arm_law``, ``jacobian_kind``): nothing below compares strings.
 
 Loop status codes: a status travels through the diagram as a 1-vector (Drake vector ports carry the
-scalar type), so the codes are small integers. ``RUNNING`` (0) means "no failure so far"; the others
-stop the loop, except ``CONVERGED``, ``CONVERGING``, ``STALLED``, ``DIVERGED``, ``JOINT_LIMIT``,
-``UNREACHABLE`` and ``INFEASIBLE_START``, which ``simulation.classify`` assigns when a run ends
-(``DIVERGED`` also stops a loop whose error blows up; a batch also stops a sample on
+scalar type), so the codes are small integers. ``RUNNING`` (0) means "no failure so far". The codes
+are of two kinds, kept in one enum because one integer space is carried on ports, stored in sweep
+files and counted in reports: ``STOP_CODES``, which a block raises on its ``status`` port and which
+stop the loop at once, and ``OUTCOMES``, which ``outcome.classify`` assigns when a run ends
+(``DIVERGED`` is both: a blown-up error stops the loop; a batch also stops a sample on
 ``CONVERGED``).
 """
 
@@ -102,7 +103,7 @@ class GainArgument(enum.Enum):
 class Status(enum.IntEnum):
     RUNNING = 0
     CONVERGED = 1
-    CONVERGING = 2  # at the horizon, on its way at a steady rate (``simulation.classify``)
+    CONVERGING = 2  # at the horizon, on its way at a steady rate (``outcome.classify``)
     DIVERGED = 3
     POINT_BEHIND_CAMERA = 4
     FEATURE_OUT_OF_VIEW = 5
@@ -112,7 +113,7 @@ class Status(enum.IntEnum):
     UNREACHABLE = 9
     ARM_SINGULARITY = 10
     FEATURE_LOST = 11
-    STALLED = 12  # at the horizon, no progress (``simulation.classify``)
+    STALLED = 12  # at the horizon, no progress (``outcome.classify``)
     INFEASIBLE_START = 13  # the start is out of view, behind the camera or out of the arm's reach
     POSE_ESTIMATION_FAILED = 14  # mono_estimated: no usable pose from the image (``PoseEstimator``)
 
@@ -126,3 +127,30 @@ class Status(enum.IntEnum):
         """The status of a code carried by a port (float, or AutoDiffXd after scalar conversion)."""
         value = code.value() if hasattr(code, "value") and callable(code.value) else code
         return cls(int(round(float(value))))
+
+
+#: The codes a block raises on its ``status`` port (``laws``, ``systems``): the loop stops at the
+#: first one. ``CONVERGED`` only in a batch, where a converged sample stops stepping.
+STOP_CODES = frozenset({
+    Status.CONVERGED,
+    Status.DIVERGED,
+    Status.POINT_BEHIND_CAMERA,
+    Status.FEATURE_OUT_OF_VIEW,
+    Status.SINGULAR_JACOBIAN,
+    Status.INVALID_DISPARITY,
+    Status.ARM_SINGULARITY,
+    Status.FEATURE_LOST,
+    Status.POSE_ESTIMATION_FAILED,
+})  # fmt: skip
+
+#: What ``outcome.classify`` assigns a finished run besides the stop code it ended on: how the
+#: error history ended, a joint limit held, a goal or start out of reach.
+OUTCOMES = frozenset({
+    Status.CONVERGED,
+    Status.CONVERGING,
+    Status.STALLED,
+    Status.DIVERGED,
+    Status.JOINT_LIMIT,
+    Status.UNREACHABLE,
+    Status.INFEASIBLE_START,
+})  # fmt: skip

@@ -10,6 +10,7 @@ import dataclasses
 import importlib.metadata
 import platform
 import time
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -19,15 +20,11 @@ from pydrake.systems.analysis import Simulator
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.loop import LoopSystems, build_loop, scara_goal_reachable
-from drake_ibvs.outcome import (  # noqa: F401 (re-exported: the classification's public names)
-    INFEASIBLE_AT_START,
-    RATE_WINDOW_FRACTION,
+from drake_ibvs.outcome import (
     ROUND_OFF_FLOOR,
     STALL_RATE,
     Outcome,
-    classify,
     classify_history,
-    convergence_threshold,
     error_floor,
     horizon_steps,
     noise_norm,
@@ -242,8 +239,18 @@ class Result:
         return summary
 
 
-# Kept for scripts that read it: the geometric loops' floor (``loop.error_floor``).
-CONVERGENCE_FLOOR = ROUND_OFF_FLOOR
+def __getattr__(name):
+    # An early name of the geometric loops' floor: still answered, with a warning.
+    if name == "CONVERGENCE_FLOOR":
+        warnings.warn(
+            "drake_ibvs.simulation.CONVERGENCE_FLOOR is deprecated and will be removed in "
+            "drake-ibvs 0.4; read drake_ibvs.outcome.ROUND_OFF_FLOOR, or loop.error_floor for a "
+            "scenario's own floor",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return ROUND_OFF_FLOOR
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def versions() -> dict:

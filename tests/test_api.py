@@ -41,18 +41,32 @@ def test_the_public_names_are_exported():
         "Result",
         "build_loop",
         "linearize",
-        "linearize_at_goal",
         "JacobianKind",
         "Status",
         "run_sweep",
         "SweepSpec",
     ):
         assert hasattr(drake_ibvs, name), name
-    assert drake_ibvs.linearize_at_goal is drake_ibvs.linearize
     assert re.fullmatch(r"\d+\.\d+\.\d+", drake_ibvs.__version__)
     from drake_ibvs.paths import PACKAGE_XML
 
     assert f"<version>{drake_ibvs.__version__}</version>" in PACKAGE_XML.read_text()
+
+
+def test_the_old_names_still_answer_with_a_deprecation_warning():
+    import drake_ibvs.simulation
+    from drake_ibvs.outcome import ROUND_OFF_FLOOR
+    from drake_ibvs.stability import linearization
+
+    assert "linearize_at_goal" not in dir(drake_ibvs)
+    with pytest.warns(DeprecationWarning, match="call linearize"):
+        assert drake_ibvs.linearize_at_goal is drake_ibvs.linearize
+    with pytest.warns(DeprecationWarning, match="linearize_at_goal is deprecated"):
+        assert linearization.linearize_at_goal is linearization.linearize
+    with pytest.warns(DeprecationWarning, match="ROUND_OFF_FLOOR"):
+        assert drake_ibvs.simulation.CONVERGENCE_FLOOR == ROUND_OFF_FLOOR
+    with pytest.raises(AttributeError):
+        linearization.no_such_name  # noqa: B018
 
 
 def test_importing_the_package_and_its_plots_never_selects_a_backend():

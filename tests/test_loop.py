@@ -16,7 +16,7 @@ from drake_ibvs.scenarios import SensorConfig, load_scenario
 from drake_ibvs.simulation import simulate
 from drake_ibvs.stability.linearization import (
     discrete_state,
-    linearize_at_goal,
+    linearize,
     linearize_loop,
     state_context,
     step_map,
@@ -131,7 +131,7 @@ def test_closed_loop_converts_to_autodiff_and_linearizes_to_one_minus_lambda_T(c
     scenario.controller = dataclasses.replace(scenario.controller, gain=1.7)
     loop = build_loop(scenario)
     assert loop.diagram.ToAutoDiffXd() is not None
-    linear = linearize_at_goal(scenario)
+    linear = linearize(scenario)
     assert linear.method == "Linearize"
     assert linear.period == pytest.approx(0.05)
     eigenvalues = np.sort(np.abs(linear.eigenvalues))
@@ -169,7 +169,7 @@ def test_step_map_jacobian_agrees_with_linearize_and_finite_differences(case1):
 def test_one_sample_latency_poles_are_roots_of_z2_minus_z_plus_lambda_T(case1):
     scenario = dataclasses.replace(case1)
     scenario.controller = dataclasses.replace(case1.controller, latency_periods=1, gain=3.0)
-    linear = linearize_at_goal(scenario)
+    linear = linearize(scenario)
     assert linear.method == "step_map_autodiff"
     roots = np.roots([1.0, -1.0, 3.0 * 0.05])
     eigenvalues = np.sort_complex(linear.eigenvalues)

@@ -34,7 +34,8 @@ from drake_ibvs.conventions import Status
 from drake_ibvs.loop import error_floor
 from drake_ibvs.reporting import derived
 from drake_ibvs.reporting.records import write_atomically
-from drake_ibvs.simulation import Result, convergence_threshold
+from drake_ibvs.outcome import convergence_threshold
+from drake_ibvs.simulation import Result
 from drake_ibvs.stability.basins import ALL_SLICES, NOT_RUN, SweepResult
 
 MM = 1e3

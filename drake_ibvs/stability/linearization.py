@@ -29,6 +29,7 @@ loop (``gain_sweep``, ``max_stable_gain``): the diagram is built once per struct
 """
 
 import dataclasses
+import warnings
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
@@ -127,8 +128,17 @@ def _linearize(scenario: Scenario, at, loop) -> Linearization:
     return linearize_loop(loop, state_context(loop, at))
 
 
-# Users of the first releases call it by this name (the README documented it).
-linearize_at_goal = linearize
+def __getattr__(name):
+    # The first releases' name (the README documented it): still answered, with a warning.
+    if name == "linearize_at_goal":
+        warnings.warn(
+            "linearize_at_goal is deprecated and will be removed in drake-ibvs 0.4; "
+            "call linearize (the same function)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return linearize
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def state_context(loop: LoopSystems, at=None):

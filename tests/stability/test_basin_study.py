@@ -7,10 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from drake_ibvs.batch import simulate_batch
 from drake_ibvs.conventions import Status
 from drake_ibvs.scenarios import load_scenario
-from drake_ibvs.simulation import simulate
+from drake_ibvs.simulation import simulate, simulate_batch
 from drake_ibvs.stability.basins import (
     STATUS_ORDER,
     SweepSpec,

@@ -1,4 +1,4 @@
-"""The run-length-free classification (``simulation.classify``) against outcomes known in closed
+"""The run-length-free classification (``outcome.classify``) against outcomes known in closed
 form, for ``simulate`` and for batches (one rule).
 
 Oracles: in the linear regime (a small initial error) every pose mode of the sampled loop decays
@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from drake_ibvs.batch import simulate_batch
 from drake_ibvs.conventions import Status
+from drake_ibvs.outcome import STALL_RATE, classify, classify_history, rate_window
 from drake_ibvs.scenarios import load_scenario
-from drake_ibvs.simulation import STALL_RATE, classify, classify_history, rate_window, simulate
+from drake_ibvs.simulation import simulate, simulate_batch
 
 PERIOD = 0.05
 TOLERANCE = 1e-6
@@ -148,3 +148,12 @@ def test_the_window_is_the_last_quarter_of_the_horizon():
         Status.RUNNING, errors[0], errors[-101:], len(errors) - 1, PERIOD, 200, TOLERANCE
     )
     np.testing.assert_allclose(outcome.contraction_rate, math.log(0.99) / PERIOD, rtol=1e-9)
+
+
+def test_every_status_is_a_stop_code_or_an_outcome():
+    from drake_ibvs.conventions import OUTCOMES, STOP_CODES
+
+    assert STOP_CODES | OUTCOMES | {Status.RUNNING} == set(Status)
+    assert Status.RUNNING not in STOP_CODES | OUTCOMES
+    # Both kinds only where a run can end either way: a blown-up error, a converged batch sample.
+    assert STOP_CODES & OUTCOMES == {Status.CONVERGED, Status.DIVERGED}

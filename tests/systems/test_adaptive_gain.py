@@ -18,10 +18,10 @@ from hypothesis import strategies as st
 from pydrake.autodiffutils import AutoDiffXd
 
 from drake_ibvs import geometry, linearize, load_scenario, simulate
-from drake_ibvs.batch import simulate_batch
 from drake_ibvs.conventions import Status
 from drake_ibvs.loop import controller_parameters
 from drake_ibvs.scenarios import ScenarioError
+from drake_ibvs.simulation import simulate_batch
 from drake_ibvs.systems.controller import AdaptiveGain, IbvsController_
 
 VISP = {"at_zero": 4.0, "at_infinity": 0.4, "slope_at_zero": 30.0}

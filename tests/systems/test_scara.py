@@ -17,7 +17,7 @@ from drake_ibvs.conventions import Status
 from drake_ibvs.paths import SCENARIOS_DIR
 from drake_ibvs.scenarios import ScenarioError, parse_scenario
 from drake_ibvs.simulation import simulate
-from drake_ibvs.stability.linearization import linearize_at_goal
+from drake_ibvs.stability.linearization import linearize
 from drake_ibvs.systems import scara
 from drake_ibvs.systems.robot_controller import RobotController_
 
@@ -181,7 +181,7 @@ def test_kinematic_scara_linearises_to_four_eigenvalues(experiment):
         )
         # Without latency (with it: tests/stability, the roots of the latency polynomial).
         scenario.controller = dataclasses.replace(scenario.controller, gain=2.0, latency=0.0)
-        linear = linearize_at_goal(scenario)
+        linear = linearize(scenario)
         assert linear.method == "Linearize" and linear.A.shape == (4, 4)
         np.testing.assert_allclose(np.sort(linear.eigenvalues.real), 1.0 - 2.0 * 0.05, atol=1e-9)
 
