@@ -3,7 +3,7 @@ samples) of initial errors, for several Jacobian choices, with and without a fin
 
 Writes ``sweep.csv``, ``sweep.npz``, ``sweep.json`` and (for a slice) ``sweep.png`` into
 ``--out``, and prints the fraction converged per Jacobian choice. The same functions as
-``drake-ibvs sweep`` (``drake_ibvs.stability.basins.run_sweep``, ``save_sweep``; ``drake_ibvs.reporting.plotting.plot_sweep``).
+``drake-ibvs sweep`` (``drake_ibvs.stability.basins.run_sweep``, ``sweep_result.save_sweep``; ``drake_ibvs.reporting.sweep_figures.plot_sweep``).
 
     python analysis/basins.py [SCENARIO] [--slice depth_roll] [--grid 13] [--samples 200]
                               [--jacobians stereo mono_desired mono_mean] [--sensor both]
@@ -17,9 +17,11 @@ import argparse
 from pathlib import Path
 
 from drake_ibvs.conventions import JacobianKind
-from drake_ibvs.reporting.plotting import plot_sweep
+from drake_ibvs.reporting.sweep_figures import plot_sweep
 from drake_ibvs.scenarios import load_scenario
-from drake_ibvs.stability.basins import SENSOR_CHOICES, SLICES, SweepSpec, run_sweep, save_sweep
+from drake_ibvs.stability.basins import run_sweep
+from drake_ibvs.stability.sweep_result import save_sweep
+from drake_ibvs.stability.sweep_spec import SENSOR_CHOICES, SLICES, SweepSpec
 
 
 def main(argv=None):

@@ -1,11 +1,11 @@
 """The 6-D basin study: for each Jacobian choice, with an unbounded image and the finite sensor,
-the first N feasible random starts (X_err uniform in ``drake_ibvs.stability.basins.STUDY_BOX``)
+the first N feasible random starts (X_err uniform in ``drake_ibvs.stability.sweep_spec.STUDY_BOX``)
 of paper-case2, run to their outcome; fractions converged with 95 % Wilson intervals, the outcome
 against the size of the initial error, and where stereo and mono_desired disagree, with example
 scenario files to re-run (``drake-ibvs simulate FILE``).
 
 Writes ``basins_6d.json`` and ``basins_6d_examples/`` into ``--out``; the same computation as the
-6-D section of ``drake-ibvs analyse`` (``basins.basin_study_6d``, ``save_basin_study``).
+6-D section of ``drake-ibvs analyse`` (``basins_6d.basin_study_6d``, ``save_basin_study``).
 
     python analysis/basins_6d.py [--out out/basins_6d] [--samples 100000] [--batch 500]
                                  [--workers N] [--scheduler tcp://HOST:8786] [--quick]
@@ -15,7 +15,8 @@ import argparse
 from pathlib import Path
 
 from drake_ibvs.scenarios import load_scenario
-from drake_ibvs.stability.basins import DEFAULT_BATCH, basin_study_6d, save_basin_study
+from drake_ibvs.stability.sweep_spec import DEFAULT_BATCH
+from drake_ibvs.studies.basins_6d import basin_study_6d, save_basin_study
 
 
 def main(argv=None):

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from drake_ibvs.conventions import JacobianKind, Status
-from drake_ibvs.geometry import pose_estimation
+from drake_ibvs.geometry import pose_estimation, pose_refinement, reprojection
 from drake_ibvs.loop import build_loop
 from drake_ibvs.scenarios import load_scenario
 from drake_ibvs.simulation import simulate
@@ -73,12 +73,12 @@ def time_pose_estimate(scenario, repeats, calls=200):
     f = scenario.assumed_focal_length
     poses = [run.X_OC(k).inverse() for k in range(min(run.steps + 1, calls + 1))]
     pairs = [(pose.rotation().matrix(), pose.translation()) for pose in poses]
-    images = [pose_estimation.project(scenario.p_OP, R, p, f) for R, p in pairs]
+    images = [reprojection.project(scenario.p_OP, R, p, f) for R, p in pairs]
     tracking, evaluations = [], []
     for _ in range(repeats):
         start = time.perf_counter()
         for k in range(1, len(pairs)):
-            estimate = pose_estimation.refine_pose(scenario.p_OP, images[k], f, *pairs[k - 1])
+            estimate = pose_refinement.refine_pose(scenario.p_OP, images[k], f, *pairs[k - 1])
             evaluations.append(estimate.evaluations)
         tracking.append((time.perf_counter() - start) / (len(pairs) - 1))
     prior = (scenario.X_CO_desired.rotation().matrix(), scenario.X_CO_desired.translation())

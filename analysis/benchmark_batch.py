@@ -128,7 +128,8 @@ def time_two_processes(scenario: Scenario, X_errs: np.ndarray, allocator_tuning:
 
 def time_sweep(scenario: Scenario, samples: int, batch: int, executor=None) -> dict:
     """A whole random sweep (stereo, unbounded image) on the default executor or ``executor``."""
-    from drake_ibvs.stability.basins import SweepSpec, run_sweep
+    from drake_ibvs.stability.basins import run_sweep
+    from drake_ibvs.stability.sweep_spec import SweepSpec
 
     spec = SweepSpec(slice="random", samples=samples, jacobians=("stereo",), sensors=(False,))
     cpu_start = _cpu_seconds()
@@ -207,7 +208,7 @@ def sweeps(scenario: Scenario, quick: bool) -> None:
     """Whole-sweep throughput on the default executor and on a 2-worker Dask LocalCluster, and
     the peak memory of a 10^5-sample sweep."""
     samples = 2000 if quick else 10_000
-    from drake_ibvs.stability.basins import DEFAULT_BATCH
+    from drake_ibvs.stability.sweep_spec import DEFAULT_BATCH
 
     batch = DEFAULT_BATCH
     print()

@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from drake_ibvs.conventions import JacobianKind
-from drake_ibvs.geometry import pose_estimation
+from drake_ibvs.geometry import pose_refinement, reprojection
 from drake_ibvs.scenarios import load_scenario
 from drake_ibvs.simulation import simulate
 
@@ -35,7 +35,7 @@ def tracking_path(scenario, steps=200):
     poses = [run.X_OC(k).inverse() for k in range(min(run.steps + 1, steps + 1))]
     R = np.array([X.rotation().matrix() for X in poses])
     p = np.array([X.translation() for X in poses])
-    images = pose_estimation.project_batch(scenario.p_OP, R, p, scenario.assumed_focal_length)
+    images = reprojection.project_batch(scenario.p_OP, R, p, scenario.assumed_focal_length)
     return R, p, images
 
 
@@ -56,7 +56,7 @@ def time_single(scenario, path, repeats):
         R_estimates, p_estimates, evaluations = [R[0]], [p[0]], []
         start = time.perf_counter()
         for k in range(1, len(R)):
-            estimate = pose_estimation.refine_pose(
+            estimate = pose_refinement.refine_pose(
                 scenario.p_OP, images[k], f, R_estimates[-1], p_estimates[-1]
             )
             R_estimates.append(estimate.R_CO)
@@ -79,7 +79,7 @@ def time_batch(scenario, path, seeds, B, repeats):
     samples = sum(len(batch) for batch in batches)
 
     def refine(batch):
-        return pose_estimation.refine_pose_batch(
+        return pose_refinement.refine_pose_batch(
             scenario.p_OP, images[batch], f, R_seeds[batch - 1], p_seeds[batch - 1]
         )
 
@@ -94,7 +94,7 @@ def time_batch(scenario, path, seeds, B, repeats):
     last = batches[-1]
     for b in range(min(len(last), 50)):
         j = last[b]
-        single = pose_estimation.refine_pose(
+        single = pose_refinement.refine_pose(
             scenario.p_OP, images[j], f, R_seeds[j - 1], p_seeds[j - 1]
         )
         difference = max(

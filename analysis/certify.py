@@ -25,7 +25,8 @@ from pathlib import Path
 
 from drake_ibvs.scenarios import load_scenario
 from drake_ibvs.stability import certify_checks
-from drake_ibvs.stability.certify import LYAPUNOV_WEIGHTS, METHODS, certify
+from drake_ibvs.stability.certify import METHODS, certify
+from drake_ibvs.stability.certify_lyapunov import LYAPUNOV_WEIGHTS
 
 # The kinematic SCARA's certificate: paper-experiment's arm with the ideal servo, no latency.
 SCARA = {"robot": "scara_kinematic", "controller.latency": 0.0}

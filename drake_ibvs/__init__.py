@@ -31,12 +31,12 @@ _EXPORTS = {
     "parse_scenario": "drake_ibvs.scenarios",
     "LoopSystems": "drake_ibvs.loop",
     "build_loop": "drake_ibvs.loop",
-    "Result": "drake_ibvs.simulation",
+    "Result": "drake_ibvs.results",
     "simulate": "drake_ibvs.simulation",
     "Linearization": "drake_ibvs.stability.linearization",
     "LinearizationError": "drake_ibvs.stability.linearization",
     "linearize": "drake_ibvs.stability.linearization",
-    "SweepSpec": "drake_ibvs.stability.basins",
+    "SweepSpec": "drake_ibvs.stability.sweep_spec",
     "run_sweep": "drake_ibvs.stability.basins",
 }
 

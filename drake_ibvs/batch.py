@@ -18,7 +18,8 @@ MultibodyPlant per sample) and rendered vision (Drake's cameras render one head)
 import ctypes
 import sys
 
-from drake_ibvs.loop import initial_pose_vectors, scara_initial_joints
+from drake_ibvs.loop import initial_pose_vectors
+from drake_ibvs.loop_robots import scara_initial_joints
 
 __all__ = ["initial_joint_positions", "tune_allocator"]
 
@@ -47,7 +48,7 @@ def tune_allocator() -> bool:
 
 
 def initial_joint_positions(scenario, X_errs, X_WO=None):
-    """The SCARA's joints (B, 4) at each initial head pose (``loop.scara_initial_joints``).
+    """The SCARA's joints (B, 4) at each initial head pose (``loop_robots.scara_initial_joints``).
 
     Raises:
         ValueError: the arm cannot reach some sample's initial head pose.

@@ -197,8 +197,8 @@ def _is_interrupt(error: BaseException) -> bool:
     the sweeps' ``Terminated``."""
     if isinstance(error, (KeyboardInterrupt, interrupts.Interrupted, _Stopped)):
         return True
-    basins = sys.modules.get("drake_ibvs.stability.basins")
-    return basins is not None and isinstance(error, basins.Terminated)
+    pool = sys.modules.get("drake_ibvs.stability.pool")
+    return pool is not None and isinstance(error, pool.Terminated)
 
 
 class _Session:
@@ -382,7 +382,7 @@ def _check_frames(frames: Path, out: Path) -> str | None:
 def _within_budget(estimate, args, console, what: str) -> None:
     """Refuses (exit 2, naming the estimate and --accept-cost) a command whose estimate is above
     the budget, unless --accept-cost; says the estimate of a long one on stderr."""
-    from drake_ibvs.stability.basins import _bytes_text, _seconds_text
+    from drake_ibvs.stability.costs import _bytes_text, _seconds_text
 
     over = []
     if estimate.memory_bytes > MEMORY_BUDGET_BYTES:
@@ -403,7 +403,7 @@ def cmd_simulate(args, console, session):
     from drake_ibvs.reporting.plotting import write_run_figures
     from drake_ibvs.reporting.records import write_run
     from drake_ibvs.simulation import simulate
-    from drake_ibvs.stability.basins import estimate_run
+    from drake_ibvs.stability.costs import estimate_run
 
     scenario = _load(args)
     if args.save_frames and scenario.camera.sensor is None:
@@ -494,7 +494,7 @@ def cmd_compare(args, console, session):
     from drake_ibvs.conventions import JacobianKind as _Kinds
     from drake_ibvs.reporting.plotting import plot_comparison
     from drake_ibvs.reporting.records import write_run
-    from drake_ibvs.stability.basins import estimate_run
+    from drake_ibvs.stability.costs import estimate_run
     from drake_ibvs.studies.reproduction import run_all_jacobians
 
     scenario = _load(args)
@@ -613,7 +613,7 @@ def _check_sweep(scenario, spec, max_steps) -> None:
     ``--focal-factor``, ``--baseline-factor`` and ``--sensor`` make of the base is refused
     naming the option."""
     from drake_ibvs.scenarios import validate
-    from drake_ibvs.stability.basins import group_scenario
+    from drake_ibvs.stability.sweep_spec import group_scenario
 
     for kind in spec.jacobians:
         for sensor in spec.sensors:
@@ -821,20 +821,14 @@ def _close_client(client) -> None:
 
 
 def cmd_sweep(args, console, session):
-    from drake_ibvs.reporting.plotting import plot_sweep
     from drake_ibvs.reporting.records import write_scenario_yaml
+    from drake_ibvs.reporting.sweep_figures import plot_sweep
     from drake_ibvs.scenarios import LIMITS
-    from drake_ibvs.stability.basins import (
-        SENSOR_CHOICES,
-        SweepFailed,
-        SweepInterrupted,
-        SweepSpec,
-        default_workers,
-        estimate_sweep,
-        run_sweep,
-        save_sweep,
-        terminate_as_exception,
-    )
+    from drake_ibvs.stability.basins import SweepFailed, SweepInterrupted, run_sweep
+    from drake_ibvs.stability.costs import estimate_sweep
+    from drake_ibvs.stability.pool import default_workers, terminate_as_exception
+    from drake_ibvs.stability.sweep_result import save_sweep
+    from drake_ibvs.stability.sweep_spec import SENSOR_CHOICES, SweepSpec
 
     _check_arguments(
         args,
@@ -975,18 +969,15 @@ def _complete(path: Path) -> bool:
 
 
 def _analyse_estimate(args):
-    """The cost of analyse's two 6-D studies, its largest stages (``basins.estimate_sweep``):
+    """The cost of analyse's two 6-D studies, its largest stages (``costs.estimate_sweep``):
     the starts of each Jacobian choice and image, and of each law with and without noise."""
     from drake_ibvs.scenarios import load_scenario
     from drake_ibvs.stability import noisy_basins
-    from drake_ibvs.stability.basins import (
-        STUDY_JACOBIANS,
-        Estimate,
-        SweepSpec,
-        default_workers,
-        estimate_sweep,
-    )
+    from drake_ibvs.stability.costs import Estimate, estimate_sweep
+    from drake_ibvs.stability.pool import default_workers
+    from drake_ibvs.stability.sweep_spec import SweepSpec
     from drake_ibvs.studies import analysis
+    from drake_ibvs.studies.basins_6d import STUDY_JACOBIANS
 
     quick = args.quick
     clean = args.samples_6d or (analysis.SAMPLES_6D_QUICK if quick else analysis.SAMPLES_6D)
@@ -1011,7 +1002,9 @@ def _analyse_estimate(args):
 
 def cmd_analyse(args, console, session):
     from drake_ibvs.reporting.records import write_text_atomically
-    from drake_ibvs.stability.basins import SweepInterrupted, save_sweep, terminate_as_exception
+    from drake_ibvs.stability.basins import SweepInterrupted
+    from drake_ibvs.stability.pool import terminate_as_exception
+    from drake_ibvs.stability.sweep_result import save_sweep
     from drake_ibvs.studies.analysis import analyse
 
     _check_arguments(
@@ -1098,8 +1091,9 @@ def cmd_certify(args, console, session):
 
 def _certify_estimate(scenario, args, workers, slices):
     """The search's time budget, and the sampled checks' runs as a sweep of as many samples
-    (``basins.estimate_sweep``)."""
-    from drake_ibvs.stability.basins import Estimate, SweepSpec, estimate_sweep
+    (``costs.estimate_sweep``)."""
+    from drake_ibvs.stability.costs import Estimate, estimate_sweep
+    from drake_ibvs.stability.sweep_spec import SweepSpec
 
     runs = max(1, args.check_samples + 2 * args.grid**2 * len(slices))
     spec = SweepSpec(slice="random", samples=runs, jacobians=(scenario.controller.jacobian,),
@@ -1119,10 +1113,11 @@ def _certify_into(out, scenario, args, console, workers, slices):
     import numpy as np
 
     from drake_ibvs.reporting.certificate_figures import certificate_slice_figure
-    from drake_ibvs.reporting.plotting import figure_path, save_figure
+    from drake_ibvs.reporting.figure_style import figure_path, save_figure
     from drake_ibvs.reporting.records import write_text_atomically
     from drake_ibvs.stability import certify_checks, certify_document
-    from drake_ibvs.stability.certify import CertificationError, certify
+    from drake_ibvs.stability.certify import certify
+    from drake_ibvs.stability.certify_lyapunov import CertificationError
 
     last = [0.0]
 
@@ -1240,10 +1235,10 @@ def _add_scenario_arguments(p, jacobian=True):
 CERTIFY_TIME_BUDGET_S = 300.0  # certify's default search budget without --max-boxes
 CERTIFY_SECONDS_PER_BOX = 0.005  # the slowest measured (stereo, a loaded 2-core machine)
 
-# basins.ALL_SLICES' names (a test pins them equal), here so that --help imports no basins.
+# sweep_spec.ALL_SLICES' names (a test pins them equal), here so that --help imports no sweep_spec.
 SLICE_NAMES = ("depth_roll", "lateral_tilt", "planar", "height_yaw")
 
-# plotting.FORMATS (a test pins them equal), here so that --help imports no plotting.
+# figure_style.FORMATS (a test pins them equal), here so that --help imports no plotting.
 FIGURE_FORMATS = ("png", "svg", "pdf")
 
 
@@ -1379,7 +1374,7 @@ def make_parser():
     p.add_argument(
         "--batch",
         type=int,
-        default=2000,  # basins.DEFAULT_BATCH
+        default=2000,  # sweep_spec.DEFAULT_BATCH
         help=_ranged("the most samples simulated together (one chunk)", "batch"),
     )
     p.add_argument(

@@ -66,7 +66,7 @@ def handler(signum, frame):
 
 def raising(exception_type):
     """A handler like ``handler`` that raises ``exception_type()`` for SIGTERM and SIGHUP, with
-    the signal's number as its ``signum`` attribute (``basins.terminate_as_exception``)."""
+    the signal's number as its ``signum`` attribute (``pool.terminate_as_exception``)."""
 
     def handle(signum, frame):
         if not record(signum):

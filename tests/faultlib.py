@@ -247,11 +247,11 @@ def killing_chunk(scenario_yaml, X_errs, seeds=None):
     """``basins.run_chunk``, except that the worker running chunk NUMBER (``KILL_CHUNK``, set in
     the environment its workers inherit) kills itself with SIGKILL: the first time only
     (``once``: a marker file in FOLDER says it happened), or every time (``always``)."""
-    from drake_ibvs.stability import basins
+    from drake_ibvs.stability import basins, pool
 
     number, _, rest = os.environ.get(KILL_CHUNK, "-1:always").partition(":")
     mode, _, folder = rest.partition(":")
-    if basins._current_chunk == int(number):
+    if pool._current_chunk == int(number):
         if mode == "always":
             os.kill(os.getpid(), signal.SIGKILL)
         try:

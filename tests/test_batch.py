@@ -100,7 +100,7 @@ WORST = {}
 
 
 def assert_same_outcome(batch, b, single, label):
-    """The batch's classification of sample b is the single run's (simulation.classify)."""
+    """The batch's classification of sample b is the single run's (outcome.classify)."""
     assert batch.statuses[b] is single.status, (label, b)
     for batched, expected in (
         (batch.contraction_rates[b], single.contraction_rate),
@@ -527,7 +527,7 @@ def test_geometry_batch_forms_equal_the_single_forms():
 
 
 def test_a_batch_start_at_the_goal_converges_as_the_single_run_does(case1):
-    """Both loops take the divergence threshold from ``loop.divergence_threshold`` (a start at
+    """Both loops take the divergence threshold from ``outcome.divergence_threshold`` (a start at
     the goal has a zero initial error: the floor keeps the threshold above zero)."""
     from pydrake.common.schema import Transform
 

@@ -482,7 +482,7 @@ def test_cli_simulate_writes_every_run_figure_in_the_format_asked(tmp_path):
 
 def test_cli_format_is_one_of_the_choices_on_every_figure_command(tmp_path, capsys):
     from drake_ibvs.cli import FIGURE_FORMATS
-    from drake_ibvs.reporting.plotting import FORMATS
+    from drake_ibvs.reporting.figure_style import FORMATS
 
     assert FIGURE_FORMATS == FORMATS
     for command in (["simulate", "paper-case1"], ["compare", "paper-case1"], ["reproduce"],

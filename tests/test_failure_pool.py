@@ -13,7 +13,9 @@ from faultlib import fault_case
 
 from drake_ibvs.conventions import Status
 from drake_ibvs.stability import basins
-from drake_ibvs.stability.basins import SweepFailed, SweepSpec, run_sweep
+from drake_ibvs.stability.basins import SweepFailed, run_sweep
+from drake_ibvs.stability.sweep_result import NOT_RUN
+from drake_ibvs.stability.sweep_spec import SweepSpec
 
 psutil = pytest.importorskip("psutil")
 
@@ -66,9 +68,9 @@ def test_a_chunk_that_kills_its_worker_twice_ends_the_sweep_naming_it(case2, kil
         assert "chunk 1 (stereo, unbounded, samples 4..7) killed its worker twice" in error.reason
         codes = error.result.groups[("stereo", False)]["status"]
         assert not error.result.complete
-        assert np.all(codes[4:8] == basins.NOT_RUN)  # the chunk that failed
+        assert np.all(codes[4:8] == NOT_RUN)  # the chunk that failed
         assert error.result.num_runs <= 12
-        assert all(c != basins.NOT_RUN for c in codes[:4]) or error.result.num_runs < 12
+        assert all(c != NOT_RUN for c in codes[:4]) or error.result.num_runs < 12
         assert Status.RUNNING not in set(codes.tolist())
         no_worker_left()
 

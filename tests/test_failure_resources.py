@@ -56,7 +56,7 @@ def test_a_command_above_the_budget_is_refused_before_any_work(tmp_path, capsys,
 
 
 def test_the_estimate_is_said_and_accept_cost_runs_it(tmp_path, capsys):
-    from drake_ibvs.stability.basins import estimate_run
+    from drake_ibvs.stability.costs import estimate_run
 
     with fault_case("budget: accepted"):
         out = tmp_path / "out"
@@ -83,12 +83,14 @@ RSS_SCRIPT = textwrap.dedent(
 
     def main():
         from drake_ibvs.scenarios import load_scenario
-        from drake_ibvs.stability import basins
-        from drake_ibvs.stability.basins import SweepSpec, run_sweep, save_sweep
+        from drake_ibvs.stability import basins, disk_arrays
+        from drake_ibvs.stability.basins import run_sweep
+        from drake_ibvs.stability.sweep_result import save_sweep
+        from drake_ibvs.stability.sweep_spec import SweepSpec
 
         streamed = sys.argv[1] == "1"
         basins.STREAM_THRESHOLD = 0 if streamed else 10**12
-        basins._BLOCK = 4096  # released every 4096 samples: small sweeps show the bound
+        disk_arrays._BLOCK = 4096  # released every 4096 samples: small sweeps show the bound
         base = load_scenario("paper-case2").with_overrides({"duration": "0.05"})
         growth = {}
         for n in (8000, 48000):

@@ -840,7 +840,7 @@ def test_set_refuses_a_second_key_and_names_the_field(settings, field, part):
 def _raw(scenario) -> dict:
     from pydrake.common.yaml import yaml_dump_typed
 
-    from drake_ibvs.scenarios import _load_raw
+    from drake_ibvs.scenarios.precheck import _load_raw
 
     return _load_raw(yaml_dump_typed(scenario))
 

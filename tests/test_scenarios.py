@@ -428,7 +428,7 @@ def test_nesting_is_counted_from_the_root_up_to_16_levels(valid_yaml):
 def test_error_messages_show_a_few_items_of_a_value():
     """_short: at most 8 items of a collection (then ...), lists nested 3 deep, at most `limit`
     characters; a non-plain key is quoted in the field path within 40 characters."""
-    from drake_ibvs.scenarios import _child, _short
+    from drake_ibvs.scenarios.messages import _child, _short
 
     assert _short(list(range(100))) == "[0, 1, 2, 3, 4, 5, 6, 7, ...]"
     assert _short(list(range(8))) == "[0, 1, 2, 3, 4, 5, 6, 7]"

@@ -11,7 +11,7 @@ from drake_ibvs.reporting.analysis_findings import (
     AnalysisFindings,
     _gain_T_text,
 )
-from drake_ibvs.reporting.plotting import figure_path, save_figure, styled
+from drake_ibvs.reporting.figure_style import figure_path, save_figure, styled
 from drake_ibvs.stability import linearization
 
 
@@ -179,7 +179,7 @@ def plot_max_stable_gain_vs_latency(findings: AnalysisFindings) -> Figure:
 
 @styled
 def plot_condition_maps(name: str, spec, values, lows: dict) -> Figure:
-    """The eq. 18 condition over one slice of initial errors (``spec``, a ``basins.SLICES``
+    """The eq. 18 condition over one slice of initial errors (``spec``, a ``sweep_spec.SLICES``
     entry, sampled at ``values``): per Jacobian of ``lows`` ({kind: smallest eigenvalue on the
     grid, NaN where a point is behind}) a map, its zero contour in black."""
     (n0, u0, lo0, hi0), (n1, u1, lo1, hi1) = spec.axes

@@ -28,7 +28,7 @@ with verdicts computed from its numbers, and their tolerances.
   how many runs converge with one and not the other, with example initial errors), ``failures``
   (per Jacobian, unbounded image: how many runs did not converge, their statuses and the range of
   each coordinate over them).
-- ``basins_6d``: the 6-D basin study (``drake_ibvs.stability.basins.basin_study_6d``: per
+- ``basins_6d``: the 6-D basin study (``drake_ibvs.studies.basins_6d.basin_study_6d``: per
   Jacobian and image, the fraction of ``samples`` feasible random starts that converge with its
   95 % interval, the feasible fraction of the box, counts, the fraction by size of the initial
   error; stereo against mono_desired, with example scenario files in ``basins_6d_examples/``).
@@ -48,7 +48,7 @@ import dataclasses
 import numpy as np
 
 from drake_ibvs.conventions import Status
-from drake_ibvs.stability.basins import SLICES
+from drake_ibvs.stability.sweep_spec import SLICES
 
 CONVERGED = Status.CONVERGED.label
 MONO_DESIRED = "mono_desired"
@@ -96,7 +96,7 @@ class AnalysisFindings:
     trajectory_spectral_radius: dict
     sweeps: dict
     calibration: dict
-    basins_6d: dict = dataclasses.field(default_factory=dict)  # basins.basin_study_6d, saved
+    basins_6d: dict = dataclasses.field(default_factory=dict)  # basins_6d.basin_study_6d, saved
     basins_6d_noisy: dict = dataclasses.field(default_factory=dict)  # noisy_basin_study_6d
     points_noise: dict = dataclasses.field(default_factory=dict)  # points_noise_study
     # studies.certificates.certificate_study

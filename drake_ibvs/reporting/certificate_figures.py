@@ -14,9 +14,9 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
 
 from drake_ibvs.conventions import Status
-from drake_ibvs.reporting.plotting import STATUS_COLOURS, styled
-from drake_ibvs.stability.basins import ALL_SLICES
+from drake_ibvs.reporting.figure_style import STATUS_COLOURS, styled
 from drake_ibvs.stability.certify_checks import GOOD
+from drake_ibvs.stability.sweep_spec import ALL_SLICES
 
 
 def _panel(ax, window, ratio, status, grid, cmap, norm, title):

@@ -10,7 +10,7 @@ import numpy as np
 
 from drake_ibvs import geometry
 from drake_ibvs.loop import controller_parameters
-from drake_ibvs.simulation import Result
+from drake_ibvs.results import Result
 from drake_ibvs.systems.controller import IbvsController_
 
 

@@ -32,7 +32,7 @@ from pydrake.visualization import AddFrameTriadIllustration
 
 from drake_ibvs import geometry
 from drake_ibvs.reporting.records import write_text_atomically
-from drake_ibvs.simulation import Result
+from drake_ibvs.results import Result
 from drake_ibvs.systems import scara
 
 BOARD_MARGIN = 0.06  # m around the target's points

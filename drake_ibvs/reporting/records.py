@@ -20,7 +20,7 @@ import numpy as np
 from pydrake.common.yaml import yaml_dump_typed
 
 from drake_ibvs import files
-from drake_ibvs.simulation import Result, versions
+from drake_ibvs.results import Result, versions
 
 POSE_COLUMNS = ["p_OC_x", "p_OC_y", "p_OC_z", "rpy_OC_roll", "rpy_OC_pitch", "rpy_OC_yaw"]
 TWIST_COLUMNS = ["v_x", "v_y", "v_z", "w_x", "w_y", "w_z"]

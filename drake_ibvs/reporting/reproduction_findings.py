@@ -21,7 +21,7 @@ import numpy as np
 from drake_ibvs.conventions import Status
 from drake_ibvs.reporting.derived import point_depths
 from drake_ibvs.reporting.records import write_run
-from drake_ibvs.simulation import Result
+from drake_ibvs.results import Result
 
 CONVERGED = Status.CONVERGED.label
 

@@ -16,7 +16,7 @@ from drake_ibvs.reporting.analysis_findings import (
 )
 from drake_ibvs.reporting.certificate_report import certificate_lines
 from drake_ibvs.stability import points_noise
-from drake_ibvs.stability.basins import SLICES
+from drake_ibvs.stability.sweep_spec import SLICES
 
 # A servo pole "is" its prediction (or 1) when within this (the step map is exact, by AutoDiffXd).
 POLE_TOLERANCE = 1e-6

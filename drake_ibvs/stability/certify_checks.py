@@ -6,7 +6,7 @@ measure of how conservative it is (issue 18).
   each (every one must decrease V).
 - ``largest_converging_scale``: the largest tried multiple k of the certified ellipsoid from
   whose boundary every sampled run still converges (the sampled set the certificate is part of).
-- ``slice_check``: a slice of the sweeps (``basins.ALL_SLICES``): V / rho on a fine grid of the
+- ``slice_check``: a slice of the sweeps (``sweep_spec.ALL_SLICES``): V / rho on a fine grid of the
   slice's two coordinates (the others 0) and the sampled outcomes on a coarser one, over the
   whole slice and over a window around the goal a few times the certified set's size; the
   sampled failures inside the certified boundary (there must be none) and the ratio of the
@@ -27,7 +27,9 @@ from pydrake.math import RigidTransform
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.scenarios import Scenario
-from drake_ibvs.stability.basins import ALL_SLICES, SCARA_SLICES, SLICES, run_chunk, study_executor
+from drake_ibvs.stability.basins import run_chunk
+from drake_ibvs.stability.pool import study_executor
+from drake_ibvs.stability.sweep_spec import ALL_SLICES, SCARA_SLICES, SLICES
 
 # A run that converges, or is still converging when its time is up (no counterexample).
 GOOD = (int(Status.CONVERGED), int(Status.CONVERGING))

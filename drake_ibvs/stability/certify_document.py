@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from drake_ibvs.simulation import versions
+from drake_ibvs.results import versions
 
 # certified: rho > 0; rho_zero: no level was proved (a legitimate answer: the proof found no
 # level below which V decreases everywhere, or the goal is not stable); solver_failed: the

@@ -40,8 +40,8 @@ from pydrake.systems.primitives import FirstOrderTaylorApproximation, Linearize
 
 from drake_ibvs.conventions import Vision
 from drake_ibvs.loop import LoopSystems, build_loop
+from drake_ibvs.results import Result
 from drake_ibvs.scenarios import MeasurementConfig, Scenario, validate
-from drake_ibvs.simulation import Result
 
 # A state whose one-period step moves it by less than this (in the state's units) is taken as an
 # equilibrium, and linearised with Drake's Linearize.

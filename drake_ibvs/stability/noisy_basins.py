@@ -1,10 +1,10 @@
 """The 6-D basin study with image noise: where stereo earns its second camera.
 
-The noise-free 6-D study (``basins.basin_study_6d``) compares the laws on exact images. Here the
-same kind of starts (X_err uniform in ``basins.STUDY_BOX``, feasible for every law compared: the
+The noise-free 6-D study (``basins_6d.basin_study_6d``) compares the laws on exact images. Here the
+same kind of starts (X_err uniform in ``sweep_spec.STUDY_BOX``, feasible for every law compared: the
 points in front of the camera) run twice per Jacobian choice: without noise and with Gaussian
 noise of ``noise_std`` on every image coordinate (the paper's 10 um by default), each sample
-drawing its own noise (``basins.sample_seed``). The laws are the paper's stereo law, the
+drawing its own noise (``sweep_spec.sample_seed``). The laws are the paper's stereo law, the
 conventional monocular one (``mono_desired``: the goal's depths) and the realistic monocular
 baseline (``mono_estimated``: the depths of a pose estimate from the one image); every sample of
 every law runs in the batched loop.
@@ -23,18 +23,11 @@ import numpy as np
 
 from drake_ibvs.conventions import Status
 from drake_ibvs.scenarios import MeasurementConfig, Scenario
-from drake_ibvs.stability.basins import (
-    DEFAULT_BATCH,
-    STUDY_BOX,
-    SweepSpec,
-    default_workers,
-    error_from_point,
-    run_sweep,
-    start_statuses,
-    study_executor,
-    wilson_interval,
-)
+from drake_ibvs.stability.basins import run_sweep, start_statuses
 from drake_ibvs.stability.points_noise import predicted_steady_state
+from drake_ibvs.stability.pool import default_workers, study_executor
+from drake_ibvs.stability.sweep_result import wilson_interval
+from drake_ibvs.stability.sweep_spec import DEFAULT_BATCH, STUDY_BOX, SweepSpec, error_from_point
 
 NOISE_STD = 1e-5  # m per image coordinate: the paper's 10 um pixel
 JACOBIANS = ("stereo", "mono_desired", "mono_estimated")

@@ -17,9 +17,9 @@ the stereo and the mono_desired laws, and measures:
   the position and rotation RMS errors are sqrt(trace) of its blocks, and the true image error's
   RMS is sigma sqrt(6 lambda T / (2 - lambda T)), whatever n: more points shrink the pose error
   (about as 1 / sqrt(n)), not the image error.
-- the basin: the fraction of random 6-D starts (``basins.RANDOM_BOX``) that converge, with its
+- the basin: the fraction of random 6-D starts (``sweep_spec.RANDOM_BOX``) that converge, with its
   95 % Wilson interval, without noise and at the largest noise level (a noisy run converges when
-  its error settles within ``loop.NOISE_FLOOR_MULTIPLE`` times the noise's expected norm).
+  its error settles within ``outcome.NOISE_FLOOR_MULTIPLE`` times the noise's expected norm).
 """
 
 import dataclasses
@@ -30,7 +30,9 @@ import numpy as np
 from drake_ibvs import geometry
 from drake_ibvs.scenarios import MeasurementConfig, Scenario, SensorConfig
 from drake_ibvs.simulation import simulate
-from drake_ibvs.stability.basins import SweepSpec, run_sweep, study_executor
+from drake_ibvs.stability.basins import run_sweep
+from drake_ibvs.stability.pool import study_executor
+from drake_ibvs.stability.sweep_spec import SweepSpec
 
 POINT_COUNTS = (3, 4, 6, 8, 12)
 # m per image coordinate: 0.1, 0.5 and 2 pixels of 10 um.
@@ -179,7 +181,7 @@ def _basin_rows(base, counts, noises, jacobians, samples, pool, progress) -> lis
                 jacobians=tuple(jacobians),
                 sensors=(False,),
             )
-            # Noisy runs batch too: each sample draws from its own seed (basins.sample_seed).
+            # Noisy runs batch too: each sample draws from its own seed (sweep_spec.sample_seed).
             sweep = run_sweep(scenario, spec, workers=1, executor=pool)
             fractions = sweep.fractions()
             rows.append({

@@ -25,21 +25,17 @@ from drake_ibvs.reporting.analysis_figures import (
     plot_spectral_radius_along,
 )
 from drake_ibvs.reporting.analysis_findings import CONVERGED, AnalysisFindings, _ratio_key
-from drake_ibvs.reporting.plotting import figure_path, plot_sweep, save_figure
+from drake_ibvs.reporting.figure_style import figure_path, save_figure
 from drake_ibvs.reporting.stability_report import render_markdown
+from drake_ibvs.reporting.sweep_figures import plot_sweep
 from drake_ibvs.scenarios import load_scenario
 from drake_ibvs.simulation import simulate
 from drake_ibvs.stability import condition, linearization, points_noise
-from drake_ibvs.stability.basins import (
-    RANDOM_BOX,
-    SLICES,
-    SweepSpec,
-    basin_study_6d,
-    run_sweep,
-    save_basin_study,
-    save_sweep,
-)
+from drake_ibvs.stability.basins import run_sweep
 from drake_ibvs.stability.noisy_basins import noisy_basin_study_6d
+from drake_ibvs.stability.sweep_result import save_sweep
+from drake_ibvs.stability.sweep_spec import RANDOM_BOX, SLICES, SweepSpec
+from drake_ibvs.studies.basins_6d import basin_study_6d, save_basin_study
 from drake_ibvs.studies.certificates import (
     BUDGET_S,
     BUDGET_S_QUICK,
@@ -313,7 +309,7 @@ SAMPLES_6D_NOISY_QUICK = 200
 
 
 def analyse_basins_6d(out_dir, samples, workers, progress) -> dict:
-    """The 6-D basin study of paper-case2 (``basins.basin_study_6d``), saved as
+    """The 6-D basin study of paper-case2 (``basins_6d.basin_study_6d``), saved as
     ``basins_6d.json`` and ``basins_6d_examples/``; returns what ``basins_6d.json`` holds."""
     study = basin_study_6d(
         load_scenario("paper-case2"), samples, workers=workers, progress=progress

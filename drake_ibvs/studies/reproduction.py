@@ -306,7 +306,7 @@ def run_reproduction(
     Args:
         duration: every run's length (s) instead of its scenario's (a smoke run: the outcomes are
             then not the paper's).
-        figure_format: png, svg or pdf (``plotting.FORMATS``).
+        figure_format: png, svg or pdf (``figure_style.FORMATS``).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -18,7 +18,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from drake_ibvs.conventions import Status
-from drake_ibvs.geometry import pose_estimation, pose_vector
+from drake_ibvs.geometry import pose_estimates, pose_estimation, pose_refinement, pose_vector
 from drake_ibvs.systems.ports import from_batch, to_batch
 
 # An rms reprojection residual above this fraction of f (10 mrad: 16 px for f = 16 mm and 10 um
@@ -41,7 +41,7 @@ class EstimatorParameters:
 
     min_depth: float = 1e-3
     max_rms_residual_angle: float = MAX_RMS_RESIDUAL_ANGLE
-    max_evaluations: int = pose_estimation.MAX_EVALUATIONS
+    max_evaluations: int = pose_refinement.MAX_EVALUATIONS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,7 +106,7 @@ class PoseEstimator(LeafSystem):
     cache entry of the inputs and the state: one batched solve per sample time,
     ``pose_estimation.estimate_pose_batch``), so no latency is added. A sample's first estimate
     (no previous one) refines from the prior X_CO* and, where the points allow it, from a
-    closed-form pose (``pose_estimation.linear_pose``), and keeps the lower residual. Tracking
+    closed-form pose (``pose_initialisation.linear_pose``), and keeps the lower residual. Tracking
     picks the P3P solution nearest the previous one (three points; see
     ``geometry.pose_estimation``). The update stores accepted estimates only.
 
@@ -204,7 +204,7 @@ class PoseEstimator(LeafSystem):
     def _calc_estimate(self, context, value):
         state = to_batch(context.get_discrete_state(self._state_index).CopyToVector(), 8)
         poses = state[:, :7].copy()
-        R_seed, p_seed = pose_estimation.poses_from_vectors(poses)
+        R_seed, p_seed = pose_estimates.poses_from_vectors(poses)
         depths = (self.p_OP @ R_seed.transpose(0, 2, 1))[..., 2] + p_seed[:, None, 2]
         status = np.round(self._feature_status.Eval(context)).astype(float)
         reasons = [None] * self.batch_size

@@ -10,9 +10,10 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.text import Text
 from test_reports import analysis_findings
 
-from drake_ibvs.reporting import analysis_figures, plotting
+from drake_ibvs.reporting import analysis_figures, plotting, run_axes, sweep_figures
 from drake_ibvs.simulation import simulate
-from drake_ibvs.stability.basins import SweepSpec, run_sweep
+from drake_ibvs.stability.basins import run_sweep
+from drake_ibvs.stability.sweep_spec import SweepSpec
 
 
 def _draw(fig):
@@ -98,7 +99,7 @@ def test_camera_path_legend_names_each_axis_colour(run):
     legend = ax.get_legend()
     entries = dict(zip(legend_texts(legend), legend.legend_handles, strict=True))
     drawn = {line.get_color() for line in ax.get_lines()}
-    for axis, colour, name in plotting.TRIAD_COLOURS:
+    for axis, colour, name in run_axes.TRIAD_COLOURS:
         handle = entries[f"camera {axis} axis ({name})"]
         assert handle.get_color() == colour and colour in drawn
 
@@ -131,7 +132,7 @@ def test_poles_figure_labels_its_axes_in_mathtext_and_keeps_poles_clear(tmp_path
 def test_a_random_sweep_has_a_figure_of_fraction_against_error_size(case2):
     spec = SweepSpec(slice="random", samples=40, seed=1, jacobians=("stereo",), sensors=(False,))
     result = run_sweep(case2.with_overrides({"duration": 6.0}), spec, workers=1, progress=False)
-    fig = plotting.plot_sweep(result)
+    fig = sweep_figures.plot_sweep(result)
     translation, rotation = fig.axes
     assert "translation" in translation.get_xlabel() and "(m)" in translation.get_xlabel()
     assert "rotation" in rotation.get_xlabel() and "(deg)" in rotation.get_xlabel()

@@ -15,7 +15,7 @@ from matplotlib.figure import Figure
 from pydrake.math import RigidTransform
 
 from drake_ibvs import geometry
-from drake_ibvs.reporting import derived, plotting
+from drake_ibvs.reporting import derived, figure_style, plotting, run_axes
 from drake_ibvs.reporting.meshcat_replay import CAMERA, framed_view, record_html, scene_points
 from drake_ibvs.simulation import simulate
 
@@ -246,15 +246,15 @@ def _fake(jacobian, scenario):
 
 def test_run_labels_name_the_jacobian_and_what_differs(case2):
     same = [_fake(k, case2.with_jacobian(k)) for k in ("stereo", "mono_desired")]
-    assert plotting.run_labels(same) == ["stereo", "mono_desired"]
+    assert run_axes.run_labels(same) == ["stereo", "mono_desired"]
     gains = [_fake("stereo", case2.with_overrides({"controller.gain": g})) for g in (1.0, 2.5)]
-    assert plotting.run_labels(gains) == [
+    assert run_axes.run_labels(gains) == [
         r"stereo, $\lambda$ = 1 1/s",
         r"stereo, $\lambda$ = 2.5 1/s",
     ]
     adaptive = case2.with_overrides({"controller.adaptive_gain": "{at_zero: 4, at_infinity: 0.4}"})
     pair = [_fake("stereo", case2), _fake("stereo", adaptive)]
-    assert plotting.run_labels(pair) == [
+    assert run_axes.run_labels(pair) == [
         r"stereo, $\lambda$ = 1 1/s",
         r"stereo, adaptive $\lambda$ 4 to 0.4 1/s",
     ]
@@ -263,7 +263,7 @@ def test_run_labels_name_the_jacobian_and_what_differs(case2):
         _fake("stereo", case2.with_overrides({"controller.rank_tolerance": t}))
         for t in (1e-6, 1e-3)
     ]
-    labels = plotting.run_labels(other)
+    labels = run_axes.run_labels(other)
     assert labels[0] != labels[1] and all("controller.rank_tolerance=" in x for x in labels)
 
 
@@ -288,7 +288,7 @@ def test_compare_overlays_every_runs_log_error_norm(stereo_run, mono_current_run
 
 
 def _figure():
-    with plotting.style():
+    with figure_style.style():
         fig = Figure(figsize=(3.0, 2.0))
         ax = fig.subplots()
         ax.plot([0, 1], [0, 1], label=r"$\lambda$")
@@ -297,31 +297,31 @@ def _figure():
     return fig
 
 
-@pytest.mark.parametrize("figure_format", plotting.FORMATS)
+@pytest.mark.parametrize("figure_format", figure_style.FORMATS)
 def test_save_figure_writes_a_valid_file_in_each_format(tmp_path, figure_format):
-    path = plotting.figure_path(tmp_path, "f", figure_format)
-    assert plotting.save_figure(_figure(), path) == path
+    path = figure_style.figure_path(tmp_path, "f", figure_format)
+    assert figure_style.save_figure(_figure(), path) == path
     data = path.read_bytes()
     if figure_format == "png":
         assert data[:8] == b"\x89PNG\r\n\x1a\n"
         width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
-        assert (width, height) == (3 * plotting.PNG_DPI, 2 * plotting.PNG_DPI)
+        assert (width, height) == (3 * figure_style.PNG_DPI, 2 * figure_style.PNG_DPI)
     elif figure_format == "svg":
         assert ET.fromstring(data).tag == "{http://www.w3.org/2000/svg}svg"
     else:
         assert data.startswith(b"%PDF-") and data.rstrip().endswith(b"%%EOF")
         assert b"/Type /Font" in data and b"/Subtype /Type3" not in data  # TrueType (Type 42)
     if figure_format != "png":  # no dates: the same figure writes the same bytes
-        again = plotting.save_figure(_figure(), tmp_path / f"g.{figure_format}")
+        again = figure_style.save_figure(_figure(), tmp_path / f"g.{figure_format}")
         assert again.read_bytes() == data
     assert sorted(p.name for p in tmp_path.iterdir() if ".partial" in p.name) == []
 
 
 def test_save_figure_refuses_an_unknown_format(tmp_path):
     with pytest.raises(ValueError, match="png, svg, pdf"):
-        plotting.save_figure(_figure(), tmp_path / "f.bmp")
+        figure_style.save_figure(_figure(), tmp_path / "f.bmp")
     with pytest.raises(ValueError, match="png, svg, pdf"):
-        plotting.figure_path(tmp_path, "f", "jpeg")
+        figure_style.figure_path(tmp_path, "f", "jpeg")
 
 
 def test_the_3d_figure_and_the_replay_select_no_backend():

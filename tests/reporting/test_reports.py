@@ -18,7 +18,7 @@ from drake_ibvs.reporting.reproduction_findings import (
     ReproductionFindings,
     RunFindings,
 )
-from drake_ibvs.stability.basins import SLICES
+from drake_ibvs.stability.sweep_spec import SLICES
 from drake_ibvs.studies import analysis
 
 KINDS = ("stereo", "mono_desired", "mono_current", "mono_mean")

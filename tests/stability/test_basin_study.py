@@ -10,18 +10,10 @@ import pytest
 from drake_ibvs.conventions import Status
 from drake_ibvs.scenarios import load_scenario
 from drake_ibvs.simulation import simulate, simulate_batch
-from drake_ibvs.stability.basins import (
-    STATUS_ORDER,
-    SweepSpec,
-    basin_study_6d,
-    error_from_point,
-    group_scenario,
-    run_sweep,
-    save_basin_study,
-    save_sweep,
-    start_statuses,
-    wilson_interval,
-)
+from drake_ibvs.stability.basins import run_sweep, start_statuses
+from drake_ibvs.stability.sweep_result import STATUS_ORDER, save_sweep, wilson_interval
+from drake_ibvs.stability.sweep_spec import SweepSpec, error_from_point, group_scenario
+from drake_ibvs.studies.basins_6d import basin_study_6d, save_basin_study
 
 
 def test_wilson_interval_matches_tabulated_values():

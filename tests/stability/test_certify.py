@@ -22,6 +22,7 @@ from drake_ibvs.stability import certify as cert
 from drake_ibvs.stability.certify_affine import Affine
 from drake_ibvs.stability.certify_interval import Interval, Jet
 from drake_ibvs.stability.certify_linalg import eigenvalue_lower_bound
+from drake_ibvs.stability.certify_lyapunov import chart_linearization, verified_inverse
 from drake_ibvs.stability.certify_model import (
     FloatStep,
     FreeCameraModel,
@@ -202,7 +203,7 @@ def _loop_step(scenario, x):
 def test_enclosures_contain_the_loops_step(case2, kind):
     scenario = case2.with_jacobian(kind)
     M = np.diag([1.0, 0.8, 1.2, 1.5, 2.0, 1.0])
-    model = FreeCameraModel(scenario, M, cert.verified_inverse(M))
+    model = FreeCameraModel(scenario, M, verified_inverse(M))
     rng = np.random.default_rng(3)
     centres = rng.normal(size=(3, 6)) * 0.05
     h = 0.004
@@ -243,11 +244,11 @@ def test_jets_contain_the_step_maps_derivative(case2):
 def test_the_charts_linearisation_is_linearizes(case1):
     for kind in ("stereo", "mono_desired"):
         scenario = case1.with_jacobian(kind)
-        A = cert.chart_linearization(FreeCameraModel(scenario))
+        A = chart_linearization(FreeCameraModel(scenario))
         assert np.allclose(A, 0.95 * np.eye(6), atol=1e-9)
         cert._check_against_linearize(scenario, tuple(np.linalg.eigvals(A)))
     wrong = case1.with_overrides({"calibration.focal_length": 0.018})
-    A = cert.chart_linearization(FreeCameraModel(wrong))
+    A = chart_linearization(FreeCameraModel(wrong))
     cert._check_against_linearize(wrong, tuple(np.linalg.eigvals(A)))
 
 

@@ -65,7 +65,7 @@ def test_no_sampled_failure_inside_the_certified_boundary_of_a_slice(which, requ
 
 def test_the_slice_ratio_is_v_over_rho_of_the_slices_pose(free_camera):
     certificate, _ = free_camera
-    from drake_ibvs.stability.basins import ALL_SLICES
+    from drake_ibvs.stability.sweep_spec import ALL_SLICES
 
     a, b = 0.01, 1.5
     X = ALL_SLICES["lateral_tilt"].error(a, b)

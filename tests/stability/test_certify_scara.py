@@ -14,7 +14,15 @@ from drake_ibvs.loop import build_loop
 from drake_ibvs.simulation import simulate_batch
 from drake_ibvs.stability import certify as cert
 from drake_ibvs.stability.certify_affine import Affine
+from drake_ibvs.stability.certify_certificate import (
+    CHART_SCARA,
+    _ray_radius,
+    _sphere_directions,
+    _translations,
+    _yaws,
+)
 from drake_ibvs.stability.certify_interval import Interval, Jet
+from drake_ibvs.stability.certify_lyapunov import chart_linearization, verified_inverse
 from drake_ibvs.stability.certify_quadratic import Quadratic
 from drake_ibvs.stability.certify_scara import (
     FloatScaraStep,
@@ -94,7 +102,7 @@ def test_float_kinematics_are_the_plants(kinematic):
 def test_enclosures_contain_the_loops_step(kinematic, law, jacobian, mount):
     scenario = _variant(kinematic, law, jacobian, mount)
     M = np.diag([0.8, 1.2, 0.5, 1.5])
-    model = ScaraModel(scenario, M, cert.verified_inverse(M))
+    model = ScaraModel(scenario, M, verified_inverse(M))
     rng = np.random.default_rng(1)
     centres = rng.normal(size=(3, 4)) * 0.03
     h, points = 0.004, 12
@@ -158,11 +166,11 @@ def test_invalid_boxes_say_why(kinematic):
 @pytest.mark.parametrize("law", ["consistent", "naive"])
 def test_the_charts_linearisation_is_linearizes(kinematic, law):
     scenario = _variant(kinematic, law)
-    A = cert.chart_linearization(ScaraModel(scenario))
+    A = chart_linearization(ScaraModel(scenario))
     np.testing.assert_allclose(A, 0.95 * np.eye(4), atol=1e-9)
     cert._check_against_linearize(scenario, tuple(np.linalg.eigvals(A)))
     wrong = scenario.with_overrides({"calibration.focal_length": 0.018, "scara.law": law})
-    A = cert.chart_linearization(ScaraModel(wrong))
+    A = chart_linearization(ScaraModel(wrong))
     assert not np.allclose(A, 0.95 * np.eye(4), atol=1e-3)
     cert._check_against_linearize(wrong, tuple(np.linalg.eigvals(A)))
 
@@ -178,7 +186,7 @@ def certificate(kinematic):
 def test_certificate_is_sound_against_sampling(certificate, kinematic):
     c = certificate
     assert c.dimension == 4 and c.P.shape == (4, 4) and len(c.state_names) == 4
-    assert c.state_names[2] == "q3 [m]" and c.chart == cert.CHART_SCARA
+    assert c.state_names[2] == "q3 [m]" and c.chart == CHART_SCARA
     assert 0.0 < c.rho < c.sampled_rho and c.boxes_checked > 0
     record = json.loads(json.dumps(c.to_dict()))
     assert record["dimension"] == 4 and record["radii_method"].count("validated") == 2
@@ -221,13 +229,11 @@ def test_pose_errors_and_radii(certificate):
 
 def test_the_validated_radii_are_below_the_sampled_ones(certificate):
     c = certificate
-    u = cert._sphere_directions(100)
-    sampled = cert._ray_radius(
-        lambda r: c.contains_errors(cert._translations(r[:, None] * u)), len(u), 1.0
-    )
+    u = _sphere_directions(100)
+    sampled = _ray_radius(lambda r: c.contains_errors(_translations(r[:, None] * u)), len(u), 1.0)
     assert c.translation_radius_m <= sampled <= 1.03 * c.translation_radius_m
     sense = np.array([1.0, -1.0])
-    yaw = cert._ray_radius(lambda r: c.contains_errors(cert._yaws(sense * r)), 2, np.pi)
+    yaw = _ray_radius(lambda r: c.contains_errors(_yaws(sense * r)), 2, np.pi)
     assert abs(np.degrees(yaw) - c.rotation_radius_deg) < 1e-6 * c.rotation_radius_deg
 
 

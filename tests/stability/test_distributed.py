@@ -12,7 +12,8 @@ import os
 import numpy as np
 import pytest
 
-from drake_ibvs.stability.basins import SweepSpec, run_sweep
+from drake_ibvs.stability.basins import run_sweep
+from drake_ibvs.stability.sweep_spec import SweepSpec
 
 distributed = pytest.importorskip("dask.distributed")
 psutil = pytest.importorskip("psutil")

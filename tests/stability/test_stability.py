@@ -14,14 +14,10 @@ from drake_ibvs.loop import build_loop
 from drake_ibvs.scenarios import load_scenario
 from drake_ibvs.simulation import simulate
 from drake_ibvs.stability import condition, linearization
-from drake_ibvs.stability.basins import (
-    SweepSpec,
-    run_sample,
-    run_sweep,
-    sample_scenario,
-    save_sweep,
-)
+from drake_ibvs.stability.basins import run_sample, run_sweep
 from drake_ibvs.stability.linearization import state_context, step_map_jacobian
+from drake_ibvs.stability.sweep_result import save_sweep
+from drake_ibvs.stability.sweep_spec import SweepSpec, sample_scenario
 
 
 def test_dynamic_scara_step_map_autodiff_matches_finite_differences(experiment):

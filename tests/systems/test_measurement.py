@@ -17,8 +17,8 @@ from hypothesis import strategies as st
 from drake_ibvs import load_scenario, simulate
 from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import ImageSensor
-from drake_ibvs.loop import NOISE_FLOOR_MULTIPLE, build_loop, error_floor, noise_norm
-from drake_ibvs.outcome import classify_history
+from drake_ibvs.loop import build_loop
+from drake_ibvs.outcome import NOISE_FLOOR_MULTIPLE, classify_history, error_floor, noise_norm
 from drake_ibvs.scenarios import ScenarioError
 from drake_ibvs.systems.feature_extraction import GeometricFeatureExtractor_, MeasurementModel
 

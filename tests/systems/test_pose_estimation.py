@@ -21,6 +21,7 @@ from scipy.spatial.transform import Rotation
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import pose_estimation as pe
+from drake_ibvs.geometry import pose_initialisation, pose_refinement, reprojection
 from drake_ibvs.systems.ports import from_batch, to_batch
 from drake_ibvs.systems.pose_estimator import EstimatorParameters, PoseEstimator
 
@@ -132,11 +133,11 @@ def test_exact_pose_and_depths_from_a_nearby_seed(target, X_true, data):
     assume(np.all(depths(p_OP, X_true) > 0.2))
     R_true, p_true = X_true.rotation().matrix(), X_true.translation()
     if len(p_OP) == 3:
-        assume(np.linalg.cond(pe.residual_jacobian(p_OP, R_true, p_true, F)) < 1e3)
+        assume(np.linalg.cond(reprojection.residual_jacobian(p_OP, R_true, p_true, F)) < 1e3)
     scale = 0.1 if len(p_OP) == 3 else 1.0
     seed = nearby(X_true, data.draw, angle=0.05 * scale, distance=0.02 * scale)
     R, p = seed.rotation().matrix(), seed.translation()
-    estimate = pe.refine_pose(p_OP, features(p_OP, X_true), F, R, p)
+    estimate = pose_refinement.refine_pose(p_OP, features(p_OP, X_true), F, R, p)
     assert_exact(estimate, p_OP, X_true)
 
 
@@ -148,7 +149,7 @@ def test_the_closed_form_pose_is_exact_where_the_points_allow_one(target, X_true
     p_OP, coplanar = target
     assume(np.all(depths(p_OP, X_true) > 0.2))
     s = features(p_OP, X_true)
-    closed_form = pe.linear_pose(p_OP, s, F)
+    closed_form = pose_initialisation.linear_pose(p_OP, s, F)
     if len(p_OP) < (4 if coplanar else 6):
         assert closed_form is None
         return
@@ -182,11 +183,13 @@ def test_the_residual_jacobian_is_minus_the_interaction_matrix_at_the_seed(targe
     R, p = X_true.rotation().matrix(), X_true.translation()
     s = features(p_OP, X_true)
     L = geometry.mono_interaction_matrix(s, depths(p_OP, X_true), F)
-    np.testing.assert_allclose(pe.residual_jacobian(p_OP, R, p, F), -L, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(
+        reprojection.residual_jacobian(p_OP, R, p, F), -L, rtol=1e-12, atol=1e-15
+    )
     xi = 0.05 * np.array(data.draw(st.tuples(*[unit] * 6)))
-    at_truth = pe._Refinement(X_true.multiply(p_OP.T).T[None], s[None], F)
+    at_truth = reprojection._Refinement(X_true.multiply(p_OP.T).T[None], s[None], F)
     _, (p_moved, *_), _ = at_truth.evaluate(xi[None])
-    refinement = pe._Refinement(p_moved, s[None], F)
+    refinement = reprojection._Refinement(p_moved, s[None], F)
 
     def residual(x):
         return refinement.residual(x[None])[0]
@@ -205,7 +208,7 @@ def test_the_batched_exponential_per_sample():
     directions /= np.linalg.norm(directions, axis=1)[:, None]
     phi = directions * np.array([0.0, 1e-9, 1e-5, 1e-4, 0.1, 1.0, 2.5, 3.0])[:, None]
     np.testing.assert_allclose(
-        pe._exp_batch(phi), Rotation.from_rotvec(phi).as_matrix(), rtol=0, atol=1e-15
+        reprojection._exp_batch(phi), Rotation.from_rotvec(phi).as_matrix(), rtol=0, atol=1e-15
     )
 
 
@@ -223,14 +226,18 @@ def test_three_points_have_several_exact_poses_and_tracking_keeps_the_nearest():
     solutions = []
     for _ in range(60):
         seed = X_true @ pose(rng.uniform(-1.2, 1.2, 3), rng.uniform(-0.1, 0.1, 3))
-        estimate = pe.refine_pose(p_OP, s, F, seed.rotation().matrix(), seed.translation())
+        estimate = pose_refinement.refine_pose(
+            p_OP, s, F, seed.rotation().matrix(), seed.translation()
+        )
         if estimate.converged and estimate.rms_residual < 1e-12 * F and min(estimate.depths) > 0:
             np.testing.assert_allclose(features(p_OP, estimate.X_CO), s, atol=1e-14)
             if not any(np.allclose(estimate.p_CO, q, atol=1e-7) for q in solutions):
                 solutions.append(estimate.p_CO)
     assert 2 <= len(solutions) <= 4
     tracked = X_true @ pose([0.02, -0.01, 0.02], [0.005, 0.0, -0.005])
-    estimate = pe.refine_pose(p_OP, s, F, tracked.rotation().matrix(), tracked.translation())
+    estimate = pose_refinement.refine_pose(
+        p_OP, s, F, tracked.rotation().matrix(), tracked.translation()
+    )
     assert_exact(estimate, p_OP, X_true)
 
 
@@ -262,7 +269,7 @@ def test_newtons_model_is_the_costs_hessian(p_OP):
     X_true = pose([0.2, -0.15, 0.1], [0.05, 0.08, 0.55])
     noise = np.random.default_rng(4).standard_normal(2 * len(p_OP))
     s = features(p_OP, X_true) + 1e-3 * noise
-    refinement = pe._Refinement(X_true.multiply(p_OP.T).T[None], s[None], F)
+    refinement = reprojection._Refinement(X_true.multiply(p_OP.T).T[None], s[None], F)
     residual, parts = refinement.evaluate_at_centres()
     H, g, S = refinement.normal_equations(residual, parts, np.array([True]))
 
@@ -293,7 +300,10 @@ def noisy_errors(p_OP, X_true, sigma, noise):
     s = features(p_OP, X_true)
     R, p = X_true.rotation().matrix(), X_true.translation()
     return np.array(
-        [chart_error(pe.refine_pose(p_OP, s + sigma * e, F, R, p), X_true) for e in noise]
+        [
+            chart_error(pose_refinement.refine_pose(p_OP, s + sigma * e, F, R, p), X_true)
+            for e in noise
+        ]
     )
 
 
@@ -333,11 +343,13 @@ def test_a_noisy_image_is_refined_to_its_least_squares_minimiser(p_OP, sigma, mo
     for _ in range(20):
         s = features(p_OP, X_true) + sigma * rng.standard_normal(2 * len(p_OP))
         seed = X_true @ pose(rng.uniform(-0.02, 0.02, 3), rng.uniform(-0.01, 0.01, 3))
-        estimate = pe.refine_pose(p_OP, s, F, seed.rotation().matrix(), seed.translation())
+        estimate = pose_refinement.refine_pose(
+            p_OP, s, F, seed.rotation().matrix(), seed.translation()
+        )
         assert estimate.converged and estimate.evaluations <= 8
         with monkeypatch.context() as patch:
-            patch.setattr(pe, "ORTHOGONALITY_TOLERANCE", 0.0)
-            tight = pe.refine_pose(p_OP, s, F, estimate.R_CO, estimate.p_CO)
+            patch.setattr(pose_refinement, "ORTHOGONALITY_TOLERANCE", 0.0)
+            tight = pose_refinement.refine_pose(p_OP, s, F, estimate.R_CO, estimate.p_CO)
         assert tight.converged
         noise_error = np.abs(chart_error(tight, X_true)).max()
         r = features(p_OP, tight.X_CO) - s
@@ -508,7 +520,9 @@ def batches(draw):
         images.append(features(p_OP, X_true) + sigma * rng.standard_normal(2 * len(p_OP)))
         Rs.append(seed.rotation().matrix())
         ps.append(seed.translation())
-    budget = draw(st.sampled_from([4, pe.MAX_EVALUATIONS, pe.MAX_EVALUATIONS]))
+    budget = draw(
+        st.sampled_from([4, pose_refinement.MAX_EVALUATIONS, pose_refinement.MAX_EVALUATIONS])
+    )
     return p_OP, np.array(images), np.array(Rs), np.array(ps), budget
 
 
@@ -529,11 +543,11 @@ def test_a_batch_refines_every_sample_as_it_would_be_alone(batch):
     estimate's, its refusal the single rule's sentence. No estimate is NaN; a seed with a point
     at Z = 0 is not refined (not converged, rms inf)."""
     p_OP, images, Rs, ps, budget = batch
-    estimates = pe.refine_pose_batch(p_OP, images, F, Rs, ps, budget)
+    estimates = pose_refinement.refine_pose_batch(p_OP, images, F, Rs, ps, budget)
     assert len(estimates) == len(images)
     ok, reasons = estimates.failures(1e-3, 1e-2 * F)
     for b in range(len(images)):
-        single = pe.refine_pose(p_OP, images[b], F, Rs[b], ps[b], budget)
+        single = pose_refinement.refine_pose(p_OP, images[b], F, Rs[b], ps[b], budget)
         assert_same_estimate(estimates[b], single)
         assert np.all(np.isfinite(estimates.R_CO[b])) and np.all(np.isfinite(estimates.p_CO[b]))
         np.testing.assert_allclose(estimates.pose_vectors[b], single.pose_vector, atol=1e-15)
@@ -568,7 +582,7 @@ def test_a_seed_with_a_point_at_zero_depth_is_refused_without_nan():
     s = features(SQUARE, X_PRIOR)
     R = np.array([np.eye(3), X_PRIOR.rotation().matrix()])
     p = np.array([[0.0, 0.0, 0.0], X_PRIOR.translation() + [0.01, 0.0, 0.02]])  # Z = 0: p_OP z
-    estimates = pe.refine_pose_batch(SQUARE, np.array([s, s]), F, R, p)
+    estimates = pose_refinement.refine_pose_batch(SQUARE, np.array([s, s]), F, R, p)
     assert not estimates.converged[0] and estimates.rms_residual[0] == np.inf
     np.testing.assert_array_equal(estimates.R_CO[0], np.eye(3))
     np.testing.assert_array_equal(estimates.p_CO[0], 0.0)
@@ -586,9 +600,9 @@ def test_a_singular_system_in_a_batch_leaves_the_others_solved_as_alone():
     A = M @ M.transpose(0, 2, 1) + np.eye(6)
     A[1] = 0.0
     b = rng.standard_normal((3, 6))
-    x = pe._solve(A, b)
+    x = pose_refinement._solve(A, b)
     for k in (0, 2):
-        np.testing.assert_array_equal(x[k], pe._solve(A[k : k + 1], b[k : k + 1])[0])
+        np.testing.assert_array_equal(x[k], pose_refinement._solve(A[k : k + 1], b[k : k + 1])[0])
         np.testing.assert_allclose(A[k] @ x[k], b[k], atol=1e-12)
     np.testing.assert_array_equal(x[1], 0.0)
 

@@ -205,7 +205,7 @@ def test_a_rendered_start_at_the_goal_converges_to_its_pixel_floor(rendered_expe
     diverged after 0 steps."""
     from pydrake.common.schema import Transform
 
-    from drake_ibvs.loop import error_floor
+    from drake_ibvs.outcome import error_floor
 
     scenario = dataclasses.replace(rendered_experiment, initial_error=Transform(), duration=0.5)
     result = simulate(scenario)
