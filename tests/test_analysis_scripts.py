@@ -36,6 +36,7 @@ def _run(script, *args, cwd):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_script_help_prints_its_usage(script, tmp_path):
     process = _run(script, "--help", cwd=tmp_path)
@@ -45,6 +46,7 @@ def test_script_help_prints_its_usage(script, tmp_path):
     assert not list(tmp_path.iterdir())  # --help writes nothing
 
 
+@pytest.mark.slow
 def test_reproduce_paper_quick_writes_the_report(tmp_path):
     out = tmp_path / "reproduce"
     process = _run("reproduce_paper.py", "--quick", "--out", str(out), cwd=tmp_path)
@@ -60,6 +62,7 @@ def test_reproduce_paper_quick_writes_the_report(tmp_path):
     assert (out / "paper-case2_errors.png").exists()
 
 
+@pytest.mark.slow
 def test_stability_analysis_quick_writes_the_report(tmp_path):
     out = tmp_path / "analysis"
     process = _run("stability_analysis.py", "--quick", "--out", str(out), cwd=tmp_path)
@@ -72,6 +75,7 @@ def test_stability_analysis_quick_writes_the_report(tmp_path):
     assert (out / "report.md").exists() and (out / "poles_and_gains.png").exists()
 
 
+@pytest.mark.slow
 def test_basins_quick_writes_one_sweep(tmp_path):
     out = tmp_path / "sweep"
     process = _run("basins.py", "--quick", "--out", str(out), cwd=tmp_path)

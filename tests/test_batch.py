@@ -34,6 +34,11 @@ from drake_ibvs.simulation import simulate, simulate_batch
 TOLERANCE = 1e-9
 ESTIMATED_TOLERANCE = 1e-8  # mono_estimated: the pose estimates converge to round-off
 KINDS = list(JacobianKind)
+# mono_estimated's batched pose estimator costs seconds per case: the slow tier runs it.
+TIERED_KINDS = [
+    pytest.param(k, marks=pytest.mark.slow) if k is JacobianKind.MONO_ESTIMATED else k
+    for k in KINDS
+]
 
 
 def random_errors(seed, count, translation=0.15, rotation_deg=25.0):
@@ -174,7 +179,7 @@ LATENCIES = [0.0, 0.72, 1.0]
 
 
 @pytest.mark.parametrize("latency", LATENCIES)
-@pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
+@pytest.mark.parametrize("kind", TIERED_KINDS, ids=lambda k: k.value)
 def test_batch_equals_single_runs(kind, latency):
     X_errs = [PAPER_ERROR, BEHIND_AT_START, SPIN, AT_GOAL, *random_errors(1, 6)]
     batch = assert_batch_equals_single(
@@ -185,7 +190,7 @@ def test_batch_equals_single_runs(kind, latency):
     assert batch.statuses[3] is Status.CONVERGED
 
 
-@pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
+@pytest.mark.parametrize("kind", TIERED_KINDS, ids=lambda k: k.value)
 def test_batch_equals_single_runs_with_a_finite_sensor(kind):
     # A rotation of 120 deg about the optical axis: in view at the start, mono_desired's path
     # leaves the sensor on the way.
@@ -206,7 +211,7 @@ def test_batch_equals_single_runs_with_a_finite_sensor(kind):
 
 
 @pytest.mark.parametrize("latency", [0.0, 0.3])
-@pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
+@pytest.mark.parametrize("kind", TIERED_KINDS, ids=lambda k: k.value)
 def test_batch_equals_single_runs_with_calibration_errors(kind, latency):
     X_errs = [PAPER_ERROR, SPIN, *random_errors(3, 5)]
     assert_batch_equals_single(
@@ -306,7 +311,7 @@ ADAPTIVE_IMAGE = AdaptiveGainConfig(
 )
 
 
-@pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
+@pytest.mark.parametrize("kind", TIERED_KINDS, ids=lambda k: k.value)
 def test_batch_equals_single_runs_with_measurement_noise(kind):
     X_errs = [PAPER_ERROR, SPIN, AT_GOAL, *random_errors(13, 4)]
     assert_batch_equals_single(
@@ -330,7 +335,7 @@ def test_batch_equals_single_runs_with_quantisation_and_dropped_frames(kind):
 
 
 @pytest.mark.parametrize("adaptive", [ADAPTIVE, ADAPTIVE_IMAGE], ids=["twist", "image_error"])
-@pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
+@pytest.mark.parametrize("kind", TIERED_KINDS, ids=lambda k: k.value)
 def test_batch_equals_single_runs_with_an_adaptive_gain(kind, adaptive):
     X_errs = [PAPER_ERROR, AT_GOAL, *random_errors(15, 4)]
     assert_batch_equals_single(
@@ -409,7 +414,7 @@ SCARA_CALIBRATION = CalibrationConfig(
 
 
 @pytest.mark.parametrize("latency", LATENCIES)
-@pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
+@pytest.mark.parametrize("kind", TIERED_KINDS, ids=lambda k: k.value)
 def test_kinematic_scara_batch_equals_single_runs(kind, latency):
     batch = assert_batch_equals_single(
         scara_variant(kind, latency=latency),

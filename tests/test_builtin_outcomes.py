@@ -42,7 +42,14 @@ def outcome(scenario) -> dict:
     return {key: summary[key] for key in ("status", "steps", *NUMBERS)}
 
 
-@pytest.mark.parametrize("key, scenario", list(runs()), ids=[key for key, _ in runs()])
+def tiered_runs():
+    # A rendered run takes about 20 s (Drake's renderer): the slow tier pins it.
+    for key, scenario in runs():
+        rendered = scenario.vision_kind is Vision.RENDERED
+        yield pytest.param(key, scenario, id=key, marks=[pytest.mark.slow] if rendered else [])
+
+
+@pytest.mark.parametrize("key, scenario", list(tiered_runs()))
 def test_builtin_outcome_is_unchanged(key, scenario):
     expected = json.loads(PINNED.read_text())[key]
     actual = outcome(scenario)

@@ -12,6 +12,7 @@ from drake_ibvs.cli import main
 from drake_ibvs.scenarios import load_scenario
 
 
+@pytest.mark.slow
 def test_cli_simulate_writes_summary_trajectory_and_plot(tmp_path, valid_yaml):
     scenario = tmp_path / "s.yaml"
     scenario.write_text(valid_yaml)
@@ -82,6 +83,7 @@ def test_cli_jacobian_override_and_monocular_columns(tmp_path):
         (("translation: [0.1, 0.1, 0.5]", "translation: [0.1, 0.1, -0.5]"), "desired"),
     ],
 )
+@pytest.mark.slow
 def test_cli_bad_scenario_exits_2_with_one_line_naming_the_field(
     tmp_path, change, field, valid_yaml
 ):
@@ -114,6 +116,7 @@ def test_cli_unknown_scenario_and_bad_option_exit_2(capsys):
     assert info.value.code == 2
 
 
+@pytest.mark.slow
 def test_cli_compare_runs_every_jacobian(tmp_path):
     out = tmp_path / "cmp"
     assert main(["compare", "paper-case1", "--out", str(out)]) == 0
@@ -124,6 +127,7 @@ def test_cli_compare_runs_every_jacobian(tmp_path):
     assert_replaceable(out)
 
 
+@pytest.mark.slow
 def test_cli_reproduce_writes_report_with_the_numbers(tmp_path):
     out = tmp_path / "repro"
     assert main(["reproduce", "--out", str(out)]) == 0
@@ -150,6 +154,7 @@ def test_cli_reproduce_writes_report_with_the_numbers(tmp_path):
     assert_replaceable(out)
 
 
+@pytest.mark.slow
 def test_cli_simulate_experiment_with_joint_columns_and_meshcat(tmp_path):
     out = tmp_path / "exp"
     html = tmp_path / "view.html"
@@ -209,6 +214,7 @@ def test_cli_sweep_and_bad_arguments(tmp_path, capsys):
     assert_replaceable(out)
 
 
+@pytest.mark.slow
 def test_cli_analyse_writes_the_documented_keys(tmp_path):
     out = tmp_path / "analysis"
     assert (
@@ -305,6 +311,7 @@ def test_cli_version_module_entry_point_and_help_with_defaults():
     assert "``" not in top.stdout and "linearize" in top.stdout
 
 
+@pytest.mark.slow
 def test_cli_set_overrides_values_and_names_a_bad_key(tmp_path, capsys):
     out = tmp_path / "run"
     argv = ["simulate", "paper-case1", "--set", "duration=0.5", "--set", "controller.gain=2.0"]
@@ -319,6 +326,7 @@ def test_cli_set_overrides_values_and_names_a_bad_key(tmp_path, capsys):
     assert "--set" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_rerun_of_a_run_folder_gives_the_same_numbers(tmp_path):
     first, again = tmp_path / "first", tmp_path / "again"
     assert main(["simulate", "paper-case2", "--set", "duration=2", "--out", str(first), "-q"]) == 0
@@ -380,6 +388,7 @@ def test_cli_internal_error_is_one_line_and_exit_1(tmp_path, capsys, monkeypatch
         main(["simulate", "paper-case1", "--out", str(tmp_path), "--debug"])
 
 
+@pytest.mark.slow
 def test_cli_progress_goes_to_stderr_only(tmp_path):
     process = subprocess.run(
         [sys.executable, "-m", "drake_ibvs", "sweep", "paper-case1", "--grid", "2", "--jacobians",
@@ -392,6 +401,7 @@ def test_cli_progress_goes_to_stderr_only(tmp_path):
     assert "converged" in process.stdout and "\r" not in process.stdout
 
 
+@pytest.mark.slow
 def test_cli_refuses_an_output_folder_in_use(tmp_path, capsys):
     import fcntl
 
@@ -407,6 +417,7 @@ def test_cli_refuses_an_output_folder_in_use(tmp_path, capsys):
     assert main(["simulate", "paper-case1", "--set", "duration=0.1", "--out", str(out)]) == 0
 
 
+@pytest.mark.slow
 def test_cli_replaces_only_the_previous_run_it_wrote(tmp_path, capsys):
     out = tmp_path / "stale"
     out.mkdir()
@@ -464,6 +475,7 @@ def _is_a(figure_format, data: bytes) -> bool:
     }[figure_format]
 
 
+@pytest.mark.slow
 def test_cli_simulate_writes_every_run_figure_in_the_format_asked(tmp_path):
     out = tmp_path / "fmt"
     argv = ["simulate", "paper-case1", "--set", "duration=0.5", "--out", str(out), "-q"]
@@ -494,6 +506,7 @@ def test_cli_format_is_one_of_the_choices_on_every_figure_command(tmp_path, caps
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_cli_compare_overlays_the_error_norms_in_the_format_asked(tmp_path):
     out = tmp_path / "cmp"
     argv = ["compare", "paper-case1", "--set", "duration=0.5", "--out", str(out), "-q"]
@@ -535,6 +548,7 @@ def test_cli_refuses_bad_counts_before_any_work(tmp_path, capsys):
         assert not out.exists()  # refused before the folder was made
 
 
+@pytest.mark.slow
 def test_cli_caps_the_steps_and_max_steps_moves_the_cap(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["simulate", "paper-case1", "--set", "duration=1.0e+9", "--out", str(out)]) == 2
@@ -546,6 +560,7 @@ def test_cli_caps_the_steps_and_max_steps_moves_the_cap(tmp_path, capsys):
     assert main(["simulate", "paper-case1", "--max-steps", "400", "--out", str(out), "-q"]) == 0
 
 
+@pytest.mark.slow
 def test_cli_sweep_max_steps_lifts_the_cap_in_its_workers_too(tmp_path, capsys):
     """--max-steps reaches the sweep's validation, in this process and in its pool's workers."""
     argv = ["sweep", "paper-case1", "--grid", "2", "--jacobians", "stereo", "--sensor", "off"]

@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from drake_ibvs.cli import main
 from drake_ibvs.scenarios import load_scenario
@@ -44,6 +45,7 @@ def test_quiet_and_progress_before_or_after_the_command(capsys):
     assert "paper-case2" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_json_puts_one_object_on_stdout_and_the_lines_on_stderr(tmp_path, capsys):
     assert main(["scenarios", "--json"]) == 0
     captured = capsys.readouterr()
@@ -69,6 +71,7 @@ def test_json_puts_one_object_on_stdout_and_the_lines_on_stderr(tmp_path, capsys
     assert json.loads(capsys.readouterr().out) == json.loads((out / "sweep.json").read_text())
 
 
+@pytest.mark.slow
 def test_quiet_silences_drakes_own_log(tmp_path):
     out, html = tmp_path / "run", tmp_path / "replay.html"
     process = subprocess.run(
@@ -80,6 +83,7 @@ def test_quiet_silences_drakes_own_log(tmp_path):
     assert html.exists() and process.stdout == "" and process.stderr == ""
 
 
+@pytest.mark.slow
 def test_a_single_run_shows_progress_on_request(tmp_path):
     process = subprocess.run(
         [sys.executable, "-m", "drake_ibvs", "simulate", "paper-case2", "--set", "duration=1",
@@ -131,6 +135,7 @@ def test_bash_completion_knows_the_commands_options_and_values(capsys, tmp_path,
     assert "bashcompinit" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_compare_shows_one_bar_over_every_run(tmp_path):
     process = subprocess.run(
         [sys.executable, "-m", "drake_ibvs", "compare", "paper-case2", "--set", "duration=1",

@@ -43,6 +43,7 @@ def no_worker_left():
     )
 
 
+@pytest.mark.slow
 def test_a_killed_workers_chunk_is_rerun_and_the_sweep_completes(case2, killing, tmp_path):
     with fault_case("pool: a worker killed once"):
         killing(f"2:once:{tmp_path}")
@@ -59,6 +60,7 @@ def test_a_killed_workers_chunk_is_rerun_and_the_sweep_completes(case2, killing,
         no_worker_left()
 
 
+@pytest.mark.slow
 def test_a_chunk_that_kills_its_worker_twice_ends_the_sweep_naming_it(case2, killing):
     with fault_case("pool: a chunk that always kills its worker"):
         killing("1:always")

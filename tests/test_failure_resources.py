@@ -110,6 +110,7 @@ RSS_SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not os.path.exists("/proc/self/clear_refs"), reason="needs Linux's /proc")
 def test_a_streamed_sweeps_memory_does_not_grow_with_its_samples(tmp_path):
     """Peak RSS of the sweep's process over a sweep of 4000 and of 44000 samples (run, saved):

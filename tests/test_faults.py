@@ -74,6 +74,7 @@ def run_cli(*args, cwd):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("size", ["200k", "100k", "20k"])
 def test_a_full_disk_exits_1_in_one_line_and_leaves_no_cut_file(tmp_path, size):
     """The run's files do not fit: exit 1 with one line naming the file, no summary.json (the
@@ -105,6 +106,7 @@ def test_a_full_disk_exits_1_in_one_line_and_leaves_no_cut_file(tmp_path, size):
             assert leftover in {".drake-ibvs.lock", "scenario.yaml", "trajectory.csv", "run.png"}
 
 
+@pytest.mark.slow
 def test_the_same_run_completes_where_there_is_room(tmp_path):
     """The control: the same command into a roomy folder exits 0 and writes the summary."""
     with small_tmpfs(tmp_path / "disk", "8m") as disk:
@@ -234,6 +236,7 @@ def test_a_signal_during_start_up_ends_the_command_in_one_line(tmp_path, command
 MOMENTS = [(c, list(SIGNALS)[(i + 1) % 3], seed) for i, c in enumerate(COMMANDS) for seed in (i,)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "command, name, seed", MOMENTS, ids=[f"{c}-{s}-seed{n}" for c, s, n in MOMENTS]
 )
@@ -247,6 +250,7 @@ def test_a_signal_at_a_random_moment_ends_the_command_cleanly(tmp_path, command,
 # ---- a scheduler that is not one -----------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_an_unusable_scheduler_exits_2_at_once_and_prints_nothing_later(tmp_path):
     """Refused in one line, within seconds, and no traceback from a half-made client after it
     (one used to print 20 s later)."""

@@ -31,6 +31,7 @@ from drake_ibvs.systems.pose_estimator import EstimatorParameters
         ("paper-experiment", {"robot": "scara_kinematic"}),
     ],
 )
+@pytest.mark.slow
 def test_without_noise_the_loop_is_mono_currents(name, overrides):
     from drake_ibvs.scenarios import load_scenario
 

@@ -335,6 +335,7 @@ def test_a_read_only_file_system_exits_2_in_one_line(tmp_path, capsys):
     ],
     ids=["linearize-4k", "sweep-32k", "sweep-100k"],
 )
+@pytest.mark.slow
 def test_a_full_disk_names_the_file_and_cuts_nothing(tmp_path, capsys, argv, size):
     with fault_case(f"full disk: {argv[0]}"), tmpfs(tmp_path / "disk", size) as disk:
         out = disk / "o"
@@ -392,6 +393,7 @@ def test_a_command_into_a_subfolder_of_a_busy_folder_is_refused(tmp_path, capsys
         linearized(top / "stereo")
 
 
+@pytest.mark.slow
 def test_a_command_over_a_busy_subfolder_is_refused(tmp_path, capsys):
     with fault_case("nested folders: around a busy one"):
         top = tmp_path / "cmp"
@@ -438,6 +440,7 @@ def held_by_another(folder) -> bool:
     return False
 
 
+@pytest.mark.slow
 def test_a_simulate_into_a_running_compares_subfolder_is_refused(tmp_path, capsys):
     """Two real commands: ``compare`` into a folder, and, while it runs, ``simulate`` into one of
     its per-Jacobian subfolders (refused), then ``compare`` stopped by Ctrl-C."""
@@ -465,6 +468,7 @@ def test_a_simulate_into_a_running_compares_subfolder_is_refused(tmp_path, capsy
 # ---- a new result never coexists with an old one; every target checked before the run (#22) ---
 
 
+@pytest.mark.slow
 def test_a_sweep_killed_in_a_folder_of_an_earlier_sweep_leaves_no_old_result(tmp_path):
     """The earlier complete sweep.json (another slice) is removed when the new sweep claims the
     folder, before its work: the new sweep SIGKILLed mid-run leaves no sweep.json that reads as

@@ -64,6 +64,7 @@ def dist(tmp_path_factory):
     return wheel, sdists[0] if sdists else None
 
 
+@pytest.mark.slow
 def test_the_wheel_holds_every_module_and_the_models(dist):
     wheel, _ = dist
     names = set(zipfile.ZipFile(wheel).namelist())
@@ -97,6 +98,7 @@ def _site_packages_of_the_dependencies():
     )
 
 
+@pytest.mark.slow
 def test_an_installed_wheel_runs_outside_the_checkout(dist, tmp_path):
     wheel, _ = dist
     venv = tmp_path / "venv"

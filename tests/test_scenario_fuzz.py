@@ -717,6 +717,7 @@ def report_counts():
 FUZZ_FACTOR = 20  # the fuzz test's examples per profile's max_examples (2000 in ci)
 
 
+@pytest.mark.slow
 @settings(
     max_examples=settings().max_examples * FUZZ_FACTOR,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
@@ -751,6 +752,7 @@ PYTHON_VALUES = st.one_of(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=settings().max_examples * 3, suppress_health_check=[HealthCheck.too_slow])
 @given(
     st.sampled_from(["paper-case2", "paper-experiment"]),
@@ -904,6 +906,7 @@ def set_cases(draw):
     return name, key, draw(hostile)
 
 
+@pytest.mark.slow
 @settings(max_examples=settings().max_examples * 3, suppress_health_check=[HealthCheck.too_slow])
 @given(set_cases())
 def test_fuzz_set_ends_in_one_changed_key_or_a_clean_error(case):

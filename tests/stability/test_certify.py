@@ -260,6 +260,7 @@ def certificate(case2):
     return cert.certify(case2.with_jacobian("mono_desired"), time_budget_s=900.0, max_boxes=6000)
 
 
+@pytest.mark.slow
 def test_certificate_is_sound_against_sampling(certificate):
     c = certificate
     assert 0.0 < c.rho < c.sampled_rho
@@ -333,6 +334,7 @@ def test_unsupported_fields_are_refused_by_name(case2, override, field):
         cert.certify(case2, method="sos")
 
 
+@pytest.mark.slow
 def test_the_analysis_script_runs_its_quick_mode(tmp_path):
     import os
     import subprocess

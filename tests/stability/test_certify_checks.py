@@ -27,6 +27,7 @@ def scara(experiment):
     return cert.certify(scenario, time_budget_s=900.0, max_boxes=4000), scenario
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["free_camera", "scara"])
 def test_ten_thousand_runs_from_inside_converge_and_decrease_v_at_once(which, request):
     certificate, scenario = request.getfixturevalue(which)
@@ -99,6 +100,7 @@ def test_the_ellipsoids_volume_is_the_closed_form():
     assert certify_document.ellipsoid_volume(P, 0.0) == 0.0
 
 
+@pytest.mark.slow
 def test_the_command_writes_the_certificate_and_its_figures(tmp_path, capsys):
     out = tmp_path / "c"
     argv = ["certify", "paper-case2", "--jacobian", "mono_desired", "--time-budget", "900", "--max-boxes", "3000",
@@ -119,6 +121,7 @@ def test_the_command_writes_the_certificate_and_its_figures(tmp_path, capsys):
     assert "certified, rho" in line and "0 failed" in line
 
 
+@pytest.mark.slow
 def test_an_unstable_goal_is_rho_zero_not_an_error(tmp_path):
     out = tmp_path / "c"
     argv = ["certify", "paper-case2", "--set", "controller.gain=45", "--check-samples", "10",

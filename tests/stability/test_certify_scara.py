@@ -183,6 +183,7 @@ def certificate(kinematic):
     return cert.certify(kinematic, time_budget_s=900.0, max_boxes=4000)
 
 
+@pytest.mark.slow
 def test_certificate_is_sound_against_sampling(certificate, kinematic):
     c = certificate
     assert c.dimension == 4 and c.P.shape == (4, 4) and len(c.state_names) == 4

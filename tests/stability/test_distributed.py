@@ -47,6 +47,7 @@ def listening_addresses(pids):
     return addresses
 
 
+@pytest.mark.slow
 def test_a_sweep_on_a_dask_local_cluster_equals_the_serial_sweep(case2):
     spec = SweepSpec(
         slice="depth_roll",
@@ -82,6 +83,7 @@ def test_a_sweep_on_a_dask_local_cluster_equals_the_serial_sweep(case2):
     assert "converged" in statuses and "infeasible_start" in statuses
 
 
+@pytest.mark.slow
 def test_cli_sweep_on_a_running_scheduler_equals_the_local_sweep(tmp_path):
     import json
 
@@ -209,6 +211,7 @@ def failed_sweep(process, out, start_with: str):
     return meta
 
 
+@pytest.mark.slow
 def test_a_fake_scheduler_that_never_answers_is_refused_within_the_timeout(tmp_path):
     """A loopback server that accepts, greets with one byte and never answers: exit 2 within
     --scheduler-timeout (the client's own timeout does not bound that), one line, nothing
@@ -246,6 +249,7 @@ def test_a_fake_scheduler_that_never_answers_is_refused_within_the_timeout(tmp_p
             connection.close()
 
 
+@pytest.mark.slow
 def test_a_scheduler_without_workers_ends_the_sweep_after_the_timeout(tmp_path, cluster_of):
     from faultlib import Command, fault_case
 
@@ -259,6 +263,7 @@ def test_a_scheduler_without_workers_ends_the_sweep_after_the_timeout(tmp_path, 
         assert cluster.scheduler.poll() is None  # the cluster is not ours to stop
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("victim", ["workers", "scheduler"])
 def test_a_cluster_killed_mid_sweep_ends_it_with_what_finished(tmp_path, cluster_of, victim):
     """Its only worker, or its scheduler, SIGKILLed once a chunk has finished: the sweep stops

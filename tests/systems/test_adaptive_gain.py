@@ -308,6 +308,7 @@ def test_bad_adaptive_gains_name_the_field(adaptive, field):
     assert error.value.field == field
 
 
+@pytest.mark.slow
 def test_compare_runs_constant_and_adaptive_gain_side_by_side(tmp_path, capsys):
     """With ``controller.adaptive_gain`` set, ``compare`` runs each Jacobian twice; the adaptive
     runs' summaries hold their gain, and each reaches the tolerance sooner here (lambda >= 1)."""

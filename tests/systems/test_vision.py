@@ -147,6 +147,7 @@ def rendered_experiment():
     return dataclasses.replace(base, robot="scara_kinematic")
 
 
+@pytest.mark.slow
 def test_rendered_loop_keeps_identities_and_agrees_with_the_geometric_loop(rendered_experiment):
     scenario = dataclasses.replace(rendered_experiment, duration=8.0)
     rendered = simulate(scenario)
@@ -167,6 +168,7 @@ def test_rendered_loop_keeps_identities_and_agrees_with_the_geometric_loop(rende
     assert rendered.final_error_norm < 1e-3 * rendered.initial_error_norm
 
 
+@pytest.mark.slow
 def test_converges_on_images_with_the_dynamic_scara():
     result = simulate(load_scenario("paper-experiment-rendered"))
     assert result.status is Status.CONVERGED
