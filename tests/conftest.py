@@ -38,7 +38,7 @@ def valid_yaml():
 
 # ---- hypothesis profiles: HYPOTHESIS_PROFILE=ci (default) or thorough ----------------------------
 # max_examples is per test (hypothesis's default 100 in ci); the scenario fuzz test runs
-# FUZZ_FACTOR times as many (tests/test_scenario_fuzz.py): 2000 in ci, 20000 with thorough.
+# FUZZ_FACTOR times as many (tests/scenarios/test_scenario_fuzz.py): 2000 in ci, 20000 with thorough.
 import os  # noqa: E402
 
 from hypothesis import settings  # noqa: E402

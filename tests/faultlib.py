@@ -1,4 +1,4 @@
-"""Helpers of the fault tests (tests/test_faults.py, tests/test_output_folders.py,
+"""Helpers of the fault tests (tests/cli/test_faults.py, tests/files/test_output_folders.py,
 tests/stability/test_interrupts.py): commands in their own process group, polled for a state (a
 line printed, the signal handlers installed, workers started) instead of sleeping a fixed time,
 with deadlines scaled to this machine's measured start-up; descendants checked by pid; a tally of

@@ -15,7 +15,7 @@
 - ``api_*.md``: one API page per layer, listing every module found in the package (``pkgutil``),
   so a module added or split appears without editing the docs.
 
-Used by ``docs/conf.py`` (the ``builder-inited`` event) and by ``tests/test_docs.py`` (the
+Used by ``docs/conf.py`` (the ``builder-inited`` event) and by ``tests/docs/test_docs.py`` (the
 functions ``scenario_fields`` and ``scenario_reference``), without Sphinx for the latter.
 """
 

@@ -129,7 +129,7 @@ def test_an_interrupted_analysis_stops_its_workers(tmp_path, signum, to_group):
 def test_a_killed_workers_chunk_is_rerun_on_a_fresh_worker(tmp_path):
     """A worker SIGKILLed mid-sweep: the sweep says so in one progress line, re-runs its chunk on
     a fresh pool and goes on (more runs finish); stopped then by Ctrl-C, it saves what finished
-    and leaves no process. (tests/test_failure_pool.py: the sweep completes, or a chunk that
+    and leaves no process. (tests/stability/test_failure_pool.py: the sweep completes, or a chunk that
     kills its worker twice ends it, named.)"""
     with fault_case("sweep: a worker killed"):
         out = tmp_path / "sweep"

@@ -9,7 +9,7 @@ A command the signal reached after it had finished exits 0 with its result compl
 are drawn from a seeded generator (the seed is in each case's id), scaled to this machine's
 measured start-up; the tests poll for states (the handlers installed, a line printed) and never
 sleep a fixed time to wait for one. The planted links, FIFOs, stray files, read-only and full file
-systems and nested folders are in tests/test_output_folders.py; the pool's workers under SIGHUP,
+systems and nested folders are in tests/files/test_output_folders.py; the pool's workers under SIGHUP,
 SIGKILL and Dask in tests/stability/test_interrupts.py.
 """
 
@@ -38,7 +38,7 @@ from faultlib import (
     wait_for,
 )
 
-REPOSITORY = Path(__file__).resolve().parent.parent
+REPOSITORY = Path(__file__).resolve().parents[2]
 
 
 @contextlib.contextmanager

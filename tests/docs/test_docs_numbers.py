@@ -10,7 +10,7 @@ from drake_ibvs.scenarios import load_scenario
 from drake_ibvs.simulation import simulate
 from drake_ibvs.studies.reproduction import _retreat
 
-DOCS = Path(__file__).resolve().parent.parent / "docs"
+DOCS = Path(__file__).resolve().parents[2] / "docs"
 
 
 @pytest.mark.slow

@@ -5,7 +5,7 @@ one line naming the option and the offending path, and nothing outside the tool'
 changed; or exit 1 naming the file for a full disk, nothing cut under a real name, no temporary
 left. In-process (``cli.main``), against the cheapest command that writes (``linearize``), so
 that the cases stay fast (one case runs two real commands side by side); the signals are in
-tests/test_faults.py.
+tests/cli/test_faults.py.
 """
 
 import contextlib
