@@ -123,9 +123,17 @@ async def main():
         await asyncio.Event().wait()
 asyncio.run(main())
 """
+
+
 # Long enough to be cut: 4000 random samples a Jacobian, 40 a chunk, on one worker.
-LONG_SWEEP = ["sweep", "paper-case2", "--slice", "random", "--samples", "4000", "--batch", "40"]
-LONG_SWEEP += ["--sensor", "off", "--progress", "--scheduler-timeout", "3"]
+def long_sweep() -> list:
+    """A sweep of minutes on one worker. Its --scheduler-timeout (3 s on a quiet machine) is
+    stretched by the machine's slowness: a live scheduler on a loaded machine can take seconds
+    to answer, and the sweep must not end on its own before the test kills anything."""
+    from faultlib import slowness
+
+    args = ["sweep", "paper-case2", "--slice", "random", "--samples", "4000", "--batch", "40"]
+    return [*args, "--sensor", "off", "--progress", "--scheduler-timeout", f"{3 * slowness():.1f}"]
 
 
 class _Cluster:
@@ -276,7 +284,7 @@ def test_a_cluster_killed_mid_sweep_ends_it_with_what_finished(tmp_path, cluster
     with fault_case(f"Dask: the {victim} killed"):
         cluster = cluster_of(1)
         out = tmp_path / "sweep"
-        process = Command([*LONG_SWEEP, "--scheduler", cluster.address, "--out", out], tmp_path)
+        process = Command([*long_sweep(), "--scheduler", cluster.address, "--out", out], tmp_path)
         try:
             wait_for(process.finished_runs, 120, "a finished chunk", process)
             for killed in cluster.workers if victim == "workers" else [cluster.scheduler]:
