@@ -2,7 +2,7 @@
 eq. 18 condition, basins of attraction and calibration margins, with the paper's claims judged.
 
 Writes ``report.md``, ``analysis.json`` and the figures into ``--out``. The same function as
-``drake-ibvs analyse`` (``drake_ibvs.studies.analysis.analyse``).
+``drake-ibvs analyse`` (``drake_ibvs.studies.stability_study.analyse``).
 
     python analysis/stability_analysis.py [--out out/analysis] [--grid 13] [--samples 200]
                                           [--workers N] [--samples-6d N] [--quick]
@@ -15,7 +15,7 @@ say otherwise); its fractions are not meaningful.
 import argparse
 from pathlib import Path
 
-from drake_ibvs.studies.analysis import analyse
+from drake_ibvs.studies.stability_study import analyse
 
 QUICK = {"grid": 2, "samples": 6, "workers": 1, "samples_6d": 100}
 FULL = {"grid": 13, "samples": 200, "workers": None, "samples_6d": 100_000}

@@ -976,13 +976,13 @@ def _analyse_estimate(args):
     from drake_ibvs.stability.costs import Estimate, estimate_sweep
     from drake_ibvs.stability.pool import default_workers
     from drake_ibvs.stability.sweep_spec import SweepSpec
-    from drake_ibvs.studies import analysis
+    from drake_ibvs.studies import stability_study
     from drake_ibvs.studies.basins_6d import STUDY_JACOBIANS
 
     quick = args.quick
-    clean = args.samples_6d or (analysis.SAMPLES_6D_QUICK if quick else analysis.SAMPLES_6D)
+    clean = args.samples_6d or (stability_study.SAMPLES_6D_QUICK if quick else stability_study.SAMPLES_6D)
     noisy = args.samples_6d_noisy or (
-        analysis.SAMPLES_6D_NOISY_QUICK if quick else analysis.SAMPLES_6D_NOISY
+        stability_study.SAMPLES_6D_NOISY_QUICK if quick else stability_study.SAMPLES_6D_NOISY
     )
     case2 = load_scenario("paper-case2")
     workers = args.workers or default_workers()
@@ -1005,7 +1005,7 @@ def cmd_analyse(args, console, session):
     from drake_ibvs.stability.basins import SweepInterrupted
     from drake_ibvs.stability.pool import terminate_as_exception
     from drake_ibvs.stability.sweep_result import save_sweep
-    from drake_ibvs.studies.analysis import analyse
+    from drake_ibvs.studies.stability_study import analyse
 
     _check_arguments(
         args, "grid", "samples", "workers", "samples_6d", "samples_6d_noisy", "time_budget"

@@ -73,7 +73,7 @@ def test_importing_the_package_and_its_plots_never_selects_a_backend():
     code = (
         "import matplotlib; matplotlib.use('svg'); import drake_ibvs, drake_ibvs.reporting.plotting,"
         " drake_ibvs.reporting.frames, drake_ibvs.reporting.stability_report, drake_ibvs.reporting.reproduce,"
-        " drake_ibvs.studies.analysis, drake_ibvs.studies.reproduction, drake_ibvs.studies.certificates;"
+        " drake_ibvs.studies.stability_study, drake_ibvs.studies.reproduction, drake_ibvs.studies.certificates;"
         " print(matplotlib.get_backend())"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -8,7 +8,7 @@ with verdicts computed from its numbers, and their tolerances.
   ``step_map_simulated``), ``eigenvalues_at_goal`` (complex, as [re, im] pairs),
   ``spectral_radius_at_goal``, ``max_stable_gain_T`` (the largest stable lambda T at the goal
   per latency, keyed by tau / T as text: ``"0"``, ``"0.1"``, ..., ``"0.72"`` (the paper's 36 ms),
-  ..., ``"1"``; see ``studies.analysis.LATENCY_RATIOS``), ``linearization_s`` (wall time of one
+  ..., ``"1"``; see ``studies.stability_study.LATENCY_RATIOS``), ``linearization_s`` (wall time of one
   linearisation), ``gain_T`` (the loop's own lambda T), ``latency_s`` (its own tau), ``robot``; the dynamic loop
   also ``servo_poles_1ms``, ``servo_velocity_gain`` (Kv, 1/s) and ``servo_time_step`` (s).
 - ``closed_forms``: ``max_stable_gain_T`` of an exact Jacobian per tau / T (the same keys),
@@ -16,7 +16,7 @@ with verdicts computed from its numbers, and their tolerances.
   (``linearization.max_stable_gain_closed_form``), and
   ``latency_ratios`` (the tau / T studied).
 - ``gain_sweep``: ``gains_T`` and, per loop and tau / T
-  (``studies.analysis.GAIN_SWEEP_RATIOS``), ``spectral_radius``.
+  (``studies.stability_study.GAIN_SWEEP_RATIOS``), ``spectral_radius``.
 - ``condition``: per slice and Jacobian, ``min_eigenvalue`` statistics over the grid
   (``fraction_positive``, ``minimum``, ``maximum``, ``max_deviation_from_1``: max |eig - 1|,
   ``grid``), and at the paper's case 2 start, ``case2_initial``.

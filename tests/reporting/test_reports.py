@@ -19,7 +19,7 @@ from drake_ibvs.reporting.reproduction_findings import (
     RunFindings,
 )
 from drake_ibvs.stability.sweep_spec import SLICES
-from drake_ibvs.studies import analysis
+from drake_ibvs.studies import stability_study
 
 KINDS = ("stereo", "mono_desired", "mono_current", "mono_mean")
 
@@ -396,16 +396,16 @@ def test_exact_jacobian_tolerance_sits_between_the_differences_error_and_a_wrong
     """The exact-Jacobian tolerance is above the central differences' error on the analysed
     slice where it is largest (measured here) and far below that of a 1 % error of f."""
     tolerance = EXACT_JACOBIAN_TOLERANCE
-    values = analysis._slice_values("lateral_tilt", 13)
+    values = stability_study._slice_values("lateral_tilt", 13)
     error = SLICES["lateral_tilt"].error
-    low, high = analysis.condition_extremes(case2, values, error)
+    low, high = stability_study.condition_extremes(case2, values, error)
     finite = np.isfinite(low)
     deviation = max(np.max(np.abs(low[finite] - 1)), np.max(np.abs(high[finite] - 1)))
     assert deviation < tolerance / 5
     wrong = dataclasses.replace(
         case2, calibration=dataclasses.replace(case2.calibration, focal_length=0.016 * 1.01)
     )
-    low, high = analysis.condition_extremes(wrong, values, error)
+    low, high = stability_study.condition_extremes(wrong, values, error)
     finite = np.isfinite(low)
     assert np.max(np.abs(low[finite] - 1)) > 100 * tolerance
 

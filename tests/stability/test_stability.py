@@ -61,7 +61,7 @@ def test_servo_poles_are_those_of_sap_implicit_joint_damping(experiment):
     """
     import xml.etree.ElementTree as ET
 
-    from drake_ibvs.studies.analysis import servo_poles
+    from drake_ibvs.studies.stability_study import servo_poles
     from drake_ibvs.systems import scara
 
     poles = np.sort(np.abs(servo_poles(experiment)))

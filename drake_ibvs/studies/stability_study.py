@@ -1,6 +1,6 @@
 """Runs the stability analysis (``drake-ibvs analyse``, ``analysis/stability_analysis.py``).
 
-Compute, then write: ``run_analysis(out_dir, ...)`` runs the linearisations, the eq. 18 maps, the
+Compute, then write: ``stability_findings(out_dir, ...)`` runs the linearisations, the eq. 18 maps, the
 runs along case 2, the basin sweeps and studies, the calibration errors and the certificates,
 draws the figures (``reporting.analysis_figures``) and returns an ``AnalysisFindings``
 (``reporting.analysis_findings``: plain numbers and statuses, ``to_dict()`` is ``analysis.json``,
@@ -387,7 +387,7 @@ def analyse_points_noise(out_dir, quick, workers, progress, figure_format="png")
     return study, [path]
 
 
-def run_analysis(
+def stability_findings(
     out_dir: Path,
     grid: int = 13,
     samples: int = 200,
@@ -487,7 +487,7 @@ def analyse(
     svg or pdf; ``certify_budget_s``: the search budget of each certificate (default 120 s; with
     ``quick``, 2000 boxes under a 600 s cap)."""
     out_dir = Path(out_dir)
-    findings = run_analysis(
+    findings = stability_findings(
         out_dir,
         grid,
         samples,
