@@ -790,7 +790,8 @@ def test_fuzz_validate_alone_refuses_a_bad_hand_built_scenario(name, path, value
 
 def _cli_load(name, *settings):
     """The scenario ``drake-ibvs simulate NAME --set ...`` would run (the CLI's own parsing)."""
-    from drake_ibvs.cli import _load, make_parser
+    from drake_ibvs.cli import make_parser
+    from drake_ibvs.cli.inputs import _load
 
     return _load(make_parser().parse_args(["simulate", name, *(f"--set={s}" for s in settings)]))
 
