@@ -32,7 +32,6 @@ from drake_ibvs.cli.exits import EXIT_OK as EXIT_OK
 from drake_ibvs.cli.exits import EXIT_STDOUT_CLOSED as EXIT_STDOUT_CLOSED
 from drake_ibvs.cli.exits import EXIT_USAGE as EXIT_USAGE
 from drake_ibvs.cli.exits import USER_ERRORS as USER_ERRORS
-from drake_ibvs.cli.inputs import MAX_WORKERS as MAX_WORKERS
 from drake_ibvs.cli.inputs import MEMORY_BUDGET_BYTES as MEMORY_BUDGET_BYTES
 from drake_ibvs.cli.inputs import TIME_BUDGET_S as TIME_BUDGET_S
 from drake_ibvs.cli.listing import cmd_completion as cmd_completion

@@ -26,8 +26,6 @@ from drake_ibvs.errors import ScenarioError
 MEMORY_BUDGET_BYTES = 4 * 2**30
 TIME_BUDGET_S = 3600.0
 _SAY_ESTIMATE_S = 60.0  # an accepted command estimated to take longer says so first
-# The most worker processes a command starts (a typo like --workers 1000 must not fork-bomb).
-MAX_WORKERS = arguments.RANGES["workers"][1]
 
 
 # A line break of any kind (YAML's and Python's): a --set value is one line.

@@ -493,10 +493,13 @@ def test_cli_simulate_writes_every_run_figure_in_the_format_asked(tmp_path):
 
 
 def test_cli_format_is_one_of_the_choices_on_every_figure_command(tmp_path, capsys):
-    from drake_ibvs.cli import FIGURE_FORMATS
+    from drake_ibvs.cli import FIGURE_FORMATS, SLICE_NAMES
     from drake_ibvs.reporting.figure_style import FORMATS
+    from drake_ibvs.stability.sweep_spec import ALL_SLICES
 
+    # The parser's copies (--help imports neither plotting nor sweep_spec) are the originals.
     assert FIGURE_FORMATS == FORMATS
+    assert SLICE_NAMES == tuple(ALL_SLICES)
     for command in (["simulate", "paper-case1"], ["compare", "paper-case1"], ["reproduce"],
                     ["analyse"], ["sweep", "paper-case1"]):  # fmt: skip
         with pytest.raises(SystemExit) as info:

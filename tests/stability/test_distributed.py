@@ -259,13 +259,16 @@ def test_a_fake_scheduler_that_never_answers_is_refused_within_the_timeout(tmp_p
 
 @pytest.mark.slow
 def test_a_scheduler_without_workers_ends_the_sweep_after_the_timeout(tmp_path, cluster_of):
-    from faultlib import Command, fault_case
+    from faultlib import Command, fault_case, slowness
 
     with fault_case("Dask: no worker"):
         cluster = cluster_of(0)
         out = tmp_path / "sweep"
         args = ["sweep", "paper-case1", "--grid", "2", "--scheduler", cluster.address]
-        process = Command([*args, "--scheduler-timeout", "2", "--out", out], tmp_path)
+        # Stretched on a loaded machine, where the live scheduler itself can be slow to answer
+        # (the sweep would then end on "does not answer", a different failure).
+        timeout = f"{2 * slowness():.1f}"
+        process = Command([*args, "--scheduler-timeout", timeout, "--out", out], tmp_path)
         meta = failed_sweep(process, out, f"no Dask worker at {cluster.address} for ")
         assert meta["num_runs"] == 0
         assert cluster.scheduler.poll() is None  # the cluster is not ours to stop
