@@ -9,9 +9,9 @@ Jacobian from the disparity). The public API, for scripts and notebooks::
     result = ibvs.simulate(scenario)             # a Result: status, times, poses, twists, ...
     linear = ibvs.linearize(scenario)            # eigenvalues, spectral radius, method
 
-Layers (imports point one way): ``conventions`` and ``geometry`` <- ``systems`` (the LeafSystems)
-<- ``scenarios`` <- ``loop`` (``build_loop``) <- ``simulation`` <- ``stability`` <- ``reporting``
-<- ``cli``. The names below are imported on first use, so ``import drake_ibvs`` stays cheap.
+Layers (imports point one way): ``conventions`` and ``geometry`` <- ``laws`` (every block's rule)
+<- ``systems`` (the LeafSystems) <- ``scenarios`` <- ``loop`` (``build_loop``) <- ``simulation``
+and ``results`` <- ``stability`` <- ``reporting`` <- ``studies`` (the experiments) <- ``cli``. The names below are imported on first use, so ``import drake_ibvs`` stays cheap.
 """
 
 import importlib
