@@ -11,7 +11,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_ibvs import geometry
 from drake_ibvs.conventions import JacobianKind, Status
-from drake_ibvs.loop import build_loop
+from drake_ibvs.loop import batches, build_loop
 from drake_ibvs.scenarios import SensorConfig, load_scenario
 from drake_ibvs.simulation import simulate
 from drake_ibvs.stability.linearization import (
@@ -306,3 +306,53 @@ def test_the_readme_pictures_name_every_system_of_each_loop(name, overrides):
     extractor = loop.feature_extraction
     assert extractor.get_name() == "feature_extraction"
     assert loop.camera.get_name() in ("stereo_camera", "mono_camera")
+
+
+def _pydrake_frees_python_systems() -> bool:
+    """Whether this pydrake can free a Diagram that holds a Python system at all (1.51 cannot:
+    every such Diagram lives until the process ends; later releases can)."""
+    import gc
+    import weakref
+
+    from pydrake.systems.framework import DiagramBuilder, LeafSystem
+
+    class Empty(LeafSystem):
+        pass
+
+    builder = DiagramBuilder()
+    builder.AddSystem(Empty())
+    diagram = weakref.ref(builder.Build())
+    del builder
+    gc.collect()
+    return diagram() is None
+
+
+@pytest.mark.parametrize(
+    "name, overrides",
+    [
+        ("paper-case2", {}),
+        ("paper-case2", {"controller.jacobian": "mono_estimated"}),
+        (
+            "paper-case2",
+            {"camera.sensor": {"width": 1920, "height": 1440}, "measurement.pixel_noise_std": 0.5},
+        ),
+        ("paper-experiment", {"robot": "scara_kinematic", "controller.latency": 0.0}),
+        ("paper-experiment", {}),
+    ],
+    ids=["free_camera", "mono_estimated", "noise", "scara_kinematic", "scara_dynamic"],
+)
+def test_a_dropped_loop_is_freed(name, overrides):
+    """Nothing of ours keeps a built loop alive once dropped (systems.cache: no cache entry
+    makes its system immortal), so a long sweep in one process does not grow."""
+    import gc
+    import weakref
+
+    if not _pydrake_frees_python_systems():
+        pytest.skip("this pydrake never frees a Diagram holding a Python system")
+    scenario = load_scenario(name).with_overrides(overrides)
+    X_errs = [RigidTransform()] * 3 if batches(scenario) else None
+    loop = build_loop(scenario, X_errs=X_errs)
+    systems = [weakref.ref(system) for system in loop.diagram.GetSystems()]
+    del loop
+    gc.collect()
+    assert [s().get_name() for s in systems if s() is not None] == []

@@ -314,8 +314,9 @@ class SweepFailed(Exception):
 CHUNKS_PER_WORKER = 2
 EXECUTOR_CHUNKS = 256
 WATCH_INTERVAL_S = 1.0  # how often run_sweep calls its ``watch``
-# A local pool worker is replaced after running about this many samples: each batch loop built
-# leaves about 17 kB per sample behind in its process (Drake systems kept alive), measured here.
+# A local pool worker is replaced after running about this many samples: with pydrake 1.51 each
+# batch loop built leaves about 17 kB per sample behind in its process (pydrake there never frees
+# a Diagram holding a Python system; later releases do, and ours let them: systems.cache).
 SAMPLES_PER_WORKER = 40_000
 # Runs (samples x groups) from which a sweep given a ``scratch`` folder keeps its arrays on disk.
 STREAM_THRESHOLD = 1_000_000

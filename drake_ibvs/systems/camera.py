@@ -9,14 +9,14 @@ reports features that leave the image.
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem_, ValueProducer
+from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import ImageSensor  # noqa: F401 (re-exported: part of the camera's API)
 from drake_ibvs.laws.view import ViewRule
+from drake_ibvs.systems.cache import declare_cache_entry
 from drake_ibvs.systems.ports import from_batch, to_batch
 
 
@@ -85,17 +85,14 @@ def GeometricCamera_(T):
             self.num_features = (4 if self.is_stereo else 2) * n
             self._X_WC = self.DeclareVectorInputPort("X_WC", 7 * B)
             # p_CoP_C of every point (B, n, 3), computed once per pose for all the outputs.
-            self._points = self.DeclareCacheEntry(
+            self._points = declare_cache_entry(
+                self,
                 "p_CP",
-                ValueProducer(
-                    allocate=AbstractValue.Make(np.zeros((B, n, 3))).Clone,
-                    calc=lambda context, value: value.set_value(
-                        points_in_camera(to_batch(self._X_WC.Eval(context), 7), self.p_WP)
-                    ),
-                ),
-                prerequisites_of_calc={self.input_port_ticket(self._X_WC.get_index())},
+                np.zeros((B, n, 3)),
+                self._calc_points,
+                {self.input_port_ticket(self._X_WC.get_index())},
             )
-            after_points = {self._points.ticket()}
+            after_points = {self.cache_entry_ticket(self._points)}
             # Image points from the stereo projection reordered, so they are bitwise the same
             # numbers as the paper's features (the extractor only reorders them back).
             self._image_order = image_point_order(n, self.is_stereo)
@@ -140,6 +137,9 @@ def GeometricCamera_(T):
                 converter=converter,
             )
 
+        def _calc_points(self, context, value):
+            value.set_value(points_in_camera(to_batch(self._X_WC.Eval(context), 7), self.p_WP))
+
         @staticmethod
         def _as_T(codes):
             codes = np.asarray(codes, dtype=float)
@@ -155,7 +155,7 @@ def GeometricCamera_(T):
 
         def points(self, context):
             """``p_CoP_C`` (B, n, 3) at the input poses (cached)."""
-            return self._points.Eval(context)
+            return self.get_cache_entry(self._points).Eval(context)
 
         def point_values(self, context):
             p_CP = self.points(context)

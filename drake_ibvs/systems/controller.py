@@ -7,13 +7,13 @@ samples, and holds the command on a dropped frame.
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector_, LeafSystem_, ValueProducer
+from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.laws.ibvs import AdaptiveGain, IbvsLaw, IbvsParameters, infinity_norm
+from drake_ibvs.systems.cache import declare_cache_entry
 from drake_ibvs.systems.ports import from_batch, to_batch
 
 __all__ = [
@@ -105,14 +105,16 @@ def IbvsController_(T):
                 BasicVector_[T]([parameters.focal_length, baseline])
             )
             # The law's (V (B, 6), status (B)) at the current inputs, once per context change.
-            self._command = self.DeclareCacheEntry(
+            self._command = declare_cache_entry(
+                self,
                 "command",
-                ValueProducer(allocate=AbstractValue.Make(()).Clone, calc=self._calc_command),
-                prerequisites_of_calc={
+                (),
+                self._calc_command,
+                {
                     self.all_input_ports_ticket(),
                     self.all_parameters_ticket(),
                 },
-            ).cache_index()
+            )
             output_prerequisites = {self.cache_entry_ticket(self._command)}
             self._frame_dropped = None
             if parameters.hold_on_dropped_frames:

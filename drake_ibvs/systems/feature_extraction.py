@@ -24,7 +24,7 @@ import dataclasses
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem, LeafSystem_, ValueProducer
+from pydrake.systems.framework import LeafSystem, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 from pydrake.systems.sensors import ImageRgba8U
 from scipy import ndimage
@@ -32,6 +32,7 @@ from scipy import ndimage
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import ImageSensor
+from drake_ibvs.systems.cache import declare_cache_entry
 from drake_ibvs.systems.camera import image_point_order
 from drake_ibvs.systems.ports import from_batch, to_batch
 
@@ -226,31 +227,33 @@ def GeometricFeatureExtractor_(T):
                     period_sec=measurement.period, offset_sec=0.0, update=self._deliver
                 )
                 prerequisites.add(self.discrete_state_ticket(self._delivered))
-            self._measured = self.DeclareCacheEntry(
-                "measured",
-                ValueProducer(
-                    allocate=AbstractValue.Make((None, 0.0, 0.0)).Clone, calc=self._measure
-                ),
-                prerequisites_of_calc=prerequisites,
+            self._measured = declare_cache_entry(
+                self, "measured", (None, 0.0, 0.0), self._measure, prerequisites
             )
-            after = {self._measured.ticket()}
+            after = {self.cache_entry_ticket(self._measured)}
             self.DeclareVectorOutputPort(
                 "features",
                 size * B,
-                lambda context, out: out.SetFromVector(self._measured.Eval(context)[0]),
+                lambda context, out: out.SetFromVector(
+                    self.get_cache_entry(self._measured).Eval(context)[0]
+                ),
                 prerequisites_of_calc=after,
             )
             self.DeclareVectorOutputPort(
                 "feature_status",
                 B,
-                lambda context, out: out.SetFromVector(self._measured.Eval(context)[1]),
+                lambda context, out: out.SetFromVector(
+                    self.get_cache_entry(self._measured).Eval(context)[1]
+                ),
                 prerequisites_of_calc=after,
             )
             if measurement.drops_frames:
                 self.DeclareVectorOutputPort(
                     "frame_dropped",
                     B,
-                    lambda context, out: out.SetFromVector(self._measured.Eval(context)[2]),
+                    lambda context, out: out.SetFromVector(
+                        self.get_cache_entry(self._measured).Eval(context)[2]
+                    ),
                     prerequisites_of_calc=after,
                 )
 
@@ -295,7 +298,7 @@ def GeometricFeatureExtractor_(T):
 
         def _deliver(self, context, discrete_state):
             discrete_state.get_mutable_vector(self._delivered).SetFromVector(
-                self._measured.Eval(context)[0]
+                self.get_cache_entry(self._measured).Eval(context)[0]
             )
 
     return Impl
@@ -428,18 +431,17 @@ class FeatureExtractor(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=period, offset_sec=0.0, update=self._update
         )
-        self._measurement = self.DeclareCacheEntry(
+        self._measurement = declare_cache_entry(
+            self,
             "measurement",
-            ValueProducer(
-                allocate=AbstractValue.Make((None, None, None, None)).Clone,
-                calc=self._calc_measurement,
-            ),
-            prerequisites_of_calc={
+            (None, None, None, None),
+            self._calc_measurement,
+            {
                 self.all_input_ports_ticket(),
                 self.discrete_state_ticket(self._tracked),
             },
         )
-        after = {self._measurement.ticket()}
+        after = {self.cache_entry_ticket(self._measurement)}
         self.DeclareVectorOutputPort(
             "features",
             (4 if self.stereo else 2) * self.n,
@@ -488,7 +490,7 @@ class FeatureExtractor(LeafSystem):
 
     def failure_reason(self, context) -> str | None:
         """Why the features at this context are lost (which feature, which image), or None."""
-        return self._measurement.Eval(context)[3]
+        return self.get_cache_entry(self._measurement).Eval(context)[3]
 
     def _calc_measurement(self, context, value):
         images = [image_array(port.Eval(context)) for port in self.image_ports]
@@ -501,12 +503,12 @@ class FeatureExtractor(LeafSystem):
         return self.sensor.features_of_pixels(pixels, self.stereo)
 
     def _calc_features(self, context, output):
-        output.SetFromVector(self._measurement.Eval(context)[2])
+        output.SetFromVector(self.get_cache_entry(self._measurement).Eval(context)[2])
 
     def _calc_status(self, context, output):
-        output.SetAtIndex(0, float(self._measurement.Eval(context)[1]))
+        output.SetAtIndex(0, float(self.get_cache_entry(self._measurement).Eval(context)[1]))
 
     def _update(self, context, discrete_state):
-        pixels, status, _, _ = self._measurement.Eval(context)
+        pixels, status, _, _ = self.get_cache_entry(self._measurement).Eval(context)
         if status == Status.RUNNING:
             discrete_state.get_mutable_vector(0).SetFromVector(pixels.reshape(-1))

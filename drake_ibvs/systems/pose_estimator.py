@@ -13,12 +13,12 @@ controller::
 import dataclasses
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import BasicVector, LeafSystem
 
 from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import pose_estimates, pose_estimation, pose_refinement, pose_vector
+from drake_ibvs.systems.cache import declare_cache_entry
 from drake_ibvs.systems.ports import from_batch, to_batch
 
 # An rms reprojection residual above this fraction of f (10 mrad: 16 px for f = 16 mm and 10 um
@@ -154,16 +154,18 @@ class PoseEstimator(LeafSystem):
             period_sec=self.period, offset_sec=0.0, update=self._update
         )
         empty = _Estimates(np.zeros(B), np.zeros((B, n)), np.zeros((B, 7)), (None,) * B)
-        self._estimate = self.DeclareCacheEntry(
+        self._estimate = declare_cache_entry(
+            self,
             "estimate",
-            ValueProducer(allocate=AbstractValue.Make(empty).Clone, calc=self._calc_estimate),
-            prerequisites_of_calc={
+            empty,
+            self._calc_estimate,
+            {
                 self.all_input_ports_ticket(),
                 self.discrete_state_ticket(self._state_index),
                 self.all_parameters_ticket(),
             },
         )
-        after = {self._estimate.ticket()}
+        after = {self.cache_entry_ticket(self._estimate)}
         self.DeclareVectorOutputPort(
             "point_depths",
             n * B,
@@ -193,7 +195,7 @@ class PoseEstimator(LeafSystem):
     def evaluate(self, context) -> _Estimates:
         """The estimates at this context (cached): per sample ``status`` (codes), ``depths``,
         ``poses`` and ``reasons``; ``evaluate(context)[b]`` is sample b's ``_Estimate``."""
-        return self._estimate.Eval(context)
+        return self.get_cache_entry(self._estimate).Eval(context)
 
     def failure_reason(self, context) -> str | None:
         """Why the estimate at this context is refused (a sentence), or None: the first sample's

@@ -8,15 +8,15 @@ the paper's ``[v; w]``, one plant call per sample.
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
-from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import LeafSystem_, ValueProducer
+from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from drake_ibvs import geometry
 from drake_ibvs.conventions import ArmLaw, Status
 from drake_ibvs.laws import arm
 from drake_ibvs.laws.arm import SCARA_TWIST_SELECTION
+from drake_ibvs.systems.cache import declare_cache_entry
 from drake_ibvs.systems.ports import from_batch, to_batch
 from drake_ibvs.systems.scara import HEAD_FRAME, NUM_JOINTS, joint_limits, plant_of_scalar
 
@@ -85,14 +85,13 @@ def RobotController_(T):
             self._twist = self.DeclareVectorInputPort("camera_twist", 6 * B)
             self._q = self.DeclareVectorInputPort("joint_positions", NUM_JOINTS * B)
             # [qdot (4), velocity_scaled, joints_stopped, status] per sample, component-major.
-            self._command = self.DeclareCacheEntry(
+            self._command = declare_cache_entry(
+                self,
                 "command",
-                ValueProducer(
-                    allocate=AbstractValue.Make(np.zeros((NUM_JOINTS + 3) * B)).Clone,
-                    calc=self._calc_command,
-                ),
-                prerequisites_of_calc={self.all_input_ports_ticket()},
-            ).cache_index()
+                np.zeros((NUM_JOINTS + 3) * B),
+                self._calc_command,
+                {self.all_input_ports_ticket()},
+            )
             if self.hold:
                 # Two groups, so the servo reads the command through a C++ state port, with no
                 # Python call at the plant's rate: [qdot] and [flags, status].
