@@ -243,7 +243,7 @@ def main(argv=None):
         )
     print(
         "track us: one estimate refined from the previous sample's pose (Levenberg-Marquardt,"
-        " Levenberg-Marquardt; evals: residual evaluations); first us: from the prior X_CO* and"
+        " the batched solver at B = 1; evals: residual evaluations); first us: from the prior X_CO* and"
         " the closed-form pose where the points allow one."
     )
     if args.vision:
