@@ -243,8 +243,8 @@ def main(argv=None):
         )
     print(
         "track us: one estimate refined from the previous sample's pose (Levenberg-Marquardt,"
-        " the batched solver at B = 1; evals: residual evaluations); first us: from the prior X_CO* and"
-        " the closed-form pose where the points allow one."
+        " the batched solver at B = 1; evals: residual evaluations); first us: from the prior"
+        " X_CO* and the closed-form pose where the points allow one."
     )
     if args.vision:
         print()

@@ -7,10 +7,10 @@ Drake's ``CameraInfo`` convention.
 Measured on Drake's renderer and pinned by ``tests/systems/test_vision.py`` (to 0.1 px, centred and
 off-centre principal points): the image of a point whose pinhole coordinate is u is centred at
 pixel *index* ``u - 0.5``: the renderer's pixel i spans [i, i + 1) of the pinhole coordinates, its
-centre at i + 0.5 (CameraInfo documents the centre at i; the images differ by the half pixel
-DRAKE_NOTES warned about). So rendered images span ``0 <= u <= width``, a feature is on the sensor
-when its pinhole coordinates are in that range, and an extracted centroid at index u converts back
-with ``x = (u + 0.5 - cx) pixel_size``.
+centre at i + 0.5 (CameraInfo documents the centre at i; the images differ by that half pixel,
+measured in tests/systems/test_vision.py). So rendered images span ``0 <= u <= width``, a
+feature is on the sensor when its pinhole coordinates are in that range, and an extracted
+centroid at index u converts back with ``x = (u + 0.5 - cx) pixel_size``.
 """
 
 import dataclasses

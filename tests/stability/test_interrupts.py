@@ -7,8 +7,8 @@ workers with it (they notice their parent's death), and the next command into th
 its temporary folder. A sweep on a Dask cluster stops the cluster's work for it.
 
 Each command runs in its own process group (a session) with SIGINT reset to its default: a child
-of a non-interactive shell's background job would inherit it ignored (DRAKE_NOTES). The tests
-poll for states (workers started, a chunk finished: the progress bar) instead of sleeping.
+of a non-interactive shell's background job would inherit it ignored (POSIX asynchronous lists).
+The tests poll for states (workers started, a chunk finished: the progress bar) instead of sleeping.
 """
 
 import json
