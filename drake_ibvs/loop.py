@@ -55,7 +55,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from drake_ibvs import geometry
 from drake_ibvs.conventions import ArmLaw, Robot, Vision
 from drake_ibvs.laws.arm import SCARA_TWIST_SELECTION
-from drake_ibvs.loop_robots import ROBOTS
+from drake_ibvs.loop_robots import ROBOT_BLOCKS
 from drake_ibvs.outcome import (
     convergence_threshold,
     divergence_threshold,
@@ -297,7 +297,7 @@ def build_loop(
     e_initial = np.linalg.norm(s_initial - s_desired, axis=1)
     extractor = _add_feature_extraction(builder, scenario, camera, X_WO, batch)
     controller = _add_controller(builder, scenario, camera, extractor, s_desired, e_initial, batch)
-    robot = ROBOTS[scenario.robot_kind](builder, scenario, controller, X_WO, batch)
+    robot = ROBOT_BLOCKS[scenario.robot_kind](builder, scenario, controller, X_WO, batch)
     builder.Connect(robot.X_WC, camera.GetInputPort("X_WC"))
     if extractor.head_pose is not None:
         builder.Connect(robot.X_WC, extractor.head_pose.GetInputPort("X_WC"))

@@ -1,8 +1,8 @@
 """The robot block of the closed loop (``loop.build_loop``): the free camera, or the SCARA (its
 ``RobotController``, a joint servo and plant, its ``HeadKinematics``) with the ideal velocity servo
 (``scara_kinematic``) or the 1 ms ``MultibodyPlant`` with its computed-torque velocity servo
-(``scara_dynamic``). ``ROBOTS`` gives the helper that adds each robot; each returns the plant, the
-port of X_WC and the inputs the supervisor's status stops. The timing (the latency, the held
+(``scara_dynamic``). ``ROBOT_BLOCKS`` gives the helper that adds each robot; each returns the
+plant, the port of X_WC and the inputs the supervisor's status stops. The timing (the latency, the held
 command) is described in ``loop``.
 """
 
@@ -188,7 +188,7 @@ def _add_dynamic_servo(builder, scenario: Scenario, robot_controller, q_initial,
     return plant, q_of_state.get_output_port(), []
 
 
-ROBOTS = {
+ROBOT_BLOCKS = {
     Robot.FREE_CAMERA: _add_free_camera,
     Robot.SCARA_KINEMATIC: lambda b, s, c, X, n: _add_scara(b, s, c, X, n, _add_ideal_servo),
     Robot.SCARA_DYNAMIC: lambda b, s, c, X, n: _add_scara(b, s, c, X, n, _add_dynamic_servo),
