@@ -234,26 +234,20 @@ def GeometricFeatureExtractor_(T):
             self.DeclareVectorOutputPort(
                 "features",
                 size * B,
-                lambda context, out: out.SetFromVector(
-                    self.get_cache_entry(self._measured).Eval(context)[0]
-                ),
+                lambda context, out: out.SetFromVector(self._measured_at(context)[0]),
                 prerequisites_of_calc=after,
             )
             self.DeclareVectorOutputPort(
                 "feature_status",
                 B,
-                lambda context, out: out.SetFromVector(
-                    self.get_cache_entry(self._measured).Eval(context)[1]
-                ),
+                lambda context, out: out.SetFromVector(self._measured_at(context)[1]),
                 prerequisites_of_calc=after,
             )
             if measurement.drops_frames:
                 self.DeclareVectorOutputPort(
                     "frame_dropped",
                     B,
-                    lambda context, out: out.SetFromVector(
-                        self.get_cache_entry(self._measured).Eval(context)[2]
-                    ),
+                    lambda context, out: out.SetFromVector(self._measured_at(context)[2]),
                     prerequisites_of_calc=after,
                 )
 
@@ -296,9 +290,13 @@ def GeometricFeatureExtractor_(T):
             zero = 0.0 * status
             value.set_value((from_batch(features), status, zero + dropped.astype(float)))
 
+        def _measured_at(self, context):
+            """(features, status, dropped) of the current inputs (cached)."""
+            return self.get_cache_entry(self._measured).Eval(context)
+
         def _deliver(self, context, discrete_state):
             discrete_state.get_mutable_vector(self._delivered).SetFromVector(
-                self.get_cache_entry(self._measured).Eval(context)[0]
+                self._measured_at(context)[0]
             )
 
     return Impl
@@ -490,7 +488,11 @@ class FeatureExtractor(LeafSystem):
 
     def failure_reason(self, context) -> str | None:
         """Why the features at this context are lost (which feature, which image), or None."""
-        return self.get_cache_entry(self._measurement).Eval(context)[3]
+        return self._measurement_at(context)[3]
+
+    def _measurement_at(self, context):
+        """(pixels, status, features, failure reason) of the current images (cached)."""
+        return self.get_cache_entry(self._measurement).Eval(context)
 
     def _calc_measurement(self, context, value):
         images = [image_array(port.Eval(context)) for port in self.image_ports]
@@ -503,12 +505,12 @@ class FeatureExtractor(LeafSystem):
         return self.sensor.features_of_pixels(pixels, self.stereo)
 
     def _calc_features(self, context, output):
-        output.SetFromVector(self.get_cache_entry(self._measurement).Eval(context)[2])
+        output.SetFromVector(self._measurement_at(context)[2])
 
     def _calc_status(self, context, output):
-        output.SetAtIndex(0, float(self.get_cache_entry(self._measurement).Eval(context)[1]))
+        output.SetAtIndex(0, float(self._measurement_at(context)[1]))
 
     def _update(self, context, discrete_state):
-        pixels, status, _, _ = self.get_cache_entry(self._measurement).Eval(context)
+        pixels, status, _, _ = self._measurement_at(context)
         if status == Status.RUNNING:
             discrete_state.get_mutable_vector(0).SetFromVector(pixels.reshape(-1))
