@@ -243,3 +243,52 @@ def test_numpy_scalars_are_accepted_where_a_float_is(case1, tmp_path):
     validate(scenario)
     write_run(simulate(scenario), tmp_path)
     assert json.loads((tmp_path / "summary.json").read_text())["status"]
+
+
+def test_the_package_has_no_import_cycle():
+    """Imports point one way, lazy ones (inside functions) included: no module of the package
+    reaches itself again through the modules it imports."""
+    import ast
+    import pathlib
+
+    root = pathlib.Path(drake_ibvs.__file__).parent
+    modules = {}
+    for path in root.rglob("*.py"):
+        parts = path.relative_to(root.parent).with_suffix("").parts
+        modules[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    imports = {}
+    for name, path in modules.items():
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                targets = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            else:
+                continue
+            for target in targets:
+                while target and target not in modules:
+                    target = target.rpartition(".")[0]
+                if target and target != name:
+                    found.add(target)
+        imports[name] = found
+
+    def cycle_from(start):
+        path, seen = [start], set()
+
+        def walk(module):
+            for nxt in sorted(imports[module]):
+                if nxt == start:
+                    return [*path, start]
+                if nxt not in seen:
+                    seen.add(nxt)
+                    path.append(nxt)
+                    if found := walk(nxt):
+                        return found
+                    path.pop()
+            return None
+
+        return walk(start)
+
+    cycles = [" -> ".join(c) for c in map(cycle_from, sorted(imports)) if c]
+    assert cycles == []

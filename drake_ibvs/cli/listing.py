@@ -5,11 +5,11 @@ their descriptions) and ``completion`` (a bash or zsh script generated from the 
 
 def cmd_completion(args, console, session):
     from drake_ibvs import completion
-    from drake_ibvs.cli.parser import make_parser  # here: the parser imports this module
     from drake_ibvs.paths import SCENARIOS_DIR
 
     names = [p.name.removesuffix(".scenario.yaml") for p in SCENARIOS_DIR.glob("*.scenario.yaml")]
-    console._print(completion.SHELLS[args.shell](make_parser(), names).rstrip("\n"))
+    # args.parser: the parser that read this command line (``parser.make_parser``).
+    console._print(completion.SHELLS[args.shell](args.parser, names).rstrip("\n"))
 
 
 def cmd_scenarios(args, console, session):

@@ -376,7 +376,7 @@ def make_parser():
         help='print a shell completion script: eval "$(drake-ibvs completion bash)"',
     )
     p.add_argument("shell", choices=["bash", "zsh"], help="the shell")
-    p.set_defaults(func=cmd_completion)
+    p.set_defaults(func=cmd_completion, parser=parser)  # the script is generated from it
 
     p = sub.add_parser("scenarios", parents=[common], help="list the built-in scenarios")
     _add_json_argument(p)

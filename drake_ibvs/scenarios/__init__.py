@@ -26,18 +26,21 @@ read as Drake's loader reads them (``16e-3`` is 0.016).
 The package, in the order its modules import each other:
 
 - ``messages``: how an error names its field and quotes a value.
-- ``schema``: the typed sections (``Scenario`` and its ``*Config`` dataclasses), each field's unit
-  and range in its comment.
-- ``validation``: ``validate``, the ranges (``RANGES``) and the caps (``LIMITS``).
+- ``schema``: the typed sections (the ``*Config`` dataclasses), each field's unit and range in its
+  comment.
+- ``validation``: the checks of every value, the ranges (``RANGES``) and the caps (``LIMITS``).
 - ``precheck``: the YAML as Drake's loader reads it, checked before the typed load.
-- ``loading``: ``load_scenario``, ``parse_scenario``, ``builtin_scenarios``, and the overrides of
-  ``Scenario.with_overrides``.
+- ``overrides``: one dotted field set to a Python value or YAML text (``--set``).
+- ``scenario``: ``Scenario`` (the sections together, what the loop derives from them,
+  ``with_overrides``) and ``validate``.
+- ``loading``: ``load_scenario``, ``parse_scenario``, ``builtin_scenarios``.
 
 The names below are the package's API (import them from ``drake_ibvs.scenarios``).
 """
 
 from drake_ibvs.errors import ScenarioError as ScenarioError  # re-exported
 from drake_ibvs.scenarios.loading import builtin_scenarios, load_scenario, parse_scenario
+from drake_ibvs.scenarios.scenario import Scenario, validate
 from drake_ibvs.scenarios.schema import (
     ARM_LAWS,
     GAIN_ARGUMENTS,
@@ -50,7 +53,6 @@ from drake_ibvs.scenarios.schema import (
     ExtractionConfig,
     MeasurementConfig,
     ScaraConfig,
-    Scenario,
     SensorConfig,
     TargetConfig,
 )
@@ -60,7 +62,6 @@ from drake_ibvs.scenarios.validation import (
     MAX_POINTS,
     RANGES,
     Limits,
-    validate,
 )
 
 # The names this package defines, in the order of the documentation (the order of the source

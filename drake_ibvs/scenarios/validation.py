@@ -1,8 +1,9 @@
 """Validation: every value of a scenario checked before anything is built.
 
-``validate`` checks the types (a hand-built ``Scenario`` may hold anything), every number finite
-and in its range (``RANGES``), the enumerations, the geometry at the goal, and the work asked for
-(``Limits``), section by section, and raises a ``ScenarioError`` naming the first offending field.
+``scenario.validate`` runs these checks: ``_check_object`` the types (a hand-built ``Scenario``
+may hold anything), then ``check_values`` every number finite and in its range (``RANGES``), the
+enumerations, the geometry at the goal, and the work asked for (``Limits``), section by section;
+each raises a ``ScenarioError`` naming the first offending field.
 """
 
 import dataclasses
@@ -24,7 +25,6 @@ from drake_ibvs.scenarios.schema import (
     AdaptiveGainConfig,
     CameraConfig,
     ControllerConfig,
-    Scenario,
     _optional_inner,
 )
 
@@ -228,15 +228,11 @@ def _enum(value, allowed, field):
     )
 
 
-def validate(scenario: Scenario, *, max_steps: int | None = None) -> None:
-    """Checks every value; raises ``ScenarioError`` naming the first offending field.
-
-    Types first (a hand-built ``Scenario`` may hold anything), then every number finite and in
+def check_values(scenario, max_steps: int | None = None) -> None:
+    """Every value of a scenario whose types ``_check_object`` passed: every number finite and in
     its range (``RANGES``), the enumerations, the geometry at the goal, and the work asked for
-    (``Limits``; ``max_steps`` overrides ``LIMITS.max_steps``). Nothing is built before.
-    """
-    _require(isinstance(scenario, Scenario), "scenario", "must be a Scenario")
-    _check_object(scenario, Scenario, "")
+    (``Limits``; ``max_steps`` overrides ``LIMITS.max_steps``). Raises ``ScenarioError`` naming
+    the first offending field."""
     _validate_text(scenario)
     _validate_camera(scenario.camera)
     _validate_target(scenario)
@@ -250,7 +246,7 @@ def validate(scenario: Scenario, *, max_steps: int | None = None) -> None:
     _number(scenario.divergence_ratio, "divergence_ratio", open_low=True)
 
 
-def _validate_text(scenario: Scenario) -> None:
+def _validate_text(scenario) -> None:
     """``name`` (it names the output folder) and ``description``."""
     _require(
         _NAME.fullmatch(scenario.name) is not None,
@@ -294,7 +290,7 @@ def _validate_camera(cam: CameraConfig) -> None:
             )
 
 
-def _validate_target(scenario: Scenario) -> None:
+def _validate_target(scenario) -> None:
     """``target``: 3 to ``MAX_POINTS`` points in range, not all on one line; the disc radius."""
     points = scenario.target.points
     _require(len(points) >= 3, "target.points", f"need at least 3 points (got {len(points)})")
@@ -323,7 +319,7 @@ def _validate_target(scenario: Scenario) -> None:
     _number(scenario.target.disc_radius, "target.disc_radius")
 
 
-def _validate_goal(scenario: Scenario) -> None:
+def _validate_goal(scenario) -> None:
     """Every pose, then the target at the goal: in front of the camera and, with a sensor, inside
     both images."""
     for field, transform in (
@@ -408,7 +404,7 @@ def _validate_adaptive_gain(adaptive: AdaptiveGainConfig, period: float) -> None
     _enum(adaptive.argument, GAIN_ARGUMENTS, f"{field}.argument")
 
 
-def _validate_robot(scenario: Scenario) -> None:
+def _validate_robot(scenario) -> None:
     """``robot``, the head the controllers assume (``calibration``), and the SCARA's section (a
     head mounting error only with a SCARA)."""
     _enum(scenario.robot, ROBOTS, "robot")
@@ -426,7 +422,7 @@ def _validate_robot(scenario: Scenario) -> None:
         )
 
 
-def _validate_scara(scenario: Scenario) -> None:
+def _validate_scara(scenario) -> None:
     from drake_ibvs.systems import scara  # the robot's model, loaded only for SCARA scenarios
 
     config = scenario.scara
@@ -473,7 +469,7 @@ def _validate_scara(scenario: Scenario) -> None:
     )
 
 
-def _validate_vision(scenario: Scenario) -> None:
+def _validate_vision(scenario) -> None:
     """``vision``, and the extraction's settings for rendered images (which need a sensor)."""
     _enum(scenario.vision, VISIONS, "vision")
     if scenario.vision_kind is Vision.RENDERED:
@@ -489,7 +485,7 @@ def _validate_vision(scenario: Scenario) -> None:
         _number(ext.epipolar_tolerance, "extraction.epipolar_tolerance")
 
 
-def _validate_measurement(scenario: Scenario) -> None:
+def _validate_measurement(scenario) -> None:
     m = scenario.measurement
     _number(m.noise_std, "measurement.noise_std")
     _number(m.pixel_noise_std, "measurement.pixel_noise_std")
@@ -506,7 +502,7 @@ def _validate_measurement(scenario: Scenario) -> None:
         )
 
 
-def _validate_duration(scenario: Scenario, max_steps: int | None) -> None:
+def _validate_duration(scenario, max_steps: int | None) -> None:
     duration = _number(scenario.duration, "duration")
     period = float(scenario.controller.period)
     _require(
