@@ -399,7 +399,14 @@ def stability_findings(
     samples_6d_noisy: int | None = None,
     certify_budget_s: float | None = None,
 ) -> AnalysisFindings:
-    """Runs the whole analysis and draws its figures in ``out_dir``; returns the findings."""
+    """Runs the whole analysis and draws its figures in ``out_dir``; returns the findings.
+
+    ``samples_6d``: feasible starts per Jacobian and image of the 6-D basin study (default 10^5;
+    10^3 with ``quick``); ``samples_6d_noisy``: feasible starts per law of the noisy 6-D study
+    (default 10^4; 200 with ``quick``); ``figure_format``: png, svg or pdf; ``certify_budget_s``:
+    the search budget of each certificate (default 120 s; with ``quick``, 2000 boxes under a 600 s
+    cap).
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
@@ -468,37 +475,12 @@ def stability_findings(
     return findings
 
 
-def analyse(
-    out_dir: Path,
-    grid: int = 13,
-    samples: int = 200,
-    workers=None,
-    quick=False,
-    progress=print,
-    samples_6d: int | None = None,
-    figure_format: str = "png",
-    samples_6d_noisy: int | None = None,
-    certify_budget_s: float | None = None,
-) -> dict:
-    """Runs the whole analysis; writes figures, ``report.md`` and ``analysis.json``; returns
-    ``analysis.json``'s content. ``samples_6d``: feasible starts per Jacobian and image of the
-    6-D basin study (default 10^5; 10^3 with ``quick``); ``samples_6d_noisy``: feasible starts
-    per law of the noisy 6-D study (default 10^4; 200 with ``quick``); ``figure_format``: png,
-    svg or pdf; ``certify_budget_s``: the search budget of each certificate (default 120 s; with
-    ``quick``, 2000 boxes under a 600 s cap)."""
+def analyse(out_dir: Path, **options) -> dict:
+    """Runs the whole analysis (``stability_findings``, whose keywords ``options`` are); writes
+    its figures, ``report.md`` and ``analysis.json`` in ``out_dir``; returns ``analysis.json``'s
+    content."""
     out_dir = Path(out_dir)
-    findings = stability_findings(
-        out_dir,
-        grid,
-        samples,
-        workers,
-        quick,
-        progress,
-        samples_6d,
-        figure_format,
-        samples_6d_noisy,
-        certify_budget_s,
-    )
+    findings = stability_findings(out_dir, **options)
     data = findings.to_dict()
     (out_dir / "analysis.json").write_text(json.dumps(data, indent=2) + "\n")
     (out_dir / "report.md").write_text(render_markdown(findings))
