@@ -17,6 +17,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 DRAKE_IBVS_FILES = (".drake-ibvs.lock", ".drake-ibvs.json")
 
@@ -261,3 +263,26 @@ def killing_chunk(scenario_yaml, X_errs, seeds=None):
         else:
             os.kill(os.getpid(), signal.SIGKILL)
     return basins.run_chunk(scenario_yaml, X_errs, seeds)
+
+
+# ---- file systems ---------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def tmpfs(directory, size="1m"):
+    """A tmpfs of ``size`` mounted on ``directory`` (a full or read-only disk; root only),
+    unmounted (lazily: a killed command may still hold it) afterwards."""
+    if not hasattr(os, "geteuid") or os.geteuid() != 0:
+        pytest.skip("a tmpfs mount needs root")
+    directory.mkdir()
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(directory)],
+        capture_output=True,
+        text=True,
+    )
+    if done.returncode != 0:
+        pytest.skip(f"mounting a tmpfs is not permitted here: {done.stderr.strip()}")
+    try:
+        yield directory
+    finally:
+        subprocess.run(["umount", "-l", str(directory)], check=True)

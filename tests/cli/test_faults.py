@@ -13,7 +13,6 @@ systems and nested folders are in tests/files/test_output_folders.py; the pool's
 SIGKILL and Dask in tests/stability/test_interrupts.py.
 """
 
-import contextlib
 import json
 import os
 import random
@@ -34,30 +33,12 @@ from faultlib import (
     leftovers,
     slowness,
     tally_text,
+    tmpfs,
     visible,
     wait_for,
 )
 
 REPOSITORY = Path(__file__).resolve().parents[2]
-
-
-@contextlib.contextmanager
-def small_tmpfs(directory: Path, size="200k"):
-    """A tmpfs of ``size`` mounted on ``directory`` (root only), unmounted afterwards."""
-    if not hasattr(os, "geteuid") or os.geteuid() != 0:
-        pytest.skip("a full disk needs a tmpfs mount, which needs root")
-    directory.mkdir()
-    mounted = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(directory)],
-        capture_output=True,
-        text=True,
-    )
-    if mounted.returncode != 0:
-        pytest.skip(f"mounting a tmpfs is not permitted here: {mounted.stderr.strip()}")
-    try:
-        yield directory
-    finally:
-        subprocess.run(["umount", str(directory)], check=True)
 
 
 def run_cli(*args, cwd):
@@ -79,7 +60,7 @@ def run_cli(*args, cwd):
 def test_a_full_disk_exits_1_in_one_line_and_leaves_no_cut_file(tmp_path, size):
     """The run's files do not fit: exit 1 with one line naming the file, no summary.json (the
     completion marker), no temporary file left, and every file under its real name complete."""
-    with small_tmpfs(tmp_path / "disk", size) as disk:
+    with tmpfs(tmp_path / "disk", size) as disk:
         out = disk / "run"
         done = run_cli("simulate", "paper-case2", "--out", str(out), cwd=tmp_path)
         assert done.returncode == 1, done.stderr
@@ -109,7 +90,7 @@ def test_a_full_disk_exits_1_in_one_line_and_leaves_no_cut_file(tmp_path, size):
 @pytest.mark.slow
 def test_the_same_run_completes_where_there_is_room(tmp_path):
     """The control: the same command into a roomy folder exits 0 and writes the summary."""
-    with small_tmpfs(tmp_path / "disk", "8m") as disk:
+    with tmpfs(tmp_path / "disk", "8m") as disk:
         done = run_cli("simulate", "paper-case2", "--out", str(disk / "run"), cwd=tmp_path)
         assert done.returncode == 0, done.stderr
         names = {p.name for p in (disk / "run").iterdir()}

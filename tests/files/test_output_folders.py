@@ -8,7 +8,6 @@ that the cases stay fast (one case runs two real commands side by side); the sig
 tests/cli/test_faults.py.
 """
 
-import contextlib
 import errno
 import faulthandler
 import json
@@ -17,7 +16,7 @@ import subprocess
 import sys
 
 import pytest
-from faultlib import fault_case, leftovers, snapshot, tally_text, visible
+from faultlib import fault_case, leftovers, snapshot, tally_text, tmpfs, visible
 
 from drake_ibvs import files
 from drake_ibvs.cli import main
@@ -282,25 +281,6 @@ def test_an_output_folder_that_is_a_file_exits_2(tmp_path, capsys):
 
 
 # ---- read-only and full file systems ------------------------------------------------------------
-
-
-@contextlib.contextmanager
-def tmpfs(directory, size="1m"):
-    """A tmpfs of ``size`` on ``directory`` (root only), unmounted afterwards."""
-    if not hasattr(os, "geteuid") or os.geteuid() != 0:
-        pytest.skip("a tmpfs mount needs root")
-    directory.mkdir()
-    done = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(directory)],
-        capture_output=True,
-        text=True,
-    )
-    if done.returncode != 0:
-        pytest.skip(f"mounting a tmpfs is not permitted here: {done.stderr.strip()}")
-    try:
-        yield directory
-    finally:
-        subprocess.run(["umount", "-l", str(directory)], check=True)
 
 
 def remount(directory, mode):
