@@ -25,6 +25,7 @@ from drake_ibvs.simulation import simulate_batch
 from drake_ibvs.systems.controller import AdaptiveGain, IbvsController_
 
 VISP = {"at_zero": 4.0, "at_infinity": 0.4, "slope_at_zero": 30.0}
+KINDS = ["stereo", "mono_desired", "mono_current", "mono_mean", "mono_estimated"]
 
 
 @settings(max_examples=60, deadline=None)
@@ -101,11 +102,41 @@ def visp_value(x, at_zero, at_infinity, slope_at_zero):
     return a * math.exp(-b * x) + at_infinity
 
 
+def point_velocity_rows(p):
+    """d p / d (v, w) (3 x 6) of a point p fixed in the world seen from a frame moving with the
+    body twist (v, w): p' = -v - w x p."""
+    X, Y, Z = p
+    return np.array([
+        [-1.0, 0.0, 0.0, 0.0, -Z, Y],
+        [0.0, -1.0, 0.0, Z, 0.0, -X],
+        [0.0, 0.0, -1.0, -Y, X, 0.0],
+    ])  # fmt: skip
+
+
+def stereo_interaction_matrix(s, f, d):
+    """The exact stereo Jacobian (4n x 6) written from its definition, not from the package's
+    entries: each point triangulated from its disparity (Z = f d / (Lx - Rx), X from the mean of
+    Lx and Rx, Y from Ly), and each image coordinate u = f num / Z (num = X + d/2, X - d/2, Y, Y
+    for Lx, Rx, Ly, Ry) differentiated along p' (``point_velocity_rows``), with the measured
+    coordinate itself in the perspective term: du = (f dnum - u dZ) / Z."""
+    rows = []
+    for Lx, Rx, Ly, Ry in np.asarray(s, dtype=float).reshape(-1, 4):
+        Z = f * d / (Lx - Rx)
+        p = np.array([0.5 * (Lx + Rx) * Z / f, Ly * Z / f, Z])
+        dX, dY, dZ = point_velocity_rows(p)
+        rows += [
+            (f * numerator - u * dZ) / Z
+            for u, numerator in ((Lx, dX), (Rx, dX), (Ly, dY), (Ry, dY))
+        ]
+    return np.array(rows)
+
+
 def visp_control_law(kind, s, s_desired, Z, Z_desired, f, d=None, gain=VISP):
     """v = -lambda(e1) e1 for features s (stereo: the exact stereo Jacobian over f, the one image
-    Jacobian ViSP has no class for, in the same normalised units)."""
+    Jacobian ViSP has no class for, in the same normalised units; mono_estimated: ViSP's CURRENT,
+    the estimated depths being exact without noise)."""
     if kind == "stereo":
-        L = geometry.stereo_image_jacobian(np.asarray(s), f, d) / f
+        L = stereo_interaction_matrix(s, f, d) / f
     else:
         L_current = visp_interaction_matrix(s, Z, f)
         L_desired = visp_interaction_matrix(s_desired, Z_desired, f)
@@ -128,7 +159,7 @@ def random_state(kind, rng, nf, n, scale):
     return s_desired, s_desired + rng.normal(0, scale, nf), rng.uniform(0.4, 0.6, n)
 
 
-@pytest.mark.parametrize("kind", ["stereo", "mono_desired", "mono_current", "mono_mean"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_the_law_is_visps_control_law(kind):
     """One step of the law: the twist ViSP computes, with lambda at ||J^+ e||_inf (the default
     ``argument: twist``), for errors from round-off to the exponential's scale."""
@@ -146,7 +177,7 @@ def test_the_law_is_visps_control_law(kind):
         np.testing.assert_allclose(V, expected, rtol=1e-9, atol=1e-15 * np.max(np.abs(expected)))
 
 
-@pytest.mark.parametrize("kind", ["stereo", "mono_desired", "mono_current", "mono_mean"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_the_image_error_argument_is_the_constant_law_at_lambda_of_the_image_error(kind):
     """``argument: image_error``: lambda at ||s - s*||_inf / f (the documented alternative)."""
     scenario = load_scenario("paper-case2").with_jacobian(kind)
@@ -208,20 +239,24 @@ def visp_free_camera_run(scenario, steps):
     return np.array(positions), np.array(norms)
 
 
-@pytest.mark.parametrize("kind", ["stereo", "mono_desired", "mono_current", "mono_mean"])
-def test_a_whole_run_is_visps(kind):
-    """A case-2-like start (the issue's): the camera path and the time to 1e-6 of the initial
-    error from the ViSP transcription, and the package's run on them (to 1e-9 m)."""
+@pytest.mark.parametrize("start", ["issue", "paper"])
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_whole_run_is_visps(kind, start):
+    """The issue's case-2-like start and the paper's case 2 itself (where the Jacobian choices
+    reach 1e-6 of the initial error at different times, 4.65 to 4.85 s): the camera path and the
+    time to 1e-6 of the initial error from the ViSP transcription, and the package's run on them
+    (to 1e-9 m)."""
     from pydrake.math import RigidTransform, RollPitchYaw
 
     scenario = (
         load_scenario("paper-case2")
         .with_jacobian(kind)
         .with_overrides({"controller.adaptive_gain": VISP, "duration": 8.0})
-        .with_initial_error(
+    )
+    if start == "issue":
+        scenario = scenario.with_initial_error(
             RigidTransform(RollPitchYaw(np.radians([10.0, 10.0, 15.0])), [-0.1, -0.1, -0.3])
         )
-    )
     steps = 160
     positions, norms = visp_free_camera_run(scenario, steps)
     run = simulate(scenario)
