@@ -52,9 +52,22 @@ def main(argv=None) -> int:
         # The command handled the signal and cleaned up. Exit now, with its status: CPython
         # would otherwise end a process in which a KeyboardInterrupt once left code run by an
         # extension (pybind11's exec, in Drake's imports) by killing itself with SIGINT.
+        _release_multiprocessing()
         _flush()
         os._exit(code)
     return code
+
+
+def _release_multiprocessing() -> None:
+    """Runs multiprocessing's own exit clean-up, which ``os._exit`` skips: the pool's semaphores
+    (its queues' locks, the workers' shared slots) are unlinked and unregistered, so that the
+    resource tracker has nothing to warn about after the command's one line."""
+    if "multiprocessing.util" not in sys.modules:
+        return
+    try:
+        sys.modules["multiprocessing.util"]._exit_function()
+    except Exception:  # a clean-up that failed leaves the tracker to unlink what is left
+        pass
 
 
 def _flush() -> None:
