@@ -48,6 +48,7 @@ from drake_ibvs.conventions import Status
 from drake_ibvs.laws import arm
 from drake_ibvs.laws.holds import joint_step
 from drake_ibvs.laws.ibvs import IbvsLaw
+from drake_ibvs.laws.supervision import first_failure
 from drake_ibvs.laws.view import ViewRule
 from drake_ibvs.stability.certify_interval import Interval
 from drake_ibvs.stability.certify_linalg import matvec, value
@@ -392,7 +393,7 @@ class FloatScaraStep:
             self.arm_law, head_jacobians(q), V, q, self.limits, self.period, self.rank_tolerance
         )
         inside = np.all((q >= self.limits.lower) & (q <= self.limits.upper), axis=1)
-        status = np.where(status != 0.0, status, arm_status)
+        status = first_failure([status, arm_status])
         limited = ~inside | np.any(flags != 0.0, axis=1)
         status = np.where((status == 0.0) & limited, float(Status.JOINT_LIMIT), status)
         q_next = joint_step(q, None, qdot, self.period, 0.0)
