@@ -55,6 +55,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from drake_ibvs import geometry
 from drake_ibvs.conventions import ArmLaw, Robot, Vision
 from drake_ibvs.laws.arm import SCARA_TWIST_SELECTION
+from drake_ibvs.laws.view import ViewRule
 from drake_ibvs.loop_robots import ROBOT_BLOCKS
 from drake_ibvs.outcome import (
     convergence_threshold,
@@ -370,18 +371,12 @@ def build_loop(
 
 def _add_camera(builder, scenario: Scenario, X_WO, batch: _Batch):
     """The geometric camera, with the true calibration (the law assumes the scenario's)."""
-    cam = scenario.camera
-    stereo = scenario.jacobian_kind.is_stereo
+    view = ViewRule.of(scenario)
     p_WP = X_WO.multiply(scenario.p_OP.T).T
     return builder.AddNamedSystem(
-        "stereo_camera" if stereo else "mono_camera",
+        "stereo_camera" if view.is_stereo else "mono_camera",
         GeometricCamera_[float](
-            p_WP,
-            cam.focal_length,
-            cam.baseline if stereo else None,
-            scenario.image_sensor,
-            cam.min_depth,
-            batch.size,
+            p_WP, view.focal_length, view.baseline, view.sensor, view.min_depth, batch.size
         ),
     )
 

@@ -42,6 +42,16 @@ class ViewRule:
     sensor: object
     min_depth: float
 
+    @classmethod
+    def of(cls, scenario, stereo: bool | None = None) -> "ViewRule":
+        """The true camera's rule of a ``Scenario`` (its camera section and sensor): the baseline
+        only for a stereo head (default: the scenario's Jacobian kind says which)."""
+        cam = scenario.camera
+        if stereo is None:
+            stereo = scenario.jacobian_kind.is_stereo
+        baseline = float(cam.baseline) if stereo else None
+        return cls(float(cam.focal_length), baseline, scenario.image_sensor, float(cam.min_depth))
+
     @property
     def is_stereo(self) -> bool:
         return self.baseline is not None

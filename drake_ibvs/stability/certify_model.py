@@ -418,12 +418,8 @@ class FloatStep:
     def __init__(self, scenario):
         from drake_ibvs.loop import controller_parameters
 
-        cam = scenario.camera
         self.scenario = scenario
-        stereo = scenario.jacobian_kind.is_stereo
-        self.view = ViewRule(
-            cam.focal_length, cam.baseline if stereo else None, scenario.image_sensor, cam.min_depth
-        )
+        self.view = ViewRule.of(scenario)
         self.p_CsP = scenario.X_CO_desired.multiply(scenario.p_OP.T).T  # (n, 3)
         self.s_desired = self.view.project(self.p_CsP[None])[0]
         self.law = IbvsLaw(controller_parameters(scenario))

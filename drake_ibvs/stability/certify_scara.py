@@ -362,11 +362,7 @@ class FloatScaraStep:
     def __init__(self, scenario):
         from drake_ibvs.loop import controller_parameters
 
-        cam = scenario.camera
-        stereo = scenario.jacobian_kind.is_stereo
-        self.view = ViewRule(
-            cam.focal_length, cam.baseline if stereo else None, scenario.image_sensor, cam.min_depth
-        )
+        self.view = ViewRule.of(scenario)
         p_CsP = scenario.X_CO_desired.multiply(scenario.p_OP.T).T
         self.s_desired = self.view.project(p_CsP[None])[0]  # the loop's ``desired_features``
         self.law = IbvsLaw(controller_parameters(scenario))
