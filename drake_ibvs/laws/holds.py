@@ -11,6 +11,7 @@ and the kinematic SCARA's ideal servo integrates its joint command the same way,
 
 With tau = 0 there is no held command; with tau = T the new command waits for the next period
 (no exp(0) round-off). A sample that is not ``moving`` (its loop has stopped) keeps its state.
+``held_step`` is one period of either plant: the step, and the command it holds next.
 """
 
 import numpy as np
@@ -70,3 +71,14 @@ def joint_step(q, qdot_previous, qdot, period, latency, moving=None):
     if moving is None or np.all(moving):
         return q_next
     return np.where(np.asarray(moving)[:, None], q_next, q)
+
+
+def held_step(step, x, held, command, period, latency, status=None):
+    """One period of a plant that holds its command: ``(x[k+1], held[k+1])`` of the states x
+    (B, w) under ``step`` (``pose_step`` or ``joint_step``), the held command ``held`` (B, m;
+    None when tau = 0) and the new ``command`` (B, m), which is the one held next (None when
+    tau = 0: nothing is held). A sample whose ``status`` (B; None: every sample runs) is not 0
+    has stopped: it keeps its state (its command is held all the same)."""
+    moving = None if status is None else np.asarray(status) == 0
+    x_next = step(x, held, command, period, latency, moving)
+    return x_next, (None if latency == 0.0 else command)

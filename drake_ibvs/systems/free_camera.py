@@ -5,7 +5,7 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from drake_ibvs.laws.holds import check_latency, pose_step
+from drake_ibvs.laws.holds import check_latency, held_step, pose_step
 from drake_ibvs.systems.ports import from_batch, to_batch
 
 __all__ = ["FreeCamera", "FreeCamera_", "check_latency"]
@@ -69,15 +69,17 @@ def FreeCamera_(T):
             )  # fmt: skip
 
         def _update(self, context, discrete_state):
-            x = to_batch(context.get_discrete_state(0).CopyToVector(), 7)
-            twist = self._camera_twist.Eval(context)
             V_previous = None
             if self.latency > 0.0:
                 V_previous = to_batch(context.get_discrete_state(1).CopyToVector(), 6)
-                discrete_state.get_mutable_vector(1).SetFromVector(twist)
-            moving = None if self._status is None else np.asarray(self._status.Eval(context)) == 0
-            x = pose_step(x, V_previous, to_batch(twist, 6), self.period, self.latency, moving)
+            x, V_held = held_step(
+                pose_step, to_batch(context.get_discrete_state(0).CopyToVector(), 7), V_previous,
+                to_batch(self._camera_twist.Eval(context), 6), self.period, self.latency,
+                None if self._status is None else self._status.Eval(context),
+            )  # fmt: skip
             discrete_state.get_mutable_vector(0).SetFromVector(from_batch(x))
+            if V_held is not None:
+                discrete_state.get_mutable_vector(1).SetFromVector(from_batch(V_held))
 
     return Impl
 

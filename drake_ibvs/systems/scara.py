@@ -16,7 +16,7 @@ from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
 from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from drake_ibvs.laws.holds import check_latency, joint_step
+from drake_ibvs.laws.holds import check_latency, held_step, joint_step
 from drake_ibvs.paths import MODELS_DIR, make_parser
 from drake_ibvs.systems.ports import from_batch, to_batch
 
@@ -298,15 +298,17 @@ def JointIntegrator_(T):
 
         def _update(self, context, discrete_state):
             n = NUM_JOINTS
-            q = to_batch(context.get_discrete_state(0).CopyToVector(), n)
-            command = self._command.Eval(context)
             previous = None
             if self.latency > 0.0:
                 previous = to_batch(context.get_discrete_state(1).CopyToVector(), n)
-                discrete_state.get_mutable_vector(1).SetFromVector(command)
-            moving = None if self._status is None else np.asarray(self._status.Eval(context)) == 0
-            q = joint_step(q, previous, to_batch(command, n), self.period, self.latency, moving)
+            q, held = held_step(
+                joint_step, to_batch(context.get_discrete_state(0).CopyToVector(), n), previous,
+                to_batch(self._command.Eval(context), n), self.period, self.latency,
+                None if self._status is None else self._status.Eval(context),
+            )  # fmt: skip
             discrete_state.get_mutable_vector(0).SetFromVector(from_batch(q))
+            if held is not None:
+                discrete_state.get_mutable_vector(1).SetFromVector(from_batch(held))
 
     return Impl
 
