@@ -12,8 +12,8 @@ import math
 import numpy as np
 
 from drake_ibvs.conventions import Status, Vision
+from drake_ibvs.laws.measurement import MeasurementModel
 from drake_ibvs.scenarios import Scenario
-from drake_ibvs.systems.feature_extraction import MeasurementModel
 
 # An image error norm this small is round-off (m on the image plane; 1e-7 pixel at 10 um).
 ROUND_OFF_FLOOR = 1e-12

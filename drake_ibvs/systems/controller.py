@@ -2,7 +2,7 @@
 
 The law, its Jacobian choices and its parameters are ``laws.ibvs``'s (re-exported here:
 ``IbvsParameters``, ``AdaptiveGain``); this system reads its ports, calls the law for its B
-samples, and holds the command on a dropped frame.
+samples, and on a dropped frame applies ``laws.measurement.held_twist``.
 """
 
 import numpy as np
@@ -10,9 +10,9 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.laws.ibvs import AdaptiveGain, IbvsLaw, IbvsParameters, infinity_norm
+from drake_ibvs.laws.measurement import held_twist
 from drake_ibvs.systems.cache import declare_cache_entry
 from drake_ibvs.systems.ports import from_batch, to_batch
 
@@ -183,15 +183,10 @@ def IbvsController_(T):
             V, status = self.evaluate_command(context)
             if self._frame_dropped is None:
                 return V, status
-            dropped = np.asarray(self._frame_dropped.Eval(context)) != 0.0
-            if not np.any(dropped):
-                return V, status
-            # A dropped frame holds the previous twist, unless the camera's status (of the true
-            # state, passed on by the extractor) is a failure: the sample stops with it.
-            upstream = np.asarray(geometry.values(self._feature_status.Eval(context))) != 0.0
-            hold = dropped & ~upstream
-            held = to_batch(context.get_discrete_state(self._previous_twist).CopyToVector(), 6)
-            return np.where(hold[:, None], held, V), np.where(hold, 0.0 * status, status)
+            return held_twist(
+                V, status, self._frame_dropped.Eval(context), self._feature_status.Eval(context),
+                to_batch(context.get_discrete_state(self._previous_twist).CopyToVector(), 6),
+            )  # fmt: skip
 
         def _remember_twist(self, context, discrete_state):
             discrete_state.get_mutable_vector(self._previous_twist).SetFromVector(
