@@ -13,13 +13,13 @@ import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_ibvs.conventions import Status
+from drake_ibvs.laws.measurement import DRAW_BLOCK
 from drake_ibvs.scenarios import MeasurementConfig, load_scenario
 from drake_ibvs.simulation import simulate, simulate_batch
 from drake_ibvs.stability.basins import run_sweep
 from drake_ibvs.stability.noisy_basins import feasible_starts, noisy_basin_study_6d
 from drake_ibvs.stability.sweep_result import wilson_interval
 from drake_ibvs.stability.sweep_spec import SweepSpec
-from drake_ibvs.systems.feature_extraction import DRAW_BLOCK
 
 
 def noisy(scenario, noise_std=1e-5, seed=3, **fields):
