@@ -8,6 +8,8 @@ sample whose smallest depth is below ``camera.min_depth``, and a start there is
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from pydrake.math import RigidTransform
 
 from drake_ibvs import geometry
@@ -54,3 +56,42 @@ def test_dropped_frames_hide_no_failure_of_the_true_state(case1):
     batch = simulate_batch(scenario, [start, start])
     assert batch.statuses == [Status.POINT_BEHIND_CAMERA] * 2
     assert batch.steps.tolist() == [run.steps] * 2
+
+
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    kind=st.sampled_from(["stereo", "mono_desired", "mono_current", "mono_mean", "mono_estimated"]),
+    point=st.integers(0, 3),
+    depth=st.one_of(st.just(0.0), st.just(-0.0), st.floats(-0.5, -1e-12), st.floats(1e-12, 0.01)),
+    lateral=st.tuples(st.floats(-0.05, 0.05), st.floats(-0.05, 0.05)),
+)
+def test_a_degenerate_start_is_infeasible_with_finite_results_and_a_clean_stderr(
+    case1, capfd, kind, point, depth, lateral
+):
+    """The camera moved so that one point is at depth 0, behind the camera or nearer than
+    ``camera.min_depth``: ``infeasible_start`` with the reason, every logged value finite, and the
+    run's derived figures (the law's Jacobian condition) computed without a warning or a LAPACK
+    message on stderr."""
+    import warnings
+
+    from drake_ibvs.reporting import derived
+
+    scenario = case1.with_jacobian(kind)
+    p_CP = scenario.X_CO_desired.multiply(scenario.p_OP.T).T[point]
+    if depth >= scenario.camera.min_depth:
+        return
+    # The camera translated along its axis (and sideways) so that this point's depth is `depth`.
+    start = RigidTransform([lateral[0], lateral[1], p_CP[2] - depth])
+    capfd.readouterr()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        run = simulate(scenario.with_initial_error(start))
+        kappa = derived.jacobian_condition_numbers(run)
+    assert run.status is Status.INFEASIBLE_START and run.steps == 0, run.failure_reason
+    assert run.failure_reason
+    for values in (run.features, run.x_WC, run.twists):
+        assert np.all(np.isfinite(values))
+    assert kappa.shape == (1,)
+    assert capfd.readouterr().err == ""
