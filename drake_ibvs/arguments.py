@@ -1,8 +1,9 @@
 """The command line's numeric options, checked from one table (``RANGES``).
 
 ``drake-ibvs sweep``, ``analyse`` and ``certify`` check every count and factor here before any work (exit 2,
-one line naming the option); a script that passes the same values to the API can check them with
-``check`` (``check("workers", n)``), the same rule and the same message. Scenario values have
+one line naming the option); the API checks the same values from the same table
+(``SweepSpec``'s fields and ``run_sweep``'s ``workers`` and ``batch``, naming the keyword), and a
+script can call ``check`` (``check("workers", n)``) itself: the same rule and the same message. Scenario values have
 their own table, ``drake_ibvs.scenarios.RANGES``. Only the standard library is imported.
 """
 

@@ -24,7 +24,7 @@ import math
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from drake_ibvs import geometry
+from drake_ibvs import arguments, geometry
 from drake_ibvs.conventions import JacobianKind
 from drake_ibvs.scenarios import Scenario, SensorConfig
 from drake_ibvs.stability import disk_arrays
@@ -184,20 +184,27 @@ class SweepSpec:
 
 
 def _check_count(name: str, value, low: int, allow_none: bool = False):
-    """An integer argument (numpy integers too), or a ``TypeError`` / ``ValueError`` naming it."""
+    """An integer argument (numpy integers too), or a ``TypeError`` / ``ValueError`` naming it:
+    within ``arguments.RANGES[name]`` when the command line has the option (the same range and
+    message as ``--name``), else at least ``low``."""
     if value is None and allow_none:
         return None
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
         raise TypeError(f"{name} must be an integer (got {value!r})")
+    if name in arguments.RANGES:
+        return arguments.check(name, int(value), field=name)
     if value < low:
         raise ValueError(f"{name} must be at least {low} (got {value!r})")
     return int(value)
 
 
 def _check_positive(name: str, value) -> float:
-    """A finite positive number (numpy scalars too), or a ``TypeError`` / ``ValueError``."""
+    """A finite positive number (numpy scalars too), or a ``TypeError`` / ``ValueError``; within
+    ``arguments.RANGES[name]`` when the command line has the option."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
         raise TypeError(f"{name} must be a number (got {value!r})")
+    if name in arguments.RANGES:
+        return arguments.check(name, float(value), field=name)
     if not (math.isfinite(value) and value > 0):
         raise ValueError(f"{name} must be a finite positive number (got {value!r})")
     return float(value)

@@ -77,6 +77,32 @@ def test_a_chunk_that_kills_its_worker_twice_ends_the_sweep_naming_it(case2, kil
         no_worker_left()
 
 
+@pytest.mark.parametrize("name", ["grid", "samples", "seed", "focal_factor", "baseline_factor"])
+def test_the_api_checks_the_command_lines_ranges(name):
+    """``SweepSpec`` and ``run_sweep`` refuse what the command line refuses (``arguments.RANGES``:
+    the same range, the same message), and accept both ends."""
+    from drake_ibvs import arguments
+
+    low, high, kind, _ = arguments.RANGES[name]
+    for end in (low, high):
+        assert getattr(SweepSpec(slice="random", **{name: end}), name) == end
+    outside = high + 1 if kind is int else high * (1 + 1e-9)
+    with pytest.raises(arguments.ArgumentError) as error:
+        SweepSpec(slice="random", **{name: outside})
+    with pytest.raises(arguments.ArgumentError) as expected:
+        arguments.check(name, outside, field=name)
+    assert str(error.value) == str(expected.value)
+
+
+def test_run_sweep_checks_the_command_lines_worker_and_batch_ranges(case2):
+    from drake_ibvs import arguments
+
+    for name in ("workers", "batch"):
+        high = arguments.RANGES[name][1]
+        with pytest.raises(arguments.ArgumentError, match=name):
+            run_sweep(case2, SPEC, **{name: high + 1})
+
+
 def test_the_api_names_a_bad_argument(case2):
     with pytest.raises(TypeError, match="base"):
         run_sweep(None, SPEC)
