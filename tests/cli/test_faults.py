@@ -16,6 +16,7 @@ SIGKILL and Dask in tests/stability/test_interrupts.py.
 import json
 import os
 import random
+import re
 import signal
 import socket
 import subprocess
@@ -143,11 +144,16 @@ COMMANDS = {
         ],
         "analysis.json",
     ),  # fmt: skip
+    "certify": (
+        ["certify", "paper-case2", "--max-boxes", "300", "--check-samples", "20", "--grid", "3"],
+        "certificate.json",
+    ),
     "scenarios": (["scenarios"], None),
 }
 SIGNALS = {"SIGINT": signal.SIGINT, "SIGTERM": signal.SIGTERM, "SIGHUP": signal.SIGHUP}
 CODES = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGHUP: 129}
 SAVES_WHAT_FINISHED = ("sweep", "analyse")
+NOT_OURS = re.compile(r"Warning|warnings\.warn|leaked|Error|Exception|\*\* On entry")
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -184,6 +190,10 @@ def interrupt(tmp_path, command, signum, delay):
     assert_gone(children)
     assert not leftovers(tmp_path), leftovers(tmp_path)
     lines = process.tool_lines()
+    # No warning or error from a library or a child process besides the one line (the resource
+    # tracker's leaked-semaphore warning once followed it; LAPACK prints "** On entry ...").
+    others = [line for line in process.err.splitlines() if NOT_OURS.search(line)]
+    assert others == [], process.err
     if code == 0:  # the signal came after the command had finished
         assert lines == [], process.err
         if marker:
@@ -202,7 +212,7 @@ def interrupt(tmp_path, command, signum, delay):
     return code, process
 
 
-STARTUP = [(c, s) for i, c in enumerate(COMMANDS) for s in [list(SIGNALS)[i % 3]]]
+STARTUP = [(c, s) for c in COMMANDS for s in SIGNALS]
 
 
 @pytest.mark.parametrize("command, name", STARTUP, ids=[f"{c}-{s}" for c, s in STARTUP])
@@ -214,7 +224,8 @@ def test_a_signal_during_start_up_ends_the_command_in_one_line(tmp_path, command
         assert code == CODES[SIGNALS[name]] or command == "scenarios", process.err
 
 
-MOMENTS = [(c, list(SIGNALS)[(i + 1) % 3], seed) for i, c in enumerate(COMMANDS) for seed in (i,)]
+# Every command under every signal, each at its own seeded moment.
+MOMENTS = [(c, s, 3 * i + j) for i, c in enumerate(COMMANDS) for j, s in enumerate(SIGNALS)]
 
 
 @pytest.mark.slow

@@ -13,6 +13,7 @@ The tests poll for states (workers started, a chunk finished: the progress bar) 
 
 import json
 import os
+import re
 import signal
 import time
 
@@ -74,6 +75,8 @@ def one_interrupted_line(process, code, signum):
     name = signal.Signals(signum).name
     assert len(lines) == 1 and lines[0].startswith(f"drake-ibvs: interrupted ({name})"), lines
     assert "Traceback" not in process.err, process.err
+    # Nothing from a library or a child after the one line (the resource tracker's warning).
+    assert not re.search(r"Warning|leaked|Error|Exception", process.err), process.err
 
 
 @pytest.mark.slow
