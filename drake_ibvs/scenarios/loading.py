@@ -59,6 +59,14 @@ def _load_scenario(path: Path, name_or_path, max_steps) -> Scenario:
             "its package data (drake_ibvs/models); reinstall it (`pip install drake-ibvs` or a "
             "wheel, or `pip install -e .` in a clone)",
         )
+    # A FIFO, a socket or a device is never opened (a FIFO would block). A folder is not
+    # refused: one named like a built-in scenario (a run's output folder) leaves the name to it.
+    if path.exists() and not path.is_file() and not path.is_dir():
+        raise ScenarioError(
+            "scenario",
+            f"{_short(str(name_or_path))} is not a regular file (a scenario is a YAML file or a "
+            f"built-in name: {', '.join(builtin_scenarios())})",
+        )
     if not path.is_file():
         builtin = SCENARIOS_DIR / f"{name_or_path}.scenario.yaml"
         if not builtin.is_file():

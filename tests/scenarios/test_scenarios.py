@@ -442,3 +442,22 @@ def test_error_messages_show_a_few_items_of_a_value():
     assert field.startswith("camera.'a b") and len(field) == len("camera.") + 40
     assert _child("camera", "lens") == "camera.lens" and _child("", 3) == "3"
     assert _child("camera", None) == "camera.null"
+
+
+def test_a_fifo_as_the_scenario_is_refused_at_once_and_a_folder_leaves_the_name_builtin(
+    tmp_path, monkeypatch
+):
+    """A FIFO would block the read forever: refused as not a regular file. A folder named like a
+    built-in scenario (a run's output folder, in the working directory) does not hide it."""
+    import os
+
+    from drake_ibvs.scenarios import ScenarioError, load_scenario
+
+    fifo = tmp_path / "scenario.yaml"
+    os.mkfifo(fifo)
+    with pytest.raises(ScenarioError, match="not a regular file") as error:
+        load_scenario(fifo)
+    assert error.value.field == "scenario"
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "paper-case1").mkdir()
+    assert load_scenario("paper-case1").name == "paper-case1"
