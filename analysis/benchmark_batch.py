@@ -126,12 +126,15 @@ def time_two_processes(scenario: Scenario, X_errs: np.ndarray, allocator_tuning:
     }
 
 
-def time_sweep(scenario: Scenario, samples: int, batch: int, executor=None) -> dict:
-    """A whole random sweep (stereo, unbounded image) on the default executor or ``executor``."""
+def time_sweep(
+    scenario: Scenario, samples: int, batch: int, executor=None, kind: str = "stereo"
+) -> dict:
+    """A whole random sweep (one Jacobian choice, unbounded image) on the default executor or
+    ``executor``."""
     from drake_ibvs.stability.basins import run_sweep
     from drake_ibvs.stability.sweep_spec import SweepSpec
 
-    spec = SweepSpec(slice="random", samples=samples, jacobians=("stereo",), sensors=(False,))
+    spec = SweepSpec(slice="random", samples=samples, jacobians=(kind,), sensors=(False,))
     cpu_start = _cpu_seconds()
     result = run_sweep(scenario, spec, workers=2, executor=executor, batch=batch)
     return {
@@ -141,7 +144,7 @@ def time_sweep(scenario: Scenario, samples: int, batch: int, executor=None) -> d
         "runs_per_second": result.throughput,
         "us_per_trajectory_step": 1e6 * result.elapsed / max(result.trajectory_steps, 1),
         "cpu_s": _cpu_seconds() - cpu_start,
-        "fractions": result.fractions()["stereo"]["unbounded"],
+        "fractions": result.fractions()[kind]["unbounded"],
     }
 
 
@@ -183,6 +186,15 @@ VARIANTS = [
 ]
 
 
+# The whole sweeps' loops: (label, Jacobian choice, scenario overrides).
+SWEEP_VARIANTS = [
+    ("stereo", "stereo", {}),
+    ("stereo, noise 10 um", "stereo", {"measurement.noise_std": 1e-5}),
+    ("mono_estimated", "mono_estimated", {}),
+    ("mono_estimated, noise 10 um", "mono_estimated", {"measurement.noise_std": 1e-5}),
+]
+
+
 def variants(scenario: Scenario, size: int) -> None:
     """Microseconds per trajectory-step of the batched loop's variants at batch size ``size``, in
     this process. A run with a measurement model converges when its error stays at the noise
@@ -212,19 +224,26 @@ def sweeps(scenario: Scenario, quick: bool) -> None:
 
     batch = DEFAULT_BATCH
     print()
-    print(f"whole sweeps: {samples} random starts (6-D box), stereo, unbounded, batch {batch}")
-    print("| executor | elapsed s | runs/s | trajectory-steps | us per trajectory-step | CPU s |")
-    print("|---|---:|---:|---:|---:|---:|")
-    figures = time_sweep(scenario, samples, batch)
+    print(f"whole sweeps: {samples} random starts (6-D box), unbounded, batch {batch}")
     print(
-        f"| process pool, 2 workers (spawn; start included) | {figures['elapsed_s']:.1f}"
-        f" | {figures['runs_per_second']:.0f} | {figures['trajectory_steps']}"
-        f" | {figures['us_per_trajectory_step']:.2f} | {figures['cpu_s']:.1f} |"
+        "| executor | loop | elapsed s | runs/s | trajectory-steps | us per trajectory-step"
+        " | CPU s |"
     )
+    print("|---|---|---:|---:|---:|---:|---:|")
+    # Noisy runs converge when their error stays at the noise floor to the end: they run to the
+    # horizon, where noise-free ones stop at the tolerance (more trajectory-steps per run).
+    for label, kind, overrides in SWEEP_VARIANTS:
+        figures = time_sweep(scenario.with_overrides(overrides), samples, batch, kind=kind)
+        print(
+            f"| process pool, 2 workers (spawn; start included) | {label}"
+            f" | {figures['elapsed_s']:.1f} | {figures['runs_per_second']:.0f}"
+            f" | {figures['trajectory_steps']} | {figures['us_per_trajectory_step']:.2f}"
+            f" | {figures['cpu_s']:.1f} |"
+        )
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:
-        print("| Dask LocalCluster | not installed (pip install -e '.[distributed]') | | | | |")
+        print("| Dask LocalCluster | not installed (pip install -e '.[distributed]') | | | | | |")
     else:
         with (
             LocalCluster(
@@ -243,7 +262,7 @@ def sweeps(scenario: Scenario, quick: bool) -> None:
             figures = time_sweep(scenario, samples, batch, executor)
             cpu = sum(client.run(time.process_time).values()) - cpu_before
             print(
-                f"| Dask LocalCluster, 2 workers (warm) | {figures['elapsed_s']:.1f}"
+                f"| Dask LocalCluster, 2 workers (warm) | stereo | {figures['elapsed_s']:.1f}"
                 f" | {figures['runs_per_second']:.0f} | {figures['trajectory_steps']}"
                 f" | {figures['us_per_trajectory_step']:.2f} | {cpu:.1f} (workers) |"
             )
