@@ -284,7 +284,8 @@ def simulate_batch(
             *([("joint_positions", "joint_positions", 4)] if scenario.is_scara else []),
         ):
             data = logs[name].data().reshape(width, B, -1).transpose(2, 1, 0)
-            setattr(result, field, np.ascontiguousarray(data))
+            # A copy: for B = 1 the transpose is already contiguous, Drake's read-only log view.
+            setattr(result, field, np.array(data))
         # A stopped sample's rows after its stop are not part of its run: its pose (and joints)
         # stay, and its twist is zero there (the IBVS law may still command one when the arm
         # stopped it).

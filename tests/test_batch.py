@@ -541,3 +541,21 @@ def test_a_batch_start_at_the_goal_converges_as_the_single_run_does(case1):
     batch = simulate_batch(scenario, [RigidTransform()])
     assert single.status is Status.CONVERGED
     assert batch.status_codes[0] == Status.CONVERGED
+
+
+@pytest.mark.parametrize("name", ["paper-case1", "paper-experiment"])
+def test_a_batch_of_one_sample_keeps_its_histories(name):
+    """B = 1 with histories (the dynamic SCARA's only batch): its logs are Drake's read-only
+    views, which the batch copies before it zeroes the twists after a stop."""
+    scenario = dataclasses.replace(load_scenario(name), duration=2.0)
+    X_err = scenario.initial_error.GetDeterministicValue()
+    single = simulate(scenario.with_initial_error(X_err))
+    for stop_converged in (True, False):
+        batch = simulate_batch(scenario, [X_err], histories=True, stop_converged=stop_converged)
+        assert batch.statuses == [single.status] and batch.steps[0] == single.steps
+        for batched, expected in (
+            (batch.x_WC[:, 0], single.x_WC),
+            (batch.twists[:, 0], single.twists),
+            (batch.features[:, 0], single.features),
+        ):
+            np.testing.assert_allclose(batched, expected, rtol=0, atol=1e-12)
