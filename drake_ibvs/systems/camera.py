@@ -17,7 +17,7 @@ from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import ImageSensor  # noqa: F401 (re-exported: part of the camera's API)
 from drake_ibvs.laws.view import ViewRule
 from drake_ibvs.systems.cache import declare_cache_entry
-from drake_ibvs.systems.ports import from_batch, to_batch
+from drake_ibvs.systems.ports import explained_sample, from_batch, to_batch
 
 
 @TemplateSystem.define("GeometricCamera_", T_list=[float, AutoDiffXd])
@@ -178,15 +178,15 @@ def GeometricCamera_(T):
             """The image status of one sample's points at ``p_CoP_C`` (n x 3, float)."""
             return Status.from_code(self.view_rule.status(np.asarray(p_CP)[None])[0])
 
-        def failure_reason(self, context) -> str | None:
-            """Why the first stopped sample's image status is not RUNNING (which point, which
-            image), or None."""
+        def failure_reason(self, context, sample: int | None = None) -> str | None:
+            """Why sample ``sample``'s (default: the first stopped sample's) image status is not
+            RUNNING (which point, which image), or None."""
             codes = self.status_codes(context)
-            stopped = np.flatnonzero(codes != 0.0)
-            if not len(stopped):
+            b = explained_sample(codes != 0.0, sample)
+            if b is None:
                 return None
-            p_CP = self.point_values(context)[stopped[0]]
-            status = Status.from_code(codes[stopped[0]])
+            p_CP = self.point_values(context)[b]
+            status = Status.from_code(codes[b])
             if status is Status.POINT_BEHIND_CAMERA:
                 i = int(np.argmin(p_CP[:, 2]))
                 return (

@@ -14,7 +14,7 @@ from drake_ibvs.conventions import Status
 from drake_ibvs.laws.ibvs import AdaptiveGain, IbvsLaw, IbvsParameters, infinity_norm
 from drake_ibvs.laws.measurement import held_twist
 from drake_ibvs.systems.cache import declare_cache_entry
-from drake_ibvs.systems.ports import from_batch, to_batch
+from drake_ibvs.systems.ports import explained_sample, from_batch, to_batch
 
 __all__ = [
     "AdaptiveGain",
@@ -239,15 +239,14 @@ def IbvsController_(T):
             depths = None if point_depths is None else np.asarray(point_depths)[None]
             return self.law.jacobian(np.asarray(s)[None], np.asarray(s_desired), depths, f, d)[0]
 
-        def failure_reason(self, context) -> str | None:
-            """Why the law refuses the first refused sample's features at this context (float),
-            or None. The extractor's own failures (``feature_status``) are explained by the
-            extractor."""
+        def failure_reason(self, context, sample: int | None = None) -> str | None:
+            """Why the law refuses sample ``sample``'s (default: the first refused sample's)
+            features at this context (float), or None. The extractor's own failures
+            (``feature_status``) are explained by the extractor."""
             V, status = self.evaluate_command(context)
-            refused = np.flatnonzero(np.asarray(status, dtype=float) != 0.0)
-            if not len(refused):
+            b = explained_sample(np.asarray(status, dtype=float) != 0.0, sample)
+            if b is None:
                 return None
-            b = int(refused[0])
             s, s_desired, _, depths = self._inputs(context)
             focal_length, baseline = self.calibration(context)
             return self.law.error_explanation(

@@ -384,8 +384,9 @@ class FeatureExtractor(LeafSystem):
                 )
         return pixels, Status.RUNNING, None
 
-    def failure_reason(self, context) -> str | None:
-        """Why the features at this context are lost (which feature, which image), or None."""
+    def failure_reason(self, context, sample: int | None = None) -> str | None:
+        """Why the features at this context are lost (which feature, which image), or None (one
+        sample: ``sample`` is 0 or None)."""
         return self._measurement_at(context)[3]
 
     def _measurement_at(self, context):

@@ -29,3 +29,13 @@ def from_batch(a) -> np.ndarray:
     if a.dtype == object:
         return np.ascontiguousarray(a.transpose((*range(1, a.ndim), 0))).reshape(-1)
     return batch_rows(a).reshape(-1)
+
+
+def explained_sample(stopped, sample: int | None = None) -> int | None:
+    """The sample a block's ``failure_reason`` explains, given which samples it stops (a mask,
+    B): ``sample`` when it is stopped, or by default the first stopped sample; None for none."""
+    stopped = np.asarray(stopped, dtype=bool)
+    if sample is not None:
+        return int(sample) if stopped[sample] else None
+    index = np.flatnonzero(stopped)
+    return int(index[0]) if len(index) else None

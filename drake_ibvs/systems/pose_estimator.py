@@ -19,7 +19,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from drake_ibvs.conventions import Status
 from drake_ibvs.geometry import pose_estimates, pose_estimation, pose_refinement, pose_vector
 from drake_ibvs.systems.cache import declare_cache_entry
-from drake_ibvs.systems.ports import from_batch, to_batch
+from drake_ibvs.systems.ports import explained_sample, from_batch, to_batch
 
 # An rms reprojection residual above this fraction of f (10 mrad: 16 px for f = 16 mm and 10 um
 # pixels) means the image is not the target's model (a lost or swapped point): geometric features
@@ -197,11 +197,13 @@ class PoseEstimator(LeafSystem):
         ``poses`` and ``reasons``; ``evaluate(context)[b]`` is sample b's ``_Estimate``."""
         return self.get_cache_entry(self._estimate).Eval(context)
 
-    def failure_reason(self, context) -> str | None:
-        """Why the estimate at this context is refused (a sentence), or None: the first sample's
-        with a reason. Failures of the features themselves are explained by the camera and the
-        extractor."""
-        return next((reason for reason in self.evaluate(context).reasons if reason), None)
+    def failure_reason(self, context, sample: int | None = None) -> str | None:
+        """Why sample ``sample``'s (default: the first sample's with a reason) estimate at this
+        context is refused (a sentence), or None. Failures of the features themselves are
+        explained by the camera and the extractor."""
+        reasons = self.evaluate(context).reasons
+        b = explained_sample([bool(reason) for reason in reasons], sample)
+        return None if b is None else reasons[b]
 
     def _calc_estimate(self, context, value):
         state = to_batch(context.get_discrete_state(self._state_index).CopyToVector(), 8)

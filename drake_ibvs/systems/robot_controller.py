@@ -17,7 +17,7 @@ from drake_ibvs.conventions import ArmLaw, Status
 from drake_ibvs.laws import arm
 from drake_ibvs.laws.arm import SCARA_TWIST_SELECTION
 from drake_ibvs.systems.cache import declare_cache_entry
-from drake_ibvs.systems.ports import from_batch, to_batch
+from drake_ibvs.systems.ports import explained_sample, from_batch, to_batch
 from drake_ibvs.systems.scara import HEAD_FRAME, NUM_JOINTS, joint_limits, plant_of_scalar
 
 __all__ = ["SCARA_TWIST_SELECTION", "RobotController", "RobotController_"]
@@ -154,14 +154,15 @@ def RobotController_(T):
             discrete_state.get_mutable_vector(0).SetFromVector(command[:NUM_JOINTS])
             discrete_state.get_mutable_vector(1).SetFromVector(command[NUM_JOINTS:])
 
-        def failure_reason(self, context) -> str | None:
-            """Why the arm refuses the first refused sample's command at this context, or None."""
+        def failure_reason(self, context, sample: int | None = None) -> str | None:
+            """Why the arm refuses sample ``sample``'s (default: the first refused sample's)
+            command at this context, or None."""
             B = self.batch_size
             status = geometry.values(self.evaluate_command(context)[(NUM_JOINTS + 2) * B :])
-            refused = np.flatnonzero(status == float(Status.ARM_SINGULARITY))
-            if not len(refused):
+            b = explained_sample(status == float(Status.ARM_SINGULARITY), sample)
+            if b is None:
                 return None
-            q = geometry.values(to_batch(self._q.Eval(context), NUM_JOINTS)[refused[0]])
+            q = geometry.values(to_batch(self._q.Eval(context), NUM_JOINTS)[b])
             return (
                 f"the arm's Jacobian lost rank at q = {np.array2string(q, precision=4)} "
                 "(elbow stretched or folded)"
