@@ -104,6 +104,7 @@ class LoopSystems:
     thresholds: np.ndarray | None = None  # (B,) each sample's convergence threshold (m)
     stop_converged: bool = False
     seeds: np.ndarray | None = None  # (B,) each sample's measurement seed (with a model)
+    initial_errors: np.ndarray | None = None  # (B, 4, 4) X_errs; None: the scenario's own start
 
     @property
     def batch_size(self) -> int:
@@ -272,9 +273,11 @@ def build_loop(
         histories: log the poses, features and twists (default: for a single run only).
     """
     X_WO = scenario.X_WO if X_WO is None else X_WO
+    initial_errors = None
     if X_errs is None:
         x_WC_initial = initial_pose_vector(scenario, X_WO)[None]
     else:
+        initial_errors = np.array([_matrix(X) for X in X_errs]).reshape(-1, 4, 4)
         x_WC_initial = initial_pose_vectors(scenario, X_errs, X_WO)
         if not len(x_WC_initial):
             raise ValueError("a batch needs at least one initial error")
@@ -363,7 +366,13 @@ def build_loop(
         thresholds=thresholds,
         stop_converged=batch.stop_converged,
         seeds=seeds,
+        initial_errors=initial_errors,
     )
+
+
+def _matrix(X) -> np.ndarray:
+    """An initial error as a 4 x 4 homogeneous matrix (from a RigidTransform or a matrix)."""
+    return X.GetAsMatrix4() if isinstance(X, RigidTransform) else np.asarray(X, dtype=float)
 
 
 # ---- one helper per block -------------------------------------------------------------------------

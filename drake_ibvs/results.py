@@ -12,9 +12,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
-from drake_ibvs.outcome import (
-    noise_norm,
-)
+from drake_ibvs.outcome import horizon_steps, noise_norm, rate_window
 from drake_ibvs.scenarios import Scenario
 from drake_ibvs.version import __version__
 
@@ -242,11 +240,12 @@ def _distribution_version(name: str) -> str | None:
 @dataclasses.dataclass
 class BatchResult:
     """B simulated runs of one scenario; sample b is ``simulate(scenario.with_initial_error(X_b))``
-    (with its measurement seed, ``seeds[b]``).
+    (with its measurement seed, ``seeds[b]``), and ``sample(b)`` is that run's ``Result`` (with
+    histories). ``simulate`` itself is ``sample(0)`` of a batch of one.
 
     Histories (optional) have one row per control sample k = 0..K of the batch run (K: the last
     step any sample ran); a sample that stopped at step k keeps its pose, features and a zero twist
-    after k (its single run's rows are 0..k).
+    (and zero joint commands and flags) after k (its single run's rows are 0..k).
     """
 
     scenario: Scenario
@@ -276,6 +275,15 @@ class BatchResult:
     times_to_tolerance: np.ndarray | None = None
     seeds: np.ndarray | None = None  # (B,) the measurement seeds (with a measurement model)
     error_norms: np.ndarray | None = None  # (K+1, B) each sample's ||s_k - s*|| (m)
+    X_WO: RigidTransform | None = None  # the target's pose in the world
+    initial_errors: np.ndarray | None = None  # (B, 4, 4) X_b; None: the scenario's own start
+    # With histories, as Result's per sample: the exact features (K+1, B, nf), why each sample
+    # failed (B; None where it converged) and, SCARA only, the joint velocity commands
+    # (K+1, B, 4) and limit flags (K+1, B, 2).
+    true_features: np.ndarray | None = None
+    failure_reasons: list | None = None
+    joint_velocity_commands: np.ndarray | None = None
+    limit_flags: np.ndarray | None = None
 
     @property
     def batch_size(self) -> int:
@@ -289,3 +297,61 @@ class BatchResult:
     def trajectory_steps(self) -> int:
         """Control steps simulated, all samples together."""
         return int(self.steps.sum())
+
+    def sample_scenario(self, b: int) -> Scenario:
+        """Sample b's scenario: its initial error and measurement seed in the batch's scenario."""
+        scenario = self.scenario
+        if self.initial_errors is not None:
+            scenario = scenario.with_initial_error(RigidTransform(self.initial_errors[b]))
+        if self.seeds is not None and int(self.seeds[b]) != scenario.measurement.seed:
+            measurement = dataclasses.replace(scenario.measurement, seed=int(self.seeds[b]))
+            scenario = dataclasses.replace(scenario, measurement=measurement)
+        return scenario
+
+    def sample(self, b: int) -> Result:
+        """Sample b's run: the ``Result`` that ``simulate(sample_scenario(b))`` returns (its rows
+        0..steps[b]; ``wall_time`` is the batch's). A batch run with ``stop_converged`` ends a
+        converged sample at the sample it converged at, where ``simulate`` runs on.
+
+        Raises:
+            ValueError: the batch kept no histories (``simulate_batch(..., histories=True)``).
+        """
+        if self.x_WC is None:
+            raise ValueError(
+                "BatchResult.sample needs the histories: simulate_batch(histories=True)"
+            )
+        k = int(self.steps[b])
+
+        def history(rows):  # sample b's rows 0..k
+            return None if rows is None else np.ascontiguousarray(rows[: k + 1, b])
+
+        status = Status(int(self.status_codes[b]))
+        scenario = self.sample_scenario(b)
+        # The last quarter of the run, or from where it converged if that is later (a noisy run
+        # settles under its floor before its true error has decayed to the noise's level).
+        converged_at = int(self.end_steps[b]) if status is Status.CONVERGED else 0
+        steady_state_start = max(converged_at, k - rate_window(horizon_steps(scenario)), 0)
+        return Result(
+            scenario=scenario,
+            status=status,
+            times=self.times[: k + 1],
+            x_WC=history(self.x_WC),
+            twists=history(self.twists),
+            features=history(self.features),
+            desired_features=self.desired_features,
+            X_WO=self.X_WO,
+            wall_time=self.wall_time,
+            failure_reason=None if self.failure_reasons is None else self.failure_reasons[b],
+            joint_positions=history(self.joint_positions),
+            joint_velocity_commands=history(self.joint_velocity_commands),
+            limit_flags=history(self.limit_flags),
+            contraction_rate=_optional(self.contraction_rates[b]),
+            time_to_tolerance=_optional(self.times_to_tolerance[b]),
+            true_features=history(self.true_features),
+            steady_state_start=steady_state_start,
+        )
+
+
+def _optional(value) -> float | None:
+    """A per-sample figure as Result holds it (NaN: None)."""
+    return None if np.isnan(value) else float(value)

@@ -1,9 +1,10 @@
 """Simulating a loop: one runner for one run and for B samples of a scenario at once.
 
-``simulate(scenario) -> Result`` runs the scenario's own start with every history;
-``simulate_batch(scenario, X_errs) -> BatchResult`` runs B starts as one Diagram (``loop.build_loop``
-with ``X_errs``), and gives each sample what its single run gives: both read the same loggers and
-classify each sample's error history by the same rule (``outcome.classify_history``).
+``simulate_batch(scenario, X_errs) -> BatchResult`` runs B starts as one Diagram
+(``loop.build_loop`` with ``X_errs``) and classifies each sample's error history by the rule of
+every run (``outcome.classify_history``); ``simulate(scenario) -> Result`` is the batch of one
+sample, the scenario's own start with every history: its ``BatchResult.sample(0)``. Both run a
+built loop and collect it by the same code (``_simulate``: ``_run``, then ``_collect``).
 """
 
 import dataclasses
@@ -13,6 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
 
 from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
@@ -24,7 +26,6 @@ from drake_ibvs.outcome import (
     classify_history,
     error_floor,
     horizon_steps,
-    rate_window,
 )
 from drake_ibvs.results import BatchResult, Result
 from drake_ibvs.scenarios import Scenario, validate
@@ -48,13 +49,93 @@ def __getattr__(name):
 PROGRESS_PIECES = 100  # a progress callback is told this often over the horizon
 
 
-def _run(loop: LoopSystems, progress=None):
+def simulate(
+    scenario: Scenario,
+    loop: LoopSystems | None = None,
+    *,
+    max_steps: int | None = None,
+    progress=None,
+) -> Result:
+    """Runs the scenario's closed loop for its duration, or until a failure status stops it: the
+    batch of one sample (``simulate_batch``'s run and collection), as its ``sample(0)``.
+
+    Args:
+        scenario: the scenario; it is validated first (a hand-built or edited ``Scenario`` with a
+            bad value raises ``ScenarioError`` naming the field).
+        loop: the scenario's loop built by ``build_loop`` (one sample, with loggers), to reuse
+            its systems; default: built here.
+        max_steps: lifts the cap on control steps (``scenarios.LIMITS.max_steps``), as
+            ``validate``'s keyword does.
+        progress: None, or a function of (t, horizon) in s, called about a hundred times as
+            the run advances (the same run: events fall where they do without it).
+    """
+    validate(scenario, max_steps=max_steps)
+    loop = build_loop(scenario) if loop is None else loop
+    if loop.batch_size != 1:
+        raise ValueError("simulate runs one sample: use simulate_batch for a batch loop")
+    return _simulate(scenario, loop, progress).sample(0)
+
+
+def simulate_batch(
+    scenario: Scenario,
+    X_errs: Sequence,
+    histories: bool = False,
+    loop: LoopSystems | None = None,
+    stop_converged: bool = True,
+    seeds=None,
+) -> BatchResult:
+    """Runs the scenario from every initial error at once, until every sample has stopped or the
+    scenario's duration is reached; each sample's outcome is its single ``simulate`` run's, and
+    with ``histories`` (and ``stop_converged=False``) ``result.sample(b)`` is that run's
+    ``Result``.
+
+    Args:
+        scenario: a validated scenario. B > 1 runs geometric vision on the free camera or the
+            kinematic SCARA (``loop.batches``); the dynamic SCARA and rendered vision run B = 1.
+        X_errs: B initial errors (see ``loop.build_loop``); ignored when ``loop`` is given.
+        histories: keep every sample's poses, twists and features at every step (and what
+            ``sample`` needs: the exact features, the failure reasons, a SCARA's joint commands).
+        loop: a loop built by ``build_loop`` with ``X_errs`` (with ``histories`` if asked for).
+        stop_converged: stop a sample once it has converged (ignored when ``loop`` is given, and
+            with a measurement model, whose runs converge when their error stays at the noise
+            floor to the end): its ``steps`` are then the sample it converged at, where
+            ``simulate`` runs to the horizon.
+        seeds: each sample's measurement seed (B; default: the scenario's for all).
+    """
+    if loop is None:
+        loop = build_loop(
+            scenario,
+            X_errs=X_errs,
+            histories=histories,
+            seeds=seeds,
+            stop_converged=stop_converged and not scenario.measurement.is_active,
+        )
+    return _simulate(scenario, loop)
+
+
+def _simulate(scenario: Scenario, loop: LoopSystems, progress=None) -> BatchResult:
+    """Runs a built loop of B >= 1 samples and collects it. With histories, the loop's systems
+    explain each sample's stop where it stopped (``_StopReasons``)."""
+    reasons = _StopReasons(loop) if "X_WC" in loop.loggers else None
+    # Every step of a single-rate loop is a control sample; the multi-rate dynamic SCARA (one
+    # sample) ends its run at its stop, so it is asked at the end.
+    watch = loop.is_single_rate and reasons is not None
+    root, wall_time = _run(loop, progress, reasons if watch else None)
+    if reasons is not None and not watch:
+        reasons(root)
+    return _collect(scenario, loop, root, wall_time, reasons)
+
+
+def _run(loop: LoopSystems, progress=None, monitor=None):
     """Simulates a built loop from its initial state until every sample has stopped or the
     horizon; returns ``(root context, wall time in s)``. ``progress``: None, or a function of
     (t, horizon) (s) called as the run advances (the horizon in ``PROGRESS_PIECES`` pieces, each
-    a whole number of control periods: every event falls where it does in one AdvanceTo)."""
+    a whole number of control periods: every event falls where it does in one AdvanceTo).
+    ``monitor``: None, or the Simulator's monitor (called at the end of every step)."""
     scenario = loop.scenario
     simulator = Simulator(loop.diagram)
+    if monitor is not None:
+        simulator.set_monitor(monitor)
     root = simulator.get_mutable_context()
     loop.initialize(root)
     supervisor_context = loop.supervisor.GetMyContextFromRoot(root)
@@ -75,6 +156,36 @@ def _run(loop: LoopSystems, progress=None):
                 if reached.reason() == reached.ReturnReason.kReachedTerminationCondition:
                     break
     return root, time.perf_counter() - start
+
+
+class _StopReasons:
+    """Why each sample stopped, in the words of the loop's systems (their ``failure_reason``),
+    asked at the control sample it stopped at, where its context is its single run's last one (a
+    batch runs on past it). Called with the root context (as a Simulator monitor, or once)."""
+
+    def __init__(self, loop: LoopSystems):
+        self.loop = loop
+        systems = (loop.feature_extraction, loop.camera, loop.pose_estimator, loop.controller)
+        self.systems = [
+            system
+            for system in (*systems, loop.robot_controller)
+            if getattr(system, "failure_reason", None) is not None
+        ]
+        self.reasons = [None] * loop.batch_size
+        self.stopped = np.zeros(loop.batch_size, dtype=bool)
+
+    def __call__(self, root):
+        supervisor = self.loop.supervisor
+        status = supervisor.status(supervisor.GetMyContextFromRoot(root))
+        for b in np.flatnonzero((status != 0.0) & ~self.stopped):
+            if status[b] != float(Status.CONVERGED):
+                explained = (
+                    system.failure_reason(system.GetMyContextFromRoot(root), int(b))
+                    for system in self.systems
+                )
+                self.reasons[b] = next(filter(None, explained), None)
+        self.stopped |= status != 0.0
+        return EventStatus.Succeeded()
 
 
 @dataclasses.dataclass
@@ -120,137 +231,43 @@ def _classify(loop: LoopSystems, failure: Status, error_norms, joint_limit_hits)
     )
 
 
-def simulate(
-    scenario: Scenario,
-    loop: LoopSystems | None = None,
-    *,
-    max_steps: int | None = None,
-    progress=None,
-) -> Result:
-    """Runs the scenario's closed loop for its duration, or until a failure status stops it.
-
-    Args:
-        scenario: the scenario; it is validated first (a hand-built or edited ``Scenario`` with a
-            bad value raises ``ScenarioError`` naming the field).
-        loop: the scenario's loop built by ``build_loop`` (one sample, with loggers), to reuse
-            its systems; default: built here.
-        max_steps: lifts the cap on control steps (``scenarios.LIMITS.max_steps``), as
-            ``validate``'s keyword does.
-        progress: None, or a function of (t, horizon) in s, called about a hundred times as
-            the run advances (the same run: events fall where they do without it).
-    """
-    validate(scenario, max_steps=max_steps)
-    loop = build_loop(scenario) if loop is None else loop
-    if loop.batch_size != 1:
-        raise ValueError("simulate runs one sample: use simulate_batch for a batch loop")
-    root, wall_time = _run(loop, progress)
-    num_steps = horizon_steps(scenario)
+def _collect(scenario, loop: LoopSystems, root, wall_time, reasons=None) -> BatchResult:
+    """A finished run's results, per sample: where it stopped, its outcome, its histories (if
+    logged; with what ``BatchResult.sample`` needs) and, given its ``_StopReasons``, why it
+    failed."""
+    B = loop.batch_size
     logs = loop.logs(root)
-    times = logs["X_WC"].sample_times()
-    data = {name: log.data().T for name, log in logs.items()}
-    supervisor_context = loop.supervisor.GetMyContextFromRoot(root)
-    failure = _Stops.at_end(loop.supervisor.status(supervisor_context), len(times) - 1).failure(0)
-    error_norms = np.linalg.norm(data["features"] - loop.desired_features, axis=1)
-    joints = {}
-    if loop.robot_controller is not None:
-        q = data["joint_positions"]
-        # The command computed at each t_k (the robot controller's law is a pure function of the
-        # logged twist and joints; the dynamic loop latches exactly this value at t_k).
-        qdot, flags, _ = loop.robot_controller.joint_velocities_batch(data["camera_twist"], q)
-        joints = {
-            "joint_positions": q,
-            "joint_velocity_commands": qdot,
-            "limit_flags": flags,
-        }
-    joint_limit_hits = int(np.count_nonzero(joints["limit_flags"][:, 1])) if joints else 0
-    outcome = _classify(loop, failure, error_norms, joint_limit_hits)
-    status = outcome.status
-    reason = _failure_reason(loop, root, outcome, error_norms, scenario, joint_limit_hits)
-    return Result(
-        scenario=scenario,
-        status=status,
-        times=times,
-        x_WC=data["X_WC"],
-        twists=data["camera_twist"],
-        features=data["features"],
-        desired_features=loop.desired_features,
-        X_WO=loop.X_WO,
-        wall_time=wall_time,
-        failure_reason=reason,
-        contraction_rate=outcome.contraction_rate,
-        time_to_tolerance=outcome.time_to_tolerance,
-        true_features=_true_features(loop, data["X_WC"]),
-        # The last quarter of the run, or from where it converged if that is later (a noisy run
-        # settles under its floor before its true error has decayed to the noise's level).
-        steady_state_start=max(
-            outcome.end_step if status is Status.CONVERGED else 0,
-            len(times) - 1 - rate_window(num_steps),
-            0,
-        ),
-        **joints,
-    )
-
-
-def simulate_batch(
-    scenario: Scenario,
-    X_errs: Sequence,
-    histories: bool = False,
-    loop: LoopSystems | None = None,
-    stop_converged: bool = True,
-    seeds=None,
-) -> BatchResult:
-    """Runs the scenario from every initial error at once, until every sample has stopped or the
-    scenario's duration is reached; each sample's outcome is its single ``simulate`` run's.
-
-    Args:
-        scenario: a validated scenario (free camera or kinematic SCARA, geometric vision).
-        X_errs: B initial errors (see ``loop.build_loop``); ignored when ``loop`` is given.
-        histories: keep every sample's poses, twists and features at every step.
-        loop: a loop built by ``build_loop`` with ``X_errs`` (with ``histories`` if asked for).
-        stop_converged: stop a sample once it has converged (ignored when ``loop`` is given, and
-            with a measurement model, whose runs converge when their error stays at the noise
-            floor to the end): its ``steps`` are then the sample it converged at, where
-            ``simulate`` runs to the horizon.
-        seeds: each sample's measurement seed (B; default: the scenario's for all).
-    """
-    if loop is None:
-        loop = build_loop(
-            scenario,
-            X_errs=X_errs,
-            histories=histories,
-            seeds=seeds,
-            stop_converged=stop_converged and not scenario.measurement.is_active,
-        )
-    root, wall_time = _run(loop)
-    B, nf = loop.batch_size, loop.controller.num_features
-    logs = loop.logs(root)
+    history = _histories(loop, logs) if "X_WC" in logs else None
+    if history is not None:  # each sample's ||s_k - s*|| as a single run computes it
+        error_log = np.linalg.norm(history["features"] - loop.desired_features, axis=2).T
+    else:
+        error_log = logs["error_norms"].data()  # (B, K+1)
     if "status" in logs:
         stops = _Stops.of(logs["status"].data())
-    else:  # one sample
+    else:  # one sample: its run ends at its stop, or at the horizon
         status = loop.supervisor.status(loop.supervisor.GetMyContextFromRoot(root))
-        stops = _Stops.at_end(status, int(round(root.get_time() / scenario.controller.period)))
-    if "error_norms" in logs:
-        error_log = logs["error_norms"].data()  # (B, K+1)
-    else:
-        features = logs["features"].data().reshape(nf, B, -1)
-        error_log = np.linalg.norm(features - loop.desired_features[:, None, None], axis=0)
+        stops = _Stops.at_end(status, error_log.shape[1] - 1)
     hits = np.zeros(B, dtype=int)
     if loop.robot_controller is not None:
-        if "limit_flags" in logs:
-            stopped_joints = logs["limit_flags"].data()[B:]  # (B, K+1): row 1 of each sample
+        if history is not None:
+            stopped_joints = history["limit_flags"][:, :, 1].T
         else:
-            V = logs["camera_twist"].data().reshape(6, B, -1).transpose(2, 1, 0)
-            q = logs["joint_positions"].data().reshape(4, B, -1).transpose(2, 1, 0)
-            flags = loop.robot_controller.joint_velocities_batch(
-                V.reshape(-1, 6), q.reshape(-1, 4)
-            )[1]
-            stopped_joints = flags[:, 1].reshape(-1, B).T
+            stopped_joints = logs["limit_flags"].data()[B:]  # (B, K+1): row 1 of each sample
         for b in range(B):
             hits[b] = np.count_nonzero(stopped_joints[b, : stops.steps[b] + 1])
     outcomes = [
         _classify(loop, stops.failure(b), error_log[b, : stops.steps[b] + 1], hits[b])
         for b in range(B)
     ]
+    failure_reasons = None
+    if reasons is not None:
+        failure_reasons = [
+            None
+            if o.status is Status.CONVERGED
+            else reasons.reasons[b]
+            or _history_reason(scenario, o, error_log[b, : stops.steps[b] + 1], hits[b])
+            for b, o in enumerate(outcomes)
+        ]
     result = BatchResult(
         scenario=scenario,
         status_codes=np.array([int(o.status) for o in outcomes], dtype=int),
@@ -273,47 +290,56 @@ def simulate_batch(
         ),
         seeds=loop.seeds,
         error_norms=np.ascontiguousarray(error_log.T),
+        X_WO=loop.X_WO,
+        initial_errors=loop.initial_errors,
+        failure_reasons=failure_reasons,
     )
-    if "X_WC" in logs:
+    if history is not None:
         result.times = logs["X_WC"].sample_times()
-        # Logged columns are component-major port vectors: (width, B, K+1) -> (K+1, B, width).
-        for name, field, width in (
-            ("X_WC", "x_WC", 7),
-            ("camera_twist", "twists", 6),
-            ("features", "features", nf),
-            *([("joint_positions", "joint_positions", 4)] if scenario.is_scara else []),
-        ):
-            data = logs[name].data().reshape(width, B, -1).transpose(2, 1, 0)
-            # A copy: for B = 1 the transpose is already contiguous, Drake's read-only log view.
-            setattr(result, field, np.array(data))
         # A stopped sample's rows after its stop are not part of its run: its pose (and joints)
-        # stay, and its twist is zero there (the IBVS law may still command one when the arm
-        # stopped it).
+        # stay, and its twist and joint commands are zero there (the IBVS law may still command
+        # one when the arm stopped it).
         after_stop = np.arange(len(result.times))[:, None] > stops.steps[None, :]
-        result.twists[after_stop] = 0.0
+        for field in ("twists", "joint_velocity_commands", "limit_flags"):
+            if field in history:
+                history[field][after_stop] = 0
+        for field, rows in history.items():
+            setattr(result, field, rows)
     return result
 
 
-def _true_features(loop: LoopSystems, x_WC: np.ndarray) -> np.ndarray:
-    """The exact features at each logged pose (the geometric camera's projection)."""
+def _histories(loop: LoopSystems, logs: dict) -> dict:
+    """Every sample's rows (K+1, B, width), fresh arrays (a log's data is Drake's read-only view):
+    the logged poses, twists, features (and joints), the exact features at the poses and, on a
+    SCARA, the joint command and limit flags computed at each t_k (the robot controller's law is
+    a pure function of the logged twist and joints; the dynamic loop latches exactly this value
+    at t_k)."""
+    B = loop.batch_size
+    widths = {"x_WC": 7, "twists": 6, "features": loop.controller.num_features}
+    names = {"x_WC": "X_WC", "twists": "camera_twist", "features": "features"}
+    if loop.robot_controller is not None:
+        widths["joint_positions"], names["joint_positions"] = 4, "joint_positions"
+    # Logged columns are component-major port vectors: (width, B, K+1) -> (K+1, B, width).
+    history = {
+        field: np.array(logs[names[field]].data().reshape(width, B, -1).transpose(2, 1, 0))
+        for field, width in widths.items()
+    }
     p_WP = loop.X_WO.multiply(loop.scenario.p_OP.T).T
-    return np.array([loop.camera.project(geometry.points_in_camera(x, p_WP)) for x in x_WC])
+    p_CP = geometry.points_in_camera_batch(history["x_WC"].reshape(-1, 7), p_WP)
+    history["true_features"] = loop.camera.project(p_CP).reshape(-1, B, widths["features"])
+    if loop.robot_controller is not None:
+        qdot, flags, _ = loop.robot_controller.joint_velocities_batch(
+            history["twists"].reshape(-1, 6), history["joint_positions"].reshape(-1, 4)
+        )
+        history["joint_velocity_commands"] = qdot.reshape(-1, B, 4)
+        history["limit_flags"] = flags.reshape(-1, B, 2)
+    return history
 
 
-def _failure_reason(loop, root, outcome, error_norms, scenario, joint_limit_hits) -> str | None:
-    """A sentence saying why the run did not converge: asked of the system that stopped the loop
-    (at the sample it stopped; for an ``infeasible_start``, what is wrong with the start), or from
-    the error history."""
+def _history_reason(scenario, outcome, error_norms, joint_limit_hits) -> str | None:
+    """A sentence saying why a run that no system stopped did not converge, from its status and
+    its error history (``error_norms``: e_0..e_k)."""
     status = outcome.status
-    if status is Status.CONVERGED:
-        return None
-    systems = (loop.feature_extraction, loop.camera, loop.pose_estimator, loop.controller)
-    for system in (*systems, loop.robot_controller):
-        explain = getattr(system, "failure_reason", None)
-        if explain is not None:
-            reason = explain(system.GetMyContextFromRoot(root))
-            if reason:
-                return reason
     initial, final = error_norms[0], error_norms[-1]
     ratio = final / initial if initial > 0 else float("inf")
     if status is Status.UNREACHABLE:
