@@ -78,7 +78,7 @@ def simulate(
 
 def simulate_batch(
     scenario: Scenario,
-    X_errs: Sequence,
+    X_errs: Sequence | None,
     histories: bool = False,
     loop: LoopSystems | None = None,
     stop_converged: bool = True,
@@ -92,7 +92,8 @@ def simulate_batch(
     Args:
         scenario: a validated scenario. B > 1 runs geometric vision on the free camera or the
             kinematic SCARA (``loop.batches``); the dynamic SCARA and rendered vision run B = 1.
-        X_errs: B initial errors (see ``loop.build_loop``); ignored when ``loop`` is given.
+        X_errs: B initial errors (see ``loop.build_loop``), or None for the scenario's own start
+            (B = 1); ignored when ``loop`` is given.
         histories: keep every sample's poses, twists and features at every step (and what
             ``sample`` needs: the exact features, the failure reasons, a SCARA's joint commands).
         loop: a loop built by ``build_loop`` with ``X_errs`` (with ``histories`` if asked for).

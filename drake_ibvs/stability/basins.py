@@ -10,9 +10,9 @@ over each Jacobian choice's feasible starts, with a 95 % Wilson interval and the
 Execution: the samples of one (Jacobian choice, sensor) pair are cut into chunks of at most
 ``batch`` samples; each chunk travels as plain data (the sample scenario's YAML text,
 ``yaml_dump_typed``, and an array of initial errors as 4 x 4 matrices) to ``run_chunk``, which runs
-it as one batch (``simulation.simulate_batch``; samples the batch cannot run, the dynamic SCARA or
-rendered vision, run one ``simulate`` each; each sample draws its measurement noise from its
-own seed, ``sample_seed``). Chunks run on any
+it as one batch (``simulation.simulate_batch``; samples of the scenarios that do not batch, the
+dynamic SCARA or rendered vision, run as batches of one; each sample draws its measurement noise
+from its own seed, ``sample_seed``). Chunks run on any
 ``concurrent.futures.Executor``: by default a local process pool (spawn), or a Dask cluster's
 (``dask.distributed.Client(address).get_executor()``); the chunking does not depend on the
 executor, so every executor gives the same sweep. Only per-sample outcomes are kept. On SIGINT or
@@ -34,7 +34,6 @@ scenarios and seeds), this one (running it: ``run_chunk``, ``run_sweep``), ``swe
 
 import concurrent.futures
 import concurrent.futures.process
-import dataclasses
 import signal
 import sys
 import time
@@ -48,7 +47,7 @@ from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.loop import batches
 from drake_ibvs.scenarios import Scenario, ScenarioError, parse_scenario, validate
-from drake_ibvs.simulation import simulate
+from drake_ibvs.simulation import simulate_batch
 from drake_ibvs.stability import disk_arrays
 from drake_ibvs.stability.disk_arrays import _disk_array, _release
 from drake_ibvs.stability.pool import (
@@ -117,7 +116,7 @@ def start_statuses(scenario: Scenario, X_errs) -> np.ndarray:
 def run_chunk(scenario_yaml: str, X_errs, seeds=None) -> dict:
     """Runs one chunk of a sweep: the samples of one scenario at the initial errors ``X_errs``
     ((k, 4, 4) homogeneous matrices), with their measurement ``seeds`` (k; None: the scenario's),
-    as one batch where the loop batches (``loop.batches``), else one ``simulate`` each.
+    as one batch where the loop batches (``loop.batches``), else as batches of one sample.
 
     Everything in and out is plain data (it may run in another process or on a Dask worker).
 
@@ -127,8 +126,6 @@ def run_chunk(scenario_yaml: str, X_errs, seeds=None) -> dict:
         ``contraction_rate`` (1/s), ``time_to_tolerance`` (s; NaN for None), ``infeasible_reason``
         (``REASON_CODES``, 0: feasible); and ``trajectory_steps``, the control steps simulated.
     """
-    from drake_ibvs.simulation import simulate_batch
-
     scenario = parse_scenario(scenario_yaml)
     X_errs = np.asarray(X_errs, dtype=float).reshape(-1, 4, 4)
     k = len(X_errs)
@@ -150,51 +147,44 @@ def run_chunk(scenario_yaml: str, X_errs, seeds=None) -> dict:
         feasible = np.array([arm_reaches(scenario, X) for X in transforms], dtype=bool)
         out["infeasible_reason"][~feasible] = REASON_CODES["unreachable_by_the_arm"]
     index = np.flatnonzero(feasible)
-    if not len(index):
-        return out
-    if batches(scenario):
-        result = simulate_batch(
-            scenario, [transforms[i] for i in index], seeds=None if seeds is None else seeds[index]
-        )
-        out["status"][index] = result.status_codes
-        out["steps"][index] = result.end_steps
-        out["final_error_ratio"][index] = result.final_error_ratios
-        out["contraction_rate"][index] = result.contraction_rates
-        out["time_to_tolerance"][index] = result.times_to_tolerance
-        out["trajectory_steps"] = int(result.trajectory_steps)
+    stop_codes = np.zeros(k, dtype=int)
+    for rows, result in _runs(scenario, transforms, seeds, index):
+        out["status"][rows] = result.status_codes
+        out["steps"][rows] = result.end_steps
+        out["final_error_ratio"][rows] = result.final_error_ratios
+        out["contraction_rate"][rows] = result.contraction_rates
+        out["time_to_tolerance"][rows] = result.times_to_tolerance
+        out["trajectory_steps"] += int(result.trajectory_steps)
         errors = pose_errors(scenario, result.final_x_WC)
-        out["final_position_error"][index], out["final_rotation_error"][index] = errors
-        failures = result.stop_codes
-    else:
-        failures = np.zeros(len(index), dtype=int)
-        period = scenario.controller.period
-        for j, i in enumerate(index):
-            sample = scenario
-            if seeds is not None:
-                measurement = dataclasses.replace(scenario.measurement, seed=int(seeds[i]))
-                sample = dataclasses.replace(scenario, measurement=measurement)
-            run = simulate(sample.with_initial_error(transforms[i]))
-            out["status"][i] = int(run.status)
-            ttt = run.time_to_tolerance
-            converged = run.status is Status.CONVERGED
-            out["steps"][i] = int(round(ttt / period)) if converged else run.steps
-            initial = run.initial_error_norm
-            out["final_error_ratio"][i] = (
-                run.error_norms[out["steps"][i]] / initial if initial > 0 else 1.0
-            )
-            out["contraction_rate"][i] = (
-                np.nan if run.contraction_rate is None else run.contraction_rate
-            )
-            out["time_to_tolerance"][i] = np.nan if ttt is None else ttt
-            out["trajectory_steps"] += run.steps
-            (position,), (rotation,) = pose_errors(scenario, run.x_WC[-1:])
-            out["final_position_error"][i], out["final_rotation_error"][i] = position, rotation
-            failures[j] = int(_stop_code(run))
-    infeasible = out["status"][index] == int(Status.INFEASIBLE_START)
-    for j in np.flatnonzero(infeasible):
-        reason = INFEASIBLE_REASONS.get(Status(int(failures[j])))
-        out["infeasible_reason"][index[j]] = REASON_CODES.get(reason, 0)
+        out["final_position_error"][rows], out["final_rotation_error"][rows] = errors
+        stop_codes[rows] = result.stop_codes
+    for i in index[out["status"][index] == int(Status.INFEASIBLE_START)]:
+        reason = INFEASIBLE_REASONS.get(Status(int(stop_codes[i])))
+        out["infeasible_reason"][i] = REASON_CODES.get(reason, 0)
     return out
+
+
+def _runs(scenario: Scenario, transforms, seeds, index):
+    """``(rows, BatchResult)`` of a chunk's samples ``index``: one batch where the loop batches,
+    else one sample at a time (a batch of one), run as ``simulate`` runs it, as these samples
+    always ran: from the sample scenario's own start (``with_initial_error``, whose angles set the
+    start's last bits) to the horizon (the final pose is the horizon's)."""
+    if not len(index):
+        return
+    if batches(scenario):
+        X_errs = [transforms[i] for i in index]
+        yield index, simulate_batch(scenario, X_errs, seeds=None if seeds is None else seeds[index])
+        return
+    for i in index:
+        yield (
+            [i],
+            simulate_batch(
+                scenario.with_initial_error(transforms[i]),
+                None,
+                stop_converged=False,
+                seeds=None if seeds is None else seeds[[i]],
+            ),
+        )
 
 
 def pose_errors(scenario: Scenario, x_WC) -> tuple:
@@ -207,18 +197,6 @@ def pose_errors(scenario: Scenario, x_WC) -> tuple:
         position.append(np.linalg.norm(X_err.translation()))
         rotation.append(abs(X_err.rotation().ToAngleAxis().angle()))
     return np.array(position), np.array(rotation)
-
-
-def _stop_code(run) -> Status:
-    """The failure an infeasible single run stopped on (its camera's status at the start)."""
-    if run.status is not Status.INFEASIBLE_START:
-        return run.status
-    reason = run.failure_reason or ""
-    if "nearer than camera.min_depth" in reason:
-        return Status.POINT_BEHIND_CAMERA
-    if "disparity" in reason:
-        return Status.INVALID_DISPARITY
-    return Status.FEATURE_OUT_OF_VIEW
 
 
 def run_sample(
