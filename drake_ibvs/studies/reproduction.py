@@ -34,7 +34,7 @@ from drake_ibvs.reporting.reproduction_findings import (
     RunFindings,
 )
 from drake_ibvs.scenarios import Scenario, load_scenario
-from drake_ibvs.simulation import simulate
+from drake_ibvs.simulation import simulate, simulate_batch
 from drake_ibvs.stability.linearization import linearize, with_latency
 
 PAPER_CASES = ("paper-case1", "paper-case2")
@@ -149,18 +149,21 @@ def _run_case(name: str, out_dir: Path, progress, duration=None, figure_format="
 
 
 def _run_error_sweeps(case2: Scenario, progress) -> list:
-    """How far from the paper's case 2 does each method keep converging?"""
-    sweeps = []
-    for key, title, values, make in SWEEPS:
-        progress(f"{case2.name}: sweep of {key}")
-        statuses = {
-            kind.value: {
-                f"{v:g}": simulate(make(case2, v).with_jacobian(kind)).status.label for v in values
-            }
-            for kind in JacobianKind
-        }
-        sweeps.append(ErrorSweepFindings(key, title, list(values), statuses))
-    return sweeps
+    """How far from the paper's case 2 does each method keep converging? Every start of the
+    sweeps runs in one batch per Jacobian choice (only the statuses are reported)."""
+    starts = [(key, v, make(case2, v)) for key, _, values, make in SWEEPS for v in values]
+    # Each start's error as its scenario holds it (with_initial_error keeps its angles).
+    X_errs = [start.initial_error.GetDeterministicValue() for _, _, start in starts]
+    statuses = {key: {} for key, *_ in SWEEPS}
+    for kind in JacobianKind:
+        progress(f"{case2.name}: sweeps of {', '.join(statuses)} ({kind.value})")
+        batch = simulate_batch(case2.with_jacobian(kind), X_errs)
+        for (key, v, _), status in zip(starts, batch.statuses, strict=True):
+            statuses[key].setdefault(kind.value, {})[f"{v:g}"] = status.label
+    return [
+        ErrorSweepFindings(key, title, list(values), statuses[key])
+        for key, title, values, _ in SWEEPS
+    ]
 
 
 def _run_sign_flipped(case2: Scenario, progress) -> ReadingFindings:
