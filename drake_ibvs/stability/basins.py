@@ -98,14 +98,7 @@ def start_statuses(scenario: Scenario, X_errs) -> np.ndarray:
     X_errs = np.asarray(X_errs, dtype=float).reshape(-1, 4, 4)
     x_WC = initial_pose_vectors(scenario, X_errs)
     p_WP = scenario.X_WO.multiply(scenario.p_OP.T).T
-    cam = scenario.camera
-    rule = ViewRule(
-        cam.focal_length,
-        cam.baseline if scenario.jacobian_kind.is_stereo else None,
-        scenario.image_sensor,
-        cam.min_depth,
-    )
-    codes = rule.status(geometry.points_in_camera_batch(x_WC, p_WP)).astype(int)
+    codes = ViewRule.of(scenario).status(geometry.points_in_camera_batch(x_WC, p_WP)).astype(int)
     if scenario.is_scara:
         for b, X in enumerate(X_errs):
             if codes[b] == 0 and not arm_reaches(scenario, RigidTransform(X)):
