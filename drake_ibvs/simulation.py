@@ -118,9 +118,10 @@ def _simulate(scenario: Scenario, loop: LoopSystems, progress=None) -> BatchResu
     """Runs a built loop of B >= 1 samples and collects it. With histories, the loop's systems
     explain each sample's stop where it stopped (``_StopReasons``)."""
     reasons = _StopReasons(loop) if "X_WC" in loop.loggers else None
-    # Every step of a single-rate loop is a control sample; the multi-rate dynamic SCARA (one
-    # sample) ends its run at its stop, so it is asked at the end.
-    watch = loop.is_single_rate and reasons is not None
+    # A batch runs on past a sample's stop, so each is asked at its stop (every step of a
+    # single-rate loop is a control sample); one sample's run ends at its stop (the dynamic
+    # SCARA's too), so it is asked at the end, at no cost per step.
+    watch = loop.is_single_rate and reasons is not None and loop.batch_size > 1
     root, wall_time = _run(loop, progress, reasons if watch else None)
     if reasons is not None and not watch:
         reasons(root)
