@@ -84,30 +84,29 @@ def GeometricCamera_(T):
             self.is_stereo = self.baseline is not None
             self.num_features = (4 if self.is_stereo else 2) * n
             self._X_WC = self.DeclareVectorInputPort("X_WC", 7 * B)
-            # p_CoP_C of every point (B, n, 3), computed once per pose for all the outputs.
-            self._points = declare_cache_entry(
-                self,
-                "p_CP",
-                np.zeros((B, n, 3)),
-                self._calc_points,
-                {self.input_port_ticket(self._X_WC.get_index())},
-            )
-            after_points = {self.cache_entry_ticket(self._points)}
             # Image points from the stereo projection reordered, so they are bitwise the same
             # numbers as the paper's features (the extractor only reorders them back).
             self._image_order = image_point_order(n, self.is_stereo)
+            # What the camera sees at a pose, computed once per pose for every output: p_CoP_C
+            # of every point (B, n, 3), and the image points' and the status ports' vectors.
+            self._view = declare_cache_entry(
+                self,
+                "view",
+                (np.zeros((B, n, 3)), np.zeros(self.num_features * B), np.zeros(B)),
+                self._calc_view,
+                {self.input_port_ticket(self._X_WC.get_index())},
+            )
+            after_points = {self.cache_entry_ticket(self._view)}
             self.DeclareVectorOutputPort(
                 "image_points",
                 self.num_features * B,
-                lambda context, out: out.SetFromVector(
-                    from_batch(self.image_points_of(self.points(context)))
-                ),
+                lambda context, out: out.SetFromVector(self._view_of(context)[1]),
                 prerequisites_of_calc=after_points,
             )
             self.DeclareVectorOutputPort(
                 "image_status",
                 B,
-                lambda context, out: out.SetFromVector(self._as_T(self.status_codes(context))),
+                lambda context, out: out.SetFromVector(self._view_of(context)[2]),
                 prerequisites_of_calc=after_points,
             )
             self.DeclareVectorOutputPort(
@@ -137,8 +136,14 @@ def GeometricCamera_(T):
                 converter=converter,
             )
 
-        def _calc_points(self, context, value):
-            value.set_value(points_in_camera(to_batch(self._X_WC.Eval(context), 7), self.p_WP))
+        def _calc_view(self, context, value):
+            p_CP = points_in_camera(to_batch(self._X_WC.Eval(context), 7), self.p_WP)
+            values = p_CP if p_CP.dtype != object else geometry.values(p_CP)
+            status = self._as_T(self.view_rule.status(values))
+            value.set_value((p_CP, from_batch(self.image_points_of(p_CP)), status))
+
+        def _view_of(self, context):
+            return self.get_cache_entry(self._view).Eval(context)
 
         @staticmethod
         def _as_T(codes):
@@ -155,7 +160,7 @@ def GeometricCamera_(T):
 
         def points(self, context):
             """``p_CoP_C`` (B, n, 3) at the input poses (cached)."""
-            return self.get_cache_entry(self._points).Eval(context)
+            return self._view_of(context)[0]
 
         def point_values(self, context):
             p_CP = self.points(context)

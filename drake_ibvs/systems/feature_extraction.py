@@ -103,6 +103,10 @@ def GeometricFeatureExtractor_(T):
                 self._streams = DrawStreams(self.seeds, size)
             # features[order] = image_points, so features = image_points[inverse].
             self._from_image_points = np.argsort(image_point_order(self.num_points, self.stereo))
+            # The same reordering on the port's component-major vector (size x B): one index.
+            self._features_index = (
+                self._from_image_points[:, None] * B + np.arange(B)[None, :]
+            ).reshape(-1)
             self._image_points = self.DeclareVectorInputPort("image_points", size * B)
             self._image_status = self.DeclareVectorInputPort("image_status", B)
             points_ticket = self.input_port_ticket(self._image_points.get_index())
@@ -112,9 +116,7 @@ def GeometricFeatureExtractor_(T):
                     "features",
                     size * B,
                     lambda context, out: out.SetFromVector(
-                        self._image_points.Eval(context)
-                        .reshape(size, B)[self._from_image_points]
-                        .reshape(-1)
+                        self._image_points.Eval(context)[self._features_index]
                     ),
                     prerequisites_of_calc={points_ticket},
                 )
