@@ -242,6 +242,17 @@ class ScaraModel:
     def step(self, z) -> StepEvaluation:
         """The step map over boxes z (B, 4): Intervals, Jets, affine forms or Taylor models."""
         e = matvec(self.M, z)
+        qdot, checks, error = self.joint_rates(e)
+        e_next = [e[:, i] + self.period * qdot[i] for i in range(4)]
+        z_next = matvec(self.M_inverse, stack_any(e_next, 1))
+        return evaluation(z_next, checks, error)
+
+    def joint_rates(self, e) -> tuple:
+        """``(qdot, checks, error)`` at chart states e (B, 4) (any number type): the arm law's
+        joint command (4 entries (B,)) from the image at q* + e, the checks (reason, (B,) bool)
+        of everything the loop needs there (the last: the robot controller's own one-period
+        prediction ``e + T qdot`` inside the position limits, so it stops no joint) and the
+        image error. ``step`` and the latency states' model (``certify_latency``) share it."""
         ec = [e[:, i] for i in range(4)]
         eps_max = np.max([value(eps).mag for eps in _angle_sums(e).values()], axis=0)
         trig = self.trig(e)
@@ -249,7 +260,6 @@ class ScaraModel:
         E, error, law_checks = self.camera.law(X, Y, Z, self.s_star)
         qdot = arm_rates(E, trig, self.gain)
         e_next = [ec[i] + self.period * qdot[i] for i in range(4)]
-        z_next = matvec(self.M_inverse, stack_any(e_next, 1))
         checks = [
             ("a joint angle error of 1 rad or more (series)", eps_max < 1.0),
             ("a joint outside its position limits", self._within_limits(ec)),
@@ -268,7 +278,7 @@ class ScaraModel:
                 self._within_limits(e_next),
             ),
         ]
-        return evaluation(z_next, checks, error)
+        return qdot, checks, error
 
     def _within_limits(self, e) -> np.ndarray:
         ok = True
@@ -376,6 +386,13 @@ class FloatScaraStep:
         self.gain, self.period = scenario.controller.gain, scenario.controller.period
 
     def __call__(self, e):
+        q, qdot, status = self.command(e)
+        return joint_step(q, None, qdot, self.period, 0.0) - self.q_star, status
+
+    def command(self, e):
+        """``(q (B, 4), qdot (B, 4), status (B,))`` at chart states e (B, 4): the joints, the arm
+        law's joint command after the robot controller's limits (which must stay inactive:
+        else status ``JOINT_LIMIT``) and the status (``__call__``'s)."""
         e = np.atleast_2d(np.asarray(e, dtype=float))
         q = self.q_star + e
         p_CP = camera_points(q, self.p_WP, self.mounting)
@@ -392,8 +409,7 @@ class FloatScaraStep:
         status = first_failure([status, arm_status])
         limited = ~inside | np.any(flags != 0.0, axis=1)
         status = np.where((status == 0.0) & limited, float(Status.JOINT_LIMIT), status)
-        q_next = joint_step(q, None, qdot, self.period, 0.0)
-        return q_next - self.q_star, status
+        return q, qdot, status
 
 
 # --------------------------------------------------------------------------------------------------
