@@ -12,8 +12,10 @@ disparities positive, every image point on the sensor when there is one) and
 
 - Chart: the free camera (``CHART``): ``x = (p_C*C, 2 q_v)`` of the camera's pose relative to the
   goal (see ``certify_model``), 6 states; the kinematic SCARA (``CHART_SCARA``): the joints less
-  the goal's, ``e = q - q*`` (see ``certify_scara``), 4 states. The dynamic SCARA (a second-order
-  servo under a 1 ms continuous-time plant) is not supported.
+  the goal's, ``e = q - q*`` (see ``certify_scara``), 4 states; with a latency
+  (``CHART_SCARA_LATENCY``) also the held joint command, ``(e, w)``, 8 states (see
+  ``certify_latency``). The dynamic SCARA (a second-order servo under a 1 ms continuous-time
+  plant) and the free camera with a latency (12 states) are not supported.
 - V: ``P`` solves the discrete Lyapunov equation ``A^T P A - P = -Q`` of the linearisation in the
   chart (``scipy.linalg.solve_discrete_lyapunov``; A is checked against ``linearize``). Q is a
   choice (``lyapunov``): ``depth`` (translations over the mean goal depth, rotations in rad),
@@ -45,13 +47,15 @@ import scipy.linalg
 from drake_ibvs.conventions import JacobianKind, Robot, Vision
 from drake_ibvs.scenarios import Scenario, validate
 from drake_ibvs.stability.certify_affine import Affine
-from drake_ibvs.stability.certify_certificate import CHART, CHART_SCARA, Certificate
+from drake_ibvs.stability.certify_certificate import Certificate, chart_of
+from drake_ibvs.stability.certify_latency import has_latency_states, lyapunov_factor
 from drake_ibvs.stability.certify_lyapunov import (
     CertificationError,
     FloatDecrease,
     chart_linearization,
     lyapunov_weight,
     sampled_level,
+    search_model,
     step_model,
     verified_inverse,
 )
@@ -82,9 +86,11 @@ def check_supported(scenario: Scenario) -> None:
         )
     if scenario.controller.adaptive_gain is not None:
         raise ValueError("controller.adaptive_gain: only a constant gain is supported")
-    if scenario.latency > 0.0:
+    if scenario.latency > 0.0 and not scenario.is_scara:
         raise ValueError(
-            "controller.latency: the held command's states are not supported (latency 0 only)"
+            "controller.latency: the free camera's held twist is not supported (latency 0 only; "
+            "the kinematic SCARA's is): with it the state has 12 dimensions and each shell of "
+            "the branch and bound 3^12 - 1 = 531,440 boxes"
         )
     if scenario.measurement.is_active:
         raise ValueError(
@@ -115,7 +121,7 @@ def certify(
 
     Args:
         scenario: a validated geometric free-camera or kinematic SCARA scenario, constant
-            gain, no latency, no measurement model (``check_supported``).
+            gain, no measurement model, a latency only on the SCARA (``check_supported``).
         method: ``taylor2`` (second-order Taylor models over the boxes) or ``affine`` (first
             order: sound, far more conservative).
         time_budget_s: the search's wall-time budget (s); when it ends, rho is lowered below
@@ -151,7 +157,7 @@ def certify(
         n = len(A)
         return Certificate(
             scenario=scenario.name, jacobian=scenario.jacobian_kind.value,
-            robot=scenario.robot_kind.value, chart=CHART_SCARA if scenario.is_scara else CHART,
+            robot=scenario.robot_kind.value, chart=chart_of(scenario),
             method=method, lyapunov="none", P=np.eye(n), M=np.eye(n), rho=0.0, sampled_rho=0.0,
             boxes_checked=0, boxes_passed=0, wall_time_s=time.perf_counter() - start,
             inner_half_width=0.0, timed_out=False, eigenvalues=eigenvalues,
@@ -171,13 +177,18 @@ def certify(
     P = scipy.linalg.solve_discrete_lyapunov(A.T, Q)
     P = 0.5 * (P + P.T)
     P = P / np.linalg.eigvalsh(P)[-1]
-    L = np.linalg.cholesky(P)
-    M = np.linalg.inv(L.T)
-    model = step_model(scenario, M, verified_inverse(M))
-    decreases = FloatDecrease(scenario, M)
-    sampled = sampled_level(decreases)
+    if has_latency_states(scenario):  # e = M_ee zeta: a search over 4-D boxes (certify_latency)
+        M = lyapunov_factor(P)
+    else:
+        M = np.linalg.inv(np.linalg.cholesky(P).T)
+    model = search_model(scenario, M, verified_inverse(M))
+    decreases = (
+        model.float_decrease() if has_latency_states(scenario) else FloatDecrease(scenario, M)
+    )
+    sampled = min(sampled_level(decreases), getattr(model, "level_cap", np.inf))
     A_z = np.linalg.solve(M, A @ M)
     kappa = float(np.linalg.eigvalsh(np.eye(len(A)) - A_z.T @ A_z)[0])
+    kappa = getattr(model, "kappa", kappa)
     seeds = {"taylor2": Quadratic, "affine": Affine}[method]
     options = dict(
         float_decreases=decreases,
@@ -188,7 +199,7 @@ def certify(
         chunk=chunk,
         progress=progress,
     )
-    rho_start = sampled if level is None else float(level)
+    rho_start = sampled if level is None else min(float(level), getattr(model, "level_cap", np.inf))
     if workers > 1:
         from pydrake.common.yaml import yaml_dump_typed
 
@@ -210,7 +221,7 @@ def certify(
         scenario=scenario.name,
         jacobian=scenario.jacobian_kind.value,
         robot=scenario.robot_kind.value,
-        chart=CHART_SCARA if scenario.is_scara else CHART,
+        chart=chart_of(scenario),
         method=method,
         lyapunov=q_name,
         P=np.linalg.inv(M @ M.T),

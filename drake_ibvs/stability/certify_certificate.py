@@ -2,8 +2,10 @@
 its chart, with the maps between camera pose errors and chart states, the float step's check and
 the set's sizes (semi-axes, extents, the pure translation and rotation radii).
 
-The charts are ``CHART`` (the free camera: its pose relative to the goal, 6 states) and
-``CHART_SCARA`` (the kinematic SCARA: its joints less the goal's, 4 states).
+The charts are ``CHART`` (the free camera: its pose relative to the goal, 6 states),
+``CHART_SCARA`` (the kinematic SCARA: its joints less the goal's, 4 states) and
+``CHART_SCARA_LATENCY`` (with a latency: the joints and the held joint command, 8 states; the
+camera pose errors are states at rest, w = 0, and the radii those of the slice at rest).
 """
 
 import dataclasses
@@ -14,6 +16,8 @@ import numpy as np
 
 from drake_ibvs.conventions import Robot
 from drake_ibvs.scenarios import Scenario
+from drake_ibvs.stability.certify_latency import STATE_NAMES as LATENCY_STATE_NAMES
+from drake_ibvs.stability.certify_latency import has_latency_states, rest_slice_model
 from drake_ibvs.stability.certify_lyapunov import float_step, verified_inverse
 from drake_ibvs.stability.certify_model import chart_to_pose_vectors, pose_vectors_to_chart
 from drake_ibvs.stability.certify_scara import STATE_NAMES as SCARA_STATE_NAMES
@@ -31,7 +35,20 @@ CHART_SCARA = (
     "joints (shoulder, elbow, quill, wrist) relative to q*, the loop's inverse kinematics of the "
     "goal head pose (the scenario's elbow)"
 )
+CHART_SCARA_LATENCY = (
+    "x = (e, w): e = q - q* = (q1 [rad], q2 [rad], q3 [m], q4 [rad]) as CHART_SCARA, and w = "
+    "qdot[k-1] (rad/s, rad/s, m/s, rad/s), the joint command held over the latency tau "
+    "(q[k+1] = q[k] + tau w + (T - tau) qdot[k]); every run starts at rest, w = 0, so the pose "
+    "radii are of the slice {V(e, 0) <= rho}"
+)
 CAMERA_STATE_NAMES = ("x [m]", "y [m]", "z [m]", "2 qx [rad]", "2 qy [rad]", "2 qz [rad]")
+
+
+def chart_of(scenario: Scenario) -> str:
+    """The scenario's chart: ``CHART``, ``CHART_SCARA`` or ``CHART_SCARA_LATENCY``."""
+    if has_latency_states(scenario):
+        return CHART_SCARA_LATENCY
+    return CHART_SCARA if scenario.is_scara else CHART
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -93,8 +110,15 @@ class Certificate:
         return self.robot != Robot.FREE_CAMERA.value
 
     @property
+    def holds_command(self) -> bool:
+        """Whether the states include the SCARA's held joint command (a latency: 8 states)."""
+        return self.is_scara and self.dimension == len(LATENCY_STATE_NAMES)
+
+    @property
     def state_names(self) -> tuple:
         """The chart coordinates' names with their units."""
+        if self.holds_command:
+            return LATENCY_STATE_NAMES
         return SCARA_STATE_NAMES if self.is_scara else CAMERA_STATE_NAMES
 
     def V(self, x) -> np.ndarray:
@@ -128,16 +152,21 @@ class Certificate:
         the arm cannot reach it or the head would tilt)."""
         X7 = np.atleast_2d(np.asarray(X7, dtype=float))
         if self.is_scara:
-            return scara_pose_to_states(self._config(), X7, np.array(self.goal_joints))
+            states, ok = scara_pose_to_states(self._config(), X7, np.array(self.goal_joints))
+            if self.holds_command:  # at rest: no held command
+                states = np.concatenate([states, np.zeros_like(states)], axis=1)
+            return states, ok
         x = pose_vectors_to_chart(X7)
         ok = np.all(np.isfinite(x), axis=1) & (np.sum(x[:, 3:] ** 2, axis=1) < 4.0)
         return x, ok
 
     def states_to_pose_vectors(self, states) -> np.ndarray:
         """The camera pose errors X_C*C (B, 7) at chart states (B, n): the inverse of
-        ``pose_vectors_to_states`` (SCARA: the forward kinematics of q* + e, the true head)."""
+        ``pose_vectors_to_states`` (SCARA: the forward kinematics of q* + e, the true head; a
+        held command w is not part of the pose)."""
         if self.is_scara:
-            return scara_states_to_pose(self._config(), states, np.array(self.goal_joints))
+            e = np.atleast_2d(np.asarray(states, dtype=float))[:, :4]
+            return scara_states_to_pose(self._config(), e, np.array(self.goal_joints))
         return chart_to_pose_vectors(states)
 
     def contains_errors(self, X7) -> np.ndarray:
@@ -249,7 +278,8 @@ class Certificate:
             yaw_radius_lower_bound,
         )
 
-        model = ScaraModel(self._config(), self.M, verified_inverse(self.M))
+        slice_model = rest_slice_model if self.holds_command else ScaraModel  # w = 0
+        model = slice_model(self._config(), self.M, verified_inverse(self.M))
         t = translation_radius_lower_bound(model, self.rho) if self.rho > 0 else 0.0
         theta = yaw_radius_lower_bound(model, self.rho) if self.rho > 0 else 0.0
         sampled = "float inverse kinematics, directional bisection: a dense sample, not a proof"
@@ -270,6 +300,10 @@ class Certificate:
         if theta is None:
             sense = np.array([1.0, -1.0])
             theta = _ray_radius(lambda r: self.contains_errors(_yaws(sense * r)), 2, math.pi)
+        if self.holds_command:
+            methods.append(
+                "both of starts at rest (held command w = 0): the slice {V(e, 0) <= rho}"
+            )
         return float(t), float(math.degrees(theta)), "; ".join(methods)
 
     @property

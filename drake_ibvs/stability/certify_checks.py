@@ -3,7 +3,10 @@ measure of how conservative it is (issue 18).
 
 - ``check_inside``: runs from starts drawn uniformly inside the certified set, in the batched
   simulation (every one must converge), and the first step of the loop's own float step map at
-  each (every one must decrease V).
+  each (every one must decrease V). With the SCARA's held command (a latency) the runs start at
+  rest (w = 0, the loop's default state) inside the slice ``{V(e, 0) <= rho}`` and the first
+  step is sampled over the whole 8-D set (w != 0 too); ``certify_latency.run_held_starts`` runs
+  the loop from held commands as well.
 - ``largest_converging_scale``: the largest tried multiple k of the certified ellipsoid from
   whose boundary every sampled run still converges (the sampled set the certificate is part of).
 - ``slice_check``: a slice of the sweeps (``sweep_spec.ALL_SLICES``): V / rho on a fine grid of the
@@ -28,6 +31,7 @@ from drake_ibvs import geometry
 from drake_ibvs.conventions import Status
 from drake_ibvs.scenarios import Scenario
 from drake_ibvs.stability.basins import run_chunk
+from drake_ibvs.stability.certify_latency import rest_states
 from drake_ibvs.stability.pool import study_executor
 from drake_ibvs.stability.sweep_spec import ALL_SLICES, SCARA_SLICES, SLICES
 
@@ -102,15 +106,21 @@ def check_inside(
     if certificate.rho <= 0.0 or samples == 0:
         return {"samples": 0, "seed": seed, "statuses": {}, "failed": 0, "not_decreasing": 0}
     states = inside_states(certificate, samples, seed)
-    statuses = run_starts(scenario, errors_of(certificate, states), workers, progress)
+    # With the held command (a latency) the runs start at rest, w = 0 (the loop's default
+    # state), inside the slice {V(e, 0) <= rho}; V's decrease is sampled over the whole set.
+    starts = rest_states(certificate, samples, seed) if certificate.holds_command else states
+    statuses = run_starts(scenario, errors_of(certificate, starts), workers, progress)
     decreasing = certificate.first_step_decreases(states)
-    return {
+    out = {
         "samples": int(samples),
         "seed": int(seed),
         "statuses": _counts(statuses),
         "failed": int(np.count_nonzero(~np.isin(statuses, GOOD))),
         "not_decreasing": int(np.count_nonzero(~decreasing)),
     }
+    if certificate.holds_command:
+        out["runs_start"] = "at rest (held command w = 0), inside {V(e, 0) <= rho}"
+    return out
 
 
 def largest_converging_scale(
@@ -120,7 +130,10 @@ def largest_converging_scale(
     certified ellipsoid converging (0 when rho = 0, or when even k = 1 fails)."""
     if certificate.rho <= 0.0:
         return 0.0
-    unit = certificate.boundary(samples, seed=seed)
+    if certificate.holds_command:  # runs start at rest: the slice's boundary
+        unit = rest_states(certificate, samples, seed, boundary=True)
+    else:
+        unit = certificate.boundary(samples, seed=seed)
     best = 0.0
     for k in SCALES:
         X7 = certificate.states_to_pose_vectors(k * unit)

@@ -1,8 +1,8 @@
 """The Lyapunov function's pieces for ``certify``: the chart's step maps (float and validated), its
 linearisation at the goal, the weight Q of the Lyapunov equation (``LYAPUNOV_WEIGHTS``), an
 enclosure of M^-1 (``verified_inverse``), and the level at which sampling first finds V not
-decreasing (``sampled_level``), where the search starts. ``CertificationError``: the proof's own
-machinery failed.
+decreasing (``sampled_level``), where the search starts. ``CertificationError`` (defined in
+``certify_errors``): the proof's own machinery failed.
 """
 
 import dataclasses
@@ -11,7 +11,16 @@ import numpy as np
 
 from drake_ibvs.conventions import Robot
 from drake_ibvs.scenarios import Scenario
+from drake_ibvs.stability.certify_errors import CertificationError
 from drake_ibvs.stability.certify_interval import Interval, Jet, down, up
+from drake_ibvs.stability.certify_latency import (
+    FloatScaraLatencyStep,
+    LatencySearchModel,
+    ScaraLatencyModel,
+    has_latency_states,
+    held_weight,
+    without_latency,
+)
 from drake_ibvs.stability.certify_linalg import row_sums_upper
 from drake_ibvs.stability.certify_model import FloatStep, FreeCameraModel, pose_vectors_to_chart
 from drake_ibvs.stability.certify_scara import FloatScaraStep, ScaraModel, goal_joints
@@ -20,22 +29,34 @@ from drake_ibvs.stability.certify_scara import states_to_pose_vectors as scara_s
 LYAPUNOV_WEIGHTS = ("blend", "depth", "identity", "image")
 
 
-class CertificationError(RuntimeError):
-    """The proof's own machinery failed (not the loop, not the user's input): the chart's
-    linearisation disagrees with ``linearize``'s, the Lyapunov matrix is too ill-conditioned to
-    invert with a proof, or the linearisation is not finite. ``certify``'s command writes it as
-    the status ``solver_failed``."""
-
-
 def float_step(scenario: Scenario):
-    """The float step map of the scenario's chart (``FloatStep`` or ``FloatScaraStep``)."""
+    """The float step map of the scenario's chart (``FloatStep``, ``FloatScaraStep`` or, with
+    a latency, ``FloatScaraLatencyStep``)."""
+    if has_latency_states(scenario):
+        return FloatScaraLatencyStep(scenario)
     return FloatScaraStep(scenario) if scenario.is_scara else FloatStep(scenario)
 
 
 def step_model(scenario: Scenario, M=None, M_inverse=None):
-    """The validated step map of the scenario's chart (``FreeCameraModel`` or ``ScaraModel``)."""
+    """The validated step map of the scenario's chart (``FreeCameraModel``, ``ScaraModel`` or,
+    with a latency, ``ScaraLatencyModel``)."""
+    if has_latency_states(scenario):
+        return ScaraLatencyModel(scenario, M, M_inverse)
     model = ScaraModel if scenario.is_scara else FreeCameraModel
     return model(scenario, M, M_inverse)
+
+
+def search_model(scenario: Scenario, M, M_inverse):
+    """What the branch and bound checks: ``step_model``'s map, or with the SCARA's latency the
+    4-D ``LatencySearchModel`` (the held command's states eliminated by a completed square)."""
+    if has_latency_states(scenario):
+        return LatencySearchModel(scenario, M, M_inverse)
+    return step_model(scenario, M, M_inverse)
+
+
+def state_dimension(scenario: Scenario) -> int:
+    """The chart's dimension: 6 (free camera), 4 (kinematic SCARA), 8 (with its latency)."""
+    return (2 * 4 if has_latency_states(scenario) else 4) if scenario.is_scara else 6
 
 
 def chart_linearization(model) -> np.ndarray:
@@ -48,8 +69,12 @@ def chart_linearization(model) -> np.ndarray:
 
 def lyapunov_weight(scenario: Scenario, lyapunov) -> tuple:
     """(Q (n, n), its name) for the Lyapunov equation (n = 6, or 4 for the SCARA: the free
-    camera's named Qs pulled back to the joints, ``K^T Q K``, ``scara_chart_derivative``)."""
-    n = 4 if scenario.is_scara else 6
+    camera's named Qs pulled back to the joints, ``K^T Q K``, ``scara_chart_derivative``; 8 with
+    its latency: the joints' named Q and the held command's, ``held_weight``)."""
+    n = state_dimension(scenario)
+    if has_latency_states(scenario) and isinstance(lyapunov, str):
+        Q_e, name = lyapunov_weight(without_latency(scenario), lyapunov)
+        return held_weight(scenario, Q_e), name
     if not isinstance(lyapunov, str):
         Q = np.asarray(lyapunov, dtype=float)
         if Q.shape != (n, n) or not np.all(np.linalg.eigvalsh(0.5 * (Q + Q.T)) > 0):

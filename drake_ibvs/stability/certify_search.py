@@ -201,13 +201,10 @@ def evaluate_in_worker(spec, lo, hi):
     if key not in _WORKER_EVALUATORS:
         from drake_ibvs.scenarios import parse_scenario
         from drake_ibvs.stability.certify_affine import Affine
-        from drake_ibvs.stability.certify_model import FreeCameraModel
-        from drake_ibvs.stability.certify_scara import ScaraModel
+        from drake_ibvs.stability.certify_lyapunov import search_model
 
         scenario = parse_scenario(spec[0])
-        model = (ScaraModel if scenario.is_scara else FreeCameraModel)(
-            scenario, spec[1], Interval(spec[2], spec[3])
-        )
+        model = search_model(scenario, spec[1], Interval(spec[2], spec[3]))
         seeds = {"Quadratic": Quadratic, "Affine": Affine}[spec[5]]
         _WORKER_EVALUATORS.clear()
         _WORKER_EVALUATORS[key] = BoxEvaluator(model, spec[4], seeds)

@@ -249,5 +249,5 @@ def test_a_mounted_head_is_certified(kinematic):
 def test_scara_dynamic_is_refused_by_name(experiment):
     with pytest.raises(ValueError, match="^robot: scara_dynamic"):
         cert.check_supported(experiment)
-    with pytest.raises(ValueError, match="^controller.latency"):
-        cert.check_supported(experiment.with_overrides({"robot": "scara_kinematic"}))
+    # Its latency states are certified (test_certify_latency).
+    cert.check_supported(experiment.with_overrides({"robot": "scara_kinematic"}))
