@@ -7,7 +7,9 @@ decreases V), then the script samples (``drake_ibvs.stability.certify_checks``):
 starts inside the certified set (all must converge), the largest scale k of the ellipsoid from
 whose boundary every sampled run still converges, and the level at which sampled rays first stop
 decreasing V (no certificate of this V can pass it). The scenario ``paper-experiment-kinematic``
-is paper-experiment's SCARA with the ideal servo and no latency. Writes ``certificates.json`` and ``certify.md`` into ``--out`` and prints the table.
+is paper-experiment's SCARA with the ideal servo and no latency, ``paper-experiment-latency`` the
+same with the experiment's own 36 ms latency (8 states: the joints and the held command; its
+radii and runs are of starts at rest). Writes ``certificates.json`` and ``certify.md`` into ``--out`` and prints the table.
 
     python analysis/certify.py [SCENARIO ...] [--jacobians stereo mono_desired]
                                [--budget 600] [--workers 2] [--samples 200] [--out DIR] [--quick]
@@ -35,6 +37,9 @@ SCARA = {"robot": "scara_kinematic", "controller.latency": 0.0}
 def scenario_of(name: str, jacobian: str):
     if name == "paper-experiment-kinematic":
         return load_scenario("paper-experiment").with_overrides(SCARA).with_jacobian(jacobian)
+    if name == "paper-experiment-latency":  # the ideal servo with the experiment's latency
+        overrides = {"robot": "scara_kinematic"}
+        return load_scenario("paper-experiment").with_overrides(overrides).with_jacobian(jacobian)
     return load_scenario(name).with_jacobian(jacobian)
 
 
@@ -86,7 +91,8 @@ def main(argv=None):
         "scenarios",
         nargs="*",
         default=["paper-case2"],
-        help="built-in or YAML; paper-experiment-kinematic: the SCARA with the ideal servo",
+        help="built-in or YAML; paper-experiment-kinematic: the SCARA with the ideal servo "
+        "(paper-experiment-latency: with its latency)",
     )
     parser.add_argument("--jacobians", nargs="+", default=["stereo", "mono_desired"])
     parser.add_argument("--budget", type=float, default=600.0, help="s per certificate")
