@@ -48,6 +48,7 @@ from drake_ibvs.conventions import JacobianKind, Robot, Vision
 from drake_ibvs.scenarios import Scenario, validate
 from drake_ibvs.stability.certify_affine import Affine
 from drake_ibvs.stability.certify_certificate import Certificate, chart_of
+from drake_ibvs.stability.certify_degree import QUADRATIC_SHARE, extend_to_quartic, refuse_degree
 from drake_ibvs.stability.certify_latency import has_latency_states, lyapunov_factor
 from drake_ibvs.stability.certify_lyapunov import (
     CertificationError,
@@ -116,6 +117,8 @@ def certify(
     workers: int = 1,
     check_linearization: bool = True,
     progress=None,
+    degree: int = 2,
+    quartic: dict | None = None,
 ) -> Certificate:
     """A certified inner estimate of the region of attraction of the scenario's goal.
 
@@ -136,14 +139,26 @@ def certify(
         workers: processes that check boxes (a local pool for more than 1).
         check_linearization: compare the chart's linearisation with ``linearize``'s.
         progress: None or a function of (rho, boxes checked, boxes pending).
+        degree: 2 (V = |z|^2) or 4 (a quartic V4 over the quadratic certificate, which gets
+            ``certify_degree.QUADRATIC_SHARE`` of the budgets: ``certify_degree``, a
+            ``QuarticCertificate``).
+        quartic: degree 4's options (``certify_degree.extend_to_quartic``'s ``scales``,
+            ``samples``).
 
     Raises:
-        ValueError: an unsupported field (``check_supported``), an unknown method or Q.
+        ValueError: an unsupported field (``check_supported``), an unknown method or Q, a
+            degree other than 2 and 4.
         CertificationError: the proof's own machinery failed.
     """
     start = time.perf_counter()
     validate(scenario, max_steps=max_steps)
     check_supported(scenario)
+    refuse_degree(degree)
+    if degree != 2 and has_latency_states(scenario):
+        raise ValueError(
+            "degree: only 2 with controller.latency (the quartic's search and proof are over the "
+            "states without the held command)"
+        )
     if method not in METHODS:
         raise ValueError(f"method: one of {METHODS} (got {method!r})")
     A = chart_linearization(step_model(scenario))
@@ -190,11 +205,12 @@ def certify(
     kappa = float(np.linalg.eigvalsh(np.eye(len(A)) - A_z.T @ A_z)[0])
     kappa = getattr(model, "kappa", kappa)
     seeds = {"taylor2": Quadratic, "affine": Affine}[method]
+    share = 1.0 if degree == 2 else QUADRATIC_SHARE
     options = dict(
         float_decreases=decreases,
         seeds=seeds,
-        time_budget_s=time_budget_s - (time.perf_counter() - start),
-        max_boxes=max_boxes,
+        time_budget_s=share * time_budget_s - (time.perf_counter() - start),
+        max_boxes=None if max_boxes is None else max(1, int(share * max_boxes)),
         min_half_width=min_half_width,
         chunk=chunk,
         progress=progress,
@@ -217,7 +233,7 @@ def certify(
     else:
         evaluate = BoxEvaluator(model, kappa, seeds)
         result = search(model, rho_start, evaluate=evaluate, **options)
-    return Certificate(
+    certificate = Certificate(
         scenario=scenario.name,
         jacobian=scenario.jacobian_kind.value,
         robot=scenario.robot_kind.value,
@@ -238,6 +254,14 @@ def certify(
         scenario_config=scenario,
         goal_joints=tuple(float(v) for v in model.q_star) if scenario.is_scara else None,
     )
+    if degree == 2:
+        return certificate
+    return extend_to_quartic(
+        certificate, scenario, model, kappa=kappa, seeds=seeds, chunk=chunk, workers=workers,
+        time_budget_s=time_budget_s - (time.perf_counter() - start), progress=progress,
+        max_boxes=None if max_boxes is None else max(1, max_boxes - result.boxes_checked),
+        **(quartic or {}),
+    )  # fmt: skip
 
 
 def _check_against_linearize(scenario, eigenvalues) -> None:
