@@ -24,11 +24,11 @@ def cmd_certify(args, console, session):
     _check_arguments(args, "time_budget", "max_boxes", "check_samples", "workers", "grid")
     if args.time_budget is None:  # a box budget alone is not cut short by a loaded machine
         args.time_budget = CERTIFY_TIME_BUDGET_S if args.max_boxes is None else 86_400.0
-    if args.degree != 2:
+    if args.degree not in (2, 4):
         raise ArgumentError(
             "--degree",
-            f"only 2 (a quadratic V) is certified (got {args.degree}): a polynomial V of higher "
-            "degree has no validated check here yet",
+            f"2 (a quadratic V) or 4 (a quartic V over the quadratic core) only (got "
+            f"{args.degree}): no other degree has a search and a validated check here",
         )
     scenario = _load(args)
     try:
@@ -92,7 +92,8 @@ def _certify_into(out, scenario, args, console, workers, slices):
             )
 
     console.progress(
-        f"certify: {scenario.name} [{scenario.controller.jacobian}], budget {args.time_budget:g} s"
+        f"certify: {scenario.name} [{scenario.controller.jacobian}], degree {args.degree}, "
+        f"budget {args.time_budget:g} s"
     )
     try:
         certificate = certify(
@@ -102,6 +103,7 @@ def _certify_into(out, scenario, args, console, workers, slices):
             max_steps=args.max_steps,
             workers=workers,
             progress=searching,
+            degree=args.degree,
         )
     except (CertificationError, np.linalg.LinAlgError, FloatingPointError) as error:
         # The proof's own machinery failed: a status in the file, then exit 1 in one line
@@ -136,9 +138,15 @@ def _certify_into(out, scenario, args, console, workers, slices):
     write_text_atomically(out.staging / "certificate.json", text)
     out.commit()
     inside = checks["inside"]
+    core = (
+        f" (degree 4, over the quadratic core's rho {certificate.core_rho:.4g})"
+        if args.degree == 4
+        else ""
+    )
     console.result(
         f"{scenario.name} [{scenario.controller.jacobian}, {scenario.robot}]: {data['status']}, "
-        f"rho {certificate.rho:.4g} ({certificate.limited_by}; {certificate.boxes_checked} boxes, "
+        f"rho {certificate.rho:.4g}{core} ({certificate.limited_by}; "
+        f"{certificate.boxes_checked} boxes, "
         f"{certificate.wall_time_s:.0f} s): translation {certificate.translation_radius_m:.4g} m, "
         f"rotation {certificate.rotation_radius_deg:.3g} deg; {inside['samples']} runs from "
         f"inside: {inside['failed']} failed, {inside['not_decreasing']} without V decreasing; "

@@ -325,7 +325,11 @@ def make_parser():
     )
     _add_scenario_arguments(p)
     p.add_argument(
-        "--degree", type=int, default=2, help="the Lyapunov function's degree (2: quadratic)"
+        "--degree",
+        type=int,
+        default=2,
+        help="the Lyapunov function's degree: 2 (quadratic) or 4 (a quartic searched by a linear "
+        "program over the quadratic certificate, which gets half the budgets, then proved)",
     )
     p.add_argument(
         "--time-budget",

@@ -59,7 +59,10 @@ def errors_of(certificate, states) -> np.ndarray:
 
 
 def inside_states(certificate, n: int, seed: int = 0) -> np.ndarray:
-    """n states drawn uniformly inside the certified ellipsoid {V <= rho} (B, dim)."""
+    """n states drawn uniformly inside the certified ellipsoid {V <= rho} (B, dim) (degree 4:
+    inside its set, ``QuarticCertificate.inside_states``)."""
+    if hasattr(certificate, "inside_states"):
+        return certificate.inside_states(n, seed)
     rng = np.random.default_rng(seed)
     d = certificate.dimension
     u = rng.normal(size=(n, d))
@@ -216,6 +219,8 @@ def slice_ratio(certificate, slice_name: str, points) -> np.ndarray:
     s = ALL_SLICES[slice_name]
     X7 = np.array([geometry.pose_vector(s.error(a, b)) for a, b in points]).reshape(-1, 7)
     states, ok = certificate.pose_vectors_to_states(X7)
+    if hasattr(certificate, "ratio"):  # degree 4: its set's gauge (``QuarticCertificate``)
+        return np.where(ok, certificate.ratio(np.where(ok[:, None], states, 0.0)), np.inf)
     V = certificate.V(np.where(ok[:, None], states, 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = V / certificate.rho if certificate.rho > 0 else np.full(len(V), np.inf)

@@ -2,7 +2,8 @@
 
 Keys (``document``): ``status`` (``STATUSES``), ``scenario``, ``jacobian``, ``robot``, ``chart``
 and ``state_names`` (the state coordinates V is written in), ``lyapunov_function`` (V as
-monomials: each ``exponents`` over the states and its ``coefficient``; V(x) = x^T P x), ``rho``,
+monomials: each ``exponents`` over the states and its ``coefficient``; V(x) = x^T P x, or at
+degree 4 V4 with its quadratic core, ``certify_degree``), ``rho``,
 ``method`` and ``solver`` (what proved it, its status and wall time), ``translation_radius_m``,
 ``rotation_radius_deg`` (the largest pure translation ball and rotation inside the certified
 set), ``volume`` (the ellipsoid's volume in the states' units), the certificate's own fields
@@ -51,6 +52,8 @@ def document(certificate, checks: dict | None = None) -> dict:
     """certificate.json's content for a ``Certificate`` and its sampled checks."""
     c = certificate.to_dict()
     status = "certified" if certificate.rho > 0 else "rho_zero"
+    if hasattr(certificate, "lyapunov_document"):  # degree 4 (``certify_degree``)
+        status = "certified" if certificate.rho > 0 or certificate.core_rho > 0 else "rho_zero"
     return {
         "status": status,
         "scenario": certificate.scenario,
@@ -60,6 +63,8 @@ def document(certificate, checks: dict | None = None) -> dict:
         "state_names": list(certificate.state_names),
         "lyapunov_function": None
         if certificate.lyapunov == "none"  # an unstable goal has none
+        else certificate.lyapunov_document()
+        if hasattr(certificate, "lyapunov_document")
         else {
             "form": "V(x) = x^T P x = sum of coefficient * prod(x_i ** exponents_i)",
             "degree": 2,
@@ -76,8 +81,10 @@ def document(certificate, checks: dict | None = None) -> dict:
         },
         "translation_radius_m": certificate.translation_radius_m,
         "rotation_radius_deg": certificate.rotation_radius_deg,
-        "volume": ellipsoid_volume(certificate.P, certificate.rho),
-        "meaning": (
+        "volume": getattr(certificate, "volume", None)
+        or ellipsoid_volume(certificate.P, certificate.rho),
+        "meaning": getattr(certificate, "meaning", None)
+        or (
             "every state x with 0 < V(x) <= rho keeps the loop defined and has V(F(x)) < V(x) "
             "(F: the 50 ms step map), so every run from it converges to the goal"
             if status == "certified"

@@ -178,7 +178,7 @@ def test_the_cost_of_a_proof_is_estimated_before_any_work(tmp_path, capsys):
         (["--set", "controller.latency=0.036"], "controller.latency"),
         (["--set", "measurement.noise_std=1e-5"], "measurement"),
         (["--jacobian", "mono_estimated"], "controller.jacobian"),
-        (["--degree", "4"], "--degree"),
+        (["--degree", "3"], "--degree"),
         (["--time-budget", "0"], "--time-budget"),
     ],
 )
