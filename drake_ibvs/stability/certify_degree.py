@@ -248,7 +248,7 @@ def search_quartic(step_z, rho2, n, kappa, *, scales=SCALES, samples=None, seed=
                    deadline=None) -> QuarticSearch:  # fmt: skip
     """The largest feasible scale's W (the module's step 1). ``step_z``: ``FloatStepZ``;
     ``samples``: points in each ball (default ``3000 + 30 m``, m the coefficients; 75 % more in
-    the cube and on its faces, and as many fresh ones in each of ``FRESH_ROUNDS``);
+    the shell beyond and on its sphere, and as many fresh ones in each of ``FRESH_ROUNDS``);
     ``deadline``: a ``time.perf_counter`` value after which the search stops (the scale it
     was working on then counts as infeasible)."""
     start = time.perf_counter()
@@ -346,7 +346,7 @@ def quartic_decreases(V: Polynomial, R: float, lo, hi, evaluation) -> tuple:
     Z = Quadratic.seeds(lo, hi)
     G = evaluation.z_next
     with np.errstate(invalid="ignore", over="ignore"):
-        difference = (V.enclose(G) - V.enclose(Z)).range()
+        difference = V.enclose_difference(Z, G - Z).range()
         image = G.square().sum(-1).range()
     inside = image.hi < R * R
     ok = evaluation.valid & (difference.hi < 0.0) & inside
@@ -738,14 +738,14 @@ class QuarticCertificate(Certificate):
         z = _directions(rng, 200_000, k) * self.radius * rng.uniform(size=(200_000, 1)) ** (1 / k)
         inside = self.contains(z @ self.M.T)
         ball = math.pi ** (k / 2) / math.gamma(k / 2 + 1) * self.radius**k
-        cube = ball * abs(float(np.linalg.det(self.M)))
+        volume = ball * abs(float(np.linalg.det(self.M)))  # D's, in the states' units
         return {
             "directions": n,
             "min": float(ratio.min()),
             "median": float(np.median(ratio)),
             "max": float(ratio.max()),
             "fraction_beyond_core": float(np.mean(ratio > 1.001)),
-            "volume": float(np.mean(inside) * cube),
+            "volume": float(np.mean(inside) * volume),
             "volume_samples": int(len(z)),
         }
 

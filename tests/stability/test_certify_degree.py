@@ -89,7 +89,7 @@ def _plane(n=200_000, R=2.0, seed=0):
     return np.random.default_rng(seed).uniform(-R, R, size=(n, 2))
 
 
-def test_polynomial_enclosures_hold_its_values_and_compose_is_the_change_of_coordinates():
+def test_polynomial_enclosures_hold_its_values_and_differences_and_compose_changes_coordinates():
     rng = np.random.default_rng(0)
     for n in (2, 4, 6):
         E = monomial_exponents(n, (2, 3, 4))
@@ -100,6 +100,20 @@ def test_polynomial_enclosures_hold_its_values_and_compose_is_the_change_of_coor
         for _ in range(50):
             v = p(lo + (hi - lo) * rng.uniform(size=lo.shape))
             assert np.all((enclosure.lo <= v) & (v <= enclosure.hi))
+        # p(z + e) - p(z) over z in the boxes and e a second-order model over them.
+        B = len(lo)
+        c, a = rng.normal(size=(B, n)) * 0.1, rng.normal(size=(B, n, n)) * 0.02
+        q = rng.normal(size=(B, n, n, n)) * 0.01
+        q = 0.5 * (q + np.swapaxes(q, -1, -2))
+        difference = p.enclose_difference(Quadratic.seeds(lo, hi), Quadratic(c, a, q, 0 * c))
+        difference = difference.range()
+        m, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        for _ in range(50):
+            delta = rng.uniform(-1.0, 1.0, size=(B, n))
+            z = m + h * delta
+            e = c + np.einsum("bik,bk->bi", a, delta) + np.einsum("bikl,bk,bl->bi", q, delta, delta)
+            v = p(z + e) - p(z)
+            assert np.all((difference.lo <= v) & (v <= difference.hi))
         N = rng.normal(size=(n, n))
         x = rng.normal(size=(20, n))
         np.testing.assert_allclose(p.compose(N)(x), p(x @ N.T), rtol=1e-9, atol=1e-9)
