@@ -27,7 +27,8 @@ converges much further in the others. Degree 4 looks for a larger certified set 
    when an enclosure proves it inside the open core (``|z|^2 < rho2``), outside D, or outside
    the set (``V4 > rho4`` on Z: the lower bound of a Taylor model of V4 over Z). Every other box
    must pass, by the second-order Taylor models of the step (``model.step(Quadratic.seeds)``)
-   and polynomial arithmetic of Taylor models (``certify_polynomial.Polynomial.enclose``): Z
+   composed with V4 (``certify_polynomial.Polynomial.enclose_difference``: V4's exact Taylor
+   expansion in ``G(z) - z``, its first and second order as Taylor models): Z
    inside the open ball ``|z| < R``, the loop defined on Z (``evaluation.valid``),
    ``V4(G(z)) - V4(z) < 0`` on Z (the upper bound of the difference's model) and ``|G(z)| < R``
    there. A box that fails is bisected; one that fails at the smallest size, holds a float
