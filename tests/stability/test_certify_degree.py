@@ -254,3 +254,16 @@ def test_the_command_writes_a_degree_4_certificate(tmp_path, capsys):
     assert data["checks"]["inside"]["not_decreasing"] == 0
     assert all(s["failures_inside"] == 0 for s in data["checks"]["slices"])
     assert "degree 4, over the quadratic core's rho" in capsys.readouterr().out
+
+
+def test_degree_4_with_a_latency_is_refused_naming_the_degree():
+    import dataclasses
+
+    from drake_ibvs.scenarios import load_scenario
+    from drake_ibvs.stability.certify import certify
+
+    base = load_scenario("paper-experiment")
+    scenario = dataclasses.replace(base, robot="scara_kinematic")
+    assert scenario.latency > 0.0
+    with pytest.raises(ValueError, match="^degree: only 2 with controller.latency"):
+        certify(scenario, degree=4, max_boxes=10)
