@@ -18,14 +18,14 @@ from drake_ibvs.conventions import Status
 from drake_ibvs.simulation import simulate_batch
 from drake_ibvs.stability import certify as cert
 from drake_ibvs.stability import certify_checks, certify_document
-from drake_ibvs.stability.certify_degree import (
+from drake_ibvs.stability.certify_degree_certificate import QuarticCertificate
+from drake_ibvs.stability.certify_degree_proof import (
     FloatQuartic,
-    QuarticCertificate,
     QuarticEvaluator,
     sampled_quartic_level,
-    search_quartic,
     validate_quartic,
 )
+from drake_ibvs.stability.certify_degree_search import search_quartic
 from drake_ibvs.stability.certify_linalg import value
 from drake_ibvs.stability.certify_model import StepEvaluation
 from drake_ibvs.stability.certify_polynomial import Polynomial, monomial_exponents
