@@ -94,6 +94,12 @@ def _counts(statuses) -> dict:
     return {Status(int(c)).label: int(k) for c, k in zip(labels, counts, strict=True)}
 
 
+def is_empty(certificate) -> bool:
+    """Whether the certified set is empty: rho = 0, and for degree 4 its quadratic core's too (a
+    degree-4 set holds its core even where rho4 <= 0: the quadratic certificate stands)."""
+    return certificate.rho <= 0.0 and getattr(certificate, "core_rho", 0.0) <= 0.0
+
+
 def check_inside(
     certificate, scenario: Scenario, samples: int = 10_000, seed: int = 0, workers: int = 1,
     progress=None,
@@ -106,7 +112,7 @@ def check_inside(
         JSON-ready: samples, seed, statuses (label: count), failed (runs neither converged nor
         converging), not_decreasing (starts where V(F(x)) >= V(x) or the step failed).
     """
-    if certificate.rho <= 0.0 or samples == 0:
+    if is_empty(certificate) or samples == 0:
         return {"samples": 0, "seed": seed, "statuses": {}, "failed": 0, "not_decreasing": 0}
     states = inside_states(certificate, samples, seed)
     # With the held command (a latency) the runs start at rest, w = 0 (the loop's default
@@ -131,7 +137,7 @@ def largest_converging_scale(
 ) -> float:
     """The largest k of ``SCALES`` with every sampled run from the boundary of k times the
     certified ellipsoid converging (0 when rho = 0, or when even k = 1 fails)."""
-    if certificate.rho <= 0.0:
+    if is_empty(certificate):
         return 0.0
     if certificate.holds_command:  # runs start at rest: the slice's boundary
         unit = rest_states(certificate, samples, seed, boundary=True)
@@ -230,7 +236,7 @@ def slice_ratio(certificate, slice_name: str, points) -> np.ndarray:
 def _axis_extent(certificate, slice_name, axis, high) -> float:
     """The largest |v| along one slice axis (the other 0) inside the certified set (bisection
     of the float V; 0 when rho = 0)."""
-    if certificate.rho <= 0.0:
+    if is_empty(certificate):
         return 0.0
 
     def inside(v):

@@ -208,6 +208,10 @@ def test_the_quartic_set_holds_the_core_and_runs_from_it_converge(which, request
     assert all(s in (Status.CONVERGED, Status.CONVERGING) for s in result.statuses)
     assert c.translation_radius_m >= c.core.translation_radius_m
     assert c.rotation_radius_deg >= c.core.rotation_radius_deg
+    # The sampled checks run even where S is only the core (rho4 <= 0, the core stands).
+    checked = certify_checks.check_inside(c, scenario, samples=200, seed=3)
+    assert checked["samples"] == 200 and checked["failed"] == 0
+    assert checked["not_decreasing"] == 0
     if c.extends_core:
         assert "quadratic certificate stands" not in c.limited_by
     else:
