@@ -31,6 +31,8 @@ disparities positive, every image point on the sensor when there is one) and
   and interval jets (``certify_interval``, ``certify_linalg``, ``certify_series``), second-order
   Taylor models over boxes (``certify_quadratic``, the default method ``taylor2``) or affine forms
   (``certify_affine``, ``affine``).
+- Degree 4 (``degree=4``): a quartic V4 over the quadratic certificate, searched by a linear
+  program and proved by its own branch and bound outside the quadratic core (``certify_degree``).
 - Result: ``Certificate`` with its coordinate maps and sizes (``certify_certificate``); the
   step maps, Q, the verified M^-1 and the sampled level (``certify_lyapunov``). This module holds
   what is supported and the entry point, ``certify``.
