@@ -10,6 +10,9 @@ is imported, so that a signal during start-up ends the command as cleanly as one
 - ``deferred()`` holds the three signals (pending, not lost) over a critical section: a folder
   being committed or cleaned is never left half done, a worker process is never left half
   started.
+- A signal that comes while a finalizer or a weakref callback runs would be lost (Python drops
+  what such code raises): ``sys.unraisablehook`` catches that exception and delivers the signal
+  again, raised once that code has returned.
 - The command exits with ``exit_code(signum)`` (128 + the signal's number: 130, 143, 129) after
   one line on stderr, ``message(signum, what)``.
 
@@ -18,6 +21,7 @@ Only the standard library is imported here (it runs before the heavy imports).
 
 import contextlib
 import signal
+import sys
 import threading
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -33,7 +37,7 @@ class Interrupted(BaseException):
         self.signum = int(signum)
 
 
-_state = {"signum": None, "depth": 0, "installed": False}
+_state = {"signum": None, "depth": 0, "installed": False, "again": False, "in_hook": False}
 
 
 def received() -> int | None:
@@ -44,6 +48,7 @@ def received() -> int | None:
 def reset() -> None:
     """Forgets the signal received (a new command starts)."""
     _state["signum"] = None
+    _state["again"] = False
 
 
 def record(signum: int) -> bool:
@@ -54,10 +59,31 @@ def record(signum: int) -> bool:
     return True
 
 
+def _raise_again(signum: int) -> bool:
+    """Whether ``signum``, received already, is to be raised again: its raise was swallowed by
+    code Python cannot propagate from (``_unraisable``). Not inside the hook itself (what it
+    raised would be dropped too): then it is delivered a little later again."""
+    if not (_state["again"] and signum == _state["signum"]):
+        return False
+    if _state["in_hook"]:
+        _deliver_later(signum)
+        return False
+    _state["again"] = False
+    return True
+
+
+def _deliver_later(signum: int) -> None:
+    """``signum`` to this process in 5 ms, from a timer thread (the main thread runs the
+    handler), once the code that dropped the first raise has returned."""
+    timer = threading.Timer(0.005, signal.raise_signal, (signum,))
+    timer.daemon = True
+    timer.start()
+
+
 def handler(signum, frame):
     """The handler of SIGINT, SIGTERM and SIGHUP: the first raises (``KeyboardInterrupt`` for
     SIGINT, else ``Interrupted``), a later one is ignored (the clean-up runs)."""
-    if not record(signum):
+    if not record(signum) and not _raise_again(signum):
         return
     if signum == signal.SIGINT:
         raise KeyboardInterrupt
@@ -69,7 +95,7 @@ def raising(exception_type):
     the signal's number as its ``signum`` attribute (``pool.terminate_as_exception``)."""
 
     def handle(signum, frame):
-        if not record(signum):
+        if not record(signum) and not _raise_again(signum):
             return
         if signum == signal.SIGINT:
             raise KeyboardInterrupt
@@ -84,10 +110,36 @@ def _in_main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
+def _unraisable(unraisable) -> None:
+    """``sys.unraisablehook`` while the handlers are in force. A signal's exception raised where
+    Python cannot propagate it (in a finalizer or a weakref callback the signal happened to
+    interrupt, which Python reports as "Exception ignored" and drops) is delivered again, once
+    that code has returned, and the handler raises it then; anything else goes to the hook in
+    force before."""
+    error, signum = unraisable.exc_value, _state["signum"]
+    ours = isinstance(error, KeyboardInterrupt | Interrupted) or hasattr(error, "signum")
+    _state["in_hook"] = True
+    try:
+        if signum is not None and ours:
+            _state["again"] = True
+            _deliver_later(signum)
+            return
+        _state["previous_hook"](unraisable)
+    finally:
+        _state["in_hook"] = False
+
+
+def _hook_unraisable() -> None:
+    if sys.unraisablehook is not _unraisable:
+        _state["previous_hook"] = sys.unraisablehook
+        sys.unraisablehook = _unraisable
+
+
 def install() -> None:
     """Installs ``handler`` for SIGINT, SIGTERM and SIGHUP, for good (the entry point)."""
     reset()
     _state["installed"] = True
+    _hook_unraisable()
     for signum in SIGNALS:
         signal.signal(signum, handler)
 
@@ -120,8 +172,10 @@ def handled():
         yield
         return
     previous = {signum: signal.getsignal(signum) for signum in SIGNALS}
+    previous_hook = sys.unraisablehook
     if not active():
         reset()
+    _hook_unraisable()
     for signum in SIGNALS:
         signal.signal(signum, handler)
     _state["depth"] += 1
@@ -131,6 +185,7 @@ def handled():
         _state["depth"] -= 1
         for signum, action in previous.items():
             signal.signal(signum, action if action is not None else signal.SIG_DFL)
+        sys.unraisablehook = previous_hook
 
 
 @contextlib.contextmanager
