@@ -121,18 +121,23 @@ class ScaraLatencyModel:
         else:  # tau = T: the new command waits for the next period
             e_next = breakpoint_
         z_next = matvec(self.M_inverse, stack_any([*e_next, *qdot], 1))
-        checks = [
-            *checks,
-            (
-                "the joints at the held command's end, e + tau w, at a position limit",
-                self.joints._within_limits(breakpoint_),
-            ),
-            (
-                "the next joints, e + tau w + (T - tau) u, at a position limit",
-                self.joints._within_limits(e_next),
-            ),
-        ]
+        checks = [*checks, *held_command_checks(self.joints, breakpoint_, e_next)]
         return evaluation(z_next, checks, error)
+
+
+def held_command_checks(joints, breakpoint_, e_next) -> list:
+    """The checks the held command adds: the joints within their position limits at the
+    breakpoint e + tau w and at the next joints (``joints``: the ``ScaraModel``)."""
+    return [
+        (
+            "the joints at the held command's end, e + tau w, at a position limit",
+            joints._within_limits(breakpoint_),
+        ),
+        (
+            "the next joints, e + tau w + (T - tau) u, at a position limit",
+            joints._within_limits(e_next),
+        ),
+    ]
 
 
 def modes(A, tolerance=1e-9):
@@ -307,17 +312,7 @@ class LatencySearchModel:
         spread = self._spread(zeta) * self.latency  # tau M_ww y
         widen = [value(v) + spread[:, i] for i, v in enumerate(start)]
         widen_next = [value(v) + spread[:, i] for i, v in enumerate(nxt)]
-        checks = [
-            *checks,
-            (
-                "the joints at the held command's end, e + tau w, at a position limit",
-                self.joints._within_limits(widen),
-            ),
-            (
-                "the next joints, e + tau w + (T - tau) u, at a position limit",
-                self.joints._within_limits(widen_next),
-            ),
-        ]
+        checks = [*checks, *held_command_checks(self.joints, widen, widen_next)]
         return evaluation(z_next, checks, error)
 
     def float_decrease(self):
