@@ -13,6 +13,10 @@ is imported, so that a signal during start-up ends the command as cleanly as one
 - A signal that comes while a finalizer or a weakref callback runs would be lost (Python drops
   what such code raises): ``sys.unraisablehook`` catches that exception and delivers the signal
   again, raised once that code has returned.
+- An extension module initialises with the signals held (``deferred``): its C++ may call Python
+  code (nanobind, in Drake's newer wheels, builds its enums through ``enum.py``) and treats an
+  exception there as fatal ("Critical nanobind error", the process aborts). Drake's modules are
+  imported lazily, so this holds for every import, not only the entry point's.
 - The command exits with ``exit_code(signum)`` (128 + the signal's number: 130, 143, 129) after
   one line on stderr, ``message(signum, what)``.
 
@@ -20,6 +24,7 @@ Only the standard library is imported here (it runs before the heavy imports).
 """
 
 import contextlib
+import importlib.machinery
 import signal
 import sys
 import threading
@@ -135,11 +140,47 @@ def _hook_unraisable() -> None:
         sys.unraisablehook = _unraisable
 
 
+class _HeldExtensionLoader(importlib.machinery.ExtensionFileLoader):
+    """An extension module's loader whose initialisation runs with the signals held."""
+
+    def create_module(self, spec):
+        with deferred():
+            return super().create_module(spec)
+
+    def exec_module(self, module):
+        with deferred():
+            super().exec_module(module)
+
+
+class _HoldExtensionImports:
+    """A finder placed just before ``PathFinder`` in ``sys.meta_path``: finds what ``PathFinder``
+    finds (the same spec), and gives an extension module ``_HeldExtensionLoader``. (Not an
+    ``importlib.abc.MetaPathFinder``: that import costs 15 ms before the handlers are in.)"""
+
+    @staticmethod
+    def find_spec(name, path=None, target=None):
+        spec = importlib.machinery.PathFinder.find_spec(name, path, target)
+        if spec is not None and type(spec.loader) is importlib.machinery.ExtensionFileLoader:
+            spec.loader = _HeldExtensionLoader(spec.loader.name, spec.loader.path)
+        return spec
+
+
+def _hold_extension_imports() -> None:
+    if any(isinstance(finder, _HoldExtensionImports) for finder in sys.meta_path):
+        return
+    at = next(
+        (i for i, f in enumerate(sys.meta_path) if f is importlib.machinery.PathFinder),
+        len(sys.meta_path),
+    )
+    sys.meta_path.insert(at, _HoldExtensionImports())
+
+
 def install() -> None:
     """Installs ``handler`` for SIGINT, SIGTERM and SIGHUP, for good (the entry point)."""
     reset()
     _state["installed"] = True
     _hook_unraisable()
+    _hold_extension_imports()
     for signum in SIGNALS:
         signal.signal(signum, handler)
 
@@ -176,6 +217,7 @@ def handled():
     if not active():
         reset()
     _hook_unraisable()
+    _hold_extension_imports()
     for signum in SIGNALS:
         signal.signal(signum, handler)
     _state["depth"] += 1
