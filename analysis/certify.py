@@ -9,9 +9,12 @@ whose boundary every sampled run still converges, and the level at which sampled
 decreasing V (no certificate of this V can pass it). The scenario ``paper-experiment-kinematic``
 is paper-experiment's SCARA with the ideal servo and no latency, ``paper-experiment-latency`` the
 same with the experiment's own 36 ms latency (8 states: the joints and the held command; its
-radii and runs are of starts at rest). Writes ``certificates.json`` and ``certify.md`` into ``--out`` and prints the table.
+radii and runs are of starts at rest). ``--degree 4`` searches a quartic V4 over each quadratic
+certificate (``certify``'s ``degree``; the quadratic core gets a share of the budget) and its
+table adds the core's rho. Writes ``certificates.json`` and ``certify.md`` into ``--out`` and
+prints the table.
 
-    python analysis/certify.py [SCENARIO ...] [--jacobians stereo mono_desired]
+    python analysis/certify.py [SCENARIO ...] [--jacobians stereo mono_desired] [--degree 2]
                                [--budget 600] [--workers 2] [--samples 200] [--out DIR] [--quick]
 
 ``--quick`` is a smoke run: paper-case2, a budget of 2000 boxes per certificate, 200 runs from inside and
@@ -52,6 +55,7 @@ def study(scenario_name, jacobian, args) -> dict:
         max_boxes=args.max_boxes,
         lyapunov=args.lyapunov,
         workers=args.workers,
+        degree=args.degree,
     )
     data = c.to_dict()
     data["scenario"] = scenario_name
@@ -61,20 +65,25 @@ def study(scenario_name, jacobian, args) -> dict:
     data["largest_converging_scale"] = certify_checks.largest_converging_scale(
         c, scenario, args.samples, workers=args.workers
     )
-    data["sampled_decrease_scale"] = math.sqrt(c.sampled_rho / c.rho) if c.rho > 0 else None
+    # The sampled level is of the quadratic V: a scale of the quartic's level it is not.
+    quadratic = args.degree == 2 and c.rho > 0
+    data["sampled_decrease_scale"] = math.sqrt(c.sampled_rho / c.rho) if quadratic else None
     return data
 
 
 def table(rows) -> str:
     lines = [
-        "| scenario | jacobian | rho | translation radius (m) | rotation radius (deg) | "
-        "boxes | wall (s) | runs inside: failed | sampled V scale | converging scale |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| scenario | jacobian | degree | rho | core rho | translation radius (m) | "
+        "rotation radius (deg) | boxes | wall (s) | runs inside: failed | sampled V scale | "
+        "converging scale |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for d in rows:
         scale = d["sampled_decrease_scale"]
+        core = d.get("core_rho")
         lines.append(
-            f"| {d['scenario']} | {d['jacobian']} | {d['rho']:.3g} | "
+            f"| {d['scenario']} | {d['jacobian']} | {d.get('degree', 2)} | {d['rho']:.3g} | "
+            f"{'-' if core is None else f'{core:.3g}'} | "
             f"{d['translation_radius_m']:.4f} | {d['rotation_radius_deg']:.2f} | "
             f"{d['boxes_checked']} | {d['wall_time_s']:.0f} | "
             f"{d['inside']['failed']} of {d['inside']['samples']} | "
@@ -95,6 +104,9 @@ def main(argv=None):
         "(paper-experiment-latency: with its latency)",
     )
     parser.add_argument("--jacobians", nargs="+", default=["stereo", "mono_desired"])
+    parser.add_argument(
+        "--degree", type=int, choices=(2, 4), default=2, help="the Lyapunov function's degree"
+    )
     parser.add_argument("--budget", type=float, default=600.0, help="s per certificate")
     parser.add_argument(
         "--max-boxes", type=int, default=None, help="boxes per certificate (as well as --budget)"

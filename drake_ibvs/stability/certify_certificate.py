@@ -383,32 +383,35 @@ def _yaws(theta) -> np.ndarray:
     )
 
 
-def _ray_radius(inside, n, r_max, steps=48, refine=30) -> float:
-    """The smallest first exit radius over n rays: ``inside(r)`` (r (n,)) says which rays' points
-    at radius r are inside; a geometric scan of radii up to r_max, then bisection of each ray's
-    first exit."""
-    radii = np.geomspace(r_max * 1e-6, r_max, steps)
-    first = np.full(n, np.inf)
+def first_exits(inside, n, radii, refine=30) -> np.ndarray:
+    """Per ray (n), its first exit: ``inside(r)`` (r (n,)) says which rays' points at radius r
+    are inside; the increasing ``radii`` are scanned, then each exit is bisected between the last
+    radius inside and the first outside (the inner end is returned). A ray inside at every radius
+    gets ``radii[-1]``."""
+    first = np.full(n, np.nan)
     previous = np.zeros(n)
     for r in radii:
-        alive = np.isinf(first)
+        alive = np.isnan(first)
         if not alive.any():
             break
         ok = inside(np.where(alive, r, 0.0))
-        exits = alive & ~ok
-        first[exits] = r
+        first[alive & ~ok] = r
         previous[alive & ok] = r
-    if not np.isfinite(first).any():
-        return float(r_max)
-    low, high = (
-        np.where(np.isfinite(first), previous, r_max),
-        np.where(np.isfinite(first), first, r_max),
-    )
+    done = ~np.isnan(first)
+    r_max = float(radii[-1])
+    low, high = previous.copy(), np.where(done, first, r_max)
     for _ in range(refine):
         mid = 0.5 * (low + high)
-        ok = inside(mid)
-        low, high = np.where(ok, mid, low), np.where(ok, high, mid)
-    return float(np.min(low))
+        ok = inside(np.where(done, mid, 0.0))
+        low = np.where(done & ok, mid, low)
+        high = np.where(done & ~ok, mid, high)
+    return np.where(done, low, r_max)
+
+
+def _ray_radius(inside, n, r_max, steps=48) -> float:
+    """The smallest first exit over n rays (``first_exits``), scanned at geometric radii up to
+    r_max."""
+    return float(np.min(first_exits(inside, n, np.geomspace(r_max * 1e-6, r_max, steps))))
 
 
 def _angle_deg(chart_norm) -> float:

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from drake_ibvs.stability.certify_certificate import Certificate, _angle_deg
+from drake_ibvs.stability.certify_certificate import Certificate, _angle_deg, first_exits
 from drake_ibvs.stability.certify_degree_search import _directions
 from drake_ibvs.stability.certify_interval import Interval
 from drake_ibvs.stability.certify_polynomial import Polynomial
@@ -298,27 +298,10 @@ class QuarticCertificate(Certificate):
         return data
 
 
-def _first_exit(inside, n, t_max, steps=64, refine=30) -> np.ndarray:
-    """Per ray (n), the first t in (0, t_max] where ``inside(t)`` (t (n,)) is False (t_max if
-    none): a uniform scan, then bisection."""
-    ts = np.linspace(0.0, t_max, steps + 1)[1:]
-    first = np.full(n, np.nan)
-    previous = np.zeros(n)
-    for t in ts:
-        alive = np.isnan(first)
-        if not alive.any():
-            break
-        ok = inside(np.where(alive, t, 0.0))
-        first[alive & ~ok] = t
-        previous[alive & ok] = t
-    done = ~np.isnan(first)
-    low, high = previous.copy(), np.where(done, first, t_max)
-    for _ in range(refine):
-        mid = 0.5 * (low + high)
-        ok = inside(np.where(done, mid, 0.0))
-        low = np.where(done & ok, mid, low)
-        high = np.where(done & ~ok, mid, high)
-    return np.where(done, low, t_max)
+def _first_exit(inside, n, t_max, steps=64) -> np.ndarray:
+    """Per ray (n), the first t in (0, t_max] where ``inside(t)`` is False (t_max if none):
+    ``first_exits`` over a uniform scan."""
+    return first_exits(inside, n, np.linspace(0.0, t_max, steps + 1)[1:])
 
 
 def slice_radius(certificate, M_inverse, E, r_guess, *, max_boxes=60_000) -> float:
