@@ -251,7 +251,7 @@ def make_parser():
     p.add_argument(
         "--batch",
         type=int,
-        default=2000,  # sweep_spec.DEFAULT_BATCH
+        default=5000,  # sweep_spec.DEFAULT_BATCH
         help=_ranged("the most samples simulated together (one chunk)", "batch"),
     )
     p.add_argument(

@@ -85,7 +85,10 @@ SCARA_AXES = ("tx", "ty", "tz", "yaw")
 # goal camera frame; yaw covers every rotation about the optical axis). Here, not in the study,
 # because ``noisy_basins`` (a stability module) draws from it too.
 STUDY_BOX = RANDOM_BOX
-DEFAULT_BATCH = 2000  # samples per chunk: 2.1 us CPU per trajectory-step here, against 3.0 at 1000 and 5.5 at 250
+# The most samples per chunk (``basins.chunk_bounds`` balances them over the workers). 10^4 random
+# starts on 2 workers: mono_estimated 10.5 us per trajectory-step against 16.6 at 2000 (a batch
+# step waits for its slowest pose estimate), stereo 2.7 against 2.9.
+DEFAULT_BATCH = 5000
 
 
 def fitted_sensor(scenario: Scenario, margin=1.25, pixel_size=10e-6) -> SensorConfig:
