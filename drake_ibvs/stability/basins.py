@@ -235,26 +235,22 @@ class SweepInterrupted(Exception):
         self.signum = signum
 
 
-def chunk_bounds(samples: int, batch: int, workers: int = 1) -> list:
-    """``(start, stop)`` of each chunk of a group of ``samples``: at most ``batch`` samples each,
-    sizes within one of each other, in a number of chunks that is a multiple of ``workers`` (or
-    one per sample), so that no worker idles while another runs a last, lone chunk. (A batch
-    step costs a part per sample and a part per iteration of its slowest sample, the pose
-    estimator's: the fewest chunks that balance amortise it best.)"""
+def chunk_bounds(samples: int, batch: int) -> list:
+    """``(start, stop)`` of each chunk of a group of ``samples``: the fewest chunks of at most
+    ``batch`` samples, their sizes within one of each other (no small last chunk). The split
+    depends on ``batch`` alone, never on the workers, so that a sweep's numbers are the same on
+    any machine (a batch rounds its arithmetic, at 1e-15, by its size)."""
     chunks = -(-samples // batch)
-    chunks = min(samples, -(-chunks // workers) * workers)
     edges = [samples * i // chunks for i in range(chunks + 1)] if chunks else [0]
     return list(zip(edges[:-1], edges[1:]))
 
 
-def iter_chunks(
-    base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH, points=None, workers: int = 1
-):
+def iter_chunks(base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH, points=None):
     """``sweep_chunks``, one chunk at a time: each chunk's initial errors and seeds are made when
     it is taken, so that a sweep of any size holds only the chunks in flight."""
     points = spec.points() if points is None else points
     seeded = base.measurement.is_active
-    bounds = chunk_bounds(len(points), batch, workers)
+    bounds = chunk_bounds(len(points), batch)
     for kind in spec.jacobians:
         for sensor in spec.sensors:
             text = yaml_dump_typed(group_scenario(base, spec, kind, sensor))
@@ -269,14 +265,11 @@ def iter_chunks(
                 yield ((kind, sensor), indices, text, errors, chunk_seeds)
 
 
-def sweep_chunks(
-    base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH, points=None, workers: int = 1
-) -> list:
+def sweep_chunks(base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH, points=None) -> list:
     """The sweep's work as plain data: ``(key, indices, scenario_yaml, X_errs, seeds)`` per chunk,
-    with ``key`` = (jacobian, sensor), at most ``batch`` samples each (``chunk_bounds`` for
-    ``workers``), and each sample's measurement seed (``sample_seed``; None without a model).
+    with ``key`` = (jacobian, sensor), at most ``batch`` samples each (``chunk_bounds``), and each sample's measurement seed (``sample_seed``; None without a model).
     A sample's outcome does not depend on its chunk."""
-    return list(iter_chunks(base, spec, batch, points, workers))
+    return list(iter_chunks(base, spec, batch, points))
 
 
 def chunk_text(number: int, chunk) -> str:
@@ -330,8 +323,7 @@ def run_sweep(
     """Runs every sample of the sweep, chunk by chunk (``iter_chunks``, ``run_chunk``).
 
     Args:
-        workers: processes of the local pool (1: in this process); with ``executor``, only the
-            number of chunks is made a multiple of it (``chunk_bounds``).
+        workers: processes of the local pool (1: in this process); ignored with ``executor``.
         progress: show a progress bar (``tqdm``, on stderr).
         executor: any ``concurrent.futures.Executor`` to run the chunks on (e.g. a Dask
             ``Client(address).get_executor()``); it is not shut down here.
@@ -390,7 +382,7 @@ def run_sweep(
                 f"points must be (N, {width}) finite numbers for slice {spec.slice!r} "
                 f"(got shape {points.shape})"
             )
-    chunks = iter_chunks(base, spec, batch, points, workers)
+    chunks = iter_chunks(base, spec, batch, points)
     n = len(points)
     groups = {
         (kind, sensor): {

@@ -85,9 +85,10 @@ SCARA_AXES = ("tx", "ty", "tz", "yaw")
 # goal camera frame; yaw covers every rotation about the optical axis). Here, not in the study,
 # because ``noisy_basins`` (a stability module) draws from it too.
 STUDY_BOX = RANDOM_BOX
-# The most samples per chunk (``basins.chunk_bounds`` balances them over the workers). 10^4 random
-# starts on 2 workers: mono_estimated 10.5 us per trajectory-step against 16.6 at 2000 (a batch
-# step waits for its slowest pose estimate), stereo 2.7 against 2.9.
+# The most samples per chunk (``basins.chunk_bounds``). 10^4 random starts on 2 workers, two
+# chunks: mono_estimated 9.1 us per trajectory-step against 16.6 in five chunks of 2000 (a batch
+# step waits for its slowest pose estimate, and the fifth chunk ran alone), stereo 6.9 s
+# against 7.4.
 DEFAULT_BATCH = 5000
 
 
