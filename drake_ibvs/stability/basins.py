@@ -242,7 +242,7 @@ def chunk_bounds(samples: int, batch: int) -> list:
     any machine (a batch rounds its arithmetic, at 1e-15, by its size)."""
     chunks = -(-samples // batch)
     edges = [samples * i // chunks for i in range(chunks + 1)] if chunks else [0]
-    return list(zip(edges[:-1], edges[1:]))
+    return list(zip(edges[:-1], edges[1:], strict=True))
 
 
 def iter_chunks(base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH, points=None):
@@ -267,8 +267,9 @@ def iter_chunks(base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH, poi
 
 def sweep_chunks(base: Scenario, spec: SweepSpec, batch: int = DEFAULT_BATCH, points=None) -> list:
     """The sweep's work as plain data: ``(key, indices, scenario_yaml, X_errs, seeds)`` per chunk,
-    with ``key`` = (jacobian, sensor), at most ``batch`` samples each (``chunk_bounds``), and each sample's measurement seed (``sample_seed``; None without a model).
-    A sample's outcome does not depend on its chunk."""
+    with ``key`` = (jacobian, sensor), at most ``batch`` samples each (``chunk_bounds``), and
+    each sample's measurement seed (``sample_seed``; None without a model). A sample's draws do
+    not depend on its chunk."""
     return list(iter_chunks(base, spec, batch, points))
 
 

@@ -99,7 +99,9 @@ SIGNAL_IN_AN_EXTENSION_INIT = textwrap.dedent(
 def test_a_signal_during_an_extension_modules_initialisation_comes_after_it():
     run = subprocess.run(
         [sys.executable, "-c", SIGNAL_IN_AN_EXTENSION_INIT],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert run.returncode == 0, run.stderr
     assert run.stdout.splitlines() == [
