@@ -140,6 +140,7 @@ class _DaskWatch:
         self.client, self.address, self.timeout = client, address, timeout
         self.since = time.monotonic()  # the last time the cluster could run a chunk
         self.problem = None
+        self.answered = None  # the last problem the scheduler itself reported since then
 
     def check(self) -> str | None:
         """What is wrong with the cluster now (None: a worker is running)."""
@@ -162,11 +163,19 @@ class _DaskWatch:
         self.problem = self.check()
         if self.problem is None:
             self.since = time.monotonic()
+            self.answered = None
             return None
+        if self.problem.startswith("no Dask worker"):
+            self.answered = self.problem
         waited = time.monotonic() - self.since
         if waited < self.timeout:
             return None
-        return f"{self.problem} for {waited:.0f} s (--scheduler-timeout {self.timeout:g})"
+        limit = f"(--scheduler-timeout {self.timeout:g})"
+        if self.answered is not None and self.answered != self.problem:
+            # A scheduler that said it had no worker, then was slow to answer (a loaded
+            # machine): the cause is still the first.
+            return f"{self.answered} for {waited:.0f} s {limit}; then {self.problem}"
+        return f"{self.problem} for {waited:.0f} s {limit}"
 
     def explain(self, reason: str) -> str:
         """A chunk's failure, told as the cluster's when that is its cause (a scheduler lost

@@ -127,13 +127,13 @@ asyncio.run(main())
 
 # Long enough to be cut: 4000 random samples a Jacobian, 40 a chunk, on one worker.
 def long_sweep() -> list:
-    """A sweep of minutes on one worker. Its --scheduler-timeout (3 s on a quiet machine) is
+    """A sweep of minutes on one worker. Its --scheduler-timeout (5 s on a quiet machine) is
     stretched by the machine's slowness: a live scheduler on a loaded machine can take seconds
     to answer, and the sweep must not end on its own before the test kills anything."""
     from faultlib import slowness
 
     args = ["sweep", "paper-case2", "--slice", "random", "--samples", "4000", "--batch", "40"]
-    return [*args, "--sensor", "off", "--progress", "--scheduler-timeout", f"{3 * slowness():.1f}"]
+    return [*args, "--sensor", "off", "--progress", "--scheduler-timeout", f"{5 * slowness():.1f}"]
 
 
 class _Cluster:
@@ -266,8 +266,9 @@ def test_a_scheduler_without_workers_ends_the_sweep_after_the_timeout(tmp_path, 
         out = tmp_path / "sweep"
         args = ["sweep", "paper-case1", "--grid", "2", "--scheduler", cluster.address]
         # Stretched on a loaded machine, where the live scheduler itself can be slow to answer
-        # (the sweep would then end on "does not answer", a different failure).
-        timeout = f"{2 * slowness():.1f}"
+        # (the sweep would then end on "does not answer", a different failure): a question to it
+        # waits at most the timeout, and under load one took over 2 s.
+        timeout = f"{5 * slowness():.1f}"
         process = Command([*args, "--scheduler-timeout", timeout, "--out", out], tmp_path)
         meta = failed_sweep(process, out, f"no Dask worker at {cluster.address} for ")
         assert meta["num_runs"] == 0
@@ -300,3 +301,41 @@ def test_a_cluster_killed_mid_sweep_ends_it_with_what_finished(tmp_path, cluster
         if victim == "scheduler":
             assert "Dask scheduler" in process.tool_lines()[0], process.tool_lines()
         assert 0 < meta["num_runs"] < 3 * 4000
+
+
+# ---- the watch's verdict, from a scripted cluster -----------------------------------------------
+
+
+class ScriptedWatch:
+    """``_DaskWatch`` whose checks answer from a script (a problem or None per call)."""
+
+    def __init__(self, answers, timeout=1.0):
+        from drake_ibvs.cli.cluster import _DaskWatch
+
+        class Watch(_DaskWatch):
+            def check(self):
+                return answers.pop(0)
+
+        self.watch = Watch(client=None, address="tcp://127.0.0.1:1", timeout=timeout)
+
+    def after(self, seconds):
+        """The watch's verdict as if its last good check was ``seconds`` ago."""
+        import time
+
+        self.watch.since = time.monotonic() - seconds
+        return self.watch()
+
+
+def test_a_cluster_without_workers_is_told_so_even_if_its_scheduler_then_slows_down():
+    """No worker, then (a loaded machine) the scheduler slow to answer: the verdict names the
+    cause first; a scheduler that never answered is told as such; a good check resets both."""
+    no_worker = "no Dask worker at tcp://127.0.0.1:1"
+    silent = "the Dask scheduler at tcp://127.0.0.1:1 does not answer"
+    scripted = ScriptedWatch([no_worker, silent])
+    assert scripted.after(0.0) is None  # within the timeout
+    verdict = scripted.after(5.0)
+    assert verdict.startswith(f"{no_worker} for 5 s (--scheduler-timeout 1)") and silent in verdict
+    assert ScriptedWatch([silent]).after(5.0).startswith(f"{silent} for 5 s")
+    scripted = ScriptedWatch([no_worker, None, silent])
+    assert scripted.after(0.0) is None and scripted.after(0.0) is None
+    assert scripted.after(5.0).startswith(f"{silent} for 5 s")
