@@ -94,21 +94,9 @@ def _deliver_later(signum: int) -> None:
 # functions that never wait: a signal to a main thread blocked in a lock or a queue must raise.
 _UNINTERRUPTIBLE = {
     "/multiprocessing/synchronize.py": ("_cleanup",),
-    "/multiprocessing/util.py": ("__call__",),  # a Finalize, when it calls _cleanup
+    "/multiprocessing/util.py": ("__call__",),  # Finalize
     "/multiprocessing/resource_tracker.py": ("register", "unregister", "_send"),
 }
-
-
-def _uninterruptible(frame) -> bool:
-    code = frame.f_code
-    for path, names in _UNINTERRUPTIBLE.items():
-        if code.co_name in names and code.co_filename.endswith(path):
-            if code.co_name != "__call__":
-                return True
-            # Other finalizers may wait (a queue's joins its feeder thread): not those.
-            callback = getattr(frame.f_locals.get("self"), "_callback", None)
-            return getattr(callback, "__name__", None) == "_cleanup"
-    return False
 
 
 def _must_wait(signum, frame) -> bool:
@@ -116,10 +104,12 @@ def _must_wait(signum, frame) -> bool:
     out; if so, the signal is delivered again in 5 ms, and the handler raises then."""
     depth = 0
     while frame is not None and depth < 8:
-        if _uninterruptible(frame):
-            _state["again"] = True
-            _deliver_later(signum)
-            return True
+        code = frame.f_code
+        for path, names in _UNINTERRUPTIBLE.items():
+            if code.co_name in names and code.co_filename.endswith(path):
+                _state["again"] = True
+                _deliver_later(signum)
+                return True
         frame, depth = frame.f_back, depth + 1
     return False
 
