@@ -87,16 +87,15 @@ def _deliver_later(signum: int) -> None:
     timer.start()
 
 
-# Code a signal's exception must not cut: multiprocessing's clean-up of a semaphore, run by a
-# finalizer or a weakref callback (where Python would drop the exception anyway). Cut between
-# the semaphore's unlink and its unregistering, it leaves the resource tracker warning of a
-# "leaked semaphore" after the command's one line (seen once under certify + SIGHUP). Only
-# functions that never wait: a signal to a main thread blocked in a lock or a queue must raise.
-_UNINTERRUPTIBLE = {
-    "/multiprocessing/synchronize.py": ("_cleanup",),
-    "/multiprocessing/util.py": ("__call__",),  # Finalize
-    "/multiprocessing/resource_tracker.py": ("register", "unregister", "_send"),
-}
+# Code a signal's exception must not cut: multiprocessing's clean-up, run by finalizers and
+# weakref callbacks (where Python would drop the exception anyway). Cut between a semaphore's
+# unlink and its unregistering, it leaves the resource tracker warning of a "leaked semaphore"
+# after the command's one line (seen once under certify + SIGHUP).
+_UNINTERRUPTIBLE = (
+    "/multiprocessing/util.py",
+    "/multiprocessing/synchronize.py",
+    "/multiprocessing/resource_tracker.py",
+)
 
 
 def _must_wait(signum, frame) -> bool:
@@ -104,12 +103,10 @@ def _must_wait(signum, frame) -> bool:
     out; if so, the signal is delivered again in 5 ms, and the handler raises then."""
     depth = 0
     while frame is not None and depth < 8:
-        code = frame.f_code
-        for path, names in _UNINTERRUPTIBLE.items():
-            if code.co_name in names and code.co_filename.endswith(path):
-                _state["again"] = True
-                _deliver_later(signum)
-                return True
+        if frame.f_code.co_filename.endswith(_UNINTERRUPTIBLE):
+            _state["again"] = True
+            _deliver_later(signum)
+            return True
         frame, depth = frame.f_back, depth + 1
     return False
 

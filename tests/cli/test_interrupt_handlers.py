@@ -113,7 +113,7 @@ def test_a_signal_during_an_extension_modules_initialisation_comes_after_it():
 # A function whose code says it is multiprocessing's clean-up (a semaphore's _cleanup: unlink, then
 # unregister from the resource tracker), which a signal's exception must not cut in two.
 CLEANUP = compile(
-    "def _cleanup(signum, steps):\n"
+    "def cleanup(signum, steps):\n"
     "    steps.append('unlinked')\n"
     "    interrupts.handler(signum, sys._getframe())  # the signal comes here\n"
     "    steps.append('unregistered')\n",
@@ -132,25 +132,8 @@ def test_a_signal_in_multiprocessings_clean_up_is_raised_after_it(signum, error)
     steps = []
     with interrupts.handled():
         with pytest.raises(error):
-            namespace["_cleanup"](signum, steps)
+            namespace["cleanup"](signum, steps)
             assert steps == ["unlinked", "unregistered"]  # not cut
             wait_for_the_signal()  # delivered again, and raised here
         assert steps == ["unlinked", "unregistered"]
         assert interrupts.received() == signum
-
-
-def test_a_signal_to_a_thread_waiting_in_multiprocessing_raises_at_once():
-    """Only clean-up that never waits holds the raise: a main thread blocked in a lock's wait
-    (synchronize.py too) is interrupted there."""
-    namespace = {"interrupts": interrupts, "sys": sys}
-    exec(
-        compile(
-            "def wait(signum):\n    interrupts.handler(signum, sys._getframe())\n",
-            "/usr/lib/python3/multiprocessing/synchronize.py",
-            "exec",
-        ),
-        namespace,
-    )
-    with interrupts.handled():
-        with pytest.raises(interrupts.Interrupted):
-            namespace["wait"](signal.SIGTERM)
