@@ -13,8 +13,6 @@ is imported, so that a signal during start-up ends the command as cleanly as one
 - A signal that comes while a finalizer or a weakref callback runs would be lost (Python drops
   what such code raises): ``sys.unraisablehook`` catches that exception and delivers the signal
   again, raised once that code has returned.
-- A signal inside multiprocessing's own clean-up (a semaphore being unlinked and unregistered)
-  is raised once that code has returned: cut there, it would leave a "leaked semaphore" warning.
 - An extension module initialises with the signals held (``deferred``): its C++ may call Python
   code (nanobind, in Drake's newer wheels, builds its enums through ``enum.py``) and treats an
   exception there as fatal ("Critical nanobind error", the process aborts). Drake's modules are
@@ -87,37 +85,10 @@ def _deliver_later(signum: int) -> None:
     timer.start()
 
 
-# Code a signal's exception must not cut: multiprocessing's clean-up, run by finalizers and
-# weakref callbacks (where Python would drop the exception anyway). Cut between a semaphore's
-# unlink and its unregistering, it leaves the resource tracker warning of a "leaked semaphore"
-# after the command's one line (seen once under certify + SIGHUP).
-_UNINTERRUPTIBLE = (
-    "/multiprocessing/util.py",
-    "/multiprocessing/synchronize.py",
-    "/multiprocessing/resource_tracker.py",
-)
-
-
-def _must_wait(signum, frame) -> bool:
-    """Whether ``frame`` (where the signal came) is in ``_UNINTERRUPTIBLE`` code, up to 8 callers
-    out; if so, the signal is delivered again in 5 ms, and the handler raises then."""
-    depth = 0
-    while frame is not None and depth < 8:
-        if frame.f_code.co_filename.endswith(_UNINTERRUPTIBLE):
-            _state["again"] = True
-            _deliver_later(signum)
-            return True
-        frame, depth = frame.f_back, depth + 1
-    return False
-
-
 def handler(signum, frame):
     """The handler of SIGINT, SIGTERM and SIGHUP: the first raises (``KeyboardInterrupt`` for
-    SIGINT, else ``Interrupted``), a later one is ignored (the clean-up runs). In
-    multiprocessing's clean-up the raise waits until it has returned (``_must_wait``)."""
+    SIGINT, else ``Interrupted``), a later one is ignored (the clean-up runs)."""
     if not record(signum) and not _raise_again(signum):
-        return
-    if _must_wait(signum, frame):
         return
     if signum == signal.SIGINT:
         raise KeyboardInterrupt
@@ -130,8 +101,6 @@ def raising(exception_type):
 
     def handle(signum, frame):
         if not record(signum) and not _raise_again(signum):
-            return
-        if _must_wait(signum, frame):
             return
         if signum == signal.SIGINT:
             raise KeyboardInterrupt

@@ -108,32 +108,3 @@ def test_a_signal_during_an_extension_modules_initialisation_comes_after_it():
         "initialised",
         "then interrupted by SIGTERM ; loader _HeldExtensionLoader",
     ], run.stdout + run.stderr
-
-
-# A function whose code says it is multiprocessing's clean-up (a semaphore's _cleanup: unlink, then
-# unregister from the resource tracker), which a signal's exception must not cut in two.
-CLEANUP = compile(
-    "def cleanup(signum, steps):\n"
-    "    steps.append('unlinked')\n"
-    "    interrupts.handler(signum, sys._getframe())  # the signal comes here\n"
-    "    steps.append('unregistered')\n",
-    "/usr/lib/python3/multiprocessing/synchronize.py",
-    "exec",
-)
-
-
-@pytest.mark.parametrize(
-    "signum, error",
-    [(signal.SIGHUP, interrupts.Interrupted), (signal.SIGINT, KeyboardInterrupt)],
-)
-def test_a_signal_in_multiprocessings_clean_up_is_raised_after_it(signum, error):
-    namespace = {"interrupts": interrupts, "sys": sys}
-    exec(CLEANUP, namespace)
-    steps = []
-    with interrupts.handled():
-        with pytest.raises(error):
-            namespace["cleanup"](signum, steps)
-            assert steps == ["unlinked", "unregistered"]  # not cut
-            wait_for_the_signal()  # delivered again, and raised here
-        assert steps == ["unlinked", "unregistered"]
-        assert interrupts.received() == signum
